@@ -1,0 +1,30 @@
+# Two commands on a fresh machine: `make demo` and `make test`.
+PYTHON ?= python3
+VENV   ?= .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.nsf-installed
+
+.PHONY: install test demo clean
+
+install: $(STAMP)
+
+# A torch already importable by $(PYTHON) (a GPU user's build) is kept: the venv then sees the
+# interpreter's site-packages. Otherwise the CPU wheel torch==2.13.0 is installed into the venv.
+$(STAMP): pyproject.toml
+	@if [ ! -x $(PY) ]; then \
+	  if $(PYTHON) -c "import torch" 2>/dev/null; then \
+	    echo "nsf: keeping the torch of $(PYTHON) (venv with system site-packages)"; \
+	    $(PYTHON) -m venv --system-site-packages $(VENV); \
+	  else $(PYTHON) -m venv $(VENV); fi; fi
+	@$(PY) -c "import torch" 2>/dev/null || $(PY) -m pip install -q torch==2.13.0
+	$(PY) -m pip install -q -e '.[dev]'
+	@touch $(STAMP)
+
+test: install
+	$(PY) -m pytest -q $(PYTEST_ARGS)
+
+demo: install
+	$(VENV)/bin/nsf demo $(DEMO_ARGS)
+
+clean:
+	rm -rf $(VENV) nsf-workspace nsf-demo .pytest_cache

@@ -1,0 +1,113 @@
+"""The `nsf` command line: one verb per module in `nsf/commands/`.
+
+Every command module defines ``HELP`` (one line), ``add_arguments(parser)`` and
+``run(args) -> int``. Errors reach the user as one line and a non-zero exit; ``--debug`` shows
+the traceback.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import os
+import sys
+from pathlib import Path
+
+# (verb path, module): nested verbs such as "scene add" become sub-sub-commands.
+COMMANDS: list[tuple[str, str]] = [
+    ("scene add", "nsf.commands.scene_add"),
+    ("scene fit", "nsf.commands.scene_fit"),
+    ("scene render", "nsf.commands.scene_render"),
+    ("scene list", "nsf.commands.scene_list"),
+    ("synth", "nsf.commands.synth"),
+    ("run", "nsf.commands.run"),
+    ("attach", "nsf.commands.attach"),
+    ("detach", "nsf.commands.detach"),
+    ("stats", "nsf.commands.stats"),
+    ("buffer check", "nsf.commands.buffer_check"),
+    ("train", "nsf.commands.train"),
+    ("eval", "nsf.commands.eval"),
+    ("predict", "nsf.commands.predict"),
+    ("export", "nsf.commands.export"),
+    ("demo", "nsf.commands.demo"),
+]
+
+GROUP_HELP = {
+    "scene": "posed scenes: add captures, fit their NeRFs, render fixed triplet datasets",
+    "buffer": "replay-buffer tools",
+}
+
+USER_ERRORS: tuple[type[BaseException], ...] = ()
+
+
+def _user_error_types() -> tuple[type[BaseException], ...]:
+    """Exception types whose message is meant for the user (printed without a type name)."""
+    types_: list[type[BaseException]] = []
+    for mod, name in [("nsf.config", "ConfigError"), ("buffer.errors", "BufferError"),
+                      ("factory.errors", "FactoryError"), ("learner.errors", "LearnerError"),
+                      ("nsf.errors", "JobError")]:
+        try:
+            types_.append(getattr(importlib.import_module(mod), name))
+        except (ImportError, AttributeError):
+            pass
+    return tuple(types_) + (FileNotFoundError, FileExistsError, NotADirectoryError, PermissionError)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="nsf",
+        description="NS-Factory: train deep stereo networks from handheld captures with the "
+                    "NeRF-Supervised loss (captures -> posed scenes -> NeRFs -> triplets -> "
+                    "replay buffer -> stereo network).",
+    )
+    parser.add_argument("--workspace", type=Path, default=Path(os.environ.get("NSF_WORKSPACE", "nsf-workspace")),
+                        help="folder holding scenes/, buffers/ and runs/ (default: ./nsf-workspace or $NSF_WORKSPACE)")
+    parser.add_argument("--debug", action="store_true", help="show full tracebacks on errors")
+    # The same two flags are accepted after any verb too (`nsf run CFG --workspace WS`).
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--workspace", type=Path, default=argparse.SUPPRESS, help=argparse.SUPPRESS)
+    common.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
+    top = parser.add_subparsers(dest="verb", metavar="VERB", required=True)
+    groups: dict[str, argparse._SubParsersAction] = {}
+    for verb, module_name in COMMANDS:
+        module = importlib.import_module(module_name)
+        words = verb.split()
+        if len(words) == 1:
+            sub = top.add_parser(words[0], help=module.HELP, description=module.HELP, parents=[common])
+        else:
+            group, leaf = words
+            if group not in groups:
+                gp = top.add_parser(group, help=GROUP_HELP.get(group, group), description=GROUP_HELP.get(group))
+                groups[group] = gp.add_subparsers(dest=f"{group}_verb", metavar="VERB", required=True)
+            sub = groups[group].add_parser(leaf, help=module.HELP, description=module.HELP, parents=[common])
+        module.add_arguments(sub)
+        sub.set_defaults(_run=module.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    user_errors = _user_error_types()
+    try:
+        code = args._run(args)
+    except KeyboardInterrupt:
+        print("nsf: interrupted", file=sys.stderr)
+        return 130
+    except SystemExit:
+        raise
+    except Exception as e:  # noqa: BLE001 - the one place errors become messages
+        if args.debug:
+            raise
+        if isinstance(e, user_errors):
+            msg = str(e) or type(e).__name__
+            if isinstance(e, OSError) and e.filename and str(e.filename) not in msg:
+                msg = f"{e.filename}: {e.strerror or msg}"
+        else:
+            msg = f"{type(e).__name__}: {e} (unexpected; rerun with --debug for the traceback)"
+        print(f"nsf: error: {msg.splitlines()[0] if msg else type(e).__name__}", file=sys.stderr)
+        return 2
+    return int(code or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

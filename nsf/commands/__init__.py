@@ -1,0 +1,1 @@
+"""One module per `nsf` verb (see nsf/cli.py)."""

@@ -1,0 +1,32 @@
+"""Shared fixtures. Tests needing ../shared/data skip when it is absent, fail when NSF_REQUIRE_DATA=1."""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+DATA = Path(os.environ.get("NSF_DATA", ROOT.parent / "shared" / "data"))
+
+
+def require_data(*parts: str) -> Path:
+    """Path under the shared data folder; skip (or fail under NSF_REQUIRE_DATA=1) when missing."""
+    path = DATA.joinpath(*parts)
+    if not path.exists():
+        if os.environ.get("NSF_REQUIRE_DATA") == "1":
+            pytest.fail(f"shared data missing: {path} (NSF_REQUIRE_DATA=1)")
+        pytest.skip(f"shared data missing: {path}")
+    return path
+
+
+@pytest.fixture
+def shared_data() -> Path:
+    return require_data()
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _threads():
+    import torch
+    torch.set_num_threads(max(1, min(2, os.cpu_count() or 1)))
+    yield
