@@ -52,8 +52,15 @@ def _user_error_types() -> tuple[type[BaseException], ...]:
     return tuple(types_) + (FileNotFoundError, FileExistsError, NotADirectoryError, PermissionError)
 
 
+class Parser(argparse.ArgumentParser):
+    """argparse with one-line usage errors that point at --help."""
+
+    def error(self, message: str):  # noqa: D401 - argparse hook
+        self.exit(2, f"{self.prog}: error: {message} (see `{self.prog} --help`)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="nsf",
         description="NS-Factory: train deep stereo networks from handheld captures with the "
                     "NeRF-Supervised loss (captures -> posed scenes -> NeRFs -> triplets -> "
@@ -63,7 +70,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help="folder holding scenes/, buffers/ and runs/ (default: ./nsf-workspace or $NSF_WORKSPACE)")
     parser.add_argument("--debug", action="store_true", help="show full tracebacks on errors")
     # The same two flags are accepted after any verb too (`nsf run CFG --workspace WS`).
-    common = argparse.ArgumentParser(add_help=False)
+    common = Parser(add_help=False)
     common.add_argument("--workspace", type=Path, default=argparse.SUPPRESS, help=argparse.SUPPRESS)
     common.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
     top = parser.add_subparsers(dest="verb", metavar="VERB", required=True)
