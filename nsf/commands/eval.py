@@ -1,12 +1,62 @@
 """`nsf eval`: evaluate a checkpoint or SGBM on a real stereo set (bad-tau, EPE, D1)."""
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
+from learner.errors import LearnerError
+
 HELP = "evaluate a checkpoint or SGBM on a real stereo set (bad-tau, EPE, D1)"
+
+# Benchmark thresholds of the paper's protocol (pixels); other kinds use Middlebury's 2 px.
+DEFAULT_THRESHOLDS = {"kitti2012": 3.0, "kitti2015": 3.0, "eth3d": 1.0}
 
 
 def add_arguments(parser) -> None:
-    pass
+    what = parser.add_mutually_exclusive_group()
+    what.add_argument("--model", type=Path, metavar="CKPT", help="checkpoint written by nsf train")
+    what.add_argument("--method", choices=["sgbm", "zero"],
+                      help="classical baseline instead of a network (zero = disparity 0)")
+    what.add_argument("--compare", type=Path, nargs="+", metavar="JSON",
+                      help="print earlier --json results side by side instead of evaluating")
+    parser.add_argument("--dataset", metavar="KIND:PATH",
+                        help="middlebury:DIR, middlebury-legacy:MANIFEST, kitti2012:DIR, kitti2015:DIR, "
+                             "eth3d:DIR, motorcycle, folder:DIR")
+    parser.add_argument("--res", choices=["F", "H", "Q"], default="H",
+                        help="Middlebury split under a MiddEval3 root (default H)")
+    parser.add_argument("--iters", type=int, default=None,
+                        help="GRU iterations (default: the checkpoint preset's test iterations, 32 for raft-stereo)")
+    parser.add_argument("--threshold", type=float, default=None,
+                        help="bad-tau threshold in pixels (default 3 KITTI, 1 ETH3D, 2 otherwise)")
+    parser.add_argument("--json", type=Path, metavar="OUT", help="write the result JSON here")
+    parser.add_argument("--device", default=None, help="torch device (default cuda when available, else cpu)")
 
 
 def run(args) -> int:
-    raise NotImplementedError("nsf eval is not built yet")
+    from rich.console import Console
+
+    from learner.evaluate import compare_table, evaluate, load_result, make_predictor, result_table
+
+    console = Console()
+    if args.compare:
+        results = [load_result(p) for p in args.compare]
+        console.print(compare_table(results, [p.stem for p in args.compare]))
+        return 0
+    if not args.dataset:
+        raise LearnerError("nsf eval needs --dataset KIND:PATH (e.g. --dataset middlebury:MiddEval3) "
+                           "or --compare A.json B.json")
+    if args.model is None and args.method is None:
+        raise LearnerError("nsf eval needs --model CKPT or --method sgbm|zero")
+    from learner.datasets import open_dataset
+
+    samples = open_dataset(args.dataset, res=args.res)
+    predict, label = make_predictor(args.model, args.method, args.iters, args.device)
+    kind = args.dataset.partition(":")[0]
+    threshold = args.threshold if args.threshold is not None else DEFAULT_THRESHOLDS.get(kind, 2.0)
+    result = evaluate(predict, samples, threshold=threshold, name=args.dataset, method=label, progress=True)
+    console.print(result_table(result))
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(result, indent=1))
+        console.print(f"wrote {args.json}")
+    return 0

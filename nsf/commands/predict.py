@@ -1,12 +1,79 @@
 """`nsf predict`: predict disparity for a stereo pair (or folders of pairs)."""
 from __future__ import annotations
 
+from pathlib import Path
+
+from learner.errors import LearnerError
+
 HELP = "predict disparity for a stereo pair (or folders of pairs)"
 
 
 def add_arguments(parser) -> None:
-    pass
+    what = parser.add_mutually_exclusive_group(required=True)
+    what.add_argument("--model", type=Path, metavar="CKPT", help="checkpoint written by nsf train")
+    what.add_argument("--method", choices=["sgbm"], help="classical SGBM (left-right check, holes filled)")
+    parser.add_argument("left", type=Path, metavar="LEFT", help="left image, or a folder of left images")
+    parser.add_argument("right", type=Path, metavar="RIGHT",
+                        help="right image, or a folder of right images with the same file names")
+    parser.add_argument("--out", type=Path, required=True,
+                        help="disparity PFM (pixels, left view); a folder when LEFT/RIGHT are folders")
+    parser.add_argument("--vis", type=Path, help="colorized disparity PNG with a colour bar (folder for folders)")
+    parser.add_argument("--png16", type=Path, help="16-bit PNG disparity, value = d * --png16-scale (folder for folders)")
+    parser.add_argument("--png16-scale", type=float, default=256.0, help="16-bit PNG scale (default 256, KITTI)")
+    parser.add_argument("--ndisp", type=int, default=None, help="SGBM search range in pixels (default: estimated)")
+    parser.add_argument("--iters", type=int, default=None, help="GRU iterations (default: the preset's test iterations)")
+    parser.add_argument("--device", default=None, help="torch device (default cuda when available, else cpu)")
+
+
+def _pairs(args) -> list[tuple[Path, Path, str]]:
+    """(left, right, output stem) for one pair or for the matching names of two folders."""
+    from learner.datasets import IMAGE_SUFFIXES
+
+    if args.left.is_dir() != args.right.is_dir():
+        raise LearnerError(f"{args.left} and {args.right}: give two image files or two folders")
+    if not args.left.is_dir():
+        return [(args.left, args.right, args.out.stem)]
+    lefts = {p.name: p for p in sorted(args.left.iterdir()) if p.suffix.lower() in IMAGE_SUFFIXES}
+    matched = [(p, args.right / name, Path(name).stem) for name, p in lefts.items()
+               if (args.right / name).is_file()]
+    if not matched:
+        raise LearnerError(f"{args.left} and {args.right}: no image names in common; right images must "
+                           "have the same file names as the left ones")
+    return matched
+
+
+def _target(option: Path | None, folder_mode: bool, stem: str, suffix: str) -> Path | None:
+    if option is None:
+        return None
+    if folder_mode:
+        option.mkdir(parents=True, exist_ok=True)
+        return option / f"{stem}{suffix}"
+    option.parent.mkdir(parents=True, exist_ok=True)
+    return option
 
 
 def run(args) -> int:
-    raise NotImplementedError("nsf predict is not built yet")
+    from tqdm import tqdm
+
+    from learner.datasets import read_image
+    from learner.evaluate import make_predictor
+    from learner.pfm import write_pfm, write_png16
+    from learner.visualize import disparity_picture, save_rgb
+
+    folder_mode = args.left.is_dir()
+    pairs = _pairs(args)
+    predict, label = make_predictor(args.model, args.method, args.iters, args.device)
+    for left_path, right_path, stem in tqdm(pairs, desc=f"predict {label}", unit="pair", disable=len(pairs) < 2):
+        left, right = read_image(left_path), read_image(right_path)
+        if left.shape != right.shape:
+            raise LearnerError(f"{left_path} ({left.shape[1]}x{left.shape[0]}) and {right_path} "
+                               f"({right.shape[1]}x{right.shape[0]}) differ in size; pass a rectified pair")
+        disparity = predict(left, right, args.ndisp)
+        write_pfm(_target(args.out, folder_mode, stem, ".pfm"), disparity)
+        if args.vis is not None:
+            save_rgb(_target(args.vis, folder_mode, stem, ".png"), disparity_picture(disparity))
+        if args.png16 is not None:
+            write_png16(_target(args.png16, folder_mode, stem, ".png"), disparity, args.png16_scale)
+    where = args.out if folder_mode else args.out.parent
+    print(f"wrote {len(pairs)} disparity map(s) to {where}")
+    return 0

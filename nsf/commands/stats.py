@@ -1,12 +1,36 @@
 """`nsf stats`: replay-buffer statistics, live from a job or from a store on disk."""
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 HELP = "replay-buffer statistics, live from a job or from a store on disk"
 
 
 def add_arguments(parser) -> None:
-    pass
+    parser.add_argument("path", help="buffer store: a directory or an fsspec URL (memory://, s3://...)")
+    parser.add_argument("--json", action="store_true", help="print the stats dict as one JSON line")
+    parser.add_argument("--plot", type=Path, metavar="PNG",
+                        help="also draw per-scene disparity distributions and the fill/rate history")
+    # Live mode (`--watch`, `--address ADDR` of a running job) is added by the job wiring:
+    # it only needs to replace `_load` with a call to the job's coordinator `stats()`.
+
+
+def _load(args) -> dict:
+    """The stats dict to show: from the store on disk (no running job needed)."""
+    from buffer import Store, offline_stats
+    return offline_stats(Store.open(args.path, read_only=True))
 
 
 def run(args) -> int:
-    raise NotImplementedError("nsf stats is not built yet")
+    from nsf import stats_view
+    stats = _load(args)
+    if args.json:
+        print(json.dumps(stats))
+    else:
+        stats_view.print_tables(stats)
+    if args.plot:
+        stats_view.plot(stats, args.plot)
+        if not args.json:
+            print(f"plot written to {args.plot}")
+    return 0

@@ -1,12 +1,98 @@
-"""`nsf train`: train a stereo network on an existing replay buffer."""
+"""`nsf train`: train a stereo network on an existing replay buffer.
+
+``nsf train CONFIG --buffer PATH [--run NAME] [--steps N] [--resume] [--set key=value ...]``
+reads a TrainConfig (``configs/train-<name>.yaml`` or a path), samples the buffer (no writer:
+whatever it holds is the training set) and writes ``WORKSPACE/runs/NAME/`` (checkpoints,
+metrics.csv, TensorBoard). ``nsf train --describe`` prints the parameter count of every model
+preset and exits.
+"""
 from __future__ import annotations
+
+from pathlib import Path
 
 HELP = "train a stereo network on an existing replay buffer"
 
 
 def add_arguments(parser) -> None:
-    pass
+    parser.add_argument("config", nargs="?", help="train preset name (tiny, paper) or YAML path")
+    parser.add_argument("--buffer", help="replay buffer: a store path, or a name under WORKSPACE/buffers/")
+    parser.add_argument("--run", help="run name under WORKSPACE/runs/ (default: the config's name)")
+    parser.add_argument("--steps", type=int, help="total training steps (overrides the config)")
+    parser.add_argument("--resume", action="store_true", help="continue the run from its newest checkpoint")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a config key, e.g. --set loss_row=C --set augment.hflip_prob=0")
+    parser.add_argument("--describe", action="store_true", help="print the model presets' parameter counts and exit")
+
+
+def describe_presets() -> list[dict]:
+    from learner.models import PRESETS, describe
+    return [describe(name) for name in PRESETS]
+
+
+def _print_presets() -> int:
+    from rich.console import Console
+    from rich.table import Table
+    rows = describe_presets()
+    table = Table(title="model presets")
+    for column in ("preset", "params", "n_downsample", "n_gru_layers", "train_iters", "test_iters"):
+        table.add_column(column, justify="left" if column == "preset" else "right")
+    for row in rows:
+        table.add_row(row["preset"], f"{row['params']:,} ({row['params'] / 1e6:.2f}M)", str(row["n_downsample"]),
+                      str(row["n_gru_layers"]), str(row["train_iters"]), str(row["test_iters"]))
+    Console(width=120).print(table)
+    return 0
+
+
+def _buffer_path(value: str | None, workspace: Path) -> str:
+    from learner.errors import LearnerError
+    if not value:
+        raise LearnerError("nsf train needs --buffer PATH (a replay buffer written by nsf run or the factory)")
+    if "://" in value or Path(value).exists():
+        return value
+    named = workspace / "buffers" / value
+    if named.exists():
+        return str(named)
+    raise LearnerError(f"buffer {value!r} not found (neither a path nor {named}); pass an existing store")
 
 
 def run(args) -> int:
-    raise NotImplementedError("nsf train is not built yet")
+    if args.describe:
+        return _print_presets()
+    from buffer import BufferConfig, Coordinator, Reader, Store
+    from learner.config import TrainConfig
+    from learner.errors import LearnerError
+    from learner.train import BufferSource, Learner
+    from nsf.config import load, resolve_preset
+
+    if not args.config:
+        raise LearnerError("nsf train needs a CONFIG (a train preset such as tiny, or a YAML path)")
+    path = resolve_preset(args.config, "train")
+    overrides = list(args.overrides) + ([f"steps={args.steps}"] if args.steps is not None else [])
+    config = load(TrainConfig, path, overrides)
+    url = _buffer_path(args.buffer, args.workspace)
+    store = Store.open(url)
+    coordinator = Coordinator(BufferConfig(
+        url=url, capacity=store.capacity, height=store.height, width=store.width, meta_bytes=store.meta_bytes,
+        compression=store.compression, min_fill=min(config.batch_size, store.capacity), samples_per_insert=0.0,
+        seed=config.seed), store=store)
+    ready = coordinator.stats()["ready"]
+    if ready < config.batch_size:
+        coordinator.close()
+        raise LearnerError(f"buffer {url} holds {ready} ready samples, fewer than batch_size "
+                           f"{config.batch_size}: fill it first (nsf run) or lower batch_size")
+    run_name = args.run or path.stem.removeprefix("train-")
+    reader = Reader(store, coordinator, config.batch_size, prefetch=2)
+    try:
+        learner = Learner(config, BufferSource(reader, coordinator), args.workspace / "runs" / run_name,
+                          resume=args.resume)
+        try:
+            figures = learner.run(progress=True)
+        finally:
+            learner.close()
+    finally:
+        reader.close()
+        coordinator.close()
+    done = f"loss {figures['loss']:.4f}" if figures else "nothing to do"
+    print(f"nsf train: run {run_name} at step {learner.steps_done}/{config.steps} ({done}); "
+          f"{learner.skipped} skipped; checkpoints in {learner.checkpoint_dir}")
+    return 0

@@ -1,0 +1,199 @@
+"""The store self-test behind `nsf buffer check`: K writer processes and a reader hammer a
+temporary buffer at a location; every served sample is checked against what was written.
+
+Each record's arrays are generated from a random token kept in its meta row, and the first
+element of every array holds ``token % 251``. A served sample whose arrays carry different
+tags mixes versions; one whose arrays differ from what its meta token regenerates is torn.
+At the end every slot the coordinator lists as ready must read back valid and be listed by an
+index rebuilt from the store (else lost_committed). The rebuilt index may list more: samples
+whose writer was killed after its meta row but before its commit are complete and valid.
+Halfway through, one writer process is killed with SIGKILL and restarted (its lease expires).
+"""
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import threading
+import time
+import uuid
+from typing import Callable
+
+import fsspec
+import numpy as np
+
+from buffer.config import BufferConfig
+from buffer.coordinator import Coordinator
+from buffer.reader import Reader, read_valid
+from buffer.service import CoordinatorClient, CoordinatorServer
+from buffer.stats import rebuild
+from buffer.store import ARRAYS, Store
+from buffer.writer import Writer
+
+_TAG = 251
+
+
+def token_record(token: int, scene: str, height: int, width: int) -> dict:
+    """A triplet record whose arrays are a pure function of `token` (tagged `token % 251`)."""
+    rng = np.random.default_rng(token)
+    tag = token % _TAG
+    record = {name: rng.integers(0, 256, (height, width, 3), dtype=np.uint8) for name in ("left", "center", "right")}
+    record["disparity"] = (rng.random((height, width), dtype=np.float32) * 64).astype(np.float32)
+    record["ao"] = rng.random((height, width)).astype(np.float16)
+    for name in ARRAYS:
+        record[name].reshape(-1)[0] = tag
+    record["meta"] = {"scene": scene, "baseline": 0.1, "K": np.eye(3).tolist(), "pose": np.eye(3, 4).tolist(),
+                      "nerf_version": "check", "render_seconds": 0.0, "token": int(token)}
+    return record
+
+
+def classify(arrays: dict, meta: dict) -> str:
+    """'ok', 'mixed' (arrays from different writes) or 'torn' (arrays not what meta names)."""
+    tags = {int(np.asarray(arrays[name]).reshape(-1)[0]) for name in ARRAYS}
+    if len(tags) > 1:
+        return "mixed"
+    expected = token_record(int(meta["token"]), meta["scene"], *np.asarray(arrays["disparity"]).shape)
+    same = all(np.array_equal(np.asarray(arrays[name]), expected[name]) for name in ARRAYS)
+    return "ok" if same else "torn"
+
+
+def writer_loop(store: Store, coordinator, scene: str, stop: Callable[[], bool], rng: np.random.Generator) -> int:
+    """Write token records until `stop()`; returns the number committed."""
+    writer, done = Writer(store, coordinator), 0
+    while not stop():
+        record = token_record(int(rng.integers(1, 2**62)), scene, store.height, store.width)
+        if writer.write(record, timeout=0.5) is not None:
+            done += 1
+    return done
+
+
+def _writer_main(url: str, address: str, authkey_hex: str, scene: str, seconds: float) -> None:
+    """Entry of a writer process (`python -m buffer.check writer ...`); writes for `seconds`
+    (or until the parent kills it)."""
+    client = CoordinatorClient(address, bytes.fromhex(authkey_hex))
+    deadline = time.time() + seconds
+    writer_loop(Store.open(url), client, scene, lambda: time.time() >= deadline, np.random.default_rng())
+
+
+def _spawn(url: str, server: CoordinatorServer, scene: str, seconds: float) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "buffer.check", "writer", url, server.address,
+                             server.authkey.hex(), scene, repr(seconds)])
+
+
+def _await_writers(coordinator: Coordinator, scenes: list[str], timeout: float = 120.0) -> None:
+    """Wait until every writer has committed once (their start-up is not part of the test)."""
+    until = time.time() + timeout
+    while time.time() < until:
+        inserted = coordinator.stats()["scenes"]
+        if all(inserted.get(name, {}).get("inserts", 0) for name in scenes):
+            return
+        time.sleep(0.05)
+
+
+def _await_lease(coordinator: Coordinator, scene: str, timeout: float) -> None:
+    """Return once `scene` holds a lease (or after `timeout` seconds)."""
+    until = time.time() + timeout
+    while time.time() < until:
+        if any(state == "writing" and name == scene for _, state, _, name in coordinator.index_table()):
+            return
+        time.sleep(0.001)
+
+
+def _join(base: str) -> str:
+    return base.rstrip("/") + f"/nsf-check-{uuid.uuid4().hex[:8]}"
+
+
+def run_check(location: str, writers: int = 2, seconds: float = 10.0, height: int = 32, width: int = 48,
+              capacity: int = 32, batch_size: int = 4, min_reads: int = 0) -> dict:
+    """Hammer a temporary buffer under `location` (path or fsspec URL) for `seconds` (longer,
+    up to 10x, until `min_reads` samples were read); returns the counts."""
+    url = _join(str(location))
+    fs, fs_path = fsspec.core.url_to_fs(url)
+    in_process = url.startswith("memory://")  # a memory store is visible to this process only
+    config = BufferConfig(url=url, capacity=capacity, height=height, width=width, min_fill=1,
+                          lease_seconds=2.0, snapshot_seconds=1.0, seed=0)
+    start = time.time()
+    coordinator = Coordinator(config, Store.create(url, capacity, height, width))
+    server = None if in_process else CoordinatorServer(coordinator)
+    counts = {"reads": 0, "torn": 0, "mixed_versions": 0}
+    scenes = [f"s{k}" for k in range(writers)]
+    lifetime = 10 * seconds + 60  # writer processes outlive the read loop; they are killed after it
+    stopped = threading.Event()
+    procs: list = []
+    try:
+        if in_process:
+            procs = [threading.Thread(target=writer_loop, daemon=True, args=(coordinator.store, coordinator, name,
+                                                                             stopped.is_set, np.random.default_rng(k)))
+                     for k, name in enumerate(scenes)]
+            for t in procs:
+                t.start()
+        else:
+            procs = [_spawn(url, server, name, lifetime) for name in scenes]
+        _await_writers(coordinator, scenes)
+        begin = time.time()
+        reader = Reader(coordinator.store, coordinator, batch_size, prefetch=2)
+        killed = in_process
+        try:
+            while time.time() < begin + seconds or (counts["reads"] < min_reads and time.time() < begin + 10 * seconds):
+                if not killed and time.time() > begin + seconds / 2:
+                    _await_lease(coordinator, "s0", timeout=1.0)  # aim the kill at a write in progress
+                    procs[0].send_signal(signal.SIGKILL)
+                    procs[0].wait()
+                    procs[0] = _spawn(url, server, "s0", lifetime)
+                    killed = True
+                try:
+                    batch = reader.next_batch(timeout=1.0)
+                except TimeoutError:
+                    continue
+                for i, meta in enumerate(batch["meta"]):
+                    arrays = {name: batch[name][i].numpy() for name in ARRAYS}
+                    arrays["ao"] = arrays["ao"].astype(np.float16)
+                    verdict = classify(arrays, meta)
+                    counts["reads"] += 1
+                    counts["torn"] += verdict == "torn"
+                    counts["mixed_versions"] += verdict == "mixed"
+        finally:
+            reader.close()
+        stopped.set()
+        for p in procs:
+            if in_process:
+                p.join()
+            else:  # a kill mid-write is one more crash for the index to survive
+                p.send_signal(signal.SIGKILL)
+                p.wait()
+        time.sleep(config.lease_seconds + 0.2)  # let the leases of killed writers expire
+        table = coordinator.index_table()
+        ready = {(slot, version) for slot, state, version, _ in table if state == "ready"}
+        lost = sum(read_valid(coordinator.store, slot, version) is None for slot, version in ready)
+        rebuilt, _ = rebuild(Store.open(url))
+        rebuilt_ready = {(s, v) for s, state, v, _ in rebuilt.table() if state == "ready"}
+        lost += len(ready - rebuilt_ready)
+        # a writer killed between its meta row and its commit leaves a complete, valid sample
+        # that a rebuilt index lists although the coordinator never did
+        extra = rebuilt_ready - ready
+        uncommitted_invalid = sum(read_valid(coordinator.store, s, v) is None for s, v in extra)
+        stats = coordinator.stats()
+        return {"reads": counts["reads"], "writes": stats["inserts"], "torn": counts["torn"],
+                "mixed_versions": counts["mixed_versions"], "lost_committed": lost,
+                "expired_leases": stats["expired_leases"], "dropped_reads": reader.counts["dropped"],
+                "uncommitted_complete": len(extra), "uncommitted_invalid": uncommitted_invalid,
+                "seconds": round(time.time() - start, 2), "url": url}
+    finally:
+        stopped.set()
+        for p in procs:
+            if not in_process and p.poll() is None:
+                p.kill()
+                p.wait()
+        if server is not None:
+            server.close()
+        coordinator.close()
+        if fs.exists(fs_path):
+            fs.rm(fs_path, recursive=True)
+
+
+if __name__ == "__main__":
+    if len(sys.argv) == 7 and sys.argv[1] == "writer":
+        _writer_main(sys.argv[2], sys.argv[3], sys.argv[4], sys.argv[5], float(sys.argv[6]))
+    else:
+        print(json.dumps(run_check(sys.argv[1] if len(sys.argv) > 1 else "nsf-check")))

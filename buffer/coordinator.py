@@ -1,0 +1,212 @@
+"""`Coordinator`: the one index of a buffer — leases, commits, eviction, sampling, rate limiting.
+
+A plain thread-safe object; every argument and return value is a plain msgpack-able value so
+it can run in-process, behind `buffer.service` (a local socket) or as a Ray actor unchanged
+(give that actor max_concurrency > 1: `lease` and `sample` block). No image bytes pass
+through it. On construction it rebuilds its index from the store's meta rows and restores the
+counters of the last snapshot; a daemon thread writes a counter snapshot every
+`snapshot_seconds`. Timeouts are seconds; None waits without limit.
+"""
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+
+from buffer import stats as stats_mod
+from buffer.config import BufferConfig
+from buffer.errors import BufferError
+from buffer.index import WRITING
+from buffer.ratelimit import RateLimiter
+from buffer.sampling import make_sampler
+from buffer.store import Store
+
+
+class Coordinator:
+    def __init__(self, config: BufferConfig, store: Store | None = None) -> None:
+        self.config = config
+        self.store = store if store is not None else Store.open_or_create(config)
+        self.index, self.counters = stats_mod.rebuild(self.store)
+        self.counters.history_seconds = config.snapshot_seconds
+        self.limiter = RateLimiter(config.min_fill, config.samples_per_insert, config.spi_error_margin)
+        self.limiter.inserts = len(self.index.ready())  # a reopened buffer's content counts as inserted
+        self.sampler = make_sampler(config.sampler, config.recency_half_life)
+        self.rng = np.random.default_rng(config.seed)
+        self.cond = threading.Condition()
+        self.closed = False
+        self._snapshot_error: str | None = None
+        self._snapshotter = threading.Thread(target=self._snapshot_loop, name="buffer-snapshot", daemon=True)
+        self._snapshotter.start()
+
+    # -- helpers (call with self.cond held) ------------------------------------------------
+    def _expire(self, now: float) -> None:
+        expired = self.index.expire(now)
+        if expired:
+            self.counters.add("expired_leases", len(expired))
+            self.cond.notify_all()
+
+    def _wait(self, deadline: float | None) -> bool:
+        """Wait for a change (or the next lease deadline); False once `deadline` has passed."""
+        now = time.time()
+        if self.closed:
+            raise BufferError(f"{self.store.url}: the buffer coordinator is closed")
+        if deadline is not None and now >= deadline:
+            return False
+        wake = [t for t in (deadline, self.index.next_deadline()) if t is not None]
+        self.cond.wait(timeout=max(0.0, min(wake) - now) + 1e-3 if wake else None)
+        return True
+
+    # -- writers ---------------------------------------------------------------------------
+    def lease(self, scene: str, timeout: float | None = None) -> list[int] | None:
+        """A [slot, version] to write a sample of `scene` into, or None after `timeout` seconds.
+        Blocks while the rate limiter holds inserts back or every slot is being written."""
+        scene = str(scene)
+        start = time.time()
+        deadline = None if timeout is None else start + timeout
+        with self.cond:
+            while True:
+                now = time.time()
+                self._expire(now)
+                pending = self.index.count(WRITING)
+                if self.limiter.can_insert(len(self.index.ready()), pending):
+                    got = self.index.acquire(scene, now, self.config.lease_seconds)
+                    if got is not None:
+                        slot, version, evicted = got
+                        if evicted is not None:
+                            self.counters.evicted(evicted.sampled)
+                        self.counters.add("leases")
+                        self.counters.add("insert_blocked_seconds", now - start)
+                        return [slot, version]
+                if not self._wait(deadline):
+                    self.counters.add("insert_blocked_seconds", time.time() - start)
+                    return None
+
+    def commit(self, slot: int, version: int, summary: dict) -> bool:
+        """Publish a written slot; False if its lease had expired (the sample is then lost)."""
+        with self.cond:
+            now = time.time()
+            self._expire(now)
+            if not self.index.commit(int(slot), int(version), now, dict(summary or {})):
+                return False
+            scene = self.index.slots[slot].scene
+            self.limiter.inserts += 1
+            self.counters.add("inserts", scene=scene)
+            self.counters.add("bytes_written", int((summary or {}).get("bytes", 0)), scene=scene)
+            self.cond.notify_all()
+            return True
+
+    def abort(self, slot: int, version: int) -> bool:
+        """Give a leased slot back unwritten (a failed write); it becomes free."""
+        with self.cond:
+            done = self.index.abort(int(slot), int(version))
+            if done:
+                self.counters.add("aborted")
+                self.cond.notify_all()
+            return done
+
+    def report_rejected(self, scene: str, count: int = 1) -> None:
+        """Count renders the factory's quality gate threw away."""
+        with self.cond:
+            self.counters.add("rejected", int(count), scene=str(scene))
+
+    # -- readers ---------------------------------------------------------------------------
+    def sample(self, batch_size: int, timeout: float | None = None) -> list[list[int]]:
+        """`batch_size` [slot, version] pairs of ready slots ([] after `timeout` seconds)."""
+        batch_size = int(batch_size)
+        if batch_size <= 0:
+            raise BufferError(f"batch size must be positive, got {batch_size}")
+        if not self.limiter.stall_free(batch_size):
+            raise BufferError(f"spi_error_margin {self.config.spi_error_margin} is too small for batches of "
+                              f"{batch_size} at samples_per_insert {self.config.samples_per_insert}: readers and "
+                              f"writers could both block; raise it to at least "
+                              f"{(self.config.samples_per_insert + batch_size) / 2}")
+        start = time.time()
+        deadline = None if timeout is None else start + timeout
+        with self.cond:
+            while True:
+                now = time.time()
+                self._expire(now)
+                if self.limiter.can_sample(len(self.index.ready()), batch_size):
+                    break
+                if not self._wait(deadline):
+                    self.counters.add("sample_blocked_seconds", time.time() - start)
+                    return []
+            picks = self.sampler(self.index, batch_size, self.rng)
+            ages = []
+            for slot in picks:
+                s = self.index.slots[slot]
+                s.sampled += 1
+                ages.append(now - s.inserted)
+                self.counters.add("samples", scene=s.scene)
+            self.counters.sampled(ages)
+            self.counters.add("sample_blocked_seconds", now - start)
+            self.limiter.samples += batch_size
+            self.cond.notify_all()
+            return [[slot, self.index.slots[slot].version] for slot in picks]
+
+    def report_reads(self, failed: list[list[int]]) -> None:
+        """Readers report [slot, version] pairs that failed validation. A pair still current in
+        the index is a damaged sample: its slot is freed; an outdated one was overwritten."""
+        with self.cond:
+            for slot, version in failed:
+                if self.index.drop(int(slot), int(version)):
+                    self.counters.add("failed_validation")
+                    self.cond.notify_all()
+                else:
+                    self.counters.add("overwritten_reads")
+
+    def is_current(self, slot: int, version: int) -> bool:
+        with self.cond:
+            return self.index.is_current(int(slot), int(version))
+
+    # -- state -----------------------------------------------------------------------------
+    def stats(self) -> dict:
+        with self.cond:
+            now = time.time()
+            self._expire(now)
+            self.counters.tick(now, len(self.index.ready()))
+            out = stats_mod.summarize(self.index, self.counters, self.store.describe(),
+                                      self.config.samples_per_insert, now)
+        out["snapshot_error"] = self._snapshot_error
+        return out
+
+    def index_table(self) -> list[list]:
+        """[[slot, state, version, scene]] per slot (compare with a rebuilt index)."""
+        with self.cond:
+            self._expire(time.time())
+            return self.index.table()
+
+    def snapshot(self) -> None:
+        """Write the counters to the store now (also done every snapshot_seconds)."""
+        with self.cond:
+            now = time.time()
+            self.counters.tick(now, len(self.index.ready()))
+            snap = self.counters.to_snapshot(now, self.index.next_version)
+        snap["target_samples_per_insert"] = self.config.samples_per_insert
+        try:
+            self.store.write_snapshot(snap)
+            self._snapshot_error = None
+        except OSError as e:  # counters only: never stop the job for them
+            self._snapshot_error = str(e)
+
+    def _snapshot_loop(self) -> None:
+        due = time.time() + self.config.snapshot_seconds
+        while True:
+            with self.cond:
+                while not self.closed and time.time() < due:
+                    self.cond.wait(due - time.time())
+                if self.closed:
+                    return
+            self.snapshot()
+            due = time.time() + self.config.snapshot_seconds
+
+    def close(self) -> None:
+        """Write a last snapshot, wake every waiter (they raise BufferError) and stop."""
+        with self.cond:
+            if self.closed:
+                return
+            self.closed = True
+            self.cond.notify_all()
+        self._snapshotter.join()
+        self.snapshot()

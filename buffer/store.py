@@ -1,0 +1,267 @@
+"""`Store`: the replay buffer's Zarr v3 group — schema, slot-level array and meta-row I/O.
+
+Layout (N = capacity, H x W pixels, M = meta row bytes), one chunk per slot, no sharding (a
+shard is rewritten whole, so concurrent writers of neighbouring slots would lose data):
+
+    left, center, right  (N,H,W,3) uint8     disparity (N,H,W) float32 (pixels, center view)
+    ao                   (N,H,W)   float16   meta      (N,M)   uint8 (length-prefixed msgpack)
+    snapshot             (S,)      uint8     (length-prefixed msgpack of the counters)
+
+A meta row is a little-endian uint32 payload length followed by a msgpack map; length 0 means
+the slot holds nothing (free, or being written). The group attribute ``nsf_buffer`` declares
+the schema version, capacity, sample size, meta row bytes and compression.
+"""
+from __future__ import annotations
+
+import asyncio
+import struct
+import time
+import zlib
+from pathlib import Path
+from typing import Any
+
+import msgpack
+import numpy as np
+import zarr
+from zarr.codecs import BloscCodec
+from zarr.core.sync import sync  # run a coroutine on zarr's own event loop
+
+from buffer.errors import BufferError
+
+SCHEMA_VERSION = 1
+ATTR = "nsf_buffer"
+SNAPSHOT_BYTES = 1 << 20
+_LEN = struct.Struct("<I")
+# name -> (trailing shape after (H, W), dtype)
+ARRAYS: dict[str, tuple[tuple[int, ...], str]] = {
+    "left": ((3,), "uint8"),
+    "center": ((3,), "uint8"),
+    "right": ((3,), "uint8"),
+    "disparity": ((), "float32"),
+    "ao": ((), "float16"),
+}
+
+
+def checksum(array: np.ndarray) -> int:
+    """crc32 (zlib) of an array's C-order bytes."""
+    return zlib.crc32(memoryview(np.ascontiguousarray(array)).cast("B"))
+
+
+def encode_row(record: dict | None, row_bytes: int) -> np.ndarray:
+    """A msgpack record as one meta row (uint8 [row_bytes]); None gives the empty row."""
+    row = np.zeros(row_bytes, np.uint8)
+    if record is None:
+        return row
+    payload = msgpack.packb(record, use_bin_type=True)
+    if len(payload) + _LEN.size > row_bytes:
+        raise BufferError(f"meta record of {len(payload)} bytes does not fit a {row_bytes}-byte meta row; "
+                          f"create the buffer with a larger meta_bytes")
+    row[:_LEN.size] = np.frombuffer(_LEN.pack(len(payload)), np.uint8)
+    row[_LEN.size:_LEN.size + len(payload)] = np.frombuffer(payload, np.uint8)
+    return row
+
+
+def decode_row(row: np.ndarray) -> dict | None:
+    """Inverse of `encode_row`; raises ValueError for a row that is not a valid record."""
+    data = row.tobytes()
+    (length,) = _LEN.unpack_from(data)
+    if length == 0:
+        return None
+    if length + _LEN.size > len(data):
+        raise ValueError(f"length prefix {length} exceeds the row")
+    record = msgpack.unpackb(data[_LEN.size:_LEN.size + length], raw=False)
+    if not isinstance(record, dict):
+        raise ValueError("payload is not a map")
+    return record
+
+
+def _describe(schema: dict) -> str:
+    return (f"schema {schema.get('schema')}, capacity {schema.get('capacity')}, "
+            f"{schema.get('height')}x{schema.get('width')}, meta_bytes {schema.get('meta_bytes')}")
+
+
+class Store:
+    """An opened buffer group. Thread-safe for slot I/O (each call touches whole chunks)."""
+
+    def __init__(self, group: zarr.Group, url: str) -> None:
+        self.url = url
+        self.group = group
+        schema = dict(group.attrs.get(ATTR) or {})
+        self.schema = schema
+        self.capacity = int(schema["capacity"])
+        self.height = int(schema["height"])
+        self.width = int(schema["width"])
+        self.meta_bytes = int(schema["meta_bytes"])
+        self.compression = str(schema["compression"])
+        config = {"write_empty_chunks": True}
+        try:
+            self.arrays = {name: group[name].with_config(config) for name in ARRAYS}
+            self.meta = group["meta"].with_config(config)
+            self.snapshot = group["snapshot"].with_config(config)
+        except KeyError as e:
+            raise BufferError(f"{url}: buffer group lacks array {e}; the store is damaged or not a buffer") from None
+
+    # -- opening ---------------------------------------------------------------------------
+    @staticmethod
+    def _location(url: Any, storage_options: dict | None) -> dict:
+        if not isinstance(url, (str, Path)):
+            return {"store": url}  # an already-built zarr store object
+        url = str(url)
+        if url.startswith("file://"):  # a local path: zarr's LocalStore writes chunks atomically
+            return {"store": url[len("file://"):]}
+        if "://" in url:
+            return {"store": url, "storage_options": storage_options or None}
+        return {"store": url}
+
+    @classmethod
+    def create(cls, url: Any, capacity: int, height: int, width: int, *, compression: str = "lz4",
+               meta_bytes: int = 4096, storage_options: dict | None = None, overwrite: bool = False) -> "Store":
+        """Create an empty buffer; raises BufferError if one exists there (unless overwrite)."""
+        name = str(url)
+        if compression not in ("lz4", "none"):
+            raise BufferError(f"{name}: compression must be lz4 or none, got {compression!r}")
+        schema = {"schema": SCHEMA_VERSION, "capacity": int(capacity), "height": int(height), "width": int(width),
+                  "meta_bytes": int(meta_bytes), "compression": compression, "created": time.time()}
+        try:
+            group = zarr.open_group(mode="w" if overwrite else "w-", zarr_format=3,
+                                    attributes={ATTR: schema}, **cls._location(url, storage_options))
+        except (FileExistsError, zarr.errors.ContainsGroupError, zarr.errors.ContainsArrayError):
+            raise BufferError(f"{name}: a store already exists there; open it, or pick another path") from None
+        except OSError as e:
+            raise BufferError(f"{name}: cannot create the buffer ({e}); check the path and free space") from None
+
+        def compressors(dtype: str) -> list:
+            if compression == "none":
+                return []
+            shuffle = "noshuffle" if np.dtype(dtype).itemsize == 1 else "shuffle"
+            return [BloscCodec(cname="lz4", clevel=1, shuffle=shuffle)]
+
+        def make(array_name: str, shape: tuple[int, ...], dtype: str) -> None:
+            group.create_array(array_name, shape=shape, chunks=(1,) + shape[1:] if len(shape) > 1 else shape,
+                               dtype=dtype, compressors=compressors(dtype), fill_value=0,
+                               config={"write_empty_chunks": True})
+
+        try:
+            for array_name, (tail, dtype) in ARRAYS.items():
+                make(array_name, (capacity, height, width) + tail, dtype)
+            make("meta", (capacity, meta_bytes), "uint8")
+            make("snapshot", (SNAPSHOT_BYTES,), "uint8")
+        except OSError as e:
+            raise BufferError(f"{name}: cannot create the buffer arrays ({e}); check free space") from None
+        return cls(group, name)
+
+    @classmethod
+    def open(cls, url: Any, *, storage_options: dict | None = None, read_only: bool = False,
+             expect: dict | None = None) -> "Store":
+        """Open an existing buffer. `expect` (capacity/height/width/meta_bytes) must match."""
+        name = str(url)
+        try:
+            group = zarr.open_group(mode="r" if read_only else "r+", zarr_format=3,
+                                    **cls._location(url, storage_options))
+        except Exception as e:  # noqa: BLE001 - any failure to find a group means "not a buffer"
+            raise BufferError(f"{name}: not a replay buffer ({type(e).__name__}: {e}); "
+                              f"create one with Store.create or `nsf run`") from None
+        schema = group.attrs.get(ATTR)
+        if not isinstance(schema, dict):
+            raise BufferError(f"{name}: a Zarr group but not a replay buffer (no '{ATTR}' attribute)")
+        if schema.get("schema") != SCHEMA_VERSION:
+            raise BufferError(f"{name}: buffer schema {schema.get('schema')} but this code reads schema "
+                              f"{SCHEMA_VERSION}; use a new buffer path")
+        if expect:
+            wanted = dict(schema, **expect)
+            if any(schema.get(k) != v for k, v in expect.items()):
+                raise BufferError(f"{name}: store holds {_describe(schema)} but the config asks for "
+                                  f"{_describe(wanted)}; use another path or match the config")
+        return cls(group, name)
+
+    @classmethod
+    def open_or_create(cls, config) -> "Store":
+        """The store of a `BufferConfig`: opened if it exists (shape checked), else created."""
+        expect = {"capacity": config.capacity, "height": config.height, "width": config.width,
+                  "meta_bytes": config.meta_bytes}
+        options = config.storage_options or None
+        try:
+            zarr.open_group(mode="r", zarr_format=3, **cls._location(config.url, options))
+        except Exception:  # noqa: BLE001 - nothing there yet: create it
+            return cls.create(config.url, config.capacity, config.height, config.width,
+                              compression=config.compression, meta_bytes=config.meta_bytes,
+                              storage_options=options)
+        return cls.open(config.url, storage_options=options, expect=expect)
+
+    # -- slot I/O --------------------------------------------------------------------------
+    def _check_slot(self, slot: int) -> int:
+        if not 0 <= slot < self.capacity:
+            raise BufferError(f"{self.url}: slot {slot} out of range [0, {self.capacity})")
+        return int(slot)
+
+    def check_arrays(self, arrays: dict) -> None:
+        """Raise BufferError unless `arrays` holds every array with this store's shape and dtype."""
+        for name, (tail, dtype) in ARRAYS.items():
+            value = arrays.get(name)
+            shape = (self.height, self.width) + tail
+            if not isinstance(value, np.ndarray) or value.shape != shape or value.dtype != np.dtype(dtype):
+                got = "missing" if value is None else f"{getattr(value, 'dtype', type(value).__name__)} {getattr(value, 'shape', '')}"
+                raise BufferError(f"{self.url}: record field '{name}' must be {dtype} {shape}, got {got}")
+
+    def write_arrays(self, slot: int, arrays: dict[str, np.ndarray]) -> int:
+        """Write every sample array of `slot` (concurrently); returns the raw bytes written."""
+        slot = self._check_slot(slot)
+        self.check_arrays(arrays)
+
+        async def put() -> None:
+            await asyncio.gather(*(target.async_array.setitem(slot, arrays[name])
+                                   for name, target in self.arrays.items()))
+
+        sync(put())
+        return sum(arrays[name].nbytes for name in ARRAYS)
+
+    def write_meta(self, slot: int, record: dict | None) -> None:
+        """Write the meta row of `slot` (None clears it: the slot then holds nothing)."""
+        self.meta[self._check_slot(slot)] = encode_row(record, self.meta_bytes)
+
+    def _decode(self, slot: int, row: np.ndarray) -> dict | None:
+        try:
+            return decode_row(row)
+        except Exception as e:  # noqa: BLE001 - msgpack raises several types
+            raise BufferError(f"{self.url}: meta row of slot {slot} is corrupt ({e}); "
+                              f"the slot will be treated as free") from None
+
+    def read_meta(self, slot: int) -> dict | None:
+        """The record of `slot` or None when empty; BufferError for a corrupt row."""
+        slot = self._check_slot(slot)
+        return self._decode(slot, self.meta[slot])
+
+    def read_slot(self, slot: int) -> tuple[dict[str, np.ndarray], dict | None]:
+        """(arrays, meta record) of one slot, read concurrently and unvalidated."""
+        slot = self._check_slot(slot)
+        sources = list(self.arrays.values()) + [self.meta]
+
+        async def get() -> list:
+            return await asyncio.gather(*(source.async_array.getitem(slot) for source in sources))
+
+        *values, row = sync(get())
+        return dict(zip(self.arrays, values)), self._decode(slot, row)
+
+    def read_meta_rows(self) -> list[dict | None | Exception]:
+        """Every slot's record: a dict, None (empty) or the ValueError of a corrupt row."""
+        rows = self.meta[:]
+        out: list[dict | None | Exception] = []
+        for row in rows:
+            try:
+                out.append(decode_row(row))
+            except Exception as e:  # noqa: BLE001
+                out.append(ValueError(str(e)))
+        return out
+
+    def write_snapshot(self, snapshot: dict) -> None:
+        self.snapshot[:] = encode_row(snapshot, SNAPSHOT_BYTES)
+
+    def read_snapshot(self) -> dict | None:
+        try:
+            return decode_row(self.snapshot[:])
+        except Exception:  # noqa: BLE001 - a damaged snapshot only loses counters
+            return None
+
+    def describe(self) -> dict:
+        return {"url": self.url, "capacity": self.capacity, "height": self.height, "width": self.width,
+                "compression": self.compression, "meta_bytes": self.meta_bytes, "schema": SCHEMA_VERSION}

@@ -1,0 +1,31 @@
+# Triplet sampling defaults (factory.triplets.TripletConfig). Units: pixels of the rendered
+# image for sizes and disparities, normalized scene units for baselines and jitter.
+#
+# Render size = the buffer's sample size; nothing is rendered that the learner crops away.
+height: 256
+width: 320
+# Pose sources: the training viewpoints (the paper), jittered ones, and poses interpolated
+# towards a neighbouring training view (slerp + lerp). Relative weights.
+poses:
+  train: 0.5
+  jitter: 0.25
+  interpolate: 0.25
+jitter_rotation_deg: 3.0
+jitter_translation: 0.03
+interpolate_neighbours: 2
+# "disparity": the median disparity of each triplet is drawn uniform in disparity_range (pixels
+# at the rendered 256x320), whatever the scene's scale, so the medians cover [2, 60] px and the
+# per-pixel disparities spread around them. Disparity scales with the render width: for a
+# 512-wide render, [4, 120] gives the same geometry. "paper": b drawn from baselines (scene units).
+baseline_mode: disparity
+disparity_range: [2.0, 60.0]
+baselines: [0.5, 0.3, 0.1]
+# Scale augmentation as a focal change: the frame is scaled by s_min * U(1.0, 1.25), s_min being
+# the scale at which it just covers 256x320; a random 256x320 window (principal-point shift).
+focal_scale: [1.0, 1.25]
+random_crop: true
+# Quality gate: keep a triplet when all values are finite and >= 50% of the center pixels
+# have AO >= 0.5 (the NS loss's confidence threshold).
+ao_threshold: 0.5
+min_ao_fraction: 0.5
+max_attempts: 20

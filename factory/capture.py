@@ -1,0 +1,160 @@
+"""Structure from motion with pycolmap on CPU: photos or a video -> a COLMAP model -> a Scene.
+
+SIFT features, exhaustive matching (sequential matching above ``sequential_above`` images),
+incremental mapping with the principal point refined in bundle adjustment, largest model kept.
+The whole capture shares one camera when all images have the same size. The result is a
+COLMAP model in the capture's (arbitrary) units; `factory.importers.scene_from_reconstruction`
+turns it into a normalized Scene (undistorting to PINHOLE when needed). Only registered images
+enter the scene; fewer than 3 registered is an error.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import pycolmap
+from tqdm import tqdm
+
+from factory.errors import FactoryError
+from factory.images import MIN_IMAGES, copy_images, scan_folder
+from factory.importers import colmap_logging, scene_from_reconstruction
+from factory.scene import Scene
+from factory.video import extract_frames
+
+
+@dataclass
+class SfmConfig:
+    camera_model: str = "SIMPLE_RADIAL"   # any pycolmap camera model name (OPENCV, PINHOLE, ...)
+    max_features: int = 8192              # SIFT features per image
+    sequential_above: int = 150           # sequential instead of exhaustive matching above this count
+    sequential_overlap: int = 10          # neighbours matched per image in sequential mode
+    refine_principal_point: bool = True   # fixed at the image centre it costs ~0.5 deg on Strecha
+    num_threads: int = -1                 # -1: all cores
+    seed: int = 0
+    verbose: bool = False                 # show COLMAP's own log lines
+
+
+@dataclass
+class SfmResult:
+    reconstruction: pycolmap.Reconstruction   # the largest model, source units
+    total: int                                # images given to SfM
+    seconds: float
+
+
+def check_camera_model(name: str) -> str:
+    models = [m for m in pycolmap.CameraModelId.__members__ if m != "INVALID"]
+    if name.upper() not in models:
+        raise FactoryError(f"--camera-model {name}: unknown; choose one of {', '.join(models)}")
+    return name.upper()
+
+
+def _same_size(image_dir: Path, names: list[str]) -> bool:
+    sizes = set()
+    for n in names:
+        img = cv2.imread(str(image_dir / n), cv2.IMREAD_REDUCED_GRAYSCALE_8)
+        sizes.add(None if img is None else img.shape)
+    return len(sizes) == 1
+
+
+def _extract(image_dir: Path, names: list[str], db: Path, model: str, config: SfmConfig) -> None:
+    reader = pycolmap.ImageReaderOptions()
+    reader.camera_model = model
+    extraction = pycolmap.FeatureExtractionOptions()
+    extraction.num_threads = config.num_threads
+    extraction.sift.max_num_features = config.max_features
+    mode = pycolmap.CameraMode.SINGLE if _same_size(image_dir, names) else pycolmap.CameraMode.PER_IMAGE
+    pycolmap.extract_features(db, image_dir, image_names=names, camera_mode=mode, reader_options=reader,
+                              extraction_options=extraction, device=pycolmap.Device.cpu)
+
+
+def _match(db: Path, count: int, config: SfmConfig) -> None:
+    matching = pycolmap.FeatureMatchingOptions()
+    matching.num_threads = config.num_threads
+    if count > config.sequential_above:
+        pairing = pycolmap.SequentialPairingOptions()
+        pairing.overlap = config.sequential_overlap
+        pycolmap.match_sequential(db, matching_options=matching, pairing_options=pairing, device=pycolmap.Device.cpu)
+    else:
+        pycolmap.match_exhaustive(db, matching_options=matching, device=pycolmap.Device.cpu)
+
+
+def _map(db: Path, image_dir: Path, sparse: Path, config: SfmConfig) -> dict:
+    options = pycolmap.IncrementalPipelineOptions()
+    options.ba_refine_principal_point = config.refine_principal_point
+    options.min_model_size = MIN_IMAGES       # default 10 would drop small captures' models
+    options.num_threads = config.num_threads
+    options.random_seed = config.seed
+    options.mapper.random_seed = config.seed
+    options.triangulation.random_seed = config.seed
+    sparse.mkdir(parents=True, exist_ok=True)
+    return pycolmap.incremental_mapping(db, image_dir, sparse, options=options)
+
+
+def run_sfm(image_dir: Path, names: list[str], work_dir: Path, config: SfmConfig = SfmConfig(),
+            source: Path | None = None) -> SfmResult:
+    """Pose the images `names` of image_dir; work_dir receives database.db and sparse/.
+    source names the capture in error messages (default image_dir)."""
+    start = time.perf_counter()
+    model = check_camera_model(config.camera_model)
+    work_dir.mkdir(parents=True, exist_ok=True)
+    db = work_dir / "database.db"
+    if db.exists():
+        db.unlink()
+    pycolmap.set_random_seed(config.seed)
+    bar = tqdm(total=3, desc="SfM: features", unit="stage", disable=None)
+    with colmap_logging(config.verbose):
+        _extract(image_dir, names, db, model, config)
+        bar.update()
+        bar.set_description("SfM: matching")
+        _match(db, len(names), config)
+        bar.update()
+        bar.set_description("SfM: mapping")
+        models = _map(db, image_dir, work_dir / "sparse", config)
+        bar.update()
+    bar.close()
+    if not models:
+        raise FactoryError(f"{source or image_dir}: COLMAP could not register any of the {len(names)} images "
+                           f"(too little texture or overlap between views?); retake the capture "
+                           f"with more overlap and textured surfaces")
+    best = max(models.values(), key=lambda r: r.num_reg_images())
+    return SfmResult(reconstruction=best, total=len(names), seconds=time.perf_counter() - start)
+
+
+def _pose_input(source: Path, input_dir: Path, names: list[str], root: Path, name: str, work_dir: Path,
+                config: SfmConfig) -> tuple[Scene, list[str]]:
+    """SfM on input_dir/names, then the Scene of its registered images (PINHOLE) in root."""
+    result = run_sfm(input_dir, names, work_dir, config, source)
+    rec = result.reconstruction
+    registered = {im.name for im in rec.images.values() if im.has_pose}
+    if len(registered) < MIN_IMAGES:
+        raise FactoryError(f"{source}: COLMAP registered only {len(registered)} of {len(names)} images "
+                           f"(too little texture or overlap?); at least {MIN_IMAGES} are needed")
+    warnings = []
+    if len(registered) < len(names):
+        left_out = sorted(set(names) - registered)
+        warnings.append(f"registered {len(registered)} of {len(names)} images; left out "
+                        f"{', '.join(left_out[:3])}{' ...' if len(left_out) > 3 else ''}")
+    scene = scene_from_reconstruction(rec, input_dir, root, name, work_dir, total=len(names))
+    return scene, warnings
+
+
+def pose_image_folder(folder: Path, root: Path, name: str, work_dir: Path, downscale: int = 1,
+                      max_images: int | None = None, config: SfmConfig = SfmConfig()) -> tuple[Scene, list[str]]:
+    """Scene (in root) from a folder of photos by SfM; returns it and the warnings (skipped files...)."""
+    found = scan_folder(folder, max_images)
+    input_dir = work_dir / "input"
+    names = copy_images(found.paths, input_dir, downscale)
+    scene, warnings = _pose_input(folder, input_dir, names, root, name, work_dir, config)
+    return scene, found.warnings() + warnings
+
+
+def pose_video(video: Path, root: Path, name: str, work_dir: Path, downscale: int = 1,
+               max_images: int = 100, config: SfmConfig = SfmConfig()) -> tuple[Scene, list[str]]:
+    """Scene (in root) from ~max_images sharp frames of a video by SfM; returns it and the warnings."""
+    input_dir = work_dir / "input"
+    names = extract_frames(video, input_dir, max_images, downscale)
+    if len(names) < MIN_IMAGES:
+        raise FactoryError(f"{video}: only {len(names)} sharp frame(s); film longer or steadier")
+    return _pose_input(video, input_dir, names, root, name, work_dir, config)

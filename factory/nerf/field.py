@@ -1,0 +1,76 @@
+"""The radiance field: encoder -> density MLP (sigma + geometry features) -> colour MLP with
+the view direction encoded; plus the background model seen by rays that leave the field.
+
+Inputs are grid coordinates in [-1,1]^3 (factory/nerf/space.py) and unit world directions.
+Density is in 1/scene-units (a truncated exponential of the MLP output); colours in [0,1].
+"""
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from factory.nerf.config import FieldConfig, RenderConfig
+from factory.nerf.encoding import build_encoder
+
+
+class _TruncExp(torch.autograd.Function):
+    """exp(x) whose gradient is clamped (Instant-NGP), so large densities do not blow up."""
+
+    @staticmethod
+    def forward(ctx, x):
+        ctx.save_for_backward(x)
+        return torch.exp(x)
+
+    @staticmethod
+    def backward(ctx, grad):
+        (x,) = ctx.saved_tensors
+        return grad * torch.exp(x.clamp(-15, 15))
+
+
+def encode_direction(d: torch.Tensor, frequencies: int) -> torch.Tensor:
+    """Unit directions [P,3] -> [P, 3 + 6*frequencies]: d, sin(2^k pi d), cos(2^k pi d)."""
+    out = [d]
+    for k in range(frequencies):
+        out += [torch.sin(2 ** k * torch.pi * d), torch.cos(2 ** k * torch.pi * d)]
+    return torch.cat(out, dim=-1)
+
+
+class RadianceField(nn.Module):
+    def __init__(self, encoder_cfg, cfg: FieldConfig, render_cfg: RenderConfig):
+        super().__init__()
+        self.cfg = cfg
+        self.encoder = build_encoder(encoder_cfg)
+        self.density_mlp = nn.Sequential(nn.Linear(self.encoder.out_dim, cfg.hidden), nn.ReLU(),
+                                         nn.Linear(cfg.hidden, 1 + cfg.geo_features))
+        dir_dim = 3 + 6 * cfg.dir_frequencies
+        self.color_mlp = nn.Sequential(nn.Linear(cfg.geo_features + dir_dim, cfg.color_hidden), nn.ReLU(),
+                                       nn.Linear(cfg.color_hidden, cfg.color_hidden), nn.ReLU(),
+                                       nn.Linear(cfg.color_hidden, 3))
+        self.background = render_cfg.background
+        if self.background == "color":
+            self.bg_color = nn.Parameter(torch.zeros(3))
+        elif self.background == "dir":
+            self.bg_mlp = nn.Sequential(nn.Linear(dir_dim, 32), nn.ReLU(), nn.Linear(32, 3))
+
+    def mlp_parameters(self):
+        return [p for n, p in self.named_parameters() if not n.startswith("encoder.")]
+
+    def density(self, g: torch.Tensor) -> torch.Tensor:
+        """g [P,3] grid coords -> sigma [P] (1/scene units)."""
+        return _TruncExp.apply(self.density_mlp(self.encoder(g))[:, 0])
+
+    def forward(self, g: torch.Tensor, d: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """g [P,3] grid coords, d [P,3] unit directions -> (sigma [P], rgb [P,3])."""
+        h = self.density_mlp(self.encoder(g))                         # [P,1+geo]
+        sigma = _TruncExp.apply(h[:, 0])
+        rgb = torch.sigmoid(self.color_mlp(torch.cat([h[:, 1:], encode_direction(d, self.cfg.dir_frequencies)], -1)))
+        return sigma, rgb
+
+    def background_rgb(self, d: torch.Tensor) -> torch.Tensor:
+        """Colour [R,3] of what lies beyond the field along unit directions d [R,3]."""
+        if self.background == "color":
+            return torch.sigmoid(self.bg_color).expand(d.shape[0], 3)
+        if self.background == "dir":
+            return torch.sigmoid(self.bg_mlp(encode_direction(d, self.cfg.dir_frequencies)))
+        value = 1.0 if self.background == "white" else 0.0
+        return torch.full((d.shape[0], 3), value, device=d.device)

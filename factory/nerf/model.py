@@ -1,0 +1,71 @@
+"""A scene's NeRF: radiance field + occupancy grid + its config and bounds, and the
+checkpoint format ``SCENE/nerf/model.pt``: a plain dict (format, config as a plain dict, state
+dict of tensors, near/far, steps) loadable with ``torch.load(weights_only=True)``."""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from factory.errors import FactoryError
+from factory.nerf.config import NerfConfig, config_from_dict
+from factory.nerf.field import RadianceField
+from factory.nerf.occupancy import OccupancyGrid
+
+CHECKPOINT_FORMAT = "nsf-nerf/1"
+
+
+class NerfModel(nn.Module):
+    def __init__(self, config: NerfConfig, near: float, far: float):
+        super().__init__()
+        self.config = config
+        self.near, self.far = float(near), float(far)
+        self.field = RadianceField(config.encoder, config.field, config.render)
+        self.grid = OccupancyGrid(config.occupancy)
+
+    def render_step(self) -> float:
+        """Typical metric distance between samples (scene units), for the occupancy threshold."""
+        from factory.nerf.render import far_bound
+        r = self.config.render
+        span = min(far_bound(self.far, r), 2 * r.bound) - self.near
+        return max(span, 1e-3) / r.samples
+
+    def update_grid(self, generator=None) -> float:
+        return self.grid.update(self.field.density, self.render_step(), generator)
+
+
+def checkpoint_path(scene_root: str | Path) -> Path:
+    return Path(scene_root) / "nerf" / "model.pt"
+
+
+def save_checkpoint(model: NerfModel, scene_root: str | Path, steps: int) -> Path:
+    """Write the checkpoint atomically -> its path."""
+    path = checkpoint_path(scene_root)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".pt.tmp")
+    torch.save({"format": CHECKPOINT_FORMAT, "config": dataclasses.asdict(model.config),
+                "state": {k: v.detach().cpu() for k, v in model.state_dict().items()},
+                "near": model.near, "far": model.far, "steps": int(steps)}, tmp)
+    tmp.replace(path)
+    return path
+
+
+def load_checkpoint(scene_root: str | Path, device: str = "cpu") -> tuple[NerfModel, str]:
+    """-> (model in eval mode on device, version = first 16 hex digits of the file's sha1)."""
+    path = checkpoint_path(scene_root)
+    if not path.is_file():
+        raise FactoryError(f"{scene_root}: no fitted NeRF ({path} missing); run `nsf scene fit`")
+    blob = path.read_bytes()
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # noqa: BLE001 - any unpickling failure means a bad file
+        raise FactoryError(f"{path}: unreadable NeRF checkpoint ({type(e).__name__}); refit with `nsf scene fit --force`") from None
+    if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
+        raise FactoryError(f"{path}: not an NS-Factory NeRF checkpoint; refit with `nsf scene fit`")
+    config = config_from_dict(ckpt["config"])
+    model = NerfModel(config, ckpt["near"], ckpt["far"])
+    model.load_state_dict(ckpt["state"])
+    return model.to(device).eval(), hashlib.sha1(blob).hexdigest()[:16]

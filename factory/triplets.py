@@ -1,0 +1,302 @@
+"""Stereo triplets rendered from a scene's renderer at sampled poses and baselines.
+
+A triplet is three perfectly rectified views sharing one rotation: the center camera (a
+sampled pose), the right camera (the center moved by +b along its own x axis, so
+``t_right = t_center - [b, 0, 0]`` in cam_from_world terms) and the left camera (-b), plus the
+center's disparity ``d = b * fx / z`` (pixels, z = z-depth of the center view) and its AO.
+The right-image pixel of center pixel x is at ``x - d``, the left-image pixel at ``x + d``.
+
+Everything is rendered directly at the learner's sample size (``height`` x ``width``): a
+scale augmentation is a focal change and a crop a principal-point shift, so no pixel is
+rendered that the learner would throw away.
+
+Units: K and disparities in pixels of the rendered image; poses, baselines and depths in
+normalized scene units; OpenCV camera axes (x right, y down, z forward).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Literal
+
+import cv2
+import numpy as np
+import torch
+
+from factory.scene import Scene
+
+REJECT_NON_FINITE = "non_finite"
+REJECT_LOW_AO = "low_ao"
+
+
+@dataclass
+class PoseMix:
+    """Relative weights of the three pose sources (need not sum to 1)."""
+    train: float = 0.5          # the training viewpoints themselves (the paper)
+    jitter: float = 0.25        # training viewpoints perturbed by a small random motion
+    interpolate: float = 0.25   # slerp + lerp between a training view and a neighbour
+
+
+@dataclass
+class TripletConfig:
+    """How poses and baselines are sampled and which triplets are kept.
+
+    height, width: rendered size in pixels = the buffer's sample size.
+    jitter_rotation_deg: a jittered pose turns by an angle uniform in [0, this] degrees about a
+      random axis; jitter_translation: its centre moves by a length uniform in [0, this] scene
+      units in a random direction.
+    interpolate_neighbours: an interpolated pose lies between a training view and one of its
+      this-many nearest training views (by camera centre), at a uniform fraction.
+    baseline_mode: "paper" draws b from ``baselines`` (scene units); "disparity" draws a target
+      median disparity uniform in ``disparity_range`` (pixels at the rendered size) and sets
+      b = d_target * median(z) / fx from the center depth (rendered first).
+    focal_scale: (lo, hi) with 1 <= lo <= hi; the frame is scaled by s_min * U(lo, hi), where
+      s_min is the smallest scale at which the scaled frame covers height x width.
+    random_crop: the height x width window is placed uniformly in the scaled frame (whole
+      pixels); otherwise centred.
+    ao_threshold, min_ao_fraction: the quality gate keeps a triplet only when all values are
+      finite and at least ``min_ao_fraction`` of the center pixels have AO >= ``ao_threshold``.
+    max_attempts: a worker gives up after this many rejected renders in a row.
+    """
+    height: int = 256
+    width: int = 320
+    poses: PoseMix = field(default_factory=PoseMix)
+    jitter_rotation_deg: float = 3.0
+    jitter_translation: float = 0.03
+    interpolate_neighbours: int = 2
+    baseline_mode: Literal["paper", "disparity"] = "disparity"
+    baselines: list[float] = field(default_factory=lambda: [0.5, 0.3, 0.1])
+    disparity_range: tuple[float, float] = (2.0, 60.0)
+    focal_scale: tuple[float, float] = (1.0, 1.25)
+    random_crop: bool = True
+    ao_threshold: float = 0.5
+    min_ao_fraction: float = 0.5
+    max_attempts: int = 20
+
+    def __post_init__(self):
+        checks = [
+            (self.height >= 1 and self.width >= 1, f"height/width {self.height}x{self.width}: must be positive"),
+            (min(self.poses.train, self.poses.jitter, self.poses.interpolate) >= 0
+             and self.poses.train + self.poses.jitter + self.poses.interpolate > 0,
+             "poses: weights must be >= 0 and not all 0"),
+            (self.jitter_rotation_deg >= 0 and self.jitter_translation >= 0, "jitter magnitudes must be >= 0"),
+            (self.interpolate_neighbours >= 1, "interpolate_neighbours: must be at least 1"),
+            (len(self.baselines) > 0 and min(self.baselines) > 0, "baselines: need at least one, all > 0"),
+            (0 < self.disparity_range[0] <= self.disparity_range[1],
+             f"disparity_range {list(self.disparity_range)}: need 0 < d_min <= d_max"),
+            (1.0 <= self.focal_scale[0] <= self.focal_scale[1],
+             f"focal_scale {list(self.focal_scale)}: need 1 <= lo <= hi"),
+            (0.0 <= self.ao_threshold <= 1.0 and 0.0 <= self.min_ao_fraction <= 1.0,
+             "ao_threshold and min_ao_fraction: must lie in [0, 1]"),
+            (self.max_attempts >= 1, "max_attempts: must be at least 1"),
+        ]
+        for ok, message in checks:
+            if not ok:
+                raise ValueError(message)
+
+
+# -- poses ------------------------------------------------------------------------------------
+
+def render_intrinsics(K_frame: np.ndarray, frame_width: int, frame_height: int,
+                      rng: np.random.Generator, config: TripletConfig) -> np.ndarray:
+    """A frame's K [3,3] -> K of a height x width window of the frame scaled by a random factor.
+
+    Scale s = s_min * U(focal_scale) (focal and principal point times s), then the window's
+    top-left corner (x0, y0) in whole pixels of the scaled frame shifts the principal point by
+    (-x0, -y0)."""
+    lo, hi = config.focal_scale
+    s_min = max(config.width / frame_width, config.height / frame_height)
+    s = s_min * rng.uniform(lo, hi)
+    free_x = max(int(np.floor(s * frame_width - config.width + 1e-6)), 0)
+    free_y = max(int(np.floor(s * frame_height - config.height + 1e-6)), 0)
+    if config.random_crop:
+        x0, y0 = int(rng.integers(0, free_x + 1)), int(rng.integers(0, free_y + 1))
+    else:
+        x0, y0 = free_x // 2, free_y // 2
+    K = np.asarray(K_frame, np.float64).copy()
+    K[:2] *= s
+    K[0, 2] -= x0
+    K[1, 2] -= y0
+    return K
+
+
+def _compose(R: np.ndarray, center: np.ndarray) -> np.ndarray:
+    """Rotation [3,3] and camera centre [3] (world) -> cam_from_world [3,4]."""
+    return np.concatenate([R, (-R @ center)[:, None]], axis=1)
+
+
+def _rotvec_to_matrix(rotvec: np.ndarray) -> np.ndarray:
+    return cv2.Rodrigues(np.asarray(rotvec, np.float64).reshape(3, 1))[0]
+
+
+def jitter_pose(cam_from_world: np.ndarray, rng: np.random.Generator, rotation_deg: float,
+                translation: float) -> np.ndarray:
+    """Turn the camera by up to rotation_deg about a random axis and move its centre by up to
+    ``translation`` scene units in a random direction -> cam_from_world [3,4]."""
+    R, t = cam_from_world[:, :3], cam_from_world[:, 3]
+    center = -R.T @ t
+    axis, direction = rng.normal(size=3), rng.normal(size=3)
+    angle = np.deg2rad(rng.uniform(0.0, rotation_deg))
+    dR = _rotvec_to_matrix(angle * axis / np.linalg.norm(axis))
+    center = center + rng.uniform(0.0, translation) * direction / np.linalg.norm(direction)
+    return _compose(dR @ R, center)
+
+
+def interpolate_pose(pose_a: np.ndarray, pose_b: np.ndarray, alpha: float) -> np.ndarray:
+    """Geodesic (slerp) rotation and linear camera-centre path from pose_a (alpha 0) to pose_b
+    (alpha 1) -> cam_from_world [3,4]."""
+    Ra, Rb = pose_a[:, :3], pose_b[:, :3]
+    ca, cb = -Ra.T @ pose_a[:, 3], -Rb.T @ pose_b[:, 3]
+    rel = cv2.Rodrigues(Rb @ Ra.T)[0]                     # [3,1] axis-angle from a to b
+    R = _rotvec_to_matrix(alpha * rel) @ Ra
+    return _compose(R, (1.0 - alpha) * ca + alpha * cb)
+
+
+def sample_pose(scene: Scene, rng: np.random.Generator, config: TripletConfig) -> tuple[np.ndarray, np.ndarray]:
+    """A random center camera -> (K [3,3] at height x width, cam_from_world [3,4]), float64.
+
+    The pose is a training viewpoint, a jittered one or one interpolated towards a neighbour,
+    with probabilities proportional to ``config.poses``; K is the frame's (of the first view
+    for an interpolated pose) after the random scale and crop of ``render_intrinsics``."""
+    mix = np.array([config.poses.train, config.poses.jitter, config.poses.interpolate], np.float64)
+    kind = rng.choice(3, p=mix / mix.sum())
+    i = int(rng.integers(len(scene.frames)))
+    frame = scene.frames[i]
+    pose = frame.cam_from_world
+    if kind == 1:
+        pose = jitter_pose(pose, rng, config.jitter_rotation_deg, config.jitter_translation)
+    elif kind == 2 and len(scene.frames) > 1:
+        centers = np.stack([f.camera_center for f in scene.frames])          # [N,3]
+        dist = np.linalg.norm(centers - centers[i], axis=1)
+        dist[i] = np.inf
+        neighbours = np.argsort(dist)[:min(config.interpolate_neighbours, len(scene.frames) - 1)]
+        j = int(rng.choice(neighbours))
+        pose = interpolate_pose(pose, scene.frames[j].cam_from_world, float(rng.uniform()))
+    K = render_intrinsics(frame.K, frame.width, frame.height, rng, config)
+    return K, np.asarray(pose, np.float64)
+
+
+# -- baselines --------------------------------------------------------------------------------
+
+def sample_baseline(rng: np.random.Generator, config: TripletConfig, fx: float | None = None,
+                    center_depth: torch.Tensor | None = None, center_ao: torch.Tensor | None = None) -> float:
+    """Baseline b in scene units.
+
+    "paper": one of ``config.baselines``. "disparity": a target median disparity d uniform in
+    ``disparity_range`` (pixels) and b = d * median(z) / fx, the median over center pixels with
+    AO >= ao_threshold (all pixels when none); needs fx (pixels) and the center depth [H,W]
+    (and AO [H,W]) rendered at the same K."""
+    if config.baseline_mode == "paper":
+        return float(rng.choice(config.baselines))
+    if fx is None or center_depth is None:
+        raise ValueError("disparity-targeted baselines need fx and the rendered center depth")
+    z = center_depth
+    if center_ao is not None:
+        covered = z[(center_ao >= config.ao_threshold) & (z > 0)]
+        z = covered if covered.numel() else z
+    z_median = float(z.median())
+    d_target = rng.uniform(*config.disparity_range)
+    return float(d_target * z_median / fx)
+
+
+# -- rendering --------------------------------------------------------------------------------
+
+def stereo_poses(cam_from_world: np.ndarray, baseline: float) -> np.ndarray:
+    """Center pose [3,4] -> [3,3,4] (center, left, right): same rotation, the left camera's
+    centre moved by -b and the right's by +b along the center camera's x axis."""
+    shift = np.array([baseline, 0.0, 0.0])
+    poses = np.repeat(np.asarray(cam_from_world, np.float64)[None], 3, axis=0)   # [3,3,4]
+    poses[1, :, 3] += shift
+    poses[2, :, 3] -= shift
+    return poses
+
+
+def _render(renderer, K: np.ndarray, poses: np.ndarray, height: int, width: int) -> dict:
+    """One render_views call of len(poses) views sharing K."""
+    Ks = torch.as_tensor(np.repeat(np.asarray(K)[None], len(poses), axis=0), dtype=torch.float32)
+    return renderer.render_views(Ks, torch.as_tensor(poses, dtype=torch.float32), height, width)
+
+
+def render_stereo_views(renderer, K: np.ndarray, cam_from_world: np.ndarray, baseline: float,
+                        height: int, width: int, center: dict | None = None) -> dict:
+    """Render (center, left, right) -> {"rgb" [3,H,W,3], "depth" [3,H,W], "ao" [3,H,W]} tensors.
+
+    One render_views call of three views; when ``center`` (a one-view render at this K and
+    pose, e.g. made to choose the baseline) is given, only left and right are rendered."""
+    poses = stereo_poses(cam_from_world, baseline)
+    if center is None:
+        return _render(renderer, K, poses, height, width)
+    sides = _render(renderer, K, poses[1:], height, width)
+    return {key: torch.cat([center[key].to(sides[key].device), sides[key]]) for key in ("rgb", "depth", "ao")}
+
+
+def quality_reason(views: dict, config: TripletConfig) -> str | None:
+    """The quality gate on a render dict (view 0 = center): None to keep it, else the reason
+    ``non_finite`` (a NaN/inf in rgb, depth or AO) or ``low_ao`` (fewer than min_ao_fraction
+    of the center pixels with AO >= ao_threshold)."""
+    if not all(bool(torch.isfinite(views[key]).all()) for key in ("rgb", "depth", "ao")):
+        return REJECT_NON_FINITE
+    covered = (views["ao"][0] >= config.ao_threshold).float().mean()
+    if float(covered) < config.min_ao_fraction:
+        return REJECT_LOW_AO
+    return None
+
+
+def _to_uint8(rgb: torch.Tensor) -> np.ndarray:
+    return (rgb.clamp(0.0, 1.0) * 255.0).round().to(torch.uint8).cpu().numpy()
+
+
+def triplet_record(views: dict, K: np.ndarray, cam_from_world: np.ndarray, baseline: float,
+                   scene: str, version: str, render_seconds: float) -> dict:
+    """Rendered (center, left, right) views -> the triplet record of docs/interfaces.md.
+
+    Disparity d = b * fx / z on the center view, float32 pixels; 0 where the depth is not
+    positive (no surface)."""
+    z = views["depth"][0]
+    disparity = torch.where(z > 0, baseline * float(K[0, 0]) / z.clamp_min(1e-12), torch.zeros_like(z))
+    return {
+        "left": _to_uint8(views["rgb"][1]),
+        "center": _to_uint8(views["rgb"][0]),
+        "right": _to_uint8(views["rgb"][2]),
+        "disparity": disparity.to(torch.float32).cpu().numpy(),
+        "ao": views["ao"][0].clamp(0.0, 1.0).to(torch.float16).cpu().numpy(),
+        "meta": {"scene": scene, "baseline": float(baseline), "K": np.asarray(K, np.float64).tolist(),
+                 "pose": np.asarray(cam_from_world, np.float64).tolist(), "nerf_version": str(version),
+                 "render_seconds": float(render_seconds)},
+    }
+
+
+def render_triplet(renderer, K: np.ndarray, cam_from_world: np.ndarray, baseline: float,
+                   height: int, width: int, scene: str = "") -> dict:
+    """Render one triplet (one render_views call of three views) -> triplet record, ungated."""
+    start = time.perf_counter()
+    views = render_stereo_views(renderer, K, cam_from_world, baseline, height, width)
+    return triplet_record(views, K, cam_from_world, baseline, scene, renderer.version,
+                          time.perf_counter() - start)
+
+
+def sample_triplet(renderer, scene: Scene, rng: np.random.Generator,
+                   config: TripletConfig) -> tuple[dict | None, str | None]:
+    """Sample a pose and baseline, render, gate -> (record, None) or (None, reject reason).
+
+    In disparity mode the center is rendered first (its depth sets the baseline) and gated
+    before the left and right views are rendered."""
+    start = time.perf_counter()
+    H, W = config.height, config.width
+    K, pose = sample_pose(scene, rng, config)
+    center = None
+    if config.baseline_mode == "disparity":
+        center = _render(renderer, K, pose[None], H, W)
+        reason = quality_reason(center, config)
+        if reason:
+            return None, reason
+        baseline = sample_baseline(rng, config, fx=float(K[0, 0]), center_depth=center["depth"][0],
+                                   center_ao=center["ao"][0])
+    else:
+        baseline = sample_baseline(rng, config)
+    views = render_stereo_views(renderer, K, pose, baseline, H, W, center=center)
+    reason = quality_reason(views, config)
+    if reason:
+        return None, reason
+    return triplet_record(views, K, pose, baseline, scene.name, renderer.version,
+                          time.perf_counter() - start), None

@@ -1,0 +1,159 @@
+"""Typed configs of the learner: the NS loss (every row of the paper's Tab. 1), the triplet
+augmentation and a training run. Loaded from YAML by ``nsf.config.load(TrainConfig, path)``.
+
+Units: disparities and offsets in pixels, angles in degrees, scale ranges as log2 exponents.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal, Optional
+
+Photometric = Literal["none", "pair", "triplet"]
+Proxy = Literal["nerf", "sgm", "sgm-triplet"]
+Eta = Literal["one", "threshold", "ao"]
+
+
+@dataclass(frozen=True)
+class LossConfig:
+    """The NS loss and its ablations (paper Sec. 3.3, Tab. 1). Defaults are row (I), the full L_NS.
+
+    L = gamma_disp * eta * L_disp + mu * gamma_3rho * w_ph * L_ph, summed over the network's
+    predictions with the sequence weights gamma_adj^(N-i-1), gamma_adj = sequence_gamma^(15/(N-1)).
+
+    - photometric: "triplet" = L_3rho (per-pixel min of the left and right reconstructions of the
+      center), "pair" = 2-view L_rho (right only), "none" = no photometric term.
+    - proxy: where the disparity labels come from: "nerf" (rendered disparity, confidence = AO),
+      "sgm" (StereoSGBM on (center, right) + left-right check, confidence = label valid),
+      "sgm-triplet" (SGBM on both pairs of the triplet, merged), None = no disparity term.
+    - eta: per-pixel weight of L_disp: "one" (every valid label), "threshold" (1 where the
+      confidence >= ao_threshold else 0), "ao" (the paper's eta_disp: 0 where AO < th, else AO).
+    - complement: weight the photometric term by (1 - eta) (the paper's L_NS, row I); otherwise the
+      photometric term has weight 1 everywhere (rows G, H: the two terms simply added).
+    - automask: Monodepth2's mu, keep pixels whose warped loss beats the unwarped one.
+    Labels that are non-finite, <= 0, > max_disparity, or with confidence below the threshold
+    (when eta != "one") count as zero in L_disp (averaged over all pixels).
+    """
+
+    photometric: Photometric = "triplet"
+    proxy: Optional[Proxy] = "nerf"
+    eta: Eta = "ao"
+    complement: bool = True
+    automask: bool = True
+    gamma_3rho: float = 0.1
+    gamma_disp: float = 1.0
+    ao_threshold: float = 0.5
+    beta: float = 0.85
+    ssim_window: int = 7
+    max_disparity: float = 512.0
+    sequence_gamma: float = 0.9
+
+    def __post_init__(self) -> None:
+        if self.photometric == "none" and self.proxy is None:
+            raise ValueError("loss has no term: set photometric to pair/triplet or a proxy")
+        if self.ssim_window < 1 or self.ssim_window % 2 == 0:
+            raise ValueError(f"ssim_window must be a positive odd number, got {self.ssim_window}")
+        if not 0.0 <= self.beta <= 1.0:
+            raise ValueError(f"beta must be in [0,1], got {self.beta}")
+
+
+# Paper Tab. 1 (RAFT-Stereo). (B') needs the network of Aleotti et al. and is not reproduced.
+LOSS_ROWS: dict[str, LossConfig] = {
+    "A": LossConfig(photometric="pair", proxy=None, eta="one", complement=False),
+    "B": LossConfig(photometric="none", proxy="sgm", eta="threshold", complement=False),
+    "C": LossConfig(photometric="triplet", proxy=None, eta="one", complement=False),
+    "D": LossConfig(photometric="none", proxy="sgm-triplet", eta="threshold", complement=False),
+    "E": LossConfig(photometric="none", proxy="nerf", eta="one", complement=False),
+    "F": LossConfig(photometric="none", proxy="nerf", eta="threshold", complement=False),
+    "G": LossConfig(photometric="pair", proxy="nerf", eta="threshold", complement=False),
+    "H": LossConfig(photometric="triplet", proxy="nerf", eta="threshold", complement=False),
+    "I": LossConfig(),
+}
+
+
+@dataclass(frozen=True)
+class AugmentConfig:
+    """The authors' published triplet augmentation (NS-SPEC "Augmentation").
+
+    Geometric, shared by the three views and the labels: scale 2^U(scale_min, scale_max), stretch
+    (x and y scales each multiplied by 2^U(-max_stretch, max_stretch) with probability
+    stretch_prob), horizontal flip (flips all three views and swaps left/right so disparity
+    stays positive and center-aligned), vertical flip, then a random crop.
+    Network inputs only (the photometric loss sees the clean crops): right-image y-jitter and
+    rotation about the crop centre, an eraser on the right, colour jitter, grayscale.
+    """
+
+    enabled: bool = True
+    scale_min: float = -0.2           # log2 of the smallest scale
+    scale_max: float = 0.5            # log2 of the largest scale
+    stretch_prob: float = 0.8
+    max_stretch: float = 0.2          # log2
+    hflip_prob: float = 0.5
+    vflip_prob: float = 0.1
+    y_jitter: float = 2.0             # pixels, right image only (network input)
+    rotate_prob: float = 0.5
+    rotate_deg: float = 0.1           # degrees, right image only (network input)
+    eraser_prob: float = 0.5
+    eraser_size: tuple[int, int] = (50, 100)   # pixels, side range of each erased box
+    eraser_max_count: int = 2
+    brightness: float = 0.4
+    contrast: float = 0.4
+    saturation: tuple[float, float] = (0.6, 1.4)
+    hue: float = 0.5 / 3.141592653589793      # fraction of the hue circle
+    asymmetric_prob: float = 0.2      # colour jitter drawn separately for center and right
+    gray_prob: float = 0.1
+
+    def __post_init__(self) -> None:
+        if self.scale_min > self.scale_max:
+            raise ValueError(f"scale_min {self.scale_min} > scale_max {self.scale_max}")
+        if self.eraser_size[0] > self.eraser_size[1] or self.eraser_size[0] < 1:
+            raise ValueError(f"eraser_size must be (min, max) with 1 <= min <= max, got {self.eraser_size}")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """One training run. Steps count optimizer attempts (skipped non-finite steps included).
+
+    validation: "KIND:PATH" of a stereo set with ground truth (learner.datasets), evaluated every
+    validate_every steps (0 = never). loss_row: a row of Tab. 1 ("A".."I") replacing ``loss``.
+    """
+
+    model: str = "tiny"
+    iters: int = 22                   # recurrent iterations during training
+    batch_size: int = 2
+    crop: tuple[int, int] = (384, 768)  # (height, width) pixels
+    lr: float = 2e-4
+    weight_decay: float = 1e-5
+    pct_start: float = 0.01
+    grad_clip: float = 1.0
+    steps: int = 200_000
+    checkpoint_every: int = 5000
+    keep_checkpoints: int = 3         # newest checkpoints kept in the run folder
+    log_every: int = 100
+    image_every: int = 1000
+    validate_every: int = 0
+    validation: Optional[str] = None
+    validation_iters: int = 32
+    device: str = "auto"              # "auto" = cuda when available, else cpu
+    amp: bool = True                  # mixed precision (CUDA only)
+    seed: int = 0
+    batch_timeout: float = 600.0      # seconds to wait for a batch before failing
+    max_consecutive_skips: int = 50   # non-finite steps in a row before the run stops
+    loss_row: Optional[str] = None
+    loss: LossConfig = field(default_factory=LossConfig)
+    augment: AugmentConfig = field(default_factory=AugmentConfig)
+
+    def __post_init__(self) -> None:
+        if self.loss_row is not None:
+            if self.loss_row not in LOSS_ROWS:
+                raise ValueError(f"loss_row {self.loss_row!r} unknown (rows: {', '.join(LOSS_ROWS)})")
+            if self.loss != LossConfig() and self.loss != LOSS_ROWS[self.loss_row]:
+                raise ValueError("set either loss_row or loss, not both")
+            object.__setattr__(self, "loss", LOSS_ROWS[self.loss_row])
+        for name in ("iters", "batch_size", "steps", "checkpoint_every", "keep_checkpoints", "log_every"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if min(self.crop) < 16:
+            raise ValueError(f"crop must be at least 16x16 pixels, got {self.crop}")
+        if self.validate_every and not self.validation:
+            raise ValueError("validate_every is set but validation (KIND:PATH) is not")
+

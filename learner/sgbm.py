@@ -1,0 +1,161 @@
+"""Classical stereo baseline: OpenCV StereoSGBM + left-right consistency check + hole filling.
+
+Conventions: images are uint8 RGB ``[H,W,3]`` (or grey ``[H,W]``) of a rectified pair; the
+returned disparity is in pixels of the left image, positive, with the left pixel at column
+``x`` seen in the right image at ``x - d``. Invalid pixels (failed uniqueness, speckles, left
+border, left-right check) are NaN unless ``fill_holes=True``, which fills every hole along its
+row with the background (smaller) of the nearest valid disparities on either side.
+
+The same function serves as the ``--method sgbm`` evaluation peer and as the SGM proxy label
+of the NS loss's ablation row (B).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from learner.errors import LearnerError
+
+
+@dataclass(frozen=True)
+class SgbmConfig:
+    """StereoSGBM settings. Disparities in pixels; penalties scale with channels x block area."""
+
+    num_disparities: int          # search range [0, num_disparities), a multiple of 16
+    block_size: int = 5           # odd matching window side (pixels)
+    uniqueness: int = 10          # percent margin of the best cost over the second best
+    speckle_window: int = 100     # largest speckle (pixels) to invalidate; 0 = off
+    speckle_range: int = 2        # disparity variation (pixels) inside one connected component
+    pre_filter_cap: int = 63      # clip of the x-derivative prefilter
+    lr_tolerance: float = 1.0     # left-right check: max |d_left - d_right(x - d_left)| (pixels)
+    mode: int = cv2.STEREO_SGBM_MODE_SGBM_3WAY
+
+
+def round_up_16(value: float) -> int:
+    """Smallest positive multiple of 16 that is >= value."""
+    return max(16, int(np.ceil(value / 16.0)) * 16)
+
+
+def config_for(width: int, num_disparities: int) -> SgbmConfig:
+    """Settings tuned by image size: the window and the speckle size grow with the width.
+
+    Measured on the 35 legacy Middlebury pairs (~450 px wide): block 3 or 5, uniqueness 5-15,
+    3-way or full 8-path SGBM all land within 0.6 points of bad-2; 3-way is the fastest and
+    its memory stays O(W x ndisp) at Middlebury F size.
+    """
+    block = 5 if width <= 1400 else 7
+    speckle = int(100 * max(1.0, width / 640) ** 2)
+    return SgbmConfig(num_disparities=round_up_16(num_disparities), block_size=block,
+                      speckle_window=speckle)
+
+
+def _matcher(cfg: SgbmConfig, channels: int) -> cv2.StereoSGBM:
+    area = cfg.block_size * cfg.block_size
+    return cv2.StereoSGBM.create(
+        minDisparity=0, numDisparities=cfg.num_disparities, blockSize=cfg.block_size,
+        P1=8 * channels * area, P2=32 * channels * area, disp12MaxDiff=-1,
+        preFilterCap=cfg.pre_filter_cap, uniquenessRatio=cfg.uniqueness,
+        speckleWindowSize=cfg.speckle_window, speckleRange=cfg.speckle_range, mode=cfg.mode)
+
+
+def _raw(matcher: cv2.StereoSGBM, left: np.ndarray, right: np.ndarray, ndisp: int) -> np.ndarray:
+    """One SGBM pass: float32 [H,W] pixels, NaN where SGBM found no match.
+
+    SGBM leaves its first ``ndisp`` columns unmatched; both images are padded on the left by
+    ``ndisp`` replicated columns so every real column is searched, then the pad is cut off.
+    A match that would land outside the right image (d > x) is dropped.
+    """
+    pad = ((0, 0), (ndisp, 0)) + (((0, 0),) if left.ndim == 3 else ())
+    fixed = matcher.compute(np.pad(left, pad, mode="edge"), np.pad(right, pad, mode="edge"))
+    fixed = fixed[:, ndisp:]  # int16 [H,W], disparity x16
+    disp = fixed.astype(np.float32) / 16.0
+    columns = np.arange(disp.shape[1], dtype=np.float32)[None, :]
+    disp[(fixed < 0) | (disp > columns)] = np.nan
+    return disp
+
+
+def _right_view(matcher: cv2.StereoSGBM, left: np.ndarray, right: np.ndarray, ndisp: int) -> np.ndarray:
+    """Right-view disparity (right x + d = left x) by mirroring both images and swapping them."""
+    return _raw(matcher, right[:, ::-1], left[:, ::-1], ndisp)[:, ::-1]
+
+
+def lr_consistent(disp_left: np.ndarray, disp_right: np.ndarray, tolerance: float) -> np.ndarray:
+    """bool [H,W]: left disparity agrees with the right-view disparity at its match x - d."""
+    h, w = disp_left.shape
+    xs = np.arange(w, dtype=np.float32)[None, :]
+    target = np.rint(xs - np.nan_to_num(disp_left, nan=0.0)).astype(np.int64)
+    inside = np.isfinite(disp_left) & (target >= 0) & (target < w)
+    rows = np.broadcast_to(np.arange(h)[:, None], (h, w))
+    back = disp_right[rows, np.clip(target, 0, w - 1)]
+    with np.errstate(invalid="ignore"):
+        return inside & (np.abs(disp_left - back) <= tolerance)
+
+
+def fill_holes_rowwise(disp: np.ndarray) -> np.ndarray:
+    """Fill NaNs with the smaller of the nearest valid values left and right in the same row.
+
+    Occlusions lie next to the background surface, whose disparity is the smaller one. A row
+    with no valid pixel takes the image's smallest valid disparity (0 if there is none).
+    """
+    h, w = disp.shape
+    valid = np.isfinite(disp)
+    if valid.all():
+        return disp.copy()
+    cols = np.broadcast_to(np.arange(w)[None, :], (h, w))
+    left_idx = np.maximum.accumulate(np.where(valid, cols, -1), axis=1)
+    right_idx = np.minimum.accumulate(np.where(valid, cols, w)[:, ::-1], axis=1)[:, ::-1]
+    rows = np.broadcast_to(np.arange(h)[:, None], (h, w))
+    from_left = np.where(left_idx >= 0, disp[rows, np.clip(left_idx, 0, w - 1)], np.inf)
+    from_right = np.where(right_idx < w, disp[rows, np.clip(right_idx, 0, w - 1)], np.inf)
+    filled = np.where(valid, disp, np.minimum(from_left, from_right))
+    fallback = float(np.nanmin(disp)) if valid.any() else 0.0
+    return np.where(np.isfinite(filled), filled, fallback).astype(np.float32)
+
+
+def estimate_num_disparities(left: np.ndarray, right: np.ndarray) -> int:
+    """Search range for an uncalibrated pair: a coarse SGBM pass at <= 320 px width.
+
+    The coarse pass searches up to half the coarse width; the 99th percentile of its confident
+    disparities, scaled back and given a 25 % margin, sets the range (multiple of 16).
+    """
+    w = left.shape[1]
+    scale = min(1.0, 320.0 / w)
+    size = (max(32, int(round(w * scale))), max(8, int(round(left.shape[0] * scale))))
+    small_l = cv2.resize(left, size, interpolation=cv2.INTER_AREA)
+    small_r = cv2.resize(right, size, interpolation=cv2.INTER_AREA)
+    coarse_range = round_up_16(size[0] / 2)
+    cfg = SgbmConfig(num_disparities=coarse_range, block_size=5, uniqueness=15)
+    channels = 1 if small_l.ndim == 2 else small_l.shape[2]
+    disp = _raw(_matcher(cfg, channels), small_l, small_r, coarse_range)
+    good = disp[np.isfinite(disp)]
+    if good.size < 0.05 * disp.size:
+        return round_up_16(w / 4)
+    top = float(np.percentile(good, 99)) / scale
+    return round_up_16(1.25 * top + 8)
+
+
+def sgbm_disparity(left_u8: np.ndarray, right_u8: np.ndarray, num_disparities: int | None = None,
+                   lr_check: bool = True, fill_holes: bool = False) -> np.ndarray:
+    """Disparity of the left image, float32 [H,W] pixels (NaN invalid unless ``fill_holes``).
+
+    ``num_disparities``: the largest disparity to search (Middlebury calib ``ndisp``); None
+    estimates it from a coarse pass. ``lr_check`` drops pixels whose right-view disparity
+    disagrees by more than 1 px (occlusions, mismatches).
+    """
+    if left_u8.shape != right_u8.shape:
+        raise LearnerError(f"sgbm: left {left_u8.shape} and right {right_u8.shape} differ in size; "
+                           "pass a rectified pair of equal size")
+    if left_u8.dtype != np.uint8 or right_u8.dtype != np.uint8:
+        raise LearnerError(f"sgbm: images must be uint8 (got {left_u8.dtype}, {right_u8.dtype})")
+    ndisp = num_disparities if num_disparities else estimate_num_disparities(left_u8, right_u8)
+    cfg = config_for(left_u8.shape[1], ndisp)
+    channels = 1 if left_u8.ndim == 2 else left_u8.shape[2]
+    matcher = _matcher(cfg, channels)
+    disp = _raw(matcher, left_u8, right_u8, cfg.num_disparities)
+    if lr_check:
+        disp_right = _right_view(matcher, left_u8, right_u8, cfg.num_disparities)
+        disp = np.where(lr_consistent(disp, disp_right, cfg.lr_tolerance), disp, np.nan)
+    disp = disp.astype(np.float32)
+    return fill_holes_rowwise(disp) if fill_holes else disp

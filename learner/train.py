@@ -1,0 +1,333 @@
+"""The learner: draws triplet batches, augments them, trains a stereo network with the NS loss.
+
+``Learner(config, source, run_dir)`` is a plain object (``nsf`` wraps it as a Ray actor). The
+source is anything with ``next_batch(timeout) -> dict`` (the buffer's Reader, which prefetches
+on a background thread so a step does not wait on storage) and optionally ``stats() -> dict``.
+
+Run folder: ``checkpoints/step_NNNNNNN.pt`` (model + optimizer + scheduler + step + every RNG
+state, all ``torch.load(weights_only=True)``-loadable), ``metrics.csv`` and ``validation.csv``
+(one row per logged step), ``tb/`` (TensorBoard: every figure, buffer stats and a picture of
+input / label disparity / prediction).
+"""
+from __future__ import annotations
+
+import csv
+import dataclasses
+import math
+import random
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from learner.augment import TripletAugmenter, Views
+from learner.config import TrainConfig
+from learner.errors import LearnerError
+from learner.losses import ns_loss
+from learner.models import build_model, save_checkpoint
+
+CHECKPOINT_GLOB = "step_*.pt"
+SCHEDULE_TAIL = 100      # OneCycle runs this many steps past the end (the lr never reaches 0)
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    device = torch.device(name)
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise LearnerError(f"device {name!r} asked for but CUDA is not available: use device: cpu or auto")
+    return device
+
+
+# -- RNG states as plain values (weights_only checkpoints) ------------------------------------
+
+def rng_state(augmenter: TripletAugmenter) -> dict:
+    kind, keys, pos, has_gauss, cached = np.random.get_state()
+    version, py_state, gauss_next = random.getstate()
+    state = {"torch": torch.get_rng_state(), "augment": augmenter.get_state(),
+             "numpy": {"kind": kind, "keys": torch.from_numpy(keys.astype(np.int64)), "pos": int(pos),
+                       "has_gauss": int(has_gauss), "cached": float(cached)},
+             "python": {"version": version, "state": list(py_state), "gauss_next": gauss_next}}
+    if torch.cuda.is_available():
+        state["cuda"] = torch.cuda.get_rng_state_all()
+    return state
+
+
+def set_rng_state(state: dict, augmenter: TripletAugmenter) -> None:
+    torch.set_rng_state(state["torch"])
+    augmenter.set_state(state["augment"])
+    n = state["numpy"]
+    np.random.set_state((n["kind"], n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"], n["cached"]))
+    p = state["python"]
+    random.setstate((p["version"], tuple(p["state"]), p["gauss_next"]))
+    if "cuda" in state and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
+
+
+# -- logging -------------------------------------------------------------------------------------
+
+class _CsvLog:
+    """Rows of figures in a CSV; columns fixed by the first row. On resume, rows after the resumed
+    step are dropped so the file matches the restored run."""
+
+    def __init__(self, path: Path, resume_step: int | None):
+        self.path = path
+        self.columns: list[str] | None = None
+        if path.exists() and resume_step is not None:
+            with path.open(newline="") as f:
+                rows = list(csv.DictReader(f))
+            if rows:
+                self.columns = list(rows[0])
+                kept = [r for r in rows if int(r["step"]) <= resume_step]
+                self._write(kept, mode="w")
+
+    def _write(self, rows: list[dict], mode: str) -> None:
+        with self.path.open(mode, newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=self.columns, extrasaction="ignore")
+            if mode == "w":
+                writer.writeheader()
+            writer.writerows(rows)
+
+    def append(self, step: int, figures: dict) -> None:
+        row = {"step": step, **figures}
+        if self.columns is None:
+            self.columns = list(row)
+            self._write([row], mode="w")
+        else:
+            self._write([row], mode="a")
+
+
+def _numeric(stats: dict, prefix: str = "buffer/") -> dict[str, float]:
+    """Numbers of a (nested) stats dict flattened to "buffer/a/b" keys."""
+    out = {}
+    for key, value in stats.items():
+        if isinstance(value, bool):
+            value = float(value)
+        if isinstance(value, (int, float)) and math.isfinite(value):
+            out[f"{prefix}{key}"] = float(value)
+        elif isinstance(value, dict):
+            out.update(_numeric(value, f"{prefix}{key}/"))
+    return out
+
+
+def _picture(views: Views, labels: torch.Tensor, prediction: torch.Tensor) -> np.ndarray:
+    """uint8 [H,3W,3] of sample 0: center crop | label disparity | prediction, one colour scale."""
+    from learner.visualize import colorize
+    center = (views.center[0].permute(1, 2, 0).clamp(0, 1) * 255).byte().cpu().numpy()
+    label = labels[0, 0].float().cpu().numpy()
+    pred = prediction[0, 0].detach().float().cpu().numpy()
+    good = label[np.isfinite(label) & (label > 0)]
+    vmax = float(good.max()) if good.size else float(max(pred.max(), 1.0))
+    label = np.where(label > 0, label, np.nan)
+    return np.concatenate([center, colorize(label, 0.0, vmax), colorize(pred, 0.0, vmax)], axis=1)
+
+
+class BufferSource:
+    """A buffer Reader plus its coordinator: ``next_batch`` from the reader, ``stats`` from both."""
+
+    def __init__(self, reader, coordinator):
+        self.reader, self.coordinator = reader, coordinator
+
+    def next_batch(self, timeout: float | None = None) -> dict:
+        return self.reader.next_batch(timeout=timeout)
+
+    def stats(self) -> dict:
+        stats = dict(self.coordinator.stats())
+        stats.pop("time", None)
+        stats["reader"] = dict(self.reader.counts)
+        return stats
+
+
+# -- the learner ---------------------------------------------------------------------------------
+
+class Learner:
+    """Trains ``config.model`` on batches from ``source``; state lives in ``run_dir``.
+
+    resume=True continues from the newest checkpoint in run_dir (exactly: model, optimizer,
+    scheduler, step, RNG states); resume=False refuses a run_dir that already has checkpoints.
+    validate: optional ``fn(model) -> dict of figures`` called every config.validate_every steps;
+    by default built from config.validation with learner.datasets and learner.evaluate.
+    """
+
+    def __init__(self, config: TrainConfig, source, run_dir: str | Path, resume: bool = False,
+                 validate: Callable[[torch.nn.Module], dict] | None = None):
+        self.config = config
+        self.source = source
+        self.run_dir = Path(run_dir)
+        self.device = resolve_device(config.device)
+        on_cuda = self.device.type == "cuda"
+        torch.manual_seed(config.seed)
+        np.random.seed(config.seed)
+        random.seed(config.seed)
+        self.model = build_model(config.model, mixed_precision=config.amp and on_cuda,
+                                 channels_last=on_cuda).to(self.device)
+        factor = self.model.factor
+        if config.crop[0] % factor or config.crop[1] % factor:
+            raise LearnerError(f"train crop {config.crop[0]}x{config.crop[1]} is not a multiple of {factor} "
+                               f"(model {config.model}): choose a crop divisible by {factor}")
+        self.model.train()
+        self.model.freeze_bn()
+        self.optimizer = torch.optim.AdamW(self.model.parameters(), lr=config.lr,
+                                           weight_decay=config.weight_decay, eps=1e-8)
+        self.scheduler = torch.optim.lr_scheduler.OneCycleLR(
+            self.optimizer, max_lr=config.lr, total_steps=config.steps + SCHEDULE_TAIL,
+            pct_start=config.pct_start, anneal_strategy="linear", cycle_momentum=False)
+        self.augmenter = TripletAugmenter(config.augment, config.crop, seed=config.seed)
+        self.steps_done = 0
+        self.skipped = 0
+        self._consecutive_skips = 0
+        self.checkpoint_dir = self.run_dir / "checkpoints"
+        latest = self.latest_checkpoint()
+        if latest is not None and not resume:
+            raise LearnerError(f"{self.run_dir} already holds checkpoints: resume it (--resume) "
+                               "or choose another run name")
+        if latest is not None:
+            self._restore(latest)
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        resumed = self.steps_done if latest is not None else None
+        self.metrics = _CsvLog(self.run_dir / "metrics.csv", resumed)
+        self.validation_log = _CsvLog(self.run_dir / "validation.csv", resumed)
+        from torch.utils.tensorboard import SummaryWriter
+        self.writer = SummaryWriter(str(self.run_dir / "tb"), purge_step=self.steps_done + 1)
+        self.validate = validate
+        if self.validate is None and config.validate_every and config.validation:
+            self.validate = _dataset_validator(config.validation, config.validation_iters, self.device)
+
+    # -- checkpoints -----------------------------------------------------------------------
+    def latest_checkpoint(self) -> Path | None:
+        found = sorted(self.checkpoint_dir.glob(CHECKPOINT_GLOB))
+        return found[-1] if found else None
+
+    def save_checkpoint(self) -> Path:
+        """Write checkpoints/step_NNNNNNN.pt and drop all but the newest keep_checkpoints."""
+        info = {"step": self.steps_done, "skipped": self.skipped,
+                "optimizer": self.optimizer.state_dict(), "scheduler": self.scheduler.state_dict(),
+                "rng": rng_state(self.augmenter), "train_config": dataclasses.asdict(self.config)}
+        path = save_checkpoint(self.checkpoint_dir / f"step_{self.steps_done:07d}.pt", self.model, info)
+        for old in sorted(self.checkpoint_dir.glob(CHECKPOINT_GLOB))[:-self.config.keep_checkpoints]:
+            old.unlink()
+        return path
+
+    def _restore(self, path: Path) -> None:
+        try:
+            payload = torch.load(path, map_location="cpu", weights_only=True)
+            self.model.load_state_dict(payload["state_dict"])
+            info = payload["info"]
+            self.optimizer.load_state_dict(info["optimizer"])
+            self.scheduler.load_state_dict(info["scheduler"])
+            set_rng_state(info["rng"], self.augmenter)
+        except (KeyError, RuntimeError, ValueError) as e:
+            raise LearnerError(f"cannot resume from {path} ({type(e).__name__}: {str(e).splitlines()[0]}): "
+                               "the checkpoint is damaged or from another model/config") from None
+        self.steps_done = int(info["step"])
+        self.skipped = int(info["skipped"])
+
+    # -- one step --------------------------------------------------------------------------
+    def _labels(self, views: Views) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+        """(labels, confidence) [B,1,h,w] for the configured proxy, or (None, None)."""
+        proxy = self.config.loss.proxy
+        if proxy == "nerf":
+            return views.disparity, views.ao
+        if proxy in ("sgm", "sgm-triplet"):
+            from learner.proxy import sgm_labels
+            return sgm_labels(views.center, views.right, views.left if proxy == "sgm-triplet" else None)
+        return None, None
+
+    def step(self) -> dict[str, float]:
+        """Train on one batch -> figures: loss and its terms, lr, grad_norm, samples_per_s,
+        data_wait_s, step_s, skipped (total non-finite steps skipped so far)."""
+        cfg = self.config
+        start = time.perf_counter()
+        batch = self.source.next_batch(timeout=cfg.batch_timeout)
+        data_wait = time.perf_counter() - start
+        views = self.augmenter(batch, self.device)
+        labels, confidence = self._labels(views)
+        predictions = self.model(views.net_center, views.net_right, iters=cfg.iters)
+        loss, figures = ns_loss(predictions, views.left, views.center, views.right, labels, confidence, cfg.loss)
+        lr = self.optimizer.param_groups[0]["lr"]
+        self.optimizer.zero_grad(set_to_none=True)
+        grad_norm = float("nan")
+        if math.isfinite(figures["loss"]):
+            loss.backward()
+            grad_norm = float(torch.nn.utils.clip_grad_norm_(self.model.parameters(), cfg.grad_clip))
+        if math.isfinite(grad_norm):
+            self.optimizer.step()
+            self._consecutive_skips = 0
+        else:
+            self.optimizer.zero_grad(set_to_none=True)
+            self.skipped += 1
+            self._consecutive_skips += 1
+        self.scheduler.step()
+        self.steps_done += 1
+        if self.device.type == "cuda":
+            torch.cuda.synchronize(self.device)
+        elapsed = time.perf_counter() - start
+        final = predictions[-1].detach()
+        if labels is not None:
+            usable = torch.isfinite(labels) & (labels > 0)
+            figures["epe_label"] = float(((final - labels).abs() * usable).sum() / usable.sum().clamp(min=1))
+        figures.update(lr=lr, grad_norm=grad_norm, samples_per_s=len(final) / elapsed,
+                       data_wait_s=data_wait, step_s=elapsed, skipped=float(self.skipped))
+        self._after_step(figures, views, labels, final)
+        if self._consecutive_skips >= cfg.max_consecutive_skips:
+            raise LearnerError(f"{self._consecutive_skips} training steps in a row had a non-finite loss or "
+                               "gradient: lower the lr or check the buffer's samples")
+        return figures
+
+    def _after_step(self, figures: dict, views: Views, labels, final: torch.Tensor) -> None:
+        cfg, step = self.config, self.steps_done
+        if step % cfg.log_every == 0 or step == cfg.steps:
+            logged = dict(figures)
+            if hasattr(self.source, "stats"):
+                logged.update(_numeric(self.source.stats()))
+            for key, value in logged.items():
+                self.writer.add_scalar(key if "/" in key else f"train/{key}", value, step)
+            self.metrics.append(step, logged)
+        if cfg.image_every and step % cfg.image_every == 0:
+            shown = labels if labels is not None else views.disparity
+            self.writer.add_image("views", _picture(views, shown, final), step, dataformats="HWC")
+        if self.validate is not None and cfg.validate_every and step % cfg.validate_every == 0:
+            self.run_validation()
+        if step % cfg.checkpoint_every == 0 or step == cfg.steps:
+            self.save_checkpoint()
+
+    def run_validation(self) -> dict[str, float]:
+        """Evaluate the current model with the validate hook; logs and returns its figures."""
+        try:
+            results = self.validate(self.model)
+        finally:
+            self.model.train()
+        for key, value in results.items():
+            self.writer.add_scalar(f"val/{key}", value, self.steps_done)
+        self.validation_log.append(self.steps_done, results)
+        return results
+
+    def run(self, progress: bool = False) -> dict[str, float]:
+        """Step until config.steps; -> the last step's figures ({} when already done)."""
+        from tqdm import tqdm
+        figures: dict[str, float] = {}
+        with tqdm(total=self.config.steps, initial=self.steps_done, desc="train", unit="step",
+                  disable=not progress) as bar:
+            while self.steps_done < self.config.steps:
+                figures = self.step()
+                bar.update(1)
+                bar.set_postfix(loss=f"{figures['loss']:.3f}", wait=f"{figures['data_wait_s']:.2f}s")
+        self.writer.flush()
+        return figures
+
+    def close(self) -> None:
+        self.writer.close()
+
+
+def _dataset_validator(spec: str, iters: int, device: torch.device) -> Callable[[torch.nn.Module], dict]:
+    """fn(model) -> {"epe", "bad_tau", ...} on the stereo set ``spec`` ("KIND:PATH")."""
+    from learner.datasets import open_dataset
+    from learner.evaluate import evaluate, model_predictor
+    samples = open_dataset(spec)
+
+    def validate(model: torch.nn.Module) -> dict:
+        result = evaluate(model_predictor(model, iters=iters, device=device), samples, name=spec)
+        return {key: float(value) for key, value in (result["all"] or {}).items()}
+    return validate

@@ -1,0 +1,101 @@
+"""Views of a buffer `stats()` dict (buffer/stats.py): a rich table and a matplotlib figure.
+
+Functions take the plain dict only, so the same views serve a store read from disk and a
+live job (`nsf stats --watch`, later).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+from rich.console import Console
+from rich.table import Table
+
+
+def _mb(n: float) -> str:
+    return f"{n / 1e6:.1f} MB"
+
+
+def overview_table(stats: dict) -> Table:
+    """Buffer-wide figures: fill, counts, rates, blocking, failures."""
+    table = Table(title=f"buffer {stats.get('url', '')}", show_header=False)
+    table.add_column("figure", style="bold")
+    table.add_column("value")
+    rows = [
+        ("size", f"{stats['capacity']} slots of {stats.get('height')}x{stats.get('width')} ({stats.get('compression')})"),
+        ("ready / writing / free", f"{stats['ready']} / {stats.get('writing', 0)} / {stats.get('free', 0)}"
+                                   f"  (fill {stats.get('fill', 0):.0%})"),
+        ("inserts / samples", f"{stats['inserts']} / {stats['samples']}"),
+        ("samples per insert", f"{stats['samples_per_insert']:.2f} (target {stats.get('target_samples_per_insert', 0):g})"),
+        ("insert / sample rate", f"{stats.get('insert_rate', 0):.1f} / {stats.get('sample_rate', 0):.1f} per s"),
+        ("sample age mean / max", f"{stats['sample_age']['mean']:.1f} / {stats['sample_age']['max']:.1f} s"),
+        ("uses before eviction", f"{stats['uses_before_eviction']['mean']:.2f} over "
+                                 f"{stats['uses_before_eviction']['evicted']} evicted"),
+        ("blocked insert / sample", f"{stats['blocked_seconds']['insert']:.1f} / {stats['blocked_seconds']['sample']:.1f} s"),
+        ("leases / expired / aborted", f"{stats['leases']} / {stats['expired_leases']} / {stats['aborted']}"),
+        ("rejected / failed validation", f"{stats['rejected']} / {stats['failed_validation']}"),
+        ("overwritten reads / corrupt rows", f"{stats['overwritten_reads']} / {stats['corrupt_rows']}"),
+        ("bytes written", _mb(stats["bytes_written"])),
+    ]
+    for name, value in rows:
+        table.add_row(name, value)
+    return table
+
+
+def scenes_table(stats: dict) -> Table:
+    """One row per scene: count, share, inserts, samples, rejected, mean disparity."""
+    table = Table(title="scenes")
+    for column in ("scene", "count", "share", "inserts", "samples", "rejected", "mean disparity (px)"):
+        table.add_column(column, justify="left" if column == "scene" else "right")
+    for name, s in sorted(stats["scenes"].items()):
+        table.add_row(name, str(s["count"]), f"{s['share']:.1%}", str(s["inserts"]), str(s["samples"]),
+                      str(s["rejected"]), f"{s['mean_disparity']:.1f}")
+    return table
+
+
+def print_tables(stats: dict, console: Console | None = None) -> None:
+    console = console or Console()
+    console.print(overview_table(stats))
+    console.print(scenes_table(stats))
+
+
+def plot(stats: dict, path: Path) -> Path:
+    """Per-scene disparity distributions (the paper's Fig. 5) and the fill / rate history."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    fig, (ax_disp, ax_hist) = plt.subplots(1, 2, figsize=(12, 4.5))
+    edges = np.asarray(stats["histogram_edges"]["disparity"])
+    centers = (edges[:-1] + edges[1:]) / 2
+    for name, s in sorted(stats["scenes"].items()):
+        counts = np.asarray(s["disparity_hist"], np.float64)
+        if counts.sum():
+            ax_disp.plot(centers, counts / counts.sum(), label=f"{name} ({s['count']})")
+    ax_disp.set_xlabel("disparity (pixels)")
+    ax_disp.set_ylabel("fraction of pixels")
+    ax_disp.set_title("disparity distribution per scene")
+    if stats["scenes"]:
+        ax_disp.legend(fontsize="small")
+
+    history = np.asarray(stats.get("history") or [], np.float64).reshape(-1, 4)  # [T, (t, ready, inserts, samples)]
+    if len(history):
+        t = history[:, 0] - history[0, 0]
+        ax_hist.plot(t, history[:, 1] / stats["capacity"], color="black", label="fill")
+        ax_hist.set_ylim(0, 1.05)
+        ax_hist.set_ylabel("fill")
+        if len(history) > 1:
+            rates = ax_hist.twinx()
+            dt = np.maximum(np.diff(t), 1e-9)
+            rates.step(t[1:], np.diff(history[:, 2]) / dt, where="pre", label="inserts/s")
+            rates.step(t[1:], np.diff(history[:, 3]) / dt, where="pre", label="samples/s")
+            rates.set_ylabel("per second")
+            rates.legend(loc="lower right", fontsize="small")
+    ax_hist.set_xlabel("time (s)")
+    ax_hist.set_title("fill and rates")
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path

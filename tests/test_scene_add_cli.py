@@ -1,0 +1,122 @@
+"""`nsf scene add` / `nsf scene list` through nsf.cli.main: bad inputs give one line, exit 2,
+and never touch an existing scene."""
+from __future__ import annotations
+
+import json
+import shutil
+
+import cv2
+import numpy as np
+import pytest
+from conftest import require_data
+
+from nsf.cli import main
+
+
+def _add(capsys, ws, *argv) -> tuple[int, str, str]:
+    code = main(["--workspace", str(ws), "scene", "add", *map(str, argv)])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def _one_line_error(capsys, ws, *argv) -> str:
+    code, _, err = _add(capsys, ws, *argv)
+    assert code == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("nsf: error: ") and "Traceback" not in err, err
+    return lines[0]
+
+
+def _snapshot(root) -> dict[str, bytes]:
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+@pytest.fixture
+def existing(tmp_path, capsys):
+    """A workspace holding scene 'fern' (LLFF import, 3 views), and its file snapshot."""
+    fern = require_data("scenes", "fern")
+    ws = tmp_path / "ws"
+    code, out, _ = _add(capsys, ws, fern, "--name", "fern", "--max-images", 3)
+    assert code == 0 and "from llff" in out and "3 images 504x378" in out
+    return ws, _snapshot(ws / "scenes" / "fern")
+
+
+def _noise_folder(path, count=4):
+    path.mkdir()
+    rng = np.random.default_rng(0)
+    for i in range(count):
+        cv2.imwrite(str(path / f"{i}.png"), rng.integers(0, 255, (120, 160, 3), dtype=np.uint8))
+    return path
+
+
+def test_folder_errors(tmp_path, capsys):
+    ws = tmp_path / "ws"
+    (tmp_path / "empty").mkdir()
+    assert "empty folder" in _one_line_error(capsys, ws, tmp_path / "empty", "--name", "a")
+    docs = tmp_path / "docs"
+    docs.mkdir()
+    (docs / "readme.txt").write_text("x")
+    (docs / "table.csv").write_text("1,2")
+    assert "no JPG/PNG images among its 2 file(s)" in _one_line_error(capsys, ws, docs, "--name", "a")
+    two = _noise_folder(tmp_path / "two", count=2)
+    assert "2 usable image(s)" in _one_line_error(capsys, ws, two, "--name", "a")
+    assert "no such file" in _one_line_error(capsys, ws, tmp_path / "missing", "--name", "a")
+    assert "--camera-model fisheye9: unknown" in _one_line_error(capsys, ws, docs, "--name", "a", "--camera-model", "fisheye9")
+    assert not (ws / "scenes").exists() or not any((ws / "scenes").iterdir())
+
+
+def test_unregistrable_noise_images(tmp_path, capsys):
+    ws = tmp_path / "ws"
+    line = _one_line_error(capsys, ws, _noise_folder(tmp_path / "noise"), "--name", "noise")
+    assert "could not register any of the 4 images" in line
+    assert list((ws / "scenes").iterdir()) == []                 # no temporary folder left
+
+
+def test_existing_scene_is_never_overwritten_by_a_failed_add(existing, tmp_path, capsys):
+    ws, before = existing
+    fern = require_data("scenes", "fern")
+    line = _one_line_error(capsys, ws, fern, "--name", "fern")
+    assert "exists; pass --force" in line
+    # With --force, a failing source still leaves the old scene as it was.
+    noise = _noise_folder(tmp_path / "noise")
+    assert "could not register" in _one_line_error(capsys, ws, noise, "--name", "fern", "--force")
+    assert _snapshot(ws / "scenes" / "fern") == before
+    assert [p.name for p in (ws / "scenes").iterdir()] == ["fern"]
+    # A successful --force replaces it.
+    code, out, _ = _add(capsys, ws, fern, "--name", "fern", "--max-images", 4, "--force")
+    assert code == 0 and len(json.loads((ws / "scenes" / "fern" / "scene.json").read_text())["frames"]) == 4
+
+
+def test_transforms_with_missing_files(tmp_path, capsys):
+    fox = require_data("scenes", "fox")
+    capture = tmp_path / "fox"
+    (capture / "images").mkdir(parents=True)
+    shutil.copy(fox / "transforms.json", capture)
+    for p in sorted((fox / "images").glob("*.jpg"))[:10]:
+        shutil.copy(p, capture / "images")
+    line = _one_line_error(capsys, tmp_path / "ws", capture / "transforms.json", "--name", "fox")
+    assert "57 of 67 frame images missing" in line
+
+
+@pytest.mark.slow
+def test_image_folder_with_corrupt_and_non_image_files(tmp_path, capsys):
+    fountain = require_data("scenes", "fountain-P11", "images")
+    photos = tmp_path / "photos"
+    photos.mkdir()
+    for p in sorted(fountain.glob("*.jpg"))[3:8]:
+        shutil.copy(p, photos)
+    data = (photos / "0005.jpg").read_bytes()
+    (photos / "0005.jpg").write_bytes(data[: len(data) // 3])      # truncated download
+    (photos / "notes.txt").write_text("shot at noon")
+    ws = tmp_path / "ws"
+    code, out, err = _add(capsys, ws, photos, "--name", "fountain", "--downscale", 2)
+    assert code == 0, err
+    assert "skipped 1 corrupt image(s) (0005.jpg)" in err and "skipped 1 non-image file(s) (notes.txt)" in err
+    assert "from images" in out and "4 images" in out and "registered 4/4" in out
+    scene = json.loads((ws / "scenes" / "fountain" / "scene.json").read_text())
+    assert [f["source_name"] for f in scene["frames"]] == ["0003.jpg", "0004.jpg", "0006.jpg", "0007.jpg"]
+    assert scene["sfm"]["registered"] == 4 and scene["sfm"]["total"] == 4
+    assert main(["--workspace", str(ws), "scene", "list"]) == 0
+    table = capsys.readouterr().out.splitlines()
+    assert table[0].split()[:2] == ["scene", "images"] and table[1].split()[:2] == ["fountain", "4"]
+    assert "4/4" in table[1] and table[1].split()[-2:] == ["no", "-"]

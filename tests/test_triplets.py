@@ -1,0 +1,210 @@
+"""Triplet sampling and rendering: baseline sign/axis, disparity-targeted baselines, warp
+consistency, crop/scale as intrinsics, the quality gate (factory/triplets.py)."""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from factory.synth import SynthRenderer, make_scene
+from factory.triplets import (PoseMix, TripletConfig, interpolate_pose, jitter_pose, quality_reason,
+                              render_intrinsics, render_stereo_views, render_triplet, sample_pose,
+                              sample_triplet)
+
+
+@pytest.fixture(scope="module")
+def room(tmp_path_factory):
+    root = tmp_path_factory.mktemp("ws") / "scenes" / "room"
+    scene = make_scene(root, "room", layout="room", n_views=8, width=80, height=64, seed=3)
+    return scene, SynthRenderer.from_scene(root)
+
+
+def psnr(a: np.ndarray, b: np.ndarray) -> float:
+    mse = np.mean((a.astype(np.float64) - b.astype(np.float64)) ** 2)
+    return float(10 * np.log10(255.0 ** 2 / max(mse, 1e-12)))
+
+
+def render_rgb_u8(renderer, K, pose, height, width) -> np.ndarray:
+    out = renderer.render_views(torch.tensor(K[None]), torch.tensor(pose[None]), height, width)
+    return (out["rgb"][0].clamp(0, 1) * 255).round().to(torch.uint8).numpy()
+
+
+def moved_along_own_x(pose: np.ndarray, b: float) -> np.ndarray:
+    """The camera centre moved by b along the camera's x axis (row 0 of R, in world)."""
+    R = pose[:, :3]
+    centre = -R.T @ pose[:, 3] + b * R[0]
+    return np.concatenate([R, (-R @ centre)[:, None]], axis=1)
+
+
+def warp_error(center: np.ndarray, other: np.ndarray, shift: np.ndarray, mask: np.ndarray) -> float:
+    """Mean abs error between center and `other` sampled at x + shift (linear along the row),
+    over mask pixels whose sample lies inside the image."""
+    H, W = shift.shape
+    x = np.arange(W)[None, :] + shift                                  # [H,W] source columns
+    inside = (x >= 0) & (x <= W - 1) & mask
+    x0 = np.clip(np.floor(x).astype(int), 0, W - 2)
+    f = np.clip(x - x0, 0.0, 1.0)[..., None]
+    rows = np.arange(H)[:, None]
+    img = other.astype(np.float64)
+    warped = img[rows, x0] * (1 - f) + img[rows, x0 + 1] * f          # [H,W,3]
+    return float(np.abs(warped - center.astype(np.float64))[inside].mean())
+
+
+def test_right_view_is_the_camera_moved_plus_b_along_its_own_x(room):
+    scene, renderer = room
+    rng = np.random.default_rng(0)
+    pose = jitter_pose(scene.frames[2].cam_from_world, rng, 10.0, 0.05)   # R not world-aligned
+    K = scene.frames[2].K
+    b = 0.12
+    rec = render_triplet(renderer, K, pose, b, 64, 80, scene="room")
+    right = render_rgb_u8(renderer, K, moved_along_own_x(pose, b), 64, 80)
+    left = render_rgb_u8(renderer, K, moved_along_own_x(pose, -b), 64, 80)
+    assert psnr(rec["right"], right) >= 25
+    assert psnr(rec["left"], left) >= 25
+    assert psnr(rec["right"], left) < 25          # the sign matters: a mirrored baseline differs
+    assert rec["meta"]["baseline"] == b and rec["meta"]["nerf_version"] == "exact"
+    assert np.allclose(rec["meta"]["pose"], pose)
+
+
+@pytest.mark.parametrize("mode", ["disparity", "paper"])
+def test_warping_with_the_rendered_disparity_explains_left_and_right(room, mode):
+    scene, renderer = room
+    config = TripletConfig(height=48, width=64, baseline_mode=mode, baselines=[0.05, 0.1],
+                           disparity_range=(3.0, 8.0), focal_scale=(1.0, 1.5))
+    rng = np.random.default_rng(1)
+    for _ in range(4):
+        rec, reason = sample_triplet(renderer, scene, rng, config)
+        assert reason is None
+        d = rec["disparity"].astype(np.float64)
+        mask = rec["ao"].astype(np.float32) >= 0.5
+        zero = np.zeros_like(d)
+        right = warp_error(rec["center"], rec["right"], -d, mask)       # right pixel at x - d
+        left = warp_error(rec["center"], rec["left"], d, mask)          # left pixel at x + d
+        assert right <= warp_error(rec["center"], rec["right"], zero, mask) / 3
+        assert left <= warp_error(rec["center"], rec["left"], zero, mask) / 3
+        # The wrong sign is no better than no warp at all.
+        assert warp_error(rec["center"], rec["right"], d, mask) > 3 * right
+
+
+def test_disparity_targeted_medians_cover_the_range(room):
+    scene, renderer = room
+    d_min, d_max = 1.0, 8.0
+    config = TripletConfig(height=32, width=40, disparity_range=(d_min, d_max), focal_scale=(1.0, 2.0),
+                           poses=PoseMix(train=1, jitter=1, interpolate=1))
+    rng = np.random.default_rng(2)
+    medians = []
+    for _ in range(200):
+        rec, reason = sample_triplet(renderer, scene, rng, config)
+        assert reason is None
+        medians.append(np.median(rec["disparity"][rec["ao"] >= 0.5]))
+    medians = np.array(medians)
+    assert medians.min() >= d_min - 0.1 and medians.max() <= d_max + 0.1
+    counts, _ = np.histogram(np.clip(medians, d_min, d_max), bins=10, range=(d_min, d_max))
+    assert (counts > 0).all(), counts
+
+
+def test_paper_baselines_come_from_the_set(room):
+    scene, renderer = room
+    config = TripletConfig(height=16, width=20, baseline_mode="paper", baselines=[0.1, 0.05])
+    rng = np.random.default_rng(3)
+    seen = {sample_triplet(renderer, scene, rng, config)[0]["meta"]["baseline"] for _ in range(12)}
+    assert seen == {0.1, 0.05}
+
+
+def test_a_crop_and_scale_equal_the_window_of_a_full_frame_render(room):
+    scene, renderer = room
+    frame = scene.frames[1]
+    config = TripletConfig(height=24, width=40, focal_scale=(1.2, 1.6), random_crop=True)
+    rng = np.random.default_rng(4)
+    for _ in range(2):
+        K = render_intrinsics(frame.K, frame.width, frame.height, rng, config)
+        s = K[0, 0] / frame.K[0, 0]
+        x0, y0 = s * frame.K[0, 2] - K[0, 2], s * frame.K[1, 2] - K[1, 2]
+        assert abs(x0 - round(x0)) < 1e-9 and abs(y0 - round(y0)) < 1e-9 and (x0, y0) != (0, 0)
+        x0, y0 = round(x0), round(y0)
+        K_full = frame.K.copy()
+        K_full[:2] *= s
+        Hf, Wf = int(s * frame.height), int(s * frame.width)
+        assert x0 + 40 <= Wf and y0 + 24 <= Hf
+        crop = render_triplet(renderer, K, frame.cam_from_world, 0.1, 24, 40)
+        full = render_triplet(renderer, K_full, frame.cam_from_world, 0.1, Hf, Wf)
+        window = (slice(y0, y0 + 24), slice(x0, x0 + 40))
+        for key in ("left", "center", "right"):
+            diff = np.abs(crop[key].astype(int) - full[key][window].astype(int))
+            assert diff.max() <= 1 and (diff > 0).mean() < 0.01, key
+        np.testing.assert_allclose(crop["disparity"], full["disparity"][window], rtol=1e-4)
+        np.testing.assert_array_equal(crop["ao"], full["ao"][window])
+
+
+def test_sampled_focal_and_crop_respect_the_config(room):
+    scene, _ = room
+    frame = scene.frames[0]                                     # 80x64
+    config = TripletConfig(height=32, width=48, focal_scale=(1.0, 1.5))
+    rng = np.random.default_rng(5)
+    s_min = max(48 / 80, 32 / 64)
+    for _ in range(50):
+        K = render_intrinsics(frame.K, frame.width, frame.height, rng, config)
+        s = K[0, 0] / frame.K[0, 0]
+        assert s_min - 1e-9 <= s <= 1.5 * s_min + 1e-9
+        x0, y0 = s * frame.K[0, 2] - K[0, 2], s * frame.K[1, 2] - K[1, 2]
+        assert 0 <= x0 <= s * 80 - 48 + 1e-9 and 0 <= y0 <= s * 64 - 32 + 1e-9
+    fixed = dataclasses.replace(config, focal_scale=(1.0, 1.0), random_crop=False, height=64, width=80)
+    np.testing.assert_allclose(render_intrinsics(frame.K, 80, 64, rng, fixed), frame.K)
+
+
+def _angle_deg(Ra: np.ndarray, Rb: np.ndarray) -> float:
+    return float(np.degrees(np.arccos(np.clip((np.trace(Ra @ Rb.T) - 1) / 2, -1, 1))))
+
+
+def test_jittered_and_interpolated_poses(room):
+    scene, _ = room
+    a, b = scene.frames[0].cam_from_world, scene.frames[1].cam_from_world
+    centre = lambda p: -p[:, :3].T @ p[:, 3]                     # noqa: E731
+    np.testing.assert_allclose(interpolate_pose(a, b, 0.0), a, atol=1e-9)
+    np.testing.assert_allclose(interpolate_pose(a, b, 1.0), b, atol=1e-9)
+    mid = interpolate_pose(a, b, 0.5)
+    assert abs(_angle_deg(mid[:, :3], a[:, :3]) - _angle_deg(mid[:, :3], b[:, :3])) < 1e-6
+    assert _angle_deg(a[:, :3], b[:, :3]) > 1.0
+    np.testing.assert_allclose(centre(mid), (centre(a) + centre(b)) / 2, atol=1e-9)
+    rng = np.random.default_rng(6)
+    angles, moves = [], []
+    for _ in range(100):
+        j = jitter_pose(a, rng, 4.0, 0.05)
+        np.testing.assert_allclose(j[:, :3] @ j[:, :3].T, np.eye(3), atol=1e-9)
+        angles.append(_angle_deg(j[:, :3], a[:, :3]))
+        moves.append(np.linalg.norm(centre(j) - centre(a)))
+    assert max(angles) <= 4.0 + 1e-6 and max(angles) > 2.0
+    assert max(moves) <= 0.05 + 1e-9 and max(moves) > 0.025
+    train_only = TripletConfig(poses=PoseMix(train=1, jitter=0, interpolate=0))
+    poses = scene.poses
+    for _ in range(10):
+        _, pose = sample_pose(scene, rng, train_only)
+        assert np.abs(poses - pose).max(axis=(1, 2)).min() == 0
+
+
+def test_quality_gate_rejects_low_ao_and_non_finite_renders(room):
+    scene, renderer = room
+    frame = scene.frames[0]
+    config = TripletConfig(ao_threshold=0.5, min_ao_fraction=0.6)
+    views = render_stereo_views(renderer, frame.K, frame.cam_from_world, 0.1, 16, 20)
+    assert quality_reason(views, config) is None
+    low = dict(views, ao=views["ao"].clone())
+    low["ao"][0, :7] = 0.3                      # 7 of 16 rows of the center below the threshold
+    assert quality_reason(low, config) == "low_ao"
+    low["ao"][0, :7] = 0.5                      # exactly at the threshold counts as covered
+    assert quality_reason(low, config) is None
+    for key in ("rgb", "depth", "ao"):
+        bad = dict(views, **{key: views[key].clone()})
+        bad[key][2].view(-1)[5] = float("nan") if key != "depth" else float("inf")
+        assert quality_reason(bad, config) == "non_finite", key
+
+
+def test_config_rejects_bad_values():
+    with pytest.raises(ValueError, match="disparity_range"):
+        TripletConfig(disparity_range=(5.0, 1.0))
+    with pytest.raises(ValueError, match="focal_scale"):
+        TripletConfig(focal_scale=(0.5, 1.0))
+    with pytest.raises(ValueError, match="poses"):
+        TripletConfig(poses=PoseMix(0, 0, 0))
