@@ -53,8 +53,9 @@ def inference_seconds(repeats: int, height: int = 480, width: int = 640, iters: 
 
 
 def _state_bytes(corr) -> int:
-    """Bytes a lookup object holds beyond the two feature maps (its volume or pooled/copied levels)."""
-    return sum(t.numel() * t.element_size() for t in corr.pyramid)
+    """Bytes a lookup object holds besides the encoder's feature maps (volume, or copies and pooled levels)."""
+    held = list(corr.pyramid) + ([corr.fmap1] if isinstance(corr, LeanCorr) else [])
+    return sum(t.numel() * t.element_size() for t in held)
 
 
 def corr_memory(preset: str, height: int, width: int) -> dict:

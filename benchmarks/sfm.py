@@ -20,20 +20,16 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from factory.align import camera_extent, pose_errors  # noqa: E402
+from factory.align import camera_extent, from_camera_to_world, pose_errors  # noqa: E402
 from factory.capture import SfmConfig, pose_image_folder  # noqa: E402
 
 
 def _fountain_errors(scene, folder: Path) -> dict:
     cams = {c["image"].split("/")[-1]: c for c in json.loads((folder / "cameras.json").read_text())["cameras"]}
-    est, ref = [], []
-    for f in scene.frames:
-        c = cams[f.source_name]
-        R = np.asarray(c["R_cam_to_world"]).T
-        ref.append(np.concatenate([R, -(R @ np.asarray(c["C"]))[:, None]], axis=1))
-        est.append(f.cam_from_world)
-    centre, rot, _ = pose_errors(np.stack(est), np.stack(ref))
-    return {"median_centre_error_of_extent": float(np.median(centre) / camera_extent(np.stack(ref))),
+    gt = [cams[f.source_name] for f in scene.frames]
+    ref = from_camera_to_world(np.array([c["R_cam_to_world"] for c in gt]), np.array([c["C"] for c in gt]))
+    centre, rot, _ = pose_errors(scene.poses, ref)
+    return {"median_centre_error_of_extent": float(np.median(centre) / camera_extent(ref)),
             "median_rotation_error_deg": float(np.median(rot))}
 
 

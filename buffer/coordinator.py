@@ -27,6 +27,10 @@ class Coordinator:
     def __init__(self, config: BufferConfig, store: Store | None = None) -> None:
         self.config = config
         self.store = store if store is not None else Store.open_or_create(config)
+        shape = (self.store.capacity, self.store.height, self.store.width)
+        if shape != (config.capacity, config.height, config.width):
+            raise BufferError(f"{self.store.url}: store holds capacity {shape[0]}, {shape[1]}x{shape[2]} but the "
+                              f"config asks for capacity {config.capacity}, {config.height}x{config.width}")
         self.index, self.counters = stats_mod.rebuild(self.store)
         self.counters.history_seconds = config.snapshot_seconds
         self.limiter = RateLimiter(config.min_fill, config.samples_per_insert, config.spi_error_margin)

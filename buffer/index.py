@@ -133,5 +133,5 @@ class Index:
         self.next_order = len(ready)
 
     def table(self) -> list[list]:
-        """[[slot, state, version, scene]] of every slot (to compare indexes)."""
-        return [[i, s.state, s.version, s.scene] for i, s in enumerate(self.slots)]
+        """[[slot, state, version, scene]] of every slot (to compare indexes; 0 and "" when free)."""
+        return [[i, s.state, s.version if s.state != FREE else 0, s.scene] for i, s in enumerate(self.slots)]

@@ -16,21 +16,27 @@ DISPARITY_EDGES = np.linspace(0.0, 256.0, 65)
 AO_EDGES = np.linspace(0.0, 1.0, 21)
 HISTORY_POINTS = 512
 RATE_WINDOW = 60.0
+HIST_STRIDE = 2
 _COUNTERS = ("inserts", "samples", "leases", "expired_leases", "aborted", "rejected", "failed_validation",
              "overwritten_reads", "corrupt_rows", "bytes_written", "insert_blocked_seconds",
              "sample_blocked_seconds", "age_sum", "age_count", "age_max", "uses_sum", "evicted")
 
 
 def _hist(values: np.ndarray, edges: np.ndarray) -> list[int]:
-    v = np.clip(values[np.isfinite(values)], edges[0], edges[-1])
-    return np.histogram(v, bins=edges)[0].tolist()
+    """Counts over uniform `edges`; values outside land in the first / last bin, NaN nowhere."""
+    v = values[np.isfinite(values)] if np.isnan(values).any() else values
+    bins = len(edges) - 1
+    idx = np.clip(((v - edges[0]) * (bins / (edges[-1] - edges[0]))).astype(np.int64), 0, bins - 1)
+    return np.bincount(idx, minlength=bins).tolist()
 
 
 def sample_summary(arrays: dict[str, np.ndarray], nbytes: int, render_seconds: float = 0.0) -> dict:
-    """What a writer reports at commit (and stores in the meta row): byte count and histograms."""
+    """What a writer reports at commit (and stores in the meta row): byte count and histograms
+    of disparity and AO over every other pixel in x and y (`HIST_STRIDE`), to keep it cheap."""
+    grid = (slice(None, None, HIST_STRIDE), slice(None, None, HIST_STRIDE))
     return {"bytes": int(nbytes), "render_seconds": float(render_seconds),
-            "disparity_hist": _hist(arrays["disparity"].astype(np.float32).ravel(), DISPARITY_EDGES),
-            "ao_hist": _hist(arrays["ao"].astype(np.float32).ravel(), AO_EDGES)}
+            "disparity_hist": _hist(arrays["disparity"][grid].astype(np.float32).ravel(), DISPARITY_EDGES),
+            "ao_hist": _hist(arrays["ao"][grid].astype(np.float32).ravel(), AO_EDGES)}
 
 
 class Counters:

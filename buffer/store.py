@@ -9,17 +9,17 @@ shard is rewritten whole, so concurrent writers of neighbouring slots would lose
 
 A meta row is a little-endian uint32 payload length followed by a msgpack map; length 0 means
 the slot holds nothing (free, or being written). The group attribute ``nsf_buffer`` declares
-the schema version, capacity, sample size, meta row bytes and compression.
+the schema version, capacity, sample size, meta row bytes, compression and the checksum (CRC-32C of each array's bytes).
 """
 from __future__ import annotations
 
 import asyncio
 import struct
 import time
-import zlib
 from pathlib import Path
 from typing import Any
 
+import google_crc32c
 import msgpack
 import numpy as np
 import zarr
@@ -43,8 +43,9 @@ ARRAYS: dict[str, tuple[tuple[int, ...], str]] = {
 
 
 def checksum(array: np.ndarray) -> int:
-    """crc32 (zlib) of an array's C-order bytes."""
-    return zlib.crc32(memoryview(np.ascontiguousarray(array)).cast("B"))
+    """CRC-32C (Castagnoli, hardware-accelerated by google_crc32c, which zarr itself depends
+    on; about twice as fast as zlib.crc32) of an array's C-order bytes."""
+    return google_crc32c.value(memoryview(np.ascontiguousarray(array)).cast("B"))
 
 
 def encode_row(record: dict | None, row_bytes: int) -> np.ndarray:
@@ -120,8 +121,9 @@ class Store:
         name = str(url)
         if compression not in ("lz4", "none"):
             raise BufferError(f"{name}: compression must be lz4 or none, got {compression!r}")
-        schema = {"schema": SCHEMA_VERSION, "capacity": int(capacity), "height": int(height), "width": int(width),
-                  "meta_bytes": int(meta_bytes), "compression": compression, "created": time.time()}
+        schema = {"schema": SCHEMA_VERSION, "checksum": "crc32c", "capacity": int(capacity),
+                  "height": int(height), "width": int(width), "meta_bytes": int(meta_bytes),
+                  "compression": compression, "created": time.time()}
         try:
             group = zarr.open_group(mode="w" if overwrite else "w-", zarr_format=3,
                                     attributes={ATTR: schema}, **cls._location(url, storage_options))
@@ -207,17 +209,31 @@ class Store:
         """Write every sample array of `slot` (concurrently); returns the raw bytes written."""
         slot = self._check_slot(slot)
         self.check_arrays(arrays)
-
-        async def put() -> None:
-            await asyncio.gather(*(target.async_array.setitem(slot, arrays[name])
-                                   for name, target in self.arrays.items()))
-
-        sync(put())
+        sync(self._put_arrays(slot, arrays))
         return sum(arrays[name].nbytes for name in ARRAYS)
+
+    async def _put_arrays(self, slot: int, arrays: dict[str, np.ndarray]) -> None:
+        await asyncio.gather(*(target.async_array.setitem(slot, arrays[name]) for name, target in self.arrays.items()))
 
     def write_meta(self, slot: int, record: dict | None) -> None:
         """Write the meta row of `slot` (None clears it: the slot then holds nothing)."""
         self.meta[self._check_slot(slot)] = encode_row(record, self.meta_bytes)
+
+    def write_slot(self, slot: int, arrays: dict[str, np.ndarray], record: dict) -> int:
+        """The whole write protocol in one trip to zarr's event loop: clear the meta row, write
+        the arrays (concurrently), then the meta row. Returns the raw array bytes."""
+        slot = self._check_slot(slot)
+        self.check_arrays(arrays)
+        row = encode_row(record, self.meta_bytes)
+        meta = self.meta.async_array
+
+        async def put() -> None:
+            await meta.setitem(slot, np.zeros(self.meta_bytes, np.uint8))
+            await self._put_arrays(slot, arrays)
+            await meta.setitem(slot, row)
+
+        sync(put())
+        return sum(arrays[name].nbytes for name in ARRAYS)
 
     def _decode(self, slot: int, row: np.ndarray) -> dict | None:
         try:
@@ -232,7 +248,8 @@ class Store:
         return self._decode(slot, self.meta[slot])
 
     def read_slot(self, slot: int) -> tuple[dict[str, np.ndarray], dict | None]:
-        """(arrays, meta record) of one slot, read concurrently and unvalidated."""
+        """(arrays, meta record) of one slot, its chunks fetched concurrently; unvalidated.
+        (Fetching several slots at once is slower: their decoding contends for the CPU.)"""
         slot = self._check_slot(slot)
         sources = list(self.arrays.values()) + [self.meta]
 

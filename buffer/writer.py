@@ -1,7 +1,8 @@
 """`Writer`: puts triplet records (docs/interfaces.md "Triplet record") into the buffer.
 
-Protocol per record: lease (slot, version) from the coordinator, clear the slot's meta row,
-write the arrays, write the meta row (the record's meta + version, insert time, crc32 of each
+Protocol per record: checksums and summary first (outside the lease), then lease
+(slot, version) from the coordinator, clear the slot's meta row,
+write the arrays, write the meta row (the record's meta + version, insert time, CRC-32C of each
 array, summary), then commit. A writer that dies part way leaves a cleared meta row, so a
 rebuilt index never lists its slot; its lease expires and the slot returns to the pool.
 """
@@ -28,17 +29,16 @@ class Writer:
             raise BufferError(f"{self.store.url}: record meta must be a dict with a non-empty 'scene' string")
         arrays = {name: record.get(name) for name in ARRAYS}
         self.store.check_arrays(arrays)
+        nbytes = sum(arrays[name].nbytes for name in ARRAYS)
+        summary = sample_summary(arrays, nbytes, float(meta.get("render_seconds", 0.0)))
+        crc = {name: checksum(arrays[name]) for name in ARRAYS}
         pair = self.coordinator.lease(meta["scene"], timeout=timeout)
         if pair is None:
             return None
         slot, version = int(pair[0]), int(pair[1])
+        row = dict(meta, slot=slot, version=version, inserted=time.time(), summary=summary, crc=crc)
         try:
-            self.store.write_meta(slot, None)
-            nbytes = self.store.write_arrays(slot, arrays)
-            summary = sample_summary(arrays, nbytes, float(meta.get("render_seconds", 0.0)))
-            row = dict(meta, slot=slot, version=version, inserted=time.time(), summary=summary,
-                       crc={name: checksum(arrays[name]) for name in ARRAYS})
-            self.store.write_meta(slot, row)
+            self.store.write_slot(slot, arrays, row)
         except BaseException as e:
             self.coordinator.abort(slot, version)
             if isinstance(e, BufferError):

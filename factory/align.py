@@ -24,12 +24,6 @@ class Similarity:
         return self.scale * points @ self.rotation.T + self.translation
 
 
-def _nearest_rotation(M: np.ndarray) -> np.ndarray:
-    U, _, Vt = np.linalg.svd(M)
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
-    return U @ D @ Vt
-
-
 def umeyama(src: np.ndarray, dst: np.ndarray) -> Similarity:
     """Least-squares similarity mapping points src [N,3] onto dst [N,3] (Umeyama 1991)."""
     mu_s, mu_d = src.mean(axis=0), dst.mean(axis=0)
@@ -49,32 +43,24 @@ def rotation_angle_deg(R: np.ndarray) -> np.ndarray:
     return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
 
 
-def _rotation_errors(est: np.ndarray, ref: np.ndarray, world_rotation: np.ndarray) -> np.ndarray:
-    # est world -> ref world is world_rotation, so est's camera-to-world maps to world_rotation @ R_est^T.
-    R_est_c2w = np.transpose(est[:, :, :3], (0, 2, 1))
-    R_ref_c2w = np.transpose(ref[:, :, :3], (0, 2, 1))
-    diff = np.transpose(R_ref_c2w, (0, 2, 1)) @ (world_rotation @ R_est_c2w)
-    return rotation_angle_deg(diff)
-
-
 def pose_errors(est: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, np.ndarray, Similarity]:
     """Align est's camera centres to ref's (similarity) -> (centre errors [N] in ref units,
     rotation errors [N] in degrees, the similarity)."""
     sim = umeyama(camera_centers(est), camera_centers(ref))
     centre = np.linalg.norm(sim.apply(camera_centers(est)) - camera_centers(ref), axis=1)
-    return centre, _rotation_errors(est, ref, sim.rotation), sim
-
-
-def rotation_errors(est: np.ndarray, ref: np.ndarray) -> np.ndarray:
-    """Rotation errors [N] in degrees after the best global rotation from the rotations alone
-    (needs no camera centres, so it also suits forward-facing or near-degenerate paths)."""
+    # In ref's world, est's camera-to-world rotation becomes sim.rotation @ R_est^T.
     R_est_c2w = np.transpose(est[:, :, :3], (0, 2, 1))
-    R_ref_c2w = np.transpose(ref[:, :, :3], (0, 2, 1))
-    world = _nearest_rotation(np.einsum("nij,nkj->ik", R_ref_c2w, R_est_c2w))   # sum R_ref R_est^T
-    return _rotation_errors(est, ref, world)
+    diff = ref[:, :, :3] @ (sim.rotation @ R_est_c2w)       # R_ref_c2w^T @ aligned est  [N,3,3]
+    return centre, rotation_angle_deg(diff), sim
 
 
 def camera_extent(cam_from_world: np.ndarray) -> float:
     """Largest distance between two camera centres (the capture's size)."""
     C = camera_centers(cam_from_world)
     return float(np.linalg.norm(C[:, None] - C[None], axis=-1).max())
+
+
+def from_camera_to_world(R_c2w: np.ndarray, centres: np.ndarray) -> np.ndarray:
+    """cam_from_world [N,3,4] from camera-to-world rotations [N,3,3] and camera centres [N,3]."""
+    R = np.transpose(R_c2w, (0, 2, 1))
+    return np.concatenate([R, -np.einsum("nij,nj->ni", R, centres)[:, :, None]], axis=2)

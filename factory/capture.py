@@ -9,7 +9,6 @@ enter the scene; fewer than 3 registered is an error.
 """
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -30,17 +29,10 @@ class SfmConfig:
     max_features: int = 8192              # SIFT features per image
     sequential_above: int = 150           # sequential instead of exhaustive matching above this count
     sequential_overlap: int = 10          # neighbours matched per image in sequential mode
-    refine_principal_point: bool = True   # fixed at the image centre it costs ~0.5 deg on Strecha
+    refine_principal_point: bool = True   # fountain-P11 median rotation error: fixed 0.48 deg, refined 0.20
     num_threads: int = -1                 # -1: all cores
     seed: int = 0
     verbose: bool = False                 # show COLMAP's own log lines
-
-
-@dataclass
-class SfmResult:
-    reconstruction: pycolmap.Reconstruction   # the largest model, source units
-    total: int                                # images given to SfM
-    seconds: float
 
 
 def check_camera_model(name: str) -> str:
@@ -93,10 +85,9 @@ def _map(db: Path, image_dir: Path, sparse: Path, config: SfmConfig) -> dict:
 
 
 def run_sfm(image_dir: Path, names: list[str], work_dir: Path, config: SfmConfig = SfmConfig(),
-            source: Path | None = None) -> SfmResult:
-    """Pose the images `names` of image_dir; work_dir receives database.db and sparse/.
-    source names the capture in error messages (default image_dir)."""
-    start = time.perf_counter()
+            source: Path | None = None) -> pycolmap.Reconstruction:
+    """The largest model (capture units) posing the images `names` of image_dir; work_dir
+    receives database.db and sparse/. source names the capture in errors (default image_dir)."""
     model = check_camera_model(config.camera_model)
     work_dir.mkdir(parents=True, exist_ok=True)
     db = work_dir / "database.db"
@@ -118,15 +109,13 @@ def run_sfm(image_dir: Path, names: list[str], work_dir: Path, config: SfmConfig
         raise FactoryError(f"{source or image_dir}: COLMAP could not register any of the {len(names)} images "
                            f"(too little texture or overlap between views?); retake the capture "
                            f"with more overlap and textured surfaces")
-    best = max(models.values(), key=lambda r: r.num_reg_images())
-    return SfmResult(reconstruction=best, total=len(names), seconds=time.perf_counter() - start)
+    return max(models.values(), key=lambda r: r.num_reg_images())
 
 
 def _pose_input(source: Path, input_dir: Path, names: list[str], root: Path, name: str, work_dir: Path,
                 config: SfmConfig) -> tuple[Scene, list[str]]:
     """SfM on input_dir/names, then the Scene of its registered images (PINHOLE) in root."""
-    result = run_sfm(input_dir, names, work_dir, config, source)
-    rec = result.reconstruction
+    rec = run_sfm(input_dir, names, work_dir, config, source)
     registered = {im.name for im in rec.images.values() if im.has_pose}
     if len(registered) < MIN_IMAGES:
         raise FactoryError(f"{source}: COLMAP registered only {len(registered)} of {len(names)} images "

@@ -2,7 +2,8 @@
 
 Images keep their file names; a downscale factor K divides width and height (area averaging,
 rounded down to whole pixels). ``--max-images M`` keeps M evenly spaced images of the sorted
-list. Written images are RGB on disk; JPEGs that need no resizing are copied byte for byte.
+list. Images are stored upright (EXIF orientation applied); files needing no change are copied
+byte for byte.
 """
 from __future__ import annotations
 
@@ -81,6 +82,17 @@ def write_image(path: Path, rgb: np.ndarray) -> None:
         raise FactoryError(f"{path}: cannot write image (disk full or folder not writable?)")
 
 
+def store_image(rgb: np.ndarray, dst: Path, source: Path | None = None) -> None:
+    """Write uint8 [H,W,3] RGB to dst; a byte copy of source when rgb is exactly the pixels
+    stored in it (not EXIF-rotated, same format), so unchanged JPEGs are not re-encoded."""
+    if source is not None and source.suffix.lower() == dst.suffix.lower():
+        raw = cv2.imread(str(source), cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)
+        if raw is not None and raw.shape == rgb.shape and np.array_equal(raw[..., ::-1], rgb):
+            shutil.copyfile(source, dst)
+            return
+    write_image(dst, rgb)
+
+
 def downscale_image(rgb: np.ndarray, factor: int) -> np.ndarray:
     """Divide width and height by factor (rounded down) with area averaging."""
     if factor == 1:
@@ -121,10 +133,6 @@ def copy_images(paths: list[Path], out_dir: Path, downscale: int = 1) -> list[st
     out_dir.mkdir(parents=True, exist_ok=True)
     names = []
     for p in paths:
-        dst = out_dir / p.name
-        if downscale == 1:
-            shutil.copyfile(p, dst)
-        else:
-            write_image(dst, downscale_image(read_image(p), downscale))
+        store_image(downscale_image(read_image(p), downscale), out_dir / p.name, p)
         names.append(p.name)
     return names

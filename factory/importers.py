@@ -13,7 +13,6 @@ conventions are converted here and nowhere else:
 from __future__ import annotations
 
 import json
-import shutil
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,7 +22,7 @@ import numpy as np
 import pycolmap
 
 from factory.errors import FactoryError
-from factory.images import IMAGE_SUFFIXES, downscale_image, evenly_spaced, read_image, write_image
+from factory.images import IMAGE_SUFFIXES, downscale_image, evenly_spaced, read_image, store_image
 from factory.scene import Frame, Scene, normalize
 
 PINHOLE_MODELS = ("PINHOLE", "SIMPLE_PINHOLE")
@@ -45,30 +44,29 @@ def assemble_scene(root: Path, name: str, views: list[PosedImage], downscale: in
     """Write the views' images (undistorted, downscaled) into root/images and save scene.json."""
     if len(views) < 3:
         raise FactoryError(f"{name}: only {len(views)} posed image(s); at least 3 are needed")
+    files = [v.path.name if v.path.suffix.lower() in IMAGE_SUFFIXES else v.path.stem + ".png" for v in views]
+    if len(set(files)) != len(files):
+        raise FactoryError(f"{name}: two source images share the file name; rename them so names are unique")
     images = root / "images"
     images.mkdir(parents=True, exist_ok=True)
     frames = []
-    for v in views:
+    for v, file in zip(views, files):
         rgb = read_image(v.path)
         if rgb is None:
             raise FactoryError(f"{v.path}: cannot read image (missing or corrupt); fix or remove it from the source")
         K = np.array(v.K, dtype=np.float64)
         if v.distortion is not None and np.any(v.distortion != 0):
-            rgb = cv2.undistort(rgb, K, v.distortion)            # same K, now PINHOLE
+            K_cv = K.copy()
+            K_cv[:2, 2] -= 0.5                                  # OpenCV: pixel centres at integers
+            rgb = cv2.undistort(rgb, K_cv, v.distortion)        # same K, now PINHOLE
         h0, w0 = rgb.shape[:2]
         rgb = downscale_image(rgb, downscale)
         h, w = rgb.shape[:2]
         K[0] *= w / w0                                          # pixel edges scale exactly
         K[1] *= h / h0
-        file = v.path.name if v.path.suffix.lower() in IMAGE_SUFFIXES else v.path.stem + ".png"
-        if downscale == 1 and v.distortion is None and v.path.suffix.lower() in IMAGE_SUFFIXES:
-            shutil.copyfile(v.path, images / file)
-        else:
-            write_image(images / file, rgb)
+        store_image(rgb, images / file, v.path)
         frames.append(Frame(file=f"images/{file}", source_name=v.path.name, width=w, height=h,
                             K=K, cam_from_world=np.asarray(v.cam_from_world, dtype=np.float64)))
-    if len({f.file for f in frames}) != len(frames):
-        raise FactoryError(f"{name}: two source images share a file name; rename them")
     cfw, to_source, near, far = normalize(np.stack([f.cam_from_world for f in frames]), points, depth_range)
     for f, pose in zip(frames, cfw):
         f.cam_from_world = pose
@@ -195,6 +193,10 @@ def import_transforms(json_path: Path, root: Path, name: str, downscale: int = 1
     frames = meta.get("frames") if isinstance(meta, dict) else None
     if not frames:
         raise FactoryError(f"{json_path}: no \"frames\" list; not an instant-ngp/nerfstudio transforms.json")
+    model = meta.get("camera_model", "OPENCV")
+    if model not in ("OPENCV", "PINHOLE", "SIMPLE_PINHOLE"):
+        raise FactoryError(f"{json_path}: camera_model {model} is not supported (only OPENCV/PINHOLE); "
+                           f"add the images as a plain folder to pose them by SfM instead")
     frames = sorted(frames, key=lambda f: f.get("file_path", ""))
     base = json_path.parent
     paths = [_resolve_frame_file(base, f["file_path"]) for f in frames]

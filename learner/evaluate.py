@@ -22,6 +22,7 @@ import torch
 import torch.nn.functional as F
 from rich import box
 from rich.table import Table
+from tqdm import tqdm
 
 from learner.datasets import StereoSample
 from learner.errors import LearnerError
@@ -81,13 +82,8 @@ def evaluate(predict_fn: PredictFn, samples: Iterable[StereoSample], threshold: 
     samples = list(samples)
     if not samples:
         raise LearnerError(f"dataset {name or '?'} has no images to evaluate")
-    if progress:
-        from tqdm import tqdm
-        samples_iter = tqdm(samples, desc=f"eval {method}", unit="img")
-    else:
-        samples_iter = samples
     per_image, seconds = [], 0.0
-    for sample in samples_iter:
+    for sample in tqdm(samples, desc=f"eval {method}", unit="img", disable=not progress):
         start = time.perf_counter()
         pred = predict_fn(sample.left, sample.right, sample.ndisp)
         seconds += time.perf_counter() - start

@@ -76,7 +76,7 @@ def export_model(model: nn.Module, fmt: str, out: str | Path, height: int, width
     factor = getattr(model, "factor", 1)
     if height <= 0 or width <= 0 or height % factor or width % factor:
         raise LearnerError(f"export size {height}x{width} must be positive multiples of {factor} for this model")
-    iters = int(iters or model.config.test_iters)
+    iters = int(iters or getattr(model.config, "test_iters", 1))
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     graph = FinalDisparity(model.cpu().float().eval(), iters).eval()
@@ -89,7 +89,7 @@ def export_model(model: nn.Module, fmt: str, out: str | Path, height: int, width
                               input_names=["left", "right"], output_names=["disparity"])
             exported = _run_onnx(out, left, right)
         else:
-            torch.jit.trace(graph, (left, right)).save(str(out))
+            torch.jit.trace(graph, (left, right), check_trace=False).save(str(out))  # verified below
             exported = torch.jit.load(str(out))(left, right)
     diff = float((exported - reference).abs().max())
     if not diff <= TOLERANCE_PX:

@@ -38,8 +38,8 @@ def warp(image: torch.Tensor, disparity: torch.Tensor, side: str) -> tuple[torch
     _check("disparity", disparity, (b, 1, h, w))
     xs = torch.arange(w, device=image.device, dtype=disparity.dtype).view(1, 1, 1, w)
     source = xs - disparity if side == "right" else xs + disparity      # [B,1,H,W] columns
-    valid = (source >= 0) & (source <= w - 1)
-    source = source.clamp(0, w - 1)
+    valid = (source >= 0) & (source <= w - 1)                            # False for NaN too
+    source = torch.nan_to_num(source, nan=0.0).clamp(0, w - 1)
     x0 = source.detach().floor()
     frac = (source - x0).to(image.dtype)                                 # [B,1,H,W] in [0,1)
     i0 = x0.long()

@@ -42,8 +42,8 @@ def config_for(width: int, num_disparities: int) -> SgbmConfig:
     """Settings tuned by image size: the window and the speckle size grow with the width.
 
     Measured on the 35 legacy Middlebury pairs (~450 px wide): block 3 or 5, uniqueness 5-15,
-    3-way or full 8-path SGBM all land within 0.6 points of bad-2; 3-way is the fastest and
-    its memory stays O(W x ndisp) at Middlebury F size.
+    3-way or full 8-path SGBM all land within 0.6 points of bad-2; 3-way is the fastest, and
+    unlike the full 8-path mode it needs no O(W x H x ndisp) buffer at Middlebury F size.
     """
     block = 5 if width <= 1400 else 7
     speckle = int(100 * max(1.0, width / 640) ** 2)
@@ -118,17 +118,18 @@ def estimate_num_disparities(left: np.ndarray, right: np.ndarray) -> int:
     """Search range for an uncalibrated pair: a coarse SGBM pass at <= 320 px width.
 
     The coarse pass searches up to half the coarse width; the 99th percentile of its confident
-    disparities, scaled back and given a 25 % margin, sets the range (multiple of 16).
+    disparities, scaled back, plus 25 % and 8 px of margin, sets the range (multiple of 16).
     """
     w = left.shape[1]
-    scale = min(1.0, 320.0 / w)
-    size = (max(32, int(round(w * scale))), max(8, int(round(left.shape[0] * scale))))
-    small_l = cv2.resize(left, size, interpolation=cv2.INTER_AREA)
-    small_r = cv2.resize(right, size, interpolation=cv2.INTER_AREA)
-    coarse_range = round_up_16(size[0] / 2)
+    if w > 320:
+        size = (320, max(8, int(round(left.shape[0] * 320 / w))))
+        left = cv2.resize(left, size, interpolation=cv2.INTER_AREA)
+        right = cv2.resize(right, size, interpolation=cv2.INTER_AREA)
+    scale = left.shape[1] / w  # coarse pixels per full-resolution pixel
+    coarse_range = round_up_16(left.shape[1] / 2)
     cfg = SgbmConfig(num_disparities=coarse_range, block_size=5, uniqueness=15)
-    channels = 1 if small_l.ndim == 2 else small_l.shape[2]
-    disp = _raw(_matcher(cfg, channels), small_l, small_r, coarse_range)
+    channels = 1 if left.ndim == 2 else left.shape[2]
+    disp = _raw(_matcher(cfg, channels), left, right, coarse_range)
     good = disp[np.isfinite(disp)]
     if good.size < 0.05 * disp.size:
         return round_up_16(w / 4)

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from conftest import require_data
 
-from factory.align import camera_extent, pose_errors, rotation_angle_deg, umeyama
+from factory.align import camera_extent, from_camera_to_world, pose_errors, rotation_angle_deg
 from factory.capture import pose_image_folder, pose_video
 from factory.errors import FactoryError
 from factory.images import copy_images, scan_folder
@@ -52,11 +52,8 @@ def test_umeyama_recovers_a_similarity_and_pose_errors_vanish():
 
 def _fountain_gt(folder) -> dict[str, np.ndarray]:
     cams = json.loads((folder / "cameras.json").read_text())["cameras"]
-    out = {}
-    for c in cams:
-        R = np.asarray(c["R_cam_to_world"]).T                  # world -> camera
-        out[c["image"].split("/")[-1]] = np.concatenate([R, -(R @ np.asarray(c["C"]))[:, None]], axis=1)
-    return out
+    poses = from_camera_to_world(np.array([c["R_cam_to_world"] for c in cams]), np.array([c["C"] for c in cams]))
+    return {c["image"].split("/")[-1]: pose for c, pose in zip(cams, poses)}
 
 
 @pytest.mark.slow
@@ -111,6 +108,26 @@ def test_scan_folder_skips_corrupt_and_non_images_and_thins_evenly(tmp_path):
     assert cv2.imread(str(tmp_path / "out" / names[0])).shape == (10, 15, 3)
     with pytest.raises(FactoryError, match="at least 3"):
         scan_folder(tmp_path, max_images=2)
+
+
+def _with_exif_orientation(jpeg: bytes, orientation: int) -> bytes:
+    """The JPEG with an EXIF APP1 segment holding only the Orientation tag (0x0112)."""
+    tiff = b"II*\x00" + (8).to_bytes(4, "little") + (1).to_bytes(2, "little")
+    tiff += (0x0112).to_bytes(2, "little") + (3).to_bytes(2, "little") + (1).to_bytes(4, "little")
+    tiff += orientation.to_bytes(2, "little") + b"\x00\x00" + (0).to_bytes(4, "little")
+    app1 = b"Exif\x00\x00" + tiff
+    return jpeg[:2] + b"\xff\xe1" + (len(app1) + 2).to_bytes(2, "big") + app1 + jpeg[2:]
+
+
+def test_exif_rotated_photos_are_stored_upright_and_plain_ones_copied(tmp_path):
+    rng = np.random.default_rng(0)
+    _, jpeg = cv2.imencode(".jpg", rng.integers(0, 255, (40, 60, 3), dtype=np.uint8))
+    (tmp_path / "plain.jpg").write_bytes(jpeg.tobytes())
+    (tmp_path / "phone.jpg").write_bytes(_with_exif_orientation(jpeg.tobytes(), 6))   # 90 degrees clockwise
+    copy_images([tmp_path / "plain.jpg", tmp_path / "phone.jpg"], tmp_path / "out")
+    assert (tmp_path / "out" / "plain.jpg").read_bytes() == jpeg.tobytes()
+    raw = cv2.imread(str(tmp_path / "out" / "phone.jpg"), cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)
+    assert raw.shape == (60, 40, 3)                    # the pixels themselves are upright now
 
 
 def _blur(img: np.ndarray) -> np.ndarray:

@@ -95,6 +95,16 @@ def test_eval_and_predict_agree_for_an_untrained_tiny_checkpoint(tmp_path, legac
             assert scored[region][key] == pytest.approx(row[region][key], rel=1e-5, abs=1e-6)
 
 
+def test_padding_to_32_replicates_and_crops_back():
+    from learner.evaluate import pad_to_multiple
+
+    images = torch.arange(2 * 3 * 5 * 7, dtype=torch.float32).reshape(2, 3, 5, 7)
+    padded, (left, right, top, bottom) = pad_to_multiple(images)
+    assert padded.shape == (2, 3, 32, 32) and (left + right, top + bottom) == (25, 27)
+    assert torch.equal(padded[..., top:top + 5, left:left + 7], images)
+    assert torch.equal(padded[..., 0, 0], images[..., 0, 0])  # replicated corner
+
+
 def test_predict_folders_of_pairs(tmp_path, legacy):
     data = _write_folder(tmp_path / "pairs", [legacy["Tsukuba"], legacy["Venus"]], with_noc=False)
     (data / "right" / "Venus.png").rename(data / "right" / "unmatched.png")  # left-only: skipped

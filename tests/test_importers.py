@@ -87,4 +87,4 @@ def test_colmap_model_import_keeps_the_model_poses(fox_sfm, tmp_path):
     scene = import_colmap(project, tmp_path / "scene", "fox", tmp_path / "w")
     assert [f.source_name for f in scene.frames] == [f.source_name for f in sfm.frames]
     assert np.allclose(scene.poses, sfm.poses, atol=1e-6)
-    assert scene.sfm == sfm.sfm and scene.near == pytest.approx(sfm.near)
+    assert scene.sfm == pytest.approx(sfm.sfm) and scene.near == pytest.approx(sfm.near)

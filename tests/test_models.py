@@ -127,17 +127,19 @@ def test_lean_and_all_pairs_models_agree():
     assert (a - b).abs().max() < 1e-4
 
 
-def test_frozen_batchnorm_stays_frozen_in_train_mode():
-    model = build_model("tiny").freeze_bn().train()
-    bns = [m for m in model.modules() if isinstance(m, torch.nn.BatchNorm2d)]
-    before = [m.running_mean.clone() for m in bns]
-    model(*_pair(b=2), iters=1)
-    assert bns and not any(m.training for m in bns)
-    assert model.training and model.update.training
-    assert all(torch.equal(b, m.running_mean) for b, m in zip(before, bns))
-    unfrozen = build_model("tiny").train()
-    unfrozen(*_pair(b=2), iters=1)  # control: without freezing the statistics move
-    assert not torch.equal(unfrozen.cnet.trunk.stem[1].running_mean, torch.zeros_like(before[0]))
+@pytest.mark.parametrize("preset, overrides", [("tiny", {}), ("psmnet", {"max_disparity": 16})])
+def test_frozen_batchnorm_stays_frozen_in_train_mode(preset, overrides):
+    def batchnorms(model):
+        return [m for m in model.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
+    left, right = _pair(b=2, h=32, w=64)
+    model = build_model(preset, **overrides).freeze_bn().train()
+    before = [m.running_mean.clone() for m in batchnorms(model)]
+    model(left, right, iters=1)
+    assert before and not any(m.training for m in batchnorms(model)) and model.training
+    assert all(torch.equal(b, m.running_mean) for b, m in zip(before, batchnorms(model)))
+    control = build_model(preset, **overrides).train()  # without freezing the statistics move
+    control(left, right, iters=1)
+    assert not torch.equal(batchnorms(control)[0].running_mean, before[0])
 
 
 def test_presets_parameter_counts_and_description():
@@ -182,7 +184,7 @@ def test_checkpoint_round_trip_gives_identical_outputs(tmp_path):
 def test_foreign_or_corrupt_checkpoints_are_one_line_errors(tmp_path):
     other = tmp_path / "other.pt"
     torch.save(torch.nn.Linear(3, 2).state_dict(), other)  # another model's plain state dict
-    with pytest.raises(LearnerError, match="not an NS-Factory RAFT-Stereo checkpoint"):
+    with pytest.raises(LearnerError, match="not an NS-Factory stereo checkpoint"):
         load_checkpoint(other)
     corrupt = tmp_path / "corrupt.pt"
     save_checkpoint(corrupt, build_model("tiny"))
@@ -198,3 +200,26 @@ def test_foreign_or_corrupt_checkpoints_are_one_line_errors(tmp_path):
         load_checkpoint(mismatched)
     with pytest.raises(LearnerError, match="does not exist"):
         load_checkpoint(tmp_path / "missing.pt")
+
+
+def test_psmnet_preset_outputs_and_cost_volume_convention(tmp_path):
+    psm = describe("psmnet")
+    assert psm["max_disparity"] == 256 and abs(psm["params"] - 5.22e6) / 5.22e6 < 0.05
+    torch.manual_seed(0)
+    model = build_model("psmnet", max_disparity=32).train()
+    left, right = _pair(b=1, h=32, w=64)
+    preds = model(left, right, iters=5)  # iters is ignored by PSMNet
+    assert len(preds) == 3 and all(p.shape == (1, 1, 32, 64) for p in preds)
+    sum(p.mean() for p in preds).backward()
+    assert all(p.grad is not None for p in model.parameters())
+    # Level d pairs left column x with right column x - d (positive disparity), zero where x < d.
+    f_left, f_right = torch.randn(1, 4, 2, 12), torch.randn(1, 4, 2, 12)
+    volume = model._cost_volume(f_left, f_right)  # [1,8,8,2,12]
+    assert torch.equal(volume[:, 4:, 3, :, 5], f_right[..., 2]) and torch.equal(volume[:, :4, 3, :, 5], f_left[..., 5])
+    assert not volume[:, :, 3, :, :3].any()
+    path = save_checkpoint(tmp_path / "psm.pt", model.eval(), {"step": 1})
+    loaded, _ = load_checkpoint(path)
+    assert isinstance(loaded, type(model)) and loaded.config == model.config
+    with torch.no_grad():
+        assert torch.equal(model(left, right)[-1], loaded(left, right)[-1])
+        assert len(loaded(left, right)) == 1

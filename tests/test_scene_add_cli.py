@@ -99,7 +99,7 @@ def test_transforms_with_missing_files(tmp_path, capsys):
 
 
 @pytest.mark.slow
-def test_image_folder_with_corrupt_and_non_image_files(tmp_path, capsys):
+def test_image_folder_with_corrupt_non_image_and_unregistrable_files(tmp_path, capsys):
     fountain = require_data("scenes", "fountain-P11", "images")
     photos = tmp_path / "photos"
     photos.mkdir()
@@ -108,15 +108,18 @@ def test_image_folder_with_corrupt_and_non_image_files(tmp_path, capsys):
     data = (photos / "0005.jpg").read_bytes()
     (photos / "0005.jpg").write_bytes(data[: len(data) // 3])      # truncated download
     (photos / "notes.txt").write_text("shot at noon")
+    cv2.imwrite(str(photos / "9999.png"), np.random.default_rng(0).integers(0, 255, (512, 768, 3), dtype=np.uint8))
     ws = tmp_path / "ws"
     code, out, err = _add(capsys, ws, photos, "--name", "fountain", "--downscale", 2)
     assert code == 0, err
     assert "skipped 1 corrupt image(s) (0005.jpg)" in err and "skipped 1 non-image file(s) (notes.txt)" in err
-    assert "from images" in out and "4 images" in out and "registered 4/4" in out
+    assert "registered 4 of 5 images; left out 9999.png" in err
+    assert "from images" in out and "4 images" in out and "registered 4/5" in out
     scene = json.loads((ws / "scenes" / "fountain" / "scene.json").read_text())
     assert [f["source_name"] for f in scene["frames"]] == ["0003.jpg", "0004.jpg", "0006.jpg", "0007.jpg"]
-    assert scene["sfm"]["registered"] == 4 and scene["sfm"]["total"] == 4
+    assert scene["sfm"]["registered"] == 4 and scene["sfm"]["total"] == 5
+    assert sorted(p.name for p in (ws / "scenes" / "fountain" / "images").iterdir()) == ["0003.jpg", "0004.jpg", "0006.jpg", "0007.jpg"]
     assert main(["--workspace", str(ws), "scene", "list"]) == 0
     table = capsys.readouterr().out.splitlines()
     assert table[0].split()[:2] == ["scene", "images"] and table[1].split()[:2] == ["fountain", "4"]
-    assert "4/4" in table[1] and table[1].split()[-2:] == ["no", "-"]
+    assert "4/5" in table[1] and table[1].split()[-2:] == ["no", "-"]

@@ -31,6 +31,7 @@ class FieldConfig:
     geo_features: int = 15           # features passed from the density MLP to the colour MLP
     color_hidden: int = 64           # colour MLP width
     dir_frequencies: int = 4         # sin/cos frequencies of the view direction (0: no view dependence)
+    density_bias: float = -1.0       # initial log-density: untrained space starts below the occupancy threshold
 
 
 @dataclass
@@ -39,6 +40,7 @@ class OccupancyConfig:
     resolution: int = 64             # cells per side over the field's cube
     threshold: float = 0.01          # a cell is occupied when its opacity over one render step exceeds this
     update_every: int = 16           # training steps between updates
+    warmup_steps: int = 64           # first update after this many steps (all samples evaluated before)
     ema: float = 0.95                # decay of the cell density (max(decayed, new))
     cells_per_update: float = 0.25   # fraction of the cells re-evaluated per update
 

@@ -42,6 +42,8 @@ class RadianceField(nn.Module):
         self.encoder = build_encoder(encoder_cfg)
         self.density_mlp = nn.Sequential(nn.Linear(self.encoder.out_dim, cfg.hidden), nn.ReLU(),
                                          nn.Linear(cfg.hidden, 1 + cfg.geo_features))
+        with torch.no_grad():
+            self.density_mlp[-1].bias[0] = cfg.density_bias
         dir_dim = 3 + 6 * cfg.dir_frequencies
         self.color_mlp = nn.Sequential(nn.Linear(cfg.geo_features + dir_dim, cfg.color_hidden), nn.ReLU(),
                                        nn.Linear(cfg.color_hidden, cfg.color_hidden), nn.ReLU(),

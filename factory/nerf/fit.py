@@ -111,16 +111,17 @@ def fit_scene(scene_root: str | Path, config: NerfConfig, progress: bool = True,
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
-        if config.occupancy.enabled and step % config.occupancy.update_every == 0:
+        oc = config.occupancy
+        if oc.enabled and step >= oc.warmup_steps and step % oc.update_every == 0:
             occupied = model.update_grid(gen)
         rays = int(min(fc.max_batch_rays, max(256, rays * fc.samples_per_batch / max(out["evaluated"], 1))))
         seconds += time.perf_counter() - t0
-        train_psnr = psnr(float(mse))
+        train_psnr = psnr(mse.item())
         if step % fc.log_every == 0 or step == fc.steps:
             held = heldout_psnr(model, scene, held_ids) if fc.eval_every and step % fc.eval_every == 0 else None
             curve.append({"step": step, "seconds": round(seconds, 3), "train_psnr": round(train_psnr, 3),
                           "heldout_psnr": None if held is None else round(held, 3)})
-        bar.set_postfix(loss=f"{float(loss):.4f}", psnr=f"{train_psnr:.2f}", rays=rays, occ=f"{occupied:.2f}")
+        bar.set_postfix(loss=f"{loss.item():.4f}", psnr=f"{train_psnr:.2f}", rays=rays, occ=f"{occupied:.2f}")
     final = heldout_psnr(model, scene, held_ids)
     save_checkpoint(model, scene.root, fc.steps)
     report = {"preset": config.preset, "steps": fc.steps, "seconds": round(seconds, 3),

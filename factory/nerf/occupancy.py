@@ -2,8 +2,9 @@
 every few steps, so rendering evaluates the field only at samples inside occupied cells.
 
 A cell is occupied when its density would make one render step opaque beyond `threshold`:
-sigma > -ln(1 - threshold) / step (step: the typical distance between samples, scene units).
-Before the first update every cell is occupied.
+sigma > -ln(1 - threshold) / step (step: the typical distance between samples, scene units),
+or exceeds the grid's mean density when that is lower (as Instant-NGP does), so an early grid
+never empties itself. Before the first update every cell is occupied.
 """
 from __future__ import annotations
 
@@ -42,7 +43,6 @@ class OccupancyGrid(nn.Module):
         occupied fraction. density_fn: grid coords [P,3] -> sigma [P]."""
         r = self.cfg.resolution
         dev = self.density.device
-        self.sigma_threshold.fill_(-math.log(1 - self.cfg.threshold) / step_length)
         flat = self.density.view(-1)
         first = torch.isinf(flat).all()
         n = r ** 3 if first else max(1, int(self.cfg.cells_per_update * r ** 3))
@@ -55,4 +55,5 @@ class OccupancyGrid(nn.Module):
         flat[cells] = torch.maximum(old * self.cfg.ema, sigma)
         if first:
             flat[torch.isinf(flat)] = 0.0
+        self.sigma_threshold.fill_(min(-math.log(1 - self.cfg.threshold) / step_length, float(flat.mean())))
         return float((flat > self.sigma_threshold).float().mean())

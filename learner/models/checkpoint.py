@@ -1,7 +1,8 @@
 """Model checkpoints: plain dicts of tensors and primitives, read with ``torch.load(weights_only=True)``.
 
-Layout: ``{"format": FORMAT, "preset": str | None, "model_config": dict, "state_dict": {...},
-"info": dict}``. ``info`` is the caller's (step, metrics, optimizer state...), and must itself be
+Layout: ``{"format": FORMAT, "arch": "raft-stereo" | "psmnet", "preset": str | None, "model_config": dict,
+"state_dict": {...}, "info": dict}``; ``model_config`` is authoritative (``preset`` is the name the
+model was built from, a label). ``info`` is the caller's (step, metrics, optimizer state...), and must itself be
 plain (tensors, numbers, strings, lists, dicts) to load back.
 """
 from __future__ import annotations
@@ -14,17 +15,18 @@ import torch
 from torch import nn
 
 from learner.errors import LearnerError
-from learner.models.raft_stereo import RAFTStereo, RAFTStereoConfig
+from learner.models.presets import ARCHS
 
-FORMAT = "nsf-raft-stereo/1"
+FORMAT = "nsf-stereo-checkpoint/1"
 
 
-def save_checkpoint(path: str | Path, model: RAFTStereo, info: dict | None = None) -> Path:
+def save_checkpoint(path: str | Path, model: nn.Module, info: dict | None = None) -> Path:
     """Write ``model`` (and ``info``) to ``path`` atomically: a temp file in the same folder, then rename."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     payload = {
         "format": FORMAT,
+        "arch": model.arch,
         "preset": model.preset,
         "model_config": model.config.to_dict(),
         "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
@@ -43,7 +45,7 @@ def save_checkpoint(path: str | Path, model: RAFTStereo, info: dict | None = Non
     return path
 
 
-def load_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> tuple[RAFTStereo, dict]:
+def load_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> tuple[nn.Module, dict]:
     """-> (model on ``device`` in eval mode, info). Errors name the file and what is wrong with it."""
     path = Path(path)
     if not path.is_file():
@@ -53,12 +55,18 @@ def load_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> tup
     except Exception as e:  # noqa: BLE001 - any unreadable file is the same user error
         raise LearnerError(f"checkpoint {path} is corrupt or not a torch file ({type(e).__name__}): "
                            f"use a checkpoint written by nsf train") from e
-    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
-        found = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
-        raise LearnerError(f"checkpoint {path} is not an NS-Factory RAFT-Stereo checkpoint (format {found!r}, "
-                           f"expected {FORMAT!r}): use a checkpoint written by nsf train")
-    model = RAFTStereo(RAFTStereoConfig.from_dict(payload["model_config"]), preset=payload.get("preset"))
-    _load_state(model, payload["state_dict"], path)
+    if not isinstance(payload, dict) or payload.get("format") != FORMAT or payload.get("arch") not in ARCHS:
+        found = (payload.get("format"), payload.get("arch")) if isinstance(payload, dict) else type(payload).__name__
+        raise LearnerError(f"checkpoint {path} is not an NS-Factory stereo checkpoint (found {found!r}, expected "
+                           f"format {FORMAT!r}, arch one of {sorted(ARCHS)}): use a checkpoint written by nsf train")
+    model_cls, config_cls = ARCHS[payload["arch"]]
+    try:
+        config = config_cls.from_dict(payload["model_config"])
+    except (KeyError, TypeError, ValueError) as e:
+        raise LearnerError(f"checkpoint {path} has an unusable model_config ({e}): "
+                           f"the file is damaged or was edited") from e
+    model = model_cls(config, preset=payload.get("preset"))
+    _load_state(model, payload.get("state_dict", {}), path)
     return model.to(device).eval(), payload.get("info", {})
 
 

@@ -10,9 +10,9 @@ columns outside the image count as zero correlation.
 Two implementations with identical results:
 - ``AllPairsCorr`` builds every level's [B, H, W1, W2/2**i] volume once (fast lookups; memory
   grows with W1 * W2).
-- ``LeanCorr`` keeps only the pooled right features and computes the few correlations each
-  lookup needs (memory of a feature map; meant for inference on large images — under autograd it
-  keeps every gathered tap for the backward pass).
+- ``LeanCorr`` keeps only (pooled) feature maps and computes the few correlations each lookup
+  needs: memory linear in the width, lookups much slower. Meant for inference on wide images
+  (Middlebury F); under autograd it keeps every gathered tap for the backward pass.
 Pooling correlation over right columns equals correlating with the pooled right features, and
 interpolating correlation equals correlating with interpolated features, hence the agreement.
 """
@@ -68,14 +68,15 @@ class AllPairsCorr:
 class LeanCorr:
     """Correlation computed only at the looked-up columns; same call and output as ``AllPairsCorr``.
 
-    Holds the features row-major ([B,H,W,C], one C-vector per column) so each tap is a row gather
-    of C-vectors plus a dot product; beyond the feature maps it keeps only the pooled right levels.
+    Holds row-major copies of the features ([B,H,W,C], one C-vector per column) so each tap is a
+    row gather of C-vectors and a dot product: its memory is ~2.9 feature maps whatever the width,
+    against W1*W2*1.9 floats per row for the all-pairs volume (smaller once W1 > ~1.5*C).
     """
 
     def __init__(self, fmap1: torch.Tensor, fmap2: torch.Tensor, levels: int = 4, radius: int = 4):
         self.scale = 1.0 / math.sqrt(fmap1.shape[1])
         self.radius = radius
-        self.fmap1 = fmap1.permute(0, 2, 3, 1)  # [B,H,W1,C]
+        self.fmap1 = fmap1.permute(0, 2, 3, 1).contiguous()  # [B,H,W1,C]
         pyramid = [fmap2]
         for _ in range(levels - 1):
             pyramid.append(F.avg_pool2d(pyramid[-1], (1, 2), (1, 2)))  # [B,C,H,W2/2**i]

@@ -1,16 +1,26 @@
-"""Named RAFT-Stereo configurations, each with its default train/test iteration counts.
+"""Named model configurations and the architectures they build.
 
-- ``raft-stereo``: the paper's network (~11.1M parameters; 1/4 resolution, 3 GRU levels).
+- ``raft-stereo``: the paper's network (~11.1M parameters; 1/4 resolution, 3 GRU levels;
+  22 training / 32 test iterations).
 - ``raft-stereo-realtime``: RAFT-Stereo's fast variant — shared context/feature backbone,
   1/8 resolution, 2 GRU levels, slow-fast GRU, 7 test iterations.
-- ``tiny``: a few hundred thousand parameters at 1/8 resolution with 2 GRU levels, for CPU
-  training in tests and on laptops (128x256 crops, batch 2).
+- ``tiny``: ~0.6M-parameter RAFT-Stereo at 1/8 resolution with 2 GRU levels and 8/12
+  iterations, for CPU training in tests and on laptops (128x256 crops, batch 2).
+- ``psmnet``: PSMNet stacked hourglass with d_max 256 (~5.22M parameters), the paper's
+  second backbone.
 """
 from __future__ import annotations
 
-from learner.models.raft_stereo import RAFTStereoConfig
+from learner.models.psmnet import PSMNet, PSMNetConfig
+from learner.models.raft_stereo import RAFTStereo, RAFTStereoConfig
 
-PRESETS: dict[str, RAFTStereoConfig] = {
+# arch name -> (model class, config class); checkpoints record the arch name.
+ARCHS: dict[str, tuple[type, type]] = {
+    RAFTStereo.arch: (RAFTStereo, RAFTStereoConfig),
+    PSMNet.arch: (PSMNet, PSMNetConfig),
+}
+
+PRESETS: dict[str, RAFTStereoConfig | PSMNetConfig] = {
     "raft-stereo": RAFTStereoConfig(),
     "raft-stereo-realtime": RAFTStereoConfig(
         n_downsample=3, n_gru_layers=2, shared_backbone=True, slow_fast_gru=True,
@@ -18,4 +28,12 @@ PRESETS: dict[str, RAFTStereoConfig] = {
     "tiny": RAFTStereoConfig(
         n_downsample=3, n_gru_layers=2, hidden_dim=32, encoder_dims=(16, 24, 32), feature_dim=64,
         motion_dim=32, motion_width=32, head_dim=64, train_iters=8, test_iters=12),
+    "psmnet": PSMNetConfig(max_disparity=256),
 }
+
+
+def arch_of(config: RAFTStereoConfig | PSMNetConfig) -> str:
+    for name, (_, config_cls) in ARCHS.items():
+        if isinstance(config, config_cls):
+            return name
+    raise TypeError(f"not a model config: {type(config).__name__}")

@@ -22,6 +22,7 @@ from torch import nn
 from learner.errors import LearnerError
 from learner.models.corr import CORR_KINDS
 from learner.models.extractor import ContextEncoder, FeatureEncoder, SharedFeatureHead
+from learner.models.freeze import FreezableBatchNorm
 from learner.models.update import MultiLevelUpdate
 
 
@@ -79,19 +80,20 @@ def convex_upsample(disp: torch.Tensor, mask: torch.Tensor, factor: int) -> torc
     return up.permute(0, 3, 1, 4, 2).reshape(b, 1, h * factor, w * factor)
 
 
-class RAFTStereo(nn.Module):
+class RAFTStereo(FreezableBatchNorm, nn.Module):
     """``model(left, right, iters=None)`` with [B,3,H,W] images in 0..255 -> list of [B,1,H,W] disparities.
 
     ``iters`` defaults to the config's train_iters in training mode and test_iters in eval mode;
     ``final_only=True`` upsamples and returns only the last prediction (inference). H and W must be
-    multiples of 2**n_downsample (pad beforehand).
+    multiples of 2**n_downsample (pad beforehand). ``freeze_bn()`` fixes BatchNorm statistics.
     """
+
+    arch = "raft-stereo"
 
     def __init__(self, config: RAFTStereoConfig, preset: str | None = None):
         super().__init__()
         self.config = config
         self.preset = preset
-        self._bn_frozen = False
         c = config
         self.factor = 2 ** c.n_downsample
         self.cnet = ContextEncoder(c.encoder_dims, c.hidden_dim, c.n_gru_layers, c.n_downsample)
@@ -104,21 +106,6 @@ class RAFTStereo(nn.Module):
             nn.Conv2d(c.hidden_dim, 3 * c.hidden_dim, 3, padding=1) for _ in range(c.n_gru_layers))
         self.update = MultiLevelUpdate(c.n_gru_layers, c.hidden_dim, c.corr_levels * (2 * c.corr_radius + 1),
                                        c.motion_dim, c.head_dim, self.factor, c.motion_width)
-
-    # -- BatchNorm freezing -------------------------------------------------------------------
-    def freeze_bn(self) -> "RAFTStereo":
-        """Keep every BatchNorm in eval mode (running statistics fixed) from now on, also after
-        ``train()``; their affine weights stay trainable, as in RAFT-Stereo's training."""
-        self._bn_frozen = True
-        return self.train(self.training)
-
-    def train(self, mode: bool = True) -> "RAFTStereo":
-        super().train(mode)
-        if self._bn_frozen:
-            for m in self.modules():
-                if isinstance(m, nn.BatchNorm2d):
-                    m.eval()
-        return self
 
     # -- forward ------------------------------------------------------------------------------
     @staticmethod
@@ -171,7 +158,7 @@ class RAFTStereo(nn.Module):
         disp = torch.zeros(b, 1, h, w, device=left.device)  # coarse-grid pixels
         predictions = []
         for it in range(iters):
-            disp = disp.detach()
+            disp = disp.detach()  # as in RAFT: no gradient through earlier estimates' lookups
             features = corr(self.right_columns(disp))  # [B,levels*(2r+1),h,w], read at x - d
             with torch.autocast(**amp):
                 if c.slow_fast_gru:

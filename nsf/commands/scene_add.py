@@ -12,24 +12,22 @@ from pathlib import Path
 
 HELP = "add a capture (image folder, video, transforms.json, LLFF folder or COLMAP model) as a posed scene"
 
-KINDS = ("images", "video", "transforms", "llff", "colmap")
-
 
 def add_arguments(parser) -> None:
     parser.add_argument("source", type=Path,
                         help="image folder, video file, transforms.json (or its folder), LLFF folder "
                              "(poses_bounds.npy) or COLMAP sparse model folder")
     parser.add_argument("--name", required=True, help="scene name (folder WORKSPACE/scenes/NAME)")
-    parser.add_argument("--downscale", type=int, default=1, help="divide image width and height by K (default 1)")
-    parser.add_argument("--max-images", type=int, default=None,
+    parser.add_argument("--downscale", type=int, default=1, metavar="K", help="divide image width and height by K (default 1)")
+    parser.add_argument("--max-images", type=int, default=None, metavar="M",
                         help="keep at most M evenly spaced images (default: all; 100 frames of a video)")
-    parser.add_argument("--camera-model", default="SIMPLE_RADIAL",
+    parser.add_argument("--camera-model", default="SIMPLE_RADIAL", metavar="MODEL",
                         help="COLMAP camera model for SfM, e.g. SIMPLE_RADIAL, OPENCV, PINHOLE (default SIMPLE_RADIAL)")
     parser.add_argument("--force", action="store_true", help="replace an existing scene of that name")
 
 
 def detect_kind(source: Path) -> str:
-    """Which kind of capture source is: one of KINDS."""
+    """Which kind of capture source is: images, video, transforms, llff or colmap."""
     from factory.errors import FactoryError
     from factory.importers import find_model
     from factory.video import VIDEO_SUFFIXES
@@ -105,6 +103,7 @@ def run(args) -> int:
     kind = detect_kind(source)
     scenes.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".tmp-{args.name}-", dir=scenes))
+    tmp.chmod(0o755)                                   # mkdtemp makes it private
     try:
         scene, warnings = build(kind, source.resolve(), tmp, args)
         shutil.rmtree(tmp / ".work", ignore_errors=True)

@@ -1,0 +1,153 @@
+"""Replay-buffer throughput against plain .npy files, measured in one run; prints one JSON line.
+
+Triplet samples of 384x768 (left/center/right uint8, disparity float32, ao float16: 4.42 MB)
+with smooth, render-like content. Writes with 1 and 2 writer threads through Writer
+(checksums, summary, lease, arrays, meta, commit) vs np.save of the same arrays (one file
+each); reads as validated batches of 8 through Reader vs np.load of the same files into the
+same tensors. Each figure is the best of --repeats runs, buffer and .npy interleaved, since
+the CPUs may be shared. ratio = npy time / buffer time (> 1: the buffer is faster).
+Usage: python benchmarks/buffer.py [--samples N] [--repeats R] [--dir D]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import shutil
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+# This file is named like the package it measures: import the package from the repository root.
+_HERE = Path(__file__).resolve().parent
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE] + [str(_HERE.parent)]
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+from buffer import BufferConfig, Coordinator, Reader, Writer  # noqa: E402
+from buffer.store import ARRAYS  # noqa: E402
+
+H, W, BATCH = 384, 768, 8
+
+
+def make_records(n: int, rng: np.random.Generator) -> list[dict]:
+    """Smooth images with a little noise (compressible like renders), disparity and AO fields."""
+    y, x = np.mgrid[0:H, 0:W].astype(np.float32)
+    records = []
+    for i in range(n):
+        phase = rng.random(3) * 6.28
+        image = np.stack([127 + 100 * np.sin(x / (40 + 10 * c) + y / 60 + phase[c]) for c in range(3)], -1)
+        image += rng.normal(0, 3, (H, W, 3))
+        views = {name: np.clip(np.roll(image, s, axis=1), 0, 255).astype(np.uint8)
+                 for name, s in (("left", 4), ("center", 0), ("right", -4))}
+        disparity = (20 + 10 * np.sin(x / 90 + phase[0]) + y / 40).astype(np.float32)
+        ao = np.clip(0.8 + 0.2 * np.cos(y / 50 + phase[1]), 0, 1).astype(np.float16)
+        records.append({**views, "disparity": disparity, "ao": ao,
+                        "meta": {"scene": f"s{i % 2}", "baseline": 0.1, "K": np.eye(3).tolist(),
+                                 "pose": np.eye(3, 4).tolist(), "nerf_version": "bench", "render_seconds": 0.0}})
+    return records
+
+
+def parallel(fn, items: list, threads: int) -> float:
+    """Seconds to run fn on every item, split over `threads` threads."""
+    parts = [items[k::threads] for k in range(threads)]
+    workers = [threading.Thread(target=lambda p=p: [fn(x) for x in p]) for p in parts]
+    t0 = time.perf_counter()
+    for w in workers:
+        w.start()
+    for w in workers:
+        w.join()
+    return time.perf_counter() - t0
+
+
+def npy_write(root: Path, i: int, record: dict) -> None:
+    folder = root / f"{i:05d}"
+    folder.mkdir(parents=True, exist_ok=True)
+    for name in ARRAYS:
+        np.save(folder / f"{name}.npy", record[name])
+
+
+def npy_batch(root: Path, n: int, rng: np.random.Generator) -> dict:
+    """A random batch of 8 samples from .npy files, in the tensors a Reader batch has."""
+    out = {name: torch.empty((BATCH, H, W, 3), dtype=torch.uint8) for name in ("left", "center", "right")}
+    out["disparity"] = torch.empty((BATCH, H, W))
+    out["ao"] = torch.empty((BATCH, H, W))
+    for j, i in enumerate(rng.integers(n, size=BATCH)):
+        for name in ARRAYS:
+            out[name][j].copy_(torch.from_numpy(np.load(root / f"{i:05d}" / f"{name}.npy")))
+    return out
+
+
+def timed(fn) -> float:
+    t0 = time.perf_counter()
+    fn()
+    return time.perf_counter() - t0
+
+
+def run(n: int, repeats: int, workdir: Path, compression: str, records: list[dict]) -> dict:
+    mb = sum(records[0][name].nbytes for name in ARRAYS) / 1e6
+    out: dict = {}
+    npy_root = workdir / "npy"
+    for writers in (1, 2):
+        t_zarr, t_npy = [], []
+        for r in range(repeats):
+            url = workdir / f"zarr-{compression}-{writers}-{r}"
+            coordinator = Coordinator(BufferConfig(url=str(url), capacity=n, height=H, width=W, min_fill=1,
+                                                   compression=compression, seed=0))
+            t_zarr.append(parallel(Writer(coordinator.store, coordinator).write, records, writers))
+            shutil.rmtree(npy_root, ignore_errors=True)
+            t_npy.append(parallel(lambda ir: npy_write(npy_root, *ir), list(enumerate(records)), writers))
+            if writers == 2 or r < repeats - 1:
+                coordinator.close()
+                shutil.rmtree(url)
+        out[f"write_{writers}w"] = {"samples_per_s": n / min(t_zarr), "MB_per_s": n * mb / min(t_zarr),
+                                    "npy_MB_per_s": n * mb / min(t_npy), "ratio": min(t_npy) / min(t_zarr)}
+        if writers == 1:
+            out["store_MB"] = sum(f.stat().st_size for f in url.rglob("*") if f.is_file()) / 1e6
+            reader = Reader(coordinator.store, coordinator, BATCH, prefetch=0)
+            rng = np.random.default_rng(0)
+            reader.next_batch(), npy_batch(npy_root, n, rng)  # warm both (page cache, zarr's loop)
+            lat_zarr, lat_npy = [], []
+            for _ in range(repeats * max(2, n // BATCH)):
+                lat_zarr.append(timed(reader.next_batch))
+                lat_npy.append(timed(lambda: npy_batch(npy_root, n, rng)))
+            best_zarr, best_npy = float(np.percentile(lat_zarr, 25)), float(np.percentile(lat_npy, 25))
+            out["read"] = {"samples_per_s": BATCH / best_zarr, "MB_per_s": BATCH * mb / best_zarr,
+                           "npy_MB_per_s": BATCH * mb / best_npy, "ratio": best_npy / best_zarr,
+                           "batch8_latency_ms": 1000 * float(np.median(lat_zarr)),
+                           "npy_batch8_latency_ms": 1000 * float(np.median(lat_npy))}
+            prefetching = Reader(coordinator.store, coordinator, BATCH, prefetch=2)
+            prefetching.next_batch()
+            time.sleep(3 * max(lat_zarr))  # a learner step: meanwhile the next batches are read
+            out["read"]["prefetched_batch8_wait_ms"] = 1000 * timed(prefetching.next_batch)
+            prefetching.close()
+            coordinator.close()
+            shutil.rmtree(url)
+    shutil.rmtree(npy_root, ignore_errors=True)
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--samples", type=int, default=16)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--dir", type=Path, default=None, help="where to write (default: a temp dir)")
+    args = parser.parse_args()
+    workdir = Path(tempfile.mkdtemp(prefix="nsf-bench-buffer-", dir=args.dir))
+    try:
+        records = make_records(args.samples, np.random.default_rng(0))
+        result = {"benchmark": "buffer", "height": H, "width": W, "samples": args.samples,
+                  "repeats": args.repeats, "sample_MB": sum(records[0][name].nbytes for name in ARRAYS) / 1e6}
+        for compression in ("lz4", "none"):
+            result[compression] = run(args.samples, args.repeats, workdir, compression, records)
+        result["peak_rss_MB"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+        print(json.dumps(result))
+    finally:
+        shutil.rmtree(workdir, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()

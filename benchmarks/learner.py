@@ -1,0 +1,168 @@
+"""Learner benchmark: training steps/s and peak memory, and the streaming efficiency.
+
+Prints one JSON line. Streaming efficiency = steps/s drawing batches from a live Zarr buffer
+that a writer thread keeps filling (Reader with prefetch) / steps/s on one batch kept in memory,
+measured in the same run, in alternating blocks so machine load hits both alike (goal >= 0.9).
+Optionally (--inference-size H W) the milliseconds of one inference at --inference-iters.
+
+    .venv/bin/python benchmarks/learner.py                       # CPU: tiny, 128x256, batch 2
+    .venv/bin/python benchmarks/learner.py --preset raft-stereo --crop 384 768 --steps 20 \\
+        --inference-size 496 736 --device cuda                   # GPU figures
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from buffer import BufferConfig, Coordinator, Reader, Store, Writer  # noqa: E402
+from learner.config import AugmentConfig, TrainConfig  # noqa: E402
+from learner.train import BufferSource, Learner  # noqa: E402
+
+
+def render_records(root: Path, n: int, height: int, width: int) -> list[dict]:
+    """n exact procedural triplets (the factory's ray caster) at the buffer's sample size."""
+    from factory.synth import SynthRenderer, make_scene
+    from factory.triplets import render_triplet
+    scene = make_scene(root / "scene", "bench", width=width, height=height, n_views=max(3, n))
+    renderer = SynthRenderer.from_scene(root / "scene")
+    return [dict(r, meta=dict(r["meta"], scene="bench"))
+            for r in (render_triplet(renderer, f.K, f.cam_from_world, 0.08, height, width) for f in scene.frames[:n])]
+
+
+class MemorySource:
+    """The same batch on every call."""
+
+    def __init__(self, batch: dict):
+        self.batch = batch
+
+    def next_batch(self, timeout=None) -> dict:
+        return self.batch
+
+
+def writer_loop(writer: Writer, records: list[dict], rate: float, stop: threading.Event, counter: list) -> None:
+    """Write records round-robin at `rate` per second (0 = as fast as possible) until `stop`."""
+    i = 0
+    next_time = time.perf_counter()
+    while not stop.is_set():
+        if writer.write(records[i % len(records)], timeout=1.0) is not None:
+            counter[0] += 1
+        i += 1
+        if rate > 0:
+            next_time += 1.0 / rate
+            stop.wait(max(0.0, next_time - time.perf_counter()))
+
+
+def timed_steps(learner: Learner, steps: int) -> tuple[float, float]:
+    """(seconds for `steps` steps, summed data-wait seconds)."""
+    wait = 0.0
+    start = time.perf_counter()
+    for _ in range(steps):
+        wait += learner.step()["data_wait_s"]
+    return time.perf_counter() - start, wait
+
+
+def inference_ms(model: torch.nn.Module, size: tuple[int, int], iters: int, device: torch.device, repeats: int) -> float:
+    model.eval()
+    pair = torch.rand(2, 1, 3, *size, device=device) * 255
+    with torch.no_grad():
+        model(pair[0], pair[1], iters=iters, final_only=True)
+        if device.type == "cuda":
+            torch.cuda.synchronize(device)
+        start = time.perf_counter()
+        for _ in range(repeats):
+            model(pair[0], pair[1], iters=iters, final_only=True)
+        if device.type == "cuda":
+            torch.cuda.synchronize(device)
+    model.train()
+    return 1000 * (time.perf_counter() - start) / repeats
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--preset", default="tiny")
+    parser.add_argument("--crop", type=int, nargs=2, default=[128, 256], metavar=("H", "W"))
+    parser.add_argument("--batch", type=int, default=2)
+    parser.add_argument("--iters", type=int, default=None, help="GRU iterations (default: the preset's train_iters)")
+    parser.add_argument("--steps", type=int, default=10, help="steps per timed block")
+    parser.add_argument("--blocks", type=int, default=2, help="alternating memory/stream blocks")
+    parser.add_argument("--write-rate", type=float, default=4.0, help="writer records/s (0 = unthrottled)")
+    parser.add_argument("--device", default="auto")
+    parser.add_argument("--no-amp", action="store_true")
+    parser.add_argument("--inference-size", type=int, nargs=2, default=None, metavar=("H", "W"))
+    parser.add_argument("--inference-iters", type=int, default=32)
+    args = parser.parse_args()
+
+    from learner.models import PRESETS
+    height, width = args.crop
+    iters = args.iters or PRESETS[args.preset].train_iters
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        records = render_records(tmp, 4, height, width)
+        url = str(tmp / "buffer")
+        store = Store.create(url, capacity=32, height=height, width=width)
+        coordinator = Coordinator(BufferConfig(url=url, capacity=32, height=height, width=width,
+                                               min_fill=args.batch, samples_per_insert=0.0), store=store)
+        writer = Writer(store, coordinator)
+        for rec in records:
+            writer.write(rec)
+        reader = Reader(store, coordinator, args.batch, prefetch=2)
+        batch = reader.next_batch(timeout=60)
+        config = TrainConfig(model=args.preset, iters=iters, batch_size=args.batch, crop=(height, width),
+                             steps=10 ** 6, checkpoint_every=10 ** 6, log_every=10 ** 6, image_every=0,
+                             device=args.device, amp=not args.no_amp, augment=AugmentConfig(eraser_size=(16, 32)))
+        memory = Learner(config, MemorySource(batch), tmp / "run-memory")
+        stream = Learner(config, BufferSource(reader, coordinator), tmp / "run-stream")
+        device = memory.device
+        timed_steps(memory, 2)                       # warm-up (allocator, kernels)
+        timed_steps(stream, 2)
+        if device.type == "cuda":
+            torch.cuda.reset_peak_memory_stats(device)
+        stop, written = threading.Event(), [0]
+        thread = threading.Thread(target=writer_loop, args=(writer, records, args.write_rate, stop, written), daemon=True)
+        thread.start()
+        mem_s = stream_s = wait_s = 0.0
+        for _ in range(args.blocks):
+            mem_s += timed_steps(memory, args.steps)[0]
+            seconds, wait = timed_steps(stream, args.steps)
+            stream_s += seconds
+            wait_s += wait
+        stop.set()
+        thread.join()
+        n = args.steps * args.blocks
+        result = {
+            "benchmark": "learner", "preset": args.preset, "crop": [height, width], "batch": args.batch,
+            "iters": iters, "device": str(device), "amp": config.amp and device.type == "cuda",
+            "threads": torch.get_num_threads(),
+            "steps_per_s_memory": round(n / mem_s, 4), "steps_per_s_stream": round(n / stream_s, 4),
+            "streaming_efficiency": round(mem_s / stream_s, 4),
+            "stream_data_wait_s_per_step": round(wait_s / n, 5),
+            "records_written_during_stream": written[0], "write_rate": args.write_rate,
+            "peak_rss_mib": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+        }
+        if device.type == "cuda":
+            result["peak_gpu_mib"] = round(torch.cuda.max_memory_allocated(device) / 2 ** 20, 1)
+            result["gpu"] = torch.cuda.get_device_name(device)
+        if args.inference_size:
+            result["inference_size"] = args.inference_size
+            result["inference_iters"] = args.inference_iters
+            result["inference_ms"] = round(inference_ms(memory.model, tuple(args.inference_size),
+                                                        args.inference_iters, device, repeats=3), 2)
+        reader.close()
+        coordinator.close()
+        memory.close()
+        stream.close()
+    print(json.dumps(result))
+
+
+if __name__ == "__main__":
+    main()

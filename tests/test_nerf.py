@@ -1,0 +1,182 @@
+"""The per-scene NeRF: rays, encoders, fitting to a procedural scene with exact ground truth,
+disparity accuracy, checkpoints, occupancy-grid rendering, and `nsf scene fit`."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from factory.errors import FactoryError
+from factory.nerf import NerfConfig, fit_scene, load_nerf
+from factory.nerf.config import EncoderConfig
+from factory.nerf.encoding import HashGrid, TensorVM
+from factory.nerf.model import NerfModel, checkpoint_path, save_checkpoint
+from factory.nerf.render import image_rays, render_rays
+from factory.nerf.space import from_grid, inverse_spacing, spacing, to_grid
+from factory.scene import Scene
+from factory.synth import load_depth, make_scene
+from nsf.cli import main
+from nsf.config import load, resolve_preset
+
+W, H = 64, 48
+
+
+def tiny(*overrides: str) -> NerfConfig:
+    return load(NerfConfig, resolve_preset("tiny", "nerf"), list(overrides))
+
+
+@pytest.fixture(scope="module")
+def fitted(tmp_path_factory):
+    """A dense handheld arc of a procedural room, fitted with the tiny preset (the slow part)."""
+    root = tmp_path_factory.mktemp("ws") / "scenes" / "room"
+    make_scene(root, "room", layout="room", n_views=24, width=W, height=H, seed=1)
+    report = fit_scene(root, tiny(), progress=False)
+    return Scene.load(root), report
+
+
+def test_rays_go_through_pixel_centres_with_unit_z():
+    K = torch.tensor([[50.0, 0, 31.0], [0, 52.0, 22.5], [0, 0, 1]])
+    R = torch.tensor(np.linalg.qr(np.random.default_rng(0).normal(size=(3, 3)))[0], dtype=torch.float32)
+    R = R * torch.sign(torch.det(R))
+    cfw = torch.cat([R, torch.tensor([[0.1], [-0.2], [0.3]])], 1)
+    o, d = image_rays(K, cfw, 4, 5)
+    p = o + 2.0 * d                                                   # t = 2 along every ray
+    cam = p @ cfw[:, :3].T + cfw[:, 3]
+    assert torch.allclose(cam[:, 2], torch.full((20,), 2.0), atol=1e-5)     # t is z-depth
+    uv = cam @ K.T
+    uv = uv[:, :2] / uv[:, 2:]
+    v, u = torch.meshgrid(torch.arange(4) + 0.5, torch.arange(5) + 0.5, indexing="ij")
+    assert torch.allclose(uv, torch.stack([u.reshape(-1), v.reshape(-1)], 1), atol=1e-4)
+
+
+def test_contraction_fills_the_cube_and_inverts():
+    x = torch.tensor([[0.3, -0.2, 0.1], [5.0, 1.0, -2.0], [1e4, 0.0, 0.0], [-0.9, 2.5, 0.0]])
+    g = to_grid(x, 1.0, True)
+    assert (g.abs() < 1).all()
+    assert torch.allclose(g[0], x[0] / 2)                             # unchanged (scaled) inside
+    assert torch.allclose(from_grid(g, 1.0, True), x, rtol=1e-4)
+    t = torch.tensor([0.5, 1.0, 3.0, 100.0])
+    assert torch.allclose(inverse_spacing(spacing(t, 1.0), 1.0), t, rtol=1e-5)
+
+
+def test_encoders_are_continuous_and_differentiable():
+    g = (torch.rand(64, 3) * 2 - 1).requires_grad_()
+    for enc in (HashGrid(EncoderConfig(kind="hash", levels=4, log2_table_size=10, base_resolution=4,
+                                       finest_resolution=32)),
+                TensorVM(EncoderConfig(resolution=16, components=4)), TensorVM(EncoderConfig(resolution=16, components=4, vm=False))):
+        with torch.no_grad():
+            for p in enc.parameters():
+                p.normal_()
+        f = enc(g)
+        assert f.shape == (64, enc.out_dim)
+        near = enc(g + 1e-4)
+        assert (f - near).abs().max() < 0.05 * f.abs().max()
+        f.sum().backward()
+        assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in enc.parameters())
+        g.grad = None
+
+
+def test_hash_grid_levels_follow_the_growth_factor():
+    enc = HashGrid(EncoderConfig(kind="hash", levels=5, log2_table_size=12, base_resolution=8, finest_resolution=128))
+    assert enc.resolution.tolist() == [8, 16, 32, 64, 128]
+    assert enc.dense.tolist() == [True, True, False, False, False]    # 17^3 < 4096 < 33^3
+
+
+@pytest.mark.slow
+def test_fit_reaches_25db_on_heldout_views(fitted):
+    scene, report = fitted
+    assert report["heldout_views"] == [0, 8, 16]
+    assert report["heldout_psnr"] >= 25.0, report["heldout_psnr"]
+    saved = json.loads((scene.root / "fit.json").read_text())
+    for key in ("preset", "steps", "seconds", "psnr_curve", "heldout_psnr"):
+        assert key in saved
+    assert saved["preset"] == "tiny" and saved["psnr_curve"][-1]["step"] == saved["steps"]
+    ckpt = torch.load(checkpoint_path(scene.root), weights_only=True)
+    assert ckpt["config"]["preset"] == "tiny" and ckpt["steps"] == saved["steps"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("target_px", [10.0, 30.0, 60.0])
+def test_rendered_disparity_matches_exact_disparity(fitted, target_px):
+    """d = b fx / z from the NeRF's depth vs from the exact depth, at held-out poses, with b
+    chosen so the exact median disparity is target_px."""
+    scene, _ = fitted
+    nerf = load_nerf(scene.root)
+    errors = []
+    for i in (8, 16):
+        f = scene.frames[i]
+        out = nerf.render_views(f.K[None], f.cam_from_world[None], f.height, f.width)
+        z_true = torch.from_numpy(load_depth(scene.root, i)).double()
+        fx = f.K[0, 0]
+        b = target_px * float(z_true.median()) / fx
+        d_true = b * fx / z_true
+        d_nerf = b * fx / out["depth"][0].double()
+        keep = out["ao"][0] >= 0.5
+        assert keep.float().mean() > 0.95                           # a closed room: opaque everywhere
+        errors.append((d_nerf - d_true)[keep].abs())
+    err = torch.cat(errors).median()
+    assert err < 0.5, f"median disparity error {err:.3f} px at {target_px} px"
+
+
+@pytest.mark.slow
+def test_checkpoint_reload_renders_the_identical_image(fitted, tmp_path):
+    scene, _ = fitted
+    first = load_nerf(scene.root)
+    f = scene.frames[8]
+    a = first.render_views(f.K[None], f.cam_from_world[None], H, W)
+    save_checkpoint(first.model, tmp_path, steps=1)
+    again = load_nerf(tmp_path)
+    b = again.render_views(f.K[None], f.cam_from_world[None], H, W)
+    for key in ("rgb", "depth", "ao"):
+        assert torch.equal(a[key], b[key])
+    assert a["rgb"].dtype == torch.float32 and a["rgb"].shape == (1, H, W, 3)
+
+
+@pytest.mark.slow
+def test_occupancy_grid_render_matches_dense_with_fewer_samples(fitted):
+    scene, _ = fitted
+    model = load_nerf(scene.root).model
+    f = scene.frames[16]
+    o, d = image_rays(torch.tensor(f.K, dtype=torch.float32), torch.tensor(f.cam_from_world, dtype=torch.float32), H, W)
+    with torch.no_grad():
+        grid = render_rays(model, o, d, scene.near, scene.far, use_grid=True)
+        dense = render_rays(model, o, d, scene.near, scene.far, use_grid=False)
+    mse = float(((grid["rgb"] - dense["rgb"]) ** 2).mean())
+    assert -10 * np.log10(mse + 1e-12) > 35
+    assert (grid["depth"] - dense["depth"]).abs().median() < 2e-3
+    assert grid["evaluated"] < 0.5 * dense["evaluated"]
+
+
+def test_cli_fit_writes_checkpoint_and_report(tmp_path, capsys):
+    ws = str(tmp_path)
+    make_scene(tmp_path / "scenes" / "s", "s", n_views=4, width=24, height=16, seed=2)
+    assert main(["--workspace", ws, "scene", "fit", "s", "--preset", "tiny", "--steps", "12",
+                 "--set", "occupancy.warmup_steps=4", "--set", "occupancy.update_every=4", "--device", "cpu"]) == 0
+    assert "held-out PSNR" in capsys.readouterr().out
+    report = json.loads((tmp_path / "scenes" / "s" / "fit.json").read_text())
+    assert report["steps"] == 12 and report["heldout_views"] == [0] and report["heldout_psnr"] > 0
+    first = load_nerf(tmp_path / "scenes" / "s")
+    assert main(["--workspace", ws, "scene", "fit", "s", "--preset", "tiny", "--steps", "12",
+                 "--set", "fit.seed=1"]) == 0
+    assert load_nerf(tmp_path / "scenes" / "s").version != first.version
+    assert main(["--workspace", ws, "scene", "fit", "nope", "--preset", "tiny"]) == 2
+    assert "not found" in capsys.readouterr().err
+    assert main(["--workspace", ws, "scene", "fit", "s", "--preset", "huge"]) == 2
+    assert main(["--workspace", ws, "scene", "fit", "s", "--preset", "tiny", "--set", "encoder.kind=mlp"]) == 2
+    assert "encoder.kind" in capsys.readouterr().err
+
+
+def test_missing_or_foreign_checkpoint_is_a_factory_error(tmp_path):
+    with pytest.raises(FactoryError, match="scene fit"):
+        load_nerf(tmp_path)
+    checkpoint_path(tmp_path).parent.mkdir(parents=True)
+    torch.save({"weights": torch.zeros(2)}, checkpoint_path(tmp_path))
+    with pytest.raises(FactoryError, match="not an NS-Factory NeRF"):
+        load_nerf(tmp_path)
+
+
+def test_model_state_is_plain_tensors():
+    model = NerfModel(tiny(), 0.1, 2.0)
+    assert all(isinstance(v, torch.Tensor) for v in model.state_dict().values())
