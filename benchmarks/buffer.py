@@ -1,10 +1,11 @@
 """Replay-buffer throughput against plain .npy files, measured in one run; prints one JSON line.
 
 Triplet samples of 384x768 (left/center/right uint8, disparity float32, ao float16: 4.42 MB)
-with smooth, render-like content. Writes with 1 and 2 writer threads through Writer
-(checksums, summary, lease, arrays, meta, commit) vs np.save of the same arrays (one file
-each); reads as validated batches of 8 through Reader vs np.load of the same files into the
-same tensors. Each figure is the best of --repeats runs, buffer and .npy interleaved, since
+with smooth, render-like content. Writes through Writer (checksums, summary, lease, arrays,
+meta, commit) by 1 writer (in process) and by 2 writer processes (as scene workers are; the
+coordinator is served over buffer.service) vs np.save of the same arrays (one file each) in
+the same arrangement; reads as validated batches of 8 through Reader vs np.load of the same
+files into the same tensors. Each figure is the best of --repeats runs, buffer and .npy interleaved, since
 the CPUs may be shared. ratio = npy time / buffer time (> 1: the buffer is faster).
 Usage: python benchmarks/buffer.py [--samples N] [--repeats R] [--dir D]
 """
@@ -14,9 +15,9 @@ import argparse
 import json
 import resource
 import shutil
+import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
@@ -27,7 +28,8 @@ sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE] + [str(
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-from buffer import BufferConfig, Coordinator, Reader, Writer  # noqa: E402
+from buffer import (BufferConfig, Coordinator, CoordinatorClient, CoordinatorServer, Reader, Store,  # noqa: E402
+                    Writer)
 from buffer.store import ARRAYS  # noqa: E402
 
 H, W, BATCH = 384, 768, 8
@@ -51,16 +53,43 @@ def make_records(n: int, rng: np.random.Generator) -> list[dict]:
     return records
 
 
-def parallel(fn, items: list, threads: int) -> float:
-    """Seconds to run fn on every item, split over `threads` threads."""
-    parts = [items[k::threads] for k in range(threads)]
-    workers = [threading.Thread(target=lambda p=p: [fn(x) for x in p]) for p in parts]
+def write_all(target: str, records: list[dict], first: int, writer: Writer | None) -> float:
+    """Seconds to write `records` through `writer`, or as .npy files under `target` if None."""
     t0 = time.perf_counter()
-    for w in workers:
-        w.start()
-    for w in workers:
-        w.join()
+    for i, record in enumerate(records):
+        if writer is None:
+            npy_write(Path(target), first + i, record)
+        else:
+            writer.write(record)
     return time.perf_counter() - t0
+
+
+def child(args: list[str]) -> None:
+    """A writer process: make its records, say ready, write them on 'go', print the seconds."""
+    target, count, seed, address, key = args[0], int(args[1]), int(args[2]), args[3], args[4]
+    records = make_records(count, np.random.default_rng(seed))
+    writer = None
+    if address != "-":
+        writer = Writer(Store.open(target), CoordinatorClient(address, bytes.fromhex(key)))
+    print("ready", flush=True)
+    sys.stdin.readline()
+    print(json.dumps(write_all(target, records, seed * count, writer)), flush=True)
+
+
+def in_processes(target: str, n: int, server: CoordinatorServer | None, processes: int = 2) -> float:
+    """Seconds the slowest of `processes` writer processes takes for its n / processes records."""
+    cmd = [sys.executable, __file__, "--child", target, str(n // processes)]
+    procs = [subprocess.Popen(cmd + [str(k), server.address if server else "-", server.authkey.hex() if server else "-"],
+                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True) for k in range(processes)]
+    for p in procs:
+        assert p.stdout.readline().strip() == "ready"
+    for p in procs:
+        p.stdin.write("go\n")
+        p.stdin.flush()
+    seconds = [float(p.stdout.readline()) for p in procs]
+    for p in procs:
+        p.wait()
+    return max(seconds)
 
 
 def npy_write(root: Path, i: int, record: dict) -> None:
@@ -97,9 +126,15 @@ def run(n: int, repeats: int, workdir: Path, compression: str, records: list[dic
             url = workdir / f"zarr-{compression}-{writers}-{r}"
             coordinator = Coordinator(BufferConfig(url=str(url), capacity=n, height=H, width=W, min_fill=1,
                                                    compression=compression, seed=0))
-            t_zarr.append(parallel(Writer(coordinator.store, coordinator).write, records, writers))
             shutil.rmtree(npy_root, ignore_errors=True)
-            t_npy.append(parallel(lambda ir: npy_write(npy_root, *ir), list(enumerate(records)), writers))
+            if writers == 1:
+                t_zarr.append(write_all(str(url), records, 0, Writer(coordinator.store, coordinator)))
+                t_npy.append(write_all(str(npy_root), records, 0, None))
+            else:
+                server = CoordinatorServer(coordinator)
+                t_zarr.append(in_processes(str(url), n, server))
+                server.close()
+                t_npy.append(in_processes(str(npy_root), n, None))
             if writers == 2 or r < repeats - 1:
                 coordinator.close()
                 shutil.rmtree(url)
@@ -131,6 +166,9 @@ def run(n: int, repeats: int, workdir: Path, compression: str, records: list[dic
 
 
 def main() -> None:
+    if sys.argv[1:2] == ["--child"]:
+        child(sys.argv[2:])
+        return
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--samples", type=int, default=16)
     parser.add_argument("--repeats", type=int, default=3)

@@ -3,6 +3,9 @@
 Prints one JSON line. Streaming efficiency = steps/s drawing batches from a live Zarr buffer
 that a writer thread keeps filling (Reader with prefetch) / steps/s on one batch kept in memory,
 measured in the same run, in alternating blocks so machine load hits both alike (goal >= 0.9).
+The writer runs in this process (it shares the CPU with the learner: the harsh case) at
+--writes-per-step records per learner step, paced from the warm-up speed; it keeps writing
+during the memory blocks too, so both see the same CPU load.
 Optionally (--inference-size H W) the milliseconds of one inference at --inference-iters.
 
     .venv/bin/python benchmarks/learner.py                       # CPU: tiny, 128x256, batch 2
@@ -95,7 +98,8 @@ def main() -> None:
     parser.add_argument("--iters", type=int, default=None, help="GRU iterations (default: the preset's train_iters)")
     parser.add_argument("--steps", type=int, default=10, help="steps per timed block")
     parser.add_argument("--blocks", type=int, default=2, help="alternating memory/stream blocks")
-    parser.add_argument("--write-rate", type=float, default=4.0, help="writer records/s (0 = unthrottled)")
+    parser.add_argument("--writes-per-step", type=float, default=1.0,
+                        help="writer records per learner step, paced from the warm-up speed (0 = unthrottled)")
     parser.add_argument("--device", default="auto")
     parser.add_argument("--no-amp", action="store_true")
     parser.add_argument("--inference-size", type=int, nargs=2, default=None, metavar=("H", "W"))
@@ -123,12 +127,14 @@ def main() -> None:
         memory = Learner(config, MemorySource(batch), tmp / "run-memory")
         stream = Learner(config, BufferSource(reader, coordinator), tmp / "run-stream")
         device = memory.device
-        timed_steps(memory, 2)                       # warm-up (allocator, kernels)
+        timed_steps(memory, 1)                       # warm-up (allocator, kernels)
+        warm_s = timed_steps(memory, 2)[0] / 2
         timed_steps(stream, 2)
+        write_rate = args.writes_per_step / warm_s
         if device.type == "cuda":
             torch.cuda.reset_peak_memory_stats(device)
         stop, written = threading.Event(), [0]
-        thread = threading.Thread(target=writer_loop, args=(writer, records, args.write_rate, stop, written), daemon=True)
+        thread = threading.Thread(target=writer_loop, args=(writer, records, write_rate, stop, written), daemon=True)
         thread.start()
         mem_s = stream_s = wait_s = 0.0
         for _ in range(args.blocks):
@@ -146,7 +152,7 @@ def main() -> None:
             "steps_per_s_memory": round(n / mem_s, 4), "steps_per_s_stream": round(n / stream_s, 4),
             "streaming_efficiency": round(mem_s / stream_s, 4),
             "stream_data_wait_s_per_step": round(wait_s / n, 5),
-            "records_written_during_stream": written[0], "write_rate": args.write_rate,
+            "records_written": written[0], "writes_per_s": round(write_rate, 3),
             "peak_rss_mib": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
         }
         if device.type == "cuda":

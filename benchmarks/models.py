@@ -13,12 +13,17 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
+from pathlib import Path
 
 import torch
 
-from learner.models import PRESETS, build_model, describe
-from learner.models.corr import AllPairsCorr, LeanCorr
+# The repo root first: this folder's learner.py would otherwise shadow the learner package.
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from learner.models import PRESETS, build_model, describe  # noqa: E402
+from learner.models.corr import AllPairsCorr, LeanCorr  # noqa: E402
 
 
 def _seconds(fn, repeats: int) -> float:

@@ -76,117 +76,125 @@ def _writer_main(url: str, address: str, authkey_hex: str, scene: str, seconds: 
     writer_loop(Store.open(url), client, scene, lambda: time.time() >= deadline, np.random.default_rng())
 
 
-def _spawn(url: str, server: CoordinatorServer, scene: str, seconds: float) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "buffer.check", "writer", url, server.address,
-                             server.authkey.hex(), scene, repr(seconds)])
+class _Writers:
+    """K writers of scenes s0..s{K-1}: processes talking to a served coordinator, or threads
+    when the store is memory:// (visible to this process only)."""
+
+    LIFETIME = 3600.0  # writer processes outlive the test; they are killed at its end
+
+    def __init__(self, coordinator: Coordinator, url: str, count: int, in_process: bool) -> None:
+        self.coordinator, self.url, self.in_process = coordinator, url, in_process
+        self.scenes = [f"s{k}" for k in range(count)]
+        self.stopped = threading.Event()
+        self.server = None if in_process else CoordinatorServer(coordinator)
+        self.workers: list = [self._start(k, name) for k, name in enumerate(self.scenes)]
+
+    def _start(self, k: int, scene: str):
+        if self.in_process:
+            worker = threading.Thread(target=writer_loop, daemon=True, args=(
+                self.coordinator.store, self.coordinator, scene, self.stopped.is_set, np.random.default_rng(k)))
+            worker.start()
+            return worker
+        return subprocess.Popen([sys.executable, "-m", "buffer.check", "writer", self.url, self.server.address,
+                                 self.server.authkey.hex(), scene, repr(self.LIFETIME)])
+
+    def wait_started(self, timeout: float = 120.0) -> None:
+        """Return once every writer has committed once (start-up is not part of the test)."""
+        until = time.time() + timeout
+        while time.time() < until:
+            inserted = self.coordinator.stats()["scenes"]
+            if all(inserted.get(name, {}).get("inserts", 0) for name in self.scenes):
+                return
+            time.sleep(0.05)
+
+    def kill_first_mid_write(self) -> None:
+        """SIGKILL writer s0 while it holds a lease (as far as timing allows), then restart it."""
+        until = time.time() + 1.0
+        while time.time() < until and not any(state == "writing" and name == "s0"
+                                              for _, state, _, name in self.coordinator.index_table()):
+            time.sleep(0.001)
+        self.workers[0].send_signal(signal.SIGKILL)
+        self.workers[0].wait()
+        self.workers[0] = self._start(0, "s0")
+
+    def stop(self) -> None:
+        """Threads finish their write; processes are killed, mid-write or not (one more crash).
+        Idempotent."""
+        self.stopped.set()
+        for worker in self.workers:
+            if self.in_process:
+                worker.join()
+            elif worker.poll() is None:
+                worker.send_signal(signal.SIGKILL)
+                worker.wait()
+        if self.server is not None:
+            self.server.close()
+            self.server = None
 
 
-def _await_writers(coordinator: Coordinator, scenes: list[str], timeout: float = 120.0) -> None:
-    """Wait until every writer has committed once (their start-up is not part of the test)."""
-    until = time.time() + timeout
-    while time.time() < until:
-        inserted = coordinator.stats()["scenes"]
-        if all(inserted.get(name, {}).get("inserts", 0) for name in scenes):
-            return
-        time.sleep(0.05)
+def _count_batch(batch: dict, counts: dict) -> None:
+    for i, meta in enumerate(batch["meta"]):
+        arrays = {name: batch[name][i].numpy() for name in ARRAYS}
+        arrays["ao"] = arrays["ao"].astype(np.float16)
+        verdict = classify(arrays, meta)
+        counts["reads"] += 1
+        counts["torn"] += verdict == "torn"
+        counts["mixed_versions"] += verdict == "mixed"
 
 
-def _await_lease(coordinator: Coordinator, scene: str, timeout: float) -> None:
-    """Return once `scene` holds a lease (or after `timeout` seconds)."""
-    until = time.time() + timeout
-    while time.time() < until:
-        if any(state == "writing" and name == scene for _, state, _, name in coordinator.index_table()):
-            return
-        time.sleep(0.001)
-
-
-def _join(base: str) -> str:
-    return base.rstrip("/") + f"/nsf-check-{uuid.uuid4().hex[:8]}"
+def _audit(coordinator: Coordinator, url: str) -> dict:
+    """lost_committed: ready slots that do not read back valid or that a rebuilt index lacks.
+    A writer killed between its meta row and its commit leaves a complete sample that the
+    rebuilt index lists although the coordinator never did: counted as uncommitted_complete
+    (and those failing validation, which should never happen, as uncommitted_invalid)."""
+    ready = {(slot, version) for slot, state, version, _ in coordinator.index_table() if state == "ready"}
+    rebuilt, _ = rebuild(Store.open(url))
+    rebuilt_ready = {(slot, version) for slot, state, version, _ in rebuilt.table() if state == "ready"}
+    extra = rebuilt_ready - ready
+    return {"lost_committed": len(ready - rebuilt_ready) + sum(
+                read_valid(coordinator.store, slot, version) is None for slot, version in ready),
+            "uncommitted_complete": len(extra),
+            "uncommitted_invalid": sum(read_valid(coordinator.store, slot, version) is None for slot, version in extra)}
 
 
 def run_check(location: str, writers: int = 2, seconds: float = 10.0, height: int = 32, width: int = 48,
               capacity: int = 32, batch_size: int = 4, min_reads: int = 0) -> dict:
     """Hammer a temporary buffer under `location` (path or fsspec URL) for `seconds` (longer,
-    up to 10x, until `min_reads` samples were read); returns the counts."""
-    url = _join(str(location))
+    up to 10x, until `min_reads` samples were read), audit it, remove it; returns the counts."""
+    url = location.rstrip("/") + f"/nsf-check-{uuid.uuid4().hex[:8]}"
     fs, fs_path = fsspec.core.url_to_fs(url)
-    in_process = url.startswith("memory://")  # a memory store is visible to this process only
+    in_process = url.startswith("memory://")
     config = BufferConfig(url=url, capacity=capacity, height=height, width=width, min_fill=1,
                           lease_seconds=2.0, snapshot_seconds=1.0, seed=0)
     start = time.time()
     coordinator = Coordinator(config, Store.create(url, capacity, height, width))
-    server = None if in_process else CoordinatorServer(coordinator)
     counts = {"reads": 0, "torn": 0, "mixed_versions": 0}
-    scenes = [f"s{k}" for k in range(writers)]
-    lifetime = 10 * seconds + 60  # writer processes outlive the read loop; they are killed after it
-    stopped = threading.Event()
-    procs: list = []
+    team = None
     try:
-        if in_process:
-            procs = [threading.Thread(target=writer_loop, daemon=True, args=(coordinator.store, coordinator, name,
-                                                                             stopped.is_set, np.random.default_rng(k)))
-                     for k, name in enumerate(scenes)]
-            for t in procs:
-                t.start()
-        else:
-            procs = [_spawn(url, server, name, lifetime) for name in scenes]
-        _await_writers(coordinator, scenes)
-        begin = time.time()
+        team = _Writers(coordinator, url, writers, in_process)
+        team.wait_started()
+        begin, killed = time.time(), in_process
         reader = Reader(coordinator.store, coordinator, batch_size, prefetch=2)
-        killed = in_process
         try:
             while time.time() < begin + seconds or (counts["reads"] < min_reads and time.time() < begin + 10 * seconds):
                 if not killed and time.time() > begin + seconds / 2:
-                    _await_lease(coordinator, "s0", timeout=1.0)  # aim the kill at a write in progress
-                    procs[0].send_signal(signal.SIGKILL)
-                    procs[0].wait()
-                    procs[0] = _spawn(url, server, "s0", lifetime)
+                    team.kill_first_mid_write()
                     killed = True
                 try:
-                    batch = reader.next_batch(timeout=1.0)
+                    _count_batch(reader.next_batch(timeout=1.0), counts)
                 except TimeoutError:
                     continue
-                for i, meta in enumerate(batch["meta"]):
-                    arrays = {name: batch[name][i].numpy() for name in ARRAYS}
-                    arrays["ao"] = arrays["ao"].astype(np.float16)
-                    verdict = classify(arrays, meta)
-                    counts["reads"] += 1
-                    counts["torn"] += verdict == "torn"
-                    counts["mixed_versions"] += verdict == "mixed"
         finally:
             reader.close()
-        stopped.set()
-        for p in procs:
-            if in_process:
-                p.join()
-            else:  # a kill mid-write is one more crash for the index to survive
-                p.send_signal(signal.SIGKILL)
-                p.wait()
+        team.stop()
         time.sleep(config.lease_seconds + 0.2)  # let the leases of killed writers expire
-        table = coordinator.index_table()
-        ready = {(slot, version) for slot, state, version, _ in table if state == "ready"}
-        lost = sum(read_valid(coordinator.store, slot, version) is None for slot, version in ready)
-        rebuilt, _ = rebuild(Store.open(url))
-        rebuilt_ready = {(s, v) for s, state, v, _ in rebuilt.table() if state == "ready"}
-        lost += len(ready - rebuilt_ready)
-        # a writer killed between its meta row and its commit leaves a complete, valid sample
-        # that a rebuilt index lists although the coordinator never did
-        extra = rebuilt_ready - ready
-        uncommitted_invalid = sum(read_valid(coordinator.store, s, v) is None for s, v in extra)
         stats = coordinator.stats()
-        return {"reads": counts["reads"], "writes": stats["inserts"], "torn": counts["torn"],
-                "mixed_versions": counts["mixed_versions"], "lost_committed": lost,
+        return {**counts, "writes": stats["inserts"], **_audit(coordinator, url),
                 "expired_leases": stats["expired_leases"], "dropped_reads": reader.counts["dropped"],
-                "uncommitted_complete": len(extra), "uncommitted_invalid": uncommitted_invalid,
                 "seconds": round(time.time() - start, 2), "url": url}
     finally:
-        stopped.set()
-        for p in procs:
-            if not in_process and p.poll() is None:
-                p.kill()
-                p.wait()
-        if server is not None:
-            server.close()
+        if team is not None:
+            team.stop()
         coordinator.close()
         if fs.exists(fs_path):
             fs.rm(fs_path, recursive=True)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import os
 import threading
+from multiprocessing import AuthenticationError
 from multiprocessing.connection import Client, Connection, Listener
 
 import msgpack
@@ -81,6 +82,8 @@ class CoordinatorClient:
         if conn is None:
             try:
                 conn = self._local.conn = Client(self.address, family="AF_UNIX", authkey=self.authkey)
+            except AuthenticationError:
+                raise BufferError(f"the buffer coordinator at {self.address} refused the authkey") from None
             except OSError as e:
                 raise BufferError(f"cannot reach the buffer coordinator at {self.address} ({e}); is the job running?") from None
         try:

@@ -116,16 +116,21 @@ class Store:
 
     @classmethod
     def create(cls, url: Any, capacity: int, height: int, width: int, *, compression: str = "lz4",
-               meta_bytes: int = 4096, storage_options: dict | None = None, overwrite: bool = False) -> "Store":
-        """Create an empty buffer; raises BufferError if one exists there (unless overwrite)."""
+               meta_bytes: int = 4096, storage_options: dict | None = None) -> "Store":
+        """Create an empty buffer; BufferError if a store, or any local file, is already there."""
         name = str(url)
         if compression not in ("lz4", "none"):
             raise BufferError(f"{name}: compression must be lz4 or none, got {compression!r}")
+        local = cls._location(url, storage_options)["store"]
+        if isinstance(local, str) and "://" not in local and Path(local).is_dir() and any(Path(local).iterdir()):
+            if (Path(local) / "zarr.json").exists():
+                raise BufferError(f"{name}: a store already exists there; open it, or pick another path")
+            raise BufferError(f"{name}: the folder exists and is not empty; a buffer needs a new or empty folder")
         schema = {"schema": SCHEMA_VERSION, "checksum": "crc32c", "capacity": int(capacity),
                   "height": int(height), "width": int(width), "meta_bytes": int(meta_bytes),
                   "compression": compression, "created": time.time()}
         try:
-            group = zarr.open_group(mode="w" if overwrite else "w-", zarr_format=3,
+            group = zarr.open_group(mode="w-", zarr_format=3,
                                     attributes={ATTR: schema}, **cls._location(url, storage_options))
         except (FileExistsError, zarr.errors.ContainsGroupError, zarr.errors.ContainsArrayError):
             raise BufferError(f"{name}: a store already exists there; open it, or pick another path") from None
@@ -202,7 +207,8 @@ class Store:
             value = arrays.get(name)
             shape = (self.height, self.width) + tail
             if not isinstance(value, np.ndarray) or value.shape != shape or value.dtype != np.dtype(dtype):
-                got = "missing" if value is None else f"{getattr(value, 'dtype', type(value).__name__)} {getattr(value, 'shape', '')}"
+                got = ("missing" if value is None else
+                       f"{getattr(value, 'dtype', type(value).__name__)} {getattr(value, 'shape', '')}")
                 raise BufferError(f"{self.url}: record field '{name}' must be {dtype} {shape}, got {got}")
 
     def write_arrays(self, slot: int, arrays: dict[str, np.ndarray]) -> int:

@@ -213,6 +213,7 @@ def raycast(desc: dict, origins: np.ndarray, dirs: np.ndarray,
     light = light / np.linalg.norm(light)
     rgb = np.zeros((n, 3), np.float32)
     length = np.linalg.norm(dirs, axis=1)
+    finest = int(np.log2(TEXTURE_SIZE // desc.get("texture_size", TEXTURE_SIZE)))   # mip levels skipped
     for i, (prim, (_, face, uv, normal, extent)) in enumerate(zip(desc["primitives"], hits)):
         sel = np.nonzero(best_prim == i)[0]
         if not len(sel):
@@ -225,7 +226,7 @@ def raycast(desc: dict, origins: np.ndarray, dirs: np.ndarray,
             fs = sel[m]
             if not len(fs):
                 continue
-            pyramid = _mipmaps(desc["textures"][spec["texture"]])
+            pyramid = _mipmaps(desc["textures"][spec["texture"]])[finest:]
             u = _mirror(spec["offset"][0] + spec["scale"][0] * uv[fs, 0])
             v = _mirror(spec["offset"][1] + spec["scale"][1] * uv[fs, 1])
             texel = np.sqrt(extent[fs, 0] * extent[fs, 1] / (spec["scale"][0] * spec["scale"][1])) / pyramid[0].shape[0]
@@ -298,8 +299,13 @@ def _faces(rng, n_faces: int, n_textures: int, scale: float = 1.0) -> list[dict]
              "scale": (scale * rng.uniform(0.55, 1.0, 2)).round(4).tolist()} for _ in range(n_faces)]
 
 
-def describe(layout: str = "room", seed: int = 0, supersample: int = 2) -> dict:
-    """The analytic scene (synth.json content) for ``layout`` and ``seed``; no cameras."""
+def describe(layout: str = "room", seed: int = 0, supersample: int = 2, texture_size: int = TEXTURE_SIZE) -> dict:
+    """The analytic scene (synth.json content) for ``layout`` and ``seed``; no cameras.
+
+    texture_size: the finest texture resolution used (a power of two <= 512; smaller gives
+    smoother surfaces, e.g. for NeRF tests at tiny image sizes)."""
+    if texture_size not in [TEXTURE_SIZE >> k for k in range(7)]:
+        raise FactoryError(f"synth texture size {texture_size}: use a power of two from 8 to {TEXTURE_SIZE}")
     if layout not in LAYOUTS:
         raise FactoryError(f"synth layout {layout!r}: unknown (use one of {', '.join(LAYOUTS)})")
     rng = np.random.default_rng([seed, LAYOUTS.index(layout)])
@@ -327,6 +333,7 @@ def describe(layout: str = "room", seed: int = 0, supersample: int = 2) -> dict:
                           "rotation": _rot_y(rng.uniform(0, 2 * np.pi)).tolist(),
                           "faces": _faces(rng, 1, len(textures), scale=2.0)})
     return {"version": SYNTH_VERSION, "layout": layout, "seed": seed, "supersample": supersample,
+            "texture_size": texture_size,
             "light": [0.4, -1.0, 0.3], "ambient": 0.45, "textures": textures, "primitives": prims}
 
 
@@ -361,7 +368,7 @@ def intrinsics(width: int, height: int, hfov_deg: float = 60.0) -> np.ndarray:
 
 def make_scene(root: str | Path, name: str, layout: str = "room", n_views: int | None = None,
                width: int = 320, height: int = 240, seed: int = 0, supersample: int = 2,
-               force: bool = False, progress: bool = False) -> Scene:
+               texture_size: int = TEXTURE_SIZE, force: bool = False, progress: bool = False) -> Scene:
     """Create the procedural scene folder ``root`` (e.g. WORKSPACE/scenes/<name>) -> its Scene.
 
     n_views defaults to 12 (room, forward) or 24 (objects). The folder is written next to
@@ -375,7 +382,7 @@ def make_scene(root: str | Path, name: str, layout: str = "room", n_views: int |
     n_views = int(n_views or (24 if layout == "objects" else 12))
     if n_views < 3:
         raise FactoryError(f"synth views {n_views}: need at least 3")
-    desc = describe(layout, seed, supersample)
+    desc = describe(layout, seed, supersample, texture_size)
     poses = camera_path(layout, n_views, seed)
     K = intrinsics(width, height)
     tmp = root.with_name(f".{root.name}.tmp")

@@ -128,3 +128,34 @@ def test_full_disk_keeps_committed(url):
         assert got is not None and got[1]["token"] == slot + 1
     assert Writer(store, coordinator).write(token_record(100, "a", H, W)) == 0  # the freed slot again
     coordinator.close()
+
+
+def test_torn_or_overwritten_slots_are_never_served(url):
+    coordinator = Coordinator(_config(url, capacity=4))
+    _fill(coordinator, 4)
+    store = coordinator.store
+    old = {i: coordinator.index.slots[i].version for i in range(4)}
+    store.arrays["right"][2] = token_record(50, "a", H, W)["right"]  # torn: one array of another write
+    assert read_valid(store, 2, old[2]) is None
+    assert read_valid(store, 1, old[1]) is not None
+    Writer(store, coordinator).write(token_record(60, "a", H, W))  # overwrites the oldest, slot 0
+    assert read_valid(store, 0, old[0]) is None  # a reader holding the old version drops it
+    reader = Reader(store, coordinator, batch_size=8, prefetch=0)
+    for _ in range(10):  # until the torn slot was drawn once
+        batch = reader.next_batch(timeout=5)
+        assert all(meta["slot"] != 2 for meta in batch["meta"])
+        if reader.counts["dropped"]:
+            break
+    assert reader.counts["dropped"] >= 1  # (twice when drawn twice in one batch)
+    stats = coordinator.stats()
+    assert stats["failed_validation"] == 1 and stats["ready"] == 3  # the torn slot was freed
+    coordinator.close()
+
+
+def test_no_buffer_inside_a_foreign_folder(tmp_path):
+    (tmp_path / "notes.txt").write_text("not a buffer")
+    with pytest.raises(BufferError, match="not a replay buffer"):
+        Store.open(tmp_path)
+    with pytest.raises(BufferError, match="not empty"):
+        Coordinator(_config(str(tmp_path)))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["notes.txt"]

@@ -153,8 +153,9 @@ class RAFTStereo(FreezableBatchNorm, nn.Module):
             right = right.contiguous(memory_format=torch.channels_last)
         with torch.autocast(**amp):
             fmap1, fmap2, hidden, context = self._encode(left, right)
-        corr = CORR_KINDS[c.corr](fmap1.float(), fmap2.float(), c.corr_levels, c.corr_radius)
         b, _, h, w = fmap1.shape
+        corr = CORR_KINDS[c.corr](fmap1.float(), fmap2.float(), c.corr_levels, c.corr_radius)
+        del fmap1, fmap2  # without autograd, only the lookup's own state stays alive
         disp = torch.zeros(b, 1, h, w, device=left.device)  # coarse-grid pixels
         predictions = []
         for it in range(iters):

@@ -20,8 +20,10 @@ def add_arguments(parser) -> None:
     parser.add_argument("--format", choices=FORMATS, required=True, help="onnx or torchscript")
     parser.add_argument("--out", required=True, help="file to write (.onnx / .pt)")
     parser.add_argument("--size", type=_size, default=(480, 640),
-                        help="input size HEIGHTxWIDTH, multiples of 32 (default 480x640); pad inputs to it")
-    parser.add_argument("--iters", type=int, default=None, help="GRU iterations baked in (default: the preset's test iters)")
+                        help="input size HEIGHTxWIDTH, multiples of the model stride; 32 always works "
+                             "(default 480x640); pad inputs to it")
+    parser.add_argument("--iters", type=int, default=None,
+                        help="RAFT-Stereo GRU iterations baked in (default: the preset's test iters)")
 
 
 def run(args) -> int:

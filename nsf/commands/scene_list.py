@@ -2,7 +2,7 @@
 
 One row per folder of ``WORKSPACE/scenes`` holding a scene.json: images, image size, SfM
 registered/total and reprojection error (imported poses show "-"), whether the NeRF
-checkpoint ``nerf/model.pt`` exists and the PSNR recorded in ``nerf/fit.json`` (key "psnr").
+checkpoint ``nerf/model.pt`` exists and the held-out PSNR recorded in ``fit.json`` (key "heldout_psnr").
 """
 from __future__ import annotations
 
@@ -18,9 +18,9 @@ def add_arguments(parser) -> None:
 
 
 def _fit_psnr(scene_root) -> float | None:
-    path = scene_root / "nerf" / "fit.json"
+    path = scene_root / "fit.json"
     try:
-        value = json.loads(path.read_text()).get("psnr")
+        value = json.loads(path.read_text()).get("heldout_psnr")
     except (OSError, ValueError, AttributeError):
         return None
     return float(value) if isinstance(value, (int, float)) else None

@@ -22,6 +22,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--size", type=_size, default=(320, 240), help="image size WIDTHxHEIGHT (default 320x240)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (same seed, same scene)")
     parser.add_argument("--supersample", type=int, default=2, help="rays per pixel side for anti-aliasing (default 2)")
+    parser.add_argument("--texture-size", type=int, default=512,
+                        help="finest texture resolution, a power of two 8..512 (smaller: smoother surfaces)")
     parser.add_argument("--force", action="store_true", help="replace an existing scene of that name")
 
 
@@ -31,6 +33,7 @@ def run(args) -> int:
     root = args.workspace / "scenes" / args.name
     scene = make_scene(root, args.name, layout=args.layout, n_views=args.views, width=width,
                        height=height, seed=args.seed, supersample=args.supersample,
+                       texture_size=args.texture_size,
                        force=args.force, progress=True)
     print(f"synth: scene {scene.name!r} ({args.layout}, {len(scene.frames)} views {width}x{height}, "
           f"near {scene.near:.3f}, far {scene.far:.3f}) -> {root}")

@@ -1,0 +1,393 @@
+"""`nsf demo`: the whole pipeline end to end, then a report with pictures.
+
+Stages (each announced with a time estimate that is rescaled by how fast the finished stages
+ran on this machine):
+1. scenes: procedural scenes (``factory.synth``) whose images are posed by SfM through the
+   `nsf scene add` code path, and compared with their exact poses; or the user's captures;
+2. NeRFs: one fit per scene (``cpu`` preset), held-out PSNR;
+3. training: the streaming job in local mode (`nsf.job.run_local`) with the ``tiny`` stereo
+   preset and the full NS loss (row I) for a bounded wall time;
+4. evaluation: the real Middlebury Motorcycle pair (scikit-image) and, when present, the
+   Middlebury 2001-2006 pairs of ../shared/data, for the trained network, the untrained one
+   (same preset and seed) and SGBM, all at ``eval_scale`` of the pair's resolution (each
+   prediction resized to the GT and scaled by gt_W / pred_W, the metrics' rule);
+5. report: OUT/report.md, OUT/metrics.json, OUT/model.pt, OUT/demo.json, OUT/pictures/*.png.
+
+Everything the pipeline makes lives in OUT/workspace (an `nsf` workspace: scenes/, buffers/,
+runs/), so `nsf stats`, `nsf eval` etc. work on it afterwards.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import platform
+import shutil
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from nsf.errors import JobError
+
+REPO = Path(__file__).resolve().parent.parent
+SHARED_DATA = REPO.parent / "shared" / "data"
+MIDDLEBURY = SHARED_DATA / "stereo" / "middlebury-2001-2006" / "manifest.json"
+MARKER = ".nsf-demo"                  # marks a workspace the demo made (and may replace)
+JOB_NAME = "demo"
+CAPTURE_NERF = ["render.contraction=true", "render.bound=1.0", "render.background=dir"]
+
+
+@dataclass
+class DemoConfig:
+    """Sizes and budgets of one demo run (pixels, seconds, counts).
+
+    views: images per procedural layout; scene_size: their (width, height). buffer_size:
+    (height, width) of the triplets; disparity_range: median disparity per triplet (pixels at
+    buffer_size). seconds_per_step: expected wall time per learner step including its share of
+    rendering, used to set the learner's steps (so its lr schedule ends with the budget);
+    the budget itself is a hard stop. eval_scale: fraction of the evaluation pairs' resolution
+    the methods see. middlebury_limit: evaluate only the first N Middlebury pairs (None: all).
+    """
+    minutes: float = 9.0
+    layouts: tuple[str, ...] = ("room", "objects", "forward")
+    views: tuple[int, ...] = (14, 20, 12)
+    scene_size: tuple[int, int] = (320, 240)
+    nerf_preset: str = "cpu"
+    nerf_steps: int | None = None
+    buffer_size: tuple[int, int] = (160, 320)
+    capacity: int = 192
+    min_fill: int = 12
+    samples_per_insert: float = 8.0
+    disparity_range: tuple[float, float] = (4.0, 36.0)
+    crop: tuple[int, int] = (128, 256)
+    seconds_per_step: float = 1.6
+    eval_scale: float = 0.5
+    middlebury_limit: int | None = None
+    seed: int = 0
+    estimates: dict = field(default_factory=lambda: {"scenes": 150.0, "nerf": 540.0, "eval": 120.0, "report": 30.0})
+
+
+FAST = DemoConfig(minutes=0.4, views=(8, 8, 8), scene_size=(160, 120), nerf_steps=80, buffer_size=(64, 128),
+                  capacity=32, min_fill=4, samples_per_insert=4.0, disparity_range=(2.0, 12.0), crop=(64, 128),
+                  seconds_per_step=0.5, eval_scale=0.2, middlebury_limit=2,
+                  estimates={"scenes": 40.0, "nerf": 30.0, "eval": 15.0, "report": 10.0})
+
+
+def demo_config(fast: bool = False, minutes: float | None = None) -> DemoConfig:
+    base = FAST if fast else DemoConfig()
+    if minutes is not None:
+        if minutes <= 0:
+            raise JobError(f"--minutes {minutes}: give a positive number of minutes of training")
+        base = dataclasses.replace(base, minutes=float(minutes))
+    return base
+
+
+# -- progress --------------------------------------------------------------------------------------
+
+class Stages:
+    """Announces each stage with its estimated duration and the estimated time left in all;
+    estimates of later stages are scaled by (actual / estimated) of the stages done so far."""
+
+    def __init__(self, estimates: dict[str, float]) -> None:
+        self.estimates = dict(estimates)
+        self.seconds: dict[str, float] = {}
+        self.current: tuple[str, float] | None = None
+
+    def _speed(self) -> float:
+        done = [k for k in self.seconds if k in self.estimates and self.estimates[k] > 0]
+        if not done:
+            return 1.0
+        return sum(self.seconds[k] for k in done) / sum(self.estimates[k] for k in done)
+
+    def begin(self, name: str, title: str) -> None:
+        speed = self._speed() if name != "train" else 1.0
+        this = self.estimates.get(name, 0.0) * speed
+        left = sum(v * (1.0 if k == "train" else self._speed()) for k, v in self.estimates.items()
+                   if k not in self.seconds)
+        index = list(self.estimates).index(name) + 1
+        print(f"\n== nsf demo: stage {index}/{len(self.estimates)}: {title} "
+              f"(about {_minutes(this)}; about {_minutes(left)} left in all) ==", flush=True)
+        self.current = (name, time.perf_counter())
+
+    def end(self) -> float:
+        name, start = self.current
+        self.seconds[name] = time.perf_counter() - start
+        print(f"== {name} done in {_minutes(self.seconds[name])} ==", flush=True)
+        return self.seconds[name]
+
+
+def _minutes(seconds: float) -> str:
+    return f"{seconds:.0f} s" if seconds < 90 else f"{seconds / 60:.1f} min"
+
+
+# -- stage 1: scenes ---------------------------------------------------------------------------------
+
+def scene_add(workspace: Path, source: Path, name: str) -> Path:
+    """`nsf scene add SOURCE --name NAME --force` in workspace (the same code path) -> scene root."""
+    from nsf.cli import build_parser
+    args = build_parser().parse_args(["--workspace", str(workspace), "scene", "add", str(source),
+                                      "--name", name, "--force"])
+    args._run(args)
+    return workspace / "scenes" / name
+
+
+def pose_error(exact_root: Path, posed_root: Path) -> dict:
+    """SfM poses against the exact ones (similarity-aligned): median centre error as a fraction
+    of the camera path's extent, median rotation error in degrees."""
+    from factory.align import camera_extent, pose_errors
+    from factory.scene import Scene
+    exact, posed = Scene.load(exact_root), Scene.load(posed_root)
+    by_name = {f.source_name: f.cam_from_world for f in exact.frames}
+    ref = np.stack([by_name[f.source_name] for f in posed.frames])
+    centre, rotation, _ = pose_errors(posed.poses, ref)
+    return {"centre_error_of_extent": float(np.median(centre) / camera_extent(ref)),
+            "rotation_error_deg": float(np.median(rotation))}
+
+
+def procedural_scenes(config: DemoConfig, workspace: Path) -> list[dict]:
+    """Make each layout's scene in workspace/exact/, pose its images by SfM into scenes/."""
+    from factory.scene import Scene
+    from factory.synth import make_scene
+    width, height = config.scene_size
+    out = []
+    for k, (layout, views) in enumerate(zip(config.layouts, config.views)):
+        name = f"demo-{layout}"
+        exact = workspace / "exact" / name
+        start = time.perf_counter()
+        make_scene(exact, name, layout=layout, n_views=views, width=width, height=height,
+                   seed=config.seed + k, force=True, progress=True)
+        made = time.perf_counter() - start
+        root = scene_add(workspace, exact / "images", name)
+        sfm = Scene.load(root).sfm or {}
+        out.append({"name": name, "kind": f"procedural ({layout})", "root": str(root), "images": views,
+                    "registered": sfm.get("registered"), "total": sfm.get("total"),
+                    "reprojection_error_px": sfm.get("reprojection_error_px"),
+                    "synth_seconds": made, "sfm_seconds": time.perf_counter() - start - made,
+                    **pose_error(exact, root)})
+    return out
+
+
+def capture_name(path: Path, taken: set[str]) -> str:
+    base = "".join(c if c.isalnum() or c in "-_" else "-" for c in (path.stem if path.is_file() else path.name))
+    name, k = base or "capture", 2
+    while name in taken:
+        name, k = f"{base}-{k}", k + 1
+    return name
+
+
+def capture_scenes(paths: list[Path], workspace: Path) -> list[dict]:
+    """Each capture added as `nsf scene add` would (SfM for images and videos)."""
+    from factory.scene import Scene
+    from nsf.commands.scene_add import detect_kind
+    out, taken = [], set()
+    for path in paths:
+        path = path.expanduser().resolve()
+        name = capture_name(path, taken)
+        taken.add(name)
+        start = time.perf_counter()
+        root = scene_add(workspace, path, name)
+        scene = Scene.load(root)
+        sfm = scene.sfm or {}
+        out.append({"name": name, "kind": f"capture ({detect_kind(path)}) {path}", "root": str(root),
+                    "images": sfm.get("total", len(scene.frames)), "registered": sfm.get("registered", len(scene.frames)),
+                    "total": sfm.get("total", len(scene.frames)),
+                    "reprojection_error_px": sfm.get("reprojection_error_px"),
+                    "sfm_seconds": time.perf_counter() - start})
+    return out
+
+
+# -- stage 2: NeRFs --------------------------------------------------------------------------------------
+
+def fit_nerfs(config: DemoConfig, scenes: list[dict]) -> None:
+    """Fit every scene's NeRF (cpu preset; contracted space for real captures); adds psnr/seconds."""
+    from factory.nerf import NerfConfig, fit_scene
+    from learner.evaluate import default_device
+    from nsf.config import load, resolve_preset
+    for s in scenes:
+        overrides = [] if s["kind"].startswith("procedural") else list(CAPTURE_NERF)
+        if config.nerf_steps is not None:
+            overrides.append(f"fit.steps={config.nerf_steps}")
+        nerf = load(NerfConfig, resolve_preset(config.nerf_preset, "nerf"), overrides)
+        report = fit_scene(s["root"], nerf, progress=True, device=default_device())
+        s.update(nerf_preset=nerf.preset, nerf_steps=report["steps"], nerf_seconds=report["seconds"],
+                 heldout_psnr=report["heldout_psnr"], heldout_views=len(report["heldout_views"]))
+        print(f"nsf demo: {s['name']}: NeRF {report['steps']} steps in {report['seconds']:.0f} s, "
+              f"held-out PSNR {report['heldout_psnr']} dB", flush=True)
+
+
+# -- stage 3: the streaming job ----------------------------------------------------------------------
+
+def job_dict(config: DemoConfig, scene_names: list[str]) -> dict:
+    """The job file of the training stage (written to OUT/job-demo.yaml; `nsf run` can rerun it)."""
+    height, width = config.buffer_size
+    budget = config.minutes * 60.0
+    steps = max(10, int(budget / config.seconds_per_step))
+    return {
+        "name": JOB_NAME,
+        "scenes": list(scene_names),
+        "nerf": {"preset": config.nerf_preset},
+        "buffer": {"capacity": config.capacity, "height": height, "width": width, "min_fill": config.min_fill,
+                   "sampler": "scene_balanced", "samples_per_insert": config.samples_per_insert,
+                   "spi_error_margin": 4.0 * config.samples_per_insert, "lease_seconds": 120.0,
+                   "snapshot_seconds": 10.0},
+        "workers": {"per_scene": 1, "renderer": "nerf", "seed": config.seed,
+                    "triplets": {"preset": "default", "disparity_range": list(config.disparity_range),
+                                 "min_ao_fraction": 0.3}},
+        "learner": {"preset": "tiny", "crop": list(config.crop), "steps": steps, "seed": config.seed,
+                    "checkpoint_every": max(10, steps // 4), "log_every": max(1, steps // 200),
+                    "image_every": max(10, steps // 10), "loss_row": "I",
+                    "augment": {"eraser_size": [max(1, config.crop[0] // 8), max(2, config.crop[0] // 4)]}},
+        "runtime": {"mode": "local", "render_per_step": 1, "max_seconds": budget,
+                    "status_every": 30.0},
+    }
+
+
+def train(config: DemoConfig, scenes: list[dict], workspace: Path, out: Path) -> dict:
+    import yaml
+
+    from nsf.job.local import run_local
+    from nsf.jobconfig import load_job
+    job_file = out / "job-demo.yaml"
+    job_file.write_text("# written by nsf demo; rerun with: nsf --workspace "
+                        f"{workspace} run {job_file} --local\n"
+                        + yaml.safe_dump(job_dict(config, [s["name"] for s in scenes]), sort_keys=False))
+    job = load_job(job_file, workspace)
+    start = time.perf_counter()
+    summary = run_local(job, workspace)
+    summary["seconds"] = time.perf_counter() - start
+    summary["job_file"] = str(job_file)
+    return summary
+
+
+def export_model(checkpoint: str, path: Path, summary: dict) -> Path:
+    """The trained weights alone (no optimizer state) as a checkpoint `nsf eval --model` reads."""
+    from learner.models import load_checkpoint, save_checkpoint
+    model, info = load_checkpoint(checkpoint)
+    return save_checkpoint(path, model, {"step": info.get("step"), "source": str(checkpoint),
+                                          "loss_row": "I", "made_by": "nsf demo",
+                                          "train_seconds": round(summary["seconds"], 1)})
+
+
+# -- stage 4: evaluation -----------------------------------------------------------------------------
+
+def at_scale(predict, scale: float):
+    """A predictor that sees both images resized by `scale` (area filter) and returns its
+    disparity at that size; the metrics resize it back and scale it by gt_W / pred_W."""
+    import cv2
+
+    def predict_scaled(left: np.ndarray, right: np.ndarray, ndisp: int | None = None) -> np.ndarray:
+        if scale == 1.0:
+            return predict(left, right, ndisp)
+        h, w = left.shape[:2]
+        size = (max(32, round(w * scale)), max(32, round(h * scale)))
+        small = [cv2.resize(im, size, interpolation=cv2.INTER_AREA) for im in (left, right)]
+        return predict(small[0], small[1], None if ndisp is None else max(16, round(ndisp * size[0] / w)))
+    return predict_scaled
+
+
+def methods(config: DemoConfig, model_path: Path) -> dict:
+    """label -> predictor: the trained network, the untrained one (same preset and seed), SGBM."""
+    import torch
+
+    from learner.evaluate import default_device, model_predictor, sgbm_predictor
+    from learner.models import build_model, load_checkpoint
+    device = default_device()
+    trained, _ = load_checkpoint(model_path, device=device)
+    torch.manual_seed(config.seed)                    # the Learner seeds torch like this before building
+    untrained = build_model(trained.preset or "tiny")
+    iters = trained.config.test_iters
+    return {"trained": at_scale(model_predictor(trained, iters=iters, device=device), config.eval_scale),
+            "untrained": at_scale(model_predictor(untrained, iters=iters, device=device), config.eval_scale),
+            "sgbm": at_scale(sgbm_predictor(), config.eval_scale)}
+
+
+def eval_datasets(config: DemoConfig) -> dict:
+    """name -> list of StereoSample: the Motorcycle pair, and Middlebury 2001-2006 when present."""
+    from learner.datasets import open_dataset
+    sets = {"motorcycle": open_dataset("motorcycle")}
+    if MIDDLEBURY.is_file():
+        samples = open_dataset(f"middlebury-legacy:{MIDDLEBURY}")
+        sets["middlebury-2001-2006"] = samples[:config.middlebury_limit] if config.middlebury_limit else samples
+    return sets
+
+
+def evaluate_all(config: DemoConfig, model_path: Path) -> tuple[dict, dict, dict]:
+    """-> (metrics {dataset: {method: result}}, predictors, datasets)."""
+    from learner.evaluate import evaluate
+    predictors = methods(config, model_path)
+    datasets = eval_datasets(config)
+    results = {}
+    for dname, samples in datasets.items():
+        results[dname] = {}
+        for label, predict in predictors.items():
+            results[dname][label] = evaluate(predict, samples, name=dname, method=label, progress=True)
+            print(f"nsf demo: {label} on {dname}: bad-2 {results[dname][label]['all']['bad2']:.1f} %, "
+                  f"EPE {results[dname][label]['all']['epe']:.2f} px", flush=True)
+    return results, predictors, datasets
+
+
+# -- stage 5: report -----------------------------------------------------------------------------------
+
+def machine() -> dict:
+    import torch
+    load = os.getloadavg() if hasattr(os, "getloadavg") else (float("nan"),) * 3
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {"cpu": cpu, "cores": os.cpu_count(), "torch_threads": torch.get_num_threads(),
+            "gpu": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None,
+            "python": platform.python_version(), "torch": torch.__version__, "os": platform.platform(),
+            "load_average_1_5_15": [round(x, 2) for x in load]}
+
+
+def run_demo(config: DemoConfig, out: Path, captures: list[Path] | None = None) -> dict:
+    """Run every stage into `out` -> the demo summary (also OUT/demo.json)."""
+    from nsf.report import demo_markdown, demo_pictures
+    out = Path(out).resolve()
+    workspace = out / "workspace"
+    if workspace.exists():
+        if not (workspace / MARKER).exists():
+            raise JobError(f"{workspace}: exists and was not made by nsf demo; choose another --out")
+        shutil.rmtree(workspace)
+    (out / "pictures").mkdir(parents=True, exist_ok=True)
+    workspace.mkdir(parents=True)
+    (workspace / MARKER).write_text("made by nsf demo; replaced by the next run with the same --out\n")
+    stages = Stages({"scenes": config.estimates["scenes"], "nerf": config.estimates["nerf"],
+                     "train": config.minutes * 60.0, "eval": config.estimates["eval"],
+                     "report": config.estimates["report"]})
+    summary = {"config": dataclasses.asdict(config), "machine": machine(), "captures": [str(p) for p in captures or []]}
+    started = time.perf_counter()
+
+    stages.begin("scenes", "your captures, posed like `nsf scene add`" if captures
+                 else f"{len(config.layouts)} procedural scenes, posed by SfM from their images")
+    scenes = capture_scenes(captures, workspace) if captures else procedural_scenes(config, workspace)
+    stages.end()
+    stages.begin("nerf", f"fit {len(scenes)} NeRFs ({config.nerf_preset} preset)")
+    fit_nerfs(config, scenes)
+    stages.end()
+    stages.begin("train", f"streaming job, local mode, tiny RAFT-Stereo, full NS loss, {config.minutes:g} min")
+    training = train(config, scenes, workspace, out)
+    model_path = export_model(training["checkpoint"], out / "model.pt", training)
+    stages.end()
+    stages.begin("eval", "trained vs untrained vs SGBM on real stereo pairs")
+    metrics, predictors, datasets = evaluate_all(config, model_path)
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=1))
+    stages.end()
+    stages.begin("report", "pictures and report.md")
+    summary.update(scenes=scenes, training=training, model=str(model_path))
+    pictures = demo_pictures(out, summary, metrics, predictors, datasets)
+    stages.end()
+    summary["stage_seconds"] = stages.seconds
+    summary["total_seconds"] = time.perf_counter() - started
+    (out / "report.md").write_text(demo_markdown(out, summary, metrics, pictures))
+    (out / "demo.json").write_text(json.dumps(summary, indent=1, default=str))
+    print(f"\nnsf demo: done in {_minutes(summary['total_seconds'])}: {out / 'report.md'}", file=sys.stderr)
+    return summary

@@ -1,0 +1,115 @@
+"""`JobHub`: the buffer's Coordinator plus the job's registry of workers and learner figures.
+
+One object per running job (a named detached Ray actor in Ray mode, a plain object in local
+mode). It is the buffer Coordinator itself (same methods, same thread safety), so writers and
+readers use it unchanged, and it also answers who is producing: workers register (a second
+registration of the same worker id is a restart), send heartbeats with their counters (the
+reply says whether to keep running) and report failures; the job driver reports the learner's
+figures. `job_stats()` = the buffer's `stats()` plus ``"workers"`` and ``"learner"``.
+Every argument and return value is a plain msgpack-able value. Times are seconds.
+"""
+from __future__ import annotations
+
+import threading
+import time
+
+from buffer import BufferConfig, Coordinator
+
+ALIVE_SECONDS = 30.0     # a running worker silent for longer (and 5x its triplet time) is not alive
+
+
+class JobHub(Coordinator):
+    def __init__(self, config: BufferConfig, job: dict) -> None:
+        super().__init__(config)
+        self.job = job
+        self.lock = threading.Lock()
+        self.workers: dict[str, dict] = {}
+        self.learner: dict = {"state": "starting", "steps": 0}
+        self.started = time.time()
+
+    def job_config(self) -> dict:
+        """The job's config as plain values (nsf.config.to_dict of its JobConfig)."""
+        return self.job
+
+    # -- workers ---------------------------------------------------------------------------
+    def register_worker(self, worker_id: str, scene: str, info: dict) -> int:
+        """A worker (re)started; info: pid, node, ... -> how often it was restarted before."""
+        with self.lock:
+            old = self.workers.get(worker_id)
+            restarts = 0 if old is None else old["restarts"] + 1
+            self.workers[worker_id] = {"scene": scene, "state": "starting", "restarts": restarts,
+                                       "registered": time.time(), "last_seen": time.time(), "error": None,
+                                       "rendered": 0, "rejected": {}, "seconds_per_triplet": None,
+                                       "stop": bool(old and old["stop"]), **dict(info)}
+            return restarts
+
+    def heartbeat(self, worker_id: str, stats: dict) -> bool:
+        """A worker's counters (SceneWorker.stats()); -> False when it should stop."""
+        with self.lock:
+            w = self.workers.get(worker_id)
+            if w is None:
+                return False
+            w.update(stats, last_seen=time.time())
+            if w["state"] == "starting":
+                w["state"] = "running"
+            return not w["stop"]
+
+    def worker_failed(self, worker_id: str, message: str) -> None:
+        with self.lock:
+            if worker_id in self.workers:
+                self.workers[worker_id].update(state="failed", error=str(message), last_seen=time.time())
+
+    def worker_exited(self, worker_id: str) -> None:
+        with self.lock:
+            if worker_id in self.workers and self.workers[worker_id]["state"] != "failed":
+                self.workers[worker_id].update(state="exited", last_seen=time.time())
+
+    def stop_workers(self, scene: str | None = None) -> list[str]:
+        """Ask the workers of `scene` (None: all) to stop after their current triplet -> their ids."""
+        with self.lock:
+            ids = [i for i, w in self.workers.items() if scene is None or w["scene"] == scene]
+            for i in ids:
+                self.workers[i]["stop"] = True
+            return ids
+
+    def forget_worker(self, worker_id: str) -> None:
+        with self.lock:
+            self.workers.pop(worker_id, None)
+
+    def worker_table(self) -> dict:
+        """{worker id: its registry entry, with "alive"}."""
+        now = time.time()
+        with self.lock:
+            out = {}
+            for i, w in self.workers.items():
+                spt = w.get("seconds_per_triplet") or 0.0
+                alive = w["state"] in ("starting", "running") and now - w["last_seen"] < max(ALIVE_SECONDS, 5 * spt)
+                out[i] = dict(w, alive=alive)
+            return out
+
+    # -- learner ---------------------------------------------------------------------------
+    def report_learner(self, figures: dict) -> None:
+        with self.lock:
+            self.learner = dict(figures, updated=time.time())
+
+    # -- everything ------------------------------------------------------------------------
+    def job_stats(self) -> dict:
+        """`stats()` of the buffer plus "workers" {alive, restarts, failed, per_worker, per_scene}
+        and "learner" (the driver's last report) and "job" (name, scenes, uptime)."""
+        out = self.stats()
+        table = self.worker_table()
+        per_scene: dict[str, dict] = {}
+        for w in table.values():
+            s = per_scene.setdefault(w["scene"], {"workers": 0, "alive": 0, "restarts": 0, "rendered": 0})
+            s["workers"] += 1
+            s["alive"] += int(w["alive"])
+            s["restarts"] += w["restarts"]
+            s["rendered"] += int(w.get("rendered") or 0)
+        out["workers"] = {"alive": sum(w["alive"] for w in table.values()),
+                          "restarts": sum(w["restarts"] for w in table.values()),
+                          "failed": sum(w["state"] == "failed" for w in table.values()),
+                          "per_worker": table, "per_scene": per_scene}
+        with self.lock:
+            out["learner"] = dict(self.learner)
+        out["job"] = {"name": self.job.get("name"), "scenes": sorted(per_scene), "uptime": time.time() - self.started}
+        return out

@@ -1,0 +1,93 @@
+"""Scene entries of a job -> ready scenes in the workspace (made, added and fitted on first use).
+
+`prepare_scenes` is idempotent: a scene folder that exists is not made or added again, and a
+scene whose NeRF checkpoint exists is not fitted again.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from nsf.errors import JobError
+from nsf.jobconfig import JobConfig
+
+
+@dataclass(frozen=True)
+class SceneEntry:
+    """One parsed scene entry. kind: ``workspace``, ``synth`` (layout) or ``capture`` (source)."""
+    name: str
+    kind: str
+    layout: str = "room"
+    source: str | None = None
+
+
+def parse_entry(text: str) -> SceneEntry:
+    """``NAME`` | ``synth:NAME[:LAYOUT]`` | ``PATH`` | ``NAME=PATH`` -> SceneEntry."""
+    text = str(text).strip()
+    if text.startswith("synth:"):
+        parts = text.split(":")
+        if len(parts) not in (2, 3) or not parts[1]:
+            raise JobError(f"scene entry {text!r}: expected synth:NAME or synth:NAME:LAYOUT")
+        return SceneEntry(name=parts[1], kind="synth", layout=parts[2] if len(parts) == 3 else "room")
+    if "=" in text:
+        name, source = text.split("=", 1)
+        return SceneEntry(name=name.strip(), kind="capture", source=source.strip())
+    if "/" in text or text.startswith((".", "~")):
+        path = Path(text).expanduser()
+        return SceneEntry(name=path.stem if path.suffix else path.name, kind="capture", source=str(path))
+    return SceneEntry(name=text, kind="workspace")
+
+
+def scene_root(workspace: str | Path, name: str) -> Path:
+    return (Path(workspace) / "scenes" / name).resolve()
+
+
+def _make(entry: SceneEntry, root: Path, workspace: Path, config: JobConfig) -> None:
+    if entry.kind == "synth":
+        from factory.synth import make_scene
+        s = config.synth
+        make_scene(root, entry.name, layout=entry.layout, n_views=s.views, width=s.width, height=s.height,
+                   seed=s.seed, supersample=s.supersample, progress=True)
+    elif entry.kind == "capture":
+        from nsf.cli import build_parser
+        args = build_parser().parse_args(["--workspace", str(workspace), "scene", "add", entry.source,
+                                          "--name", entry.name])
+        args._run(args)
+    else:
+        raise JobError(f"scene {entry.name!r} not found in {workspace / 'scenes'}; add it (nsf scene add / "
+                       f"nsf synth) or list it as synth:{entry.name} or NAME=CAPTURE_PATH")
+
+
+def prepare_scene(entry: SceneEntry, workspace: str | Path, config: JobConfig, device: str = "auto") -> Path:
+    """Make or add the scene if missing, fit its NeRF if missing -> the scene root (absolute)."""
+    from factory.nerf.model import checkpoint_path
+    workspace = Path(workspace)
+    root = scene_root(workspace, entry.name)
+    if not (root / "scene.json").is_file():
+        _make(entry, root, workspace, config)
+    if config.workers.renderer == "exact":
+        if not (root / "synth.json").is_file():
+            raise JobError(f"scene {entry.name!r}: workers.renderer is exact but it is not a procedural "
+                           f"scene; use renderer nerf")
+        return root
+    if not checkpoint_path(root).is_file():
+        import torch
+
+        from factory.nerf import fit_scene
+        if device == "auto":
+            device = "cuda" if torch.cuda.is_available() else "cpu"
+        report = fit_scene(root, config.nerf, progress=True, device=device)
+        print(f"nsf: fitted scene {entry.name!r} ({config.nerf.preset}, {report['steps']} steps, "
+              f"{report['seconds']:.1f} s, held-out PSNR {report['heldout_psnr']})")
+    return root
+
+
+def prepare_scenes(config: JobConfig, workspace: str | Path, entries: list[str] | None = None) -> dict[str, Path]:
+    """Every scene entry of the job (or `entries`) ready to render -> {scene name: root}."""
+    out: dict[str, Path] = {}
+    for text in entries if entries is not None else config.scenes:
+        entry = parse_entry(text)
+        if entry.name in out:
+            raise JobError(f"scene {entry.name!r} is listed twice in the job")
+        out[entry.name] = prepare_scene(entry, workspace, config)
+    return out

@@ -1,0 +1,164 @@
+"""`JobConfig`: one streaming job (configs/job-*.yaml) — scenes, buffer, workers, learner, runtime.
+
+The NeRF, triplet and learner sections may name a preset (``preset: tiny`` loads
+``configs/nerf-tiny.yaml`` / ``configs/triplets-<name>.yaml`` / ``configs/train-<name>.yaml``);
+the section's other keys override it. ``--set section.key=value`` overrides are applied to the
+job file first. The buffer's url defaults to ``WORKSPACE/buffers/<name>`` and the triplet sample
+size always equals the buffer's (``height`` x ``width`` pixels).
+
+Scene entries (strings):
+- ``NAME``: a scene already in ``WORKSPACE/scenes/NAME``;
+- ``synth:NAME`` or ``synth:NAME:LAYOUT``: a procedural scene, made (``synth`` section) on first use;
+- ``PATH`` or ``NAME=PATH``: a capture (anything `nsf scene add` takes), added on first use.
+Every scene without a fitted NeRF is fitted with the ``nerf`` section before the job starts
+(unless ``workers.renderer`` is ``exact``, the procedural ray caster).
+"""
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+from buffer.config import BufferConfig
+from factory.nerf.config import NerfConfig
+from factory.triplets import TripletConfig
+from learner.config import TrainConfig
+from nsf.config import ConfigError, apply_overrides, from_dict, read_yaml, resolve_preset
+
+
+@dataclass
+class SynthSpec:
+    """How ``synth:`` scenes are made: image size in pixels, number of views, seed."""
+    width: int = 128
+    height: int = 96
+    views: int = 12
+    seed: int = 0
+    supersample: int = 2
+
+
+@dataclass
+class WorkersConfig:
+    """Scene workers. per_scene: workers per scene at start (`nsf attach --workers K` adds more).
+    num_cpus / num_gpus: Ray resources per worker actor (fractions allowed); resources: custom
+    Ray resources per worker (e.g. {"render_node": 1} to pin workers to nodes that have it).
+    renderer: ``nerf`` (the fitted NeRF) or ``exact`` (procedural scenes only: the ray caster).
+    device: torch device of the renderer; ``auto`` = cuda when the worker has a GPU.
+    max_restarts: how often Ray restarts a dead worker actor (-1: always).
+    write_timeout: seconds a worker waits for a lease before checking whether it should stop."""
+    per_scene: int = 1
+    num_cpus: float = 1.0
+    num_gpus: float = 0.0
+    resources: dict[str, float] = field(default_factory=dict)
+    renderer: Literal["nerf", "exact"] = "nerf"
+    device: str = "auto"
+    seed: int = 0
+    max_restarts: int = 5
+    write_timeout: float = 1.0
+    triplets: TripletConfig = field(default_factory=TripletConfig)
+
+    def __post_init__(self) -> None:
+        if self.per_scene < 1:
+            raise ValueError(f"per_scene must be >= 1, got {self.per_scene}")
+        if self.num_cpus < 0 or self.num_gpus < 0:
+            raise ValueError("num_cpus and num_gpus must be >= 0")
+        if self.write_timeout <= 0:
+            raise ValueError(f"write_timeout must be > 0, got {self.write_timeout}")
+
+
+@dataclass
+class RuntimeConfig:
+    """Where the job runs. mode: ``local`` (one process, no Ray) or ``ray``. address: a Ray
+    cluster (``HOST:PORT``, ``ray://...``, ``auto``); None connects to $RAY_ADDRESS when set
+    (inside ``ray job submit``) or starts a Ray instance here with num_cpus CPUs (None: all).
+    namespace: the Ray namespace holding the job's named actors. render_per_step: local mode's
+    triplets rendered per learner step. learner_num_cpus / learner_num_gpus: the learner actor's
+    resources (None GPUs: 1 when the cluster has a GPU). dashboard: start Ray's dashboard with a
+    Ray started here, bound to dashboard_host. max_seconds: stop (checkpointed) after this wall
+    time. status_every: seconds between progress lines. verify_batches: re-check every batch's
+    crc32 against its meta row in the learner (counts torn reads; costs a little CPU)."""
+    mode: Literal["local", "ray"] = "ray"
+    address: str | None = None
+    namespace: str = "nsf"
+    render_per_step: int = 1
+    num_cpus: int | None = None
+    learner_num_cpus: float = 1.0
+    learner_num_gpus: float | None = None
+    dashboard: bool = True
+    dashboard_host: str = "127.0.0.1"
+    max_seconds: float | None = None
+    status_every: float = 10.0
+    verify_batches: bool = False
+
+    def __post_init__(self) -> None:
+        if self.render_per_step < 0:
+            raise ValueError(f"render_per_step must be >= 0, got {self.render_per_step}")
+        if self.max_seconds is not None and self.max_seconds <= 0:
+            raise ValueError(f"max_seconds must be > 0, got {self.max_seconds}")
+
+
+@dataclass
+class JobConfig:
+    """One streaming job; `name` names its buffer (default) and run folder (WORKSPACE/runs/NAME)."""
+    name: str = "job"
+    scenes: list[str] = field(default_factory=list)
+    synth: SynthSpec = field(default_factory=SynthSpec)
+    nerf: NerfConfig = field(default_factory=NerfConfig)
+    buffer: BufferConfig = field(default_factory=BufferConfig)
+    workers: WorkersConfig = field(default_factory=WorkersConfig)
+    learner: TrainConfig = field(default_factory=TrainConfig)
+    runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
+
+    def __post_init__(self) -> None:
+        if not self.name or "/" in self.name or self.name.startswith("."):
+            raise ValueError(f"name {self.name!r}: use a plain folder name")
+        if not self.scenes:
+            raise ValueError("scenes: list at least one scene (NAME, synth:NAME[:LAYOUT] or a capture path)")
+        t, b = self.workers.triplets, self.buffer
+        if (t.height, t.width) != (b.height, b.width):
+            raise ValueError(f"workers.triplets size {t.height}x{t.width} differs from the buffer's "
+                             f"{b.height}x{b.width}; set only buffer.height/width")
+        if self.learner.crop[0] > b.height or self.learner.crop[1] > b.width:
+            raise ValueError(f"learner.crop {list(self.learner.crop)} is larger than the buffer's samples "
+                             f"{b.height}x{b.width}")
+
+
+def _merge(base: dict, top: dict) -> dict:
+    """`top` over `base`, recursively for nested mappings."""
+    out = copy.deepcopy(base)
+    for key, value in top.items():
+        out[key] = _merge(out[key], value) if isinstance(value, dict) and isinstance(out.get(key), dict) else value
+    return out
+
+
+def _with_preset(section, kind: str, keep_key: bool, source: str, where: str) -> dict:
+    """A config section with its ``preset`` (a `kind` preset file) loaded under its other keys."""
+    if section is None:
+        section = {}
+    if not isinstance(section, dict):
+        raise ConfigError(f"{source}: {where}: expected a mapping, got {section!r}")
+    section = dict(section)
+    name = section.get("preset") if keep_key else section.pop("preset", None)
+    if name is None:
+        return section
+    return _merge(read_yaml(resolve_preset(str(name), kind)), section)
+
+
+def load_job(path: str | Path, workspace: str | Path, overrides: list[str] | None = None) -> JobConfig:
+    """Read a job YAML (+ ``--set`` overrides) into a JobConfig for `workspace`."""
+    source = str(path)
+    raw = apply_overrides(read_yaml(path), overrides)
+    name = raw.get("name", JobConfig.name)
+    raw["nerf"] = _with_preset(raw.get("nerf"), "nerf", True, source, "nerf")
+    raw["learner"] = _with_preset(raw.get("learner"), "train", False, source, "learner")
+    workers = dict(raw.get("workers") or {})
+    own = workers.get("triplets") if isinstance(workers.get("triplets"), dict) else {}
+    triplets = _with_preset(workers.get("triplets"), "triplets", False, source, "workers.triplets")
+    buffer = dict(raw.get("buffer") or {})
+    buffer.setdefault("url", str(Path(workspace) / "buffers" / str(name)))
+    for key in ("height", "width"):  # the sample size is the buffer's, whatever a preset says
+        if key not in own:
+            triplets[key] = buffer.get(key, getattr(BufferConfig, key))
+    workers["triplets"] = triplets
+    raw["workers"], raw["buffer"] = workers, buffer
+    return from_dict(JobConfig, raw, source=source)
