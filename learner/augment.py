@@ -97,35 +97,34 @@ class TripletAugmenter:
         if not cfg.enabled and (ch > height or cw > width):
             raise LearnerError(f"augment: crop {ch}x{cw} is larger than the buffer's {height}x{width} "
                                "samples; lower the train crop or enable augmentation (it upscales)")
-        n = b
         if cfg.enabled:
-            scale = 2.0 ** self._uniform(n, cfg.scale_min, cfg.scale_max)
-            stretch = self._bernoulli(n, cfg.stretch_prob).double()
-            sx = scale * 2.0 ** (stretch * self._uniform(n, -cfg.max_stretch, cfg.max_stretch))
-            sy = scale * 2.0 ** (stretch * self._uniform(n, -cfg.max_stretch, cfg.max_stretch))
-            hflip = self._bernoulli(n, cfg.hflip_prob)
-            vflip = self._bernoulli(n, cfg.vflip_prob)
+            scale = 2.0 ** self._uniform(b, cfg.scale_min, cfg.scale_max)
+            stretch = self._bernoulli(b, cfg.stretch_prob).double()
+            sx = scale * 2.0 ** (stretch * self._uniform(b, -cfg.max_stretch, cfg.max_stretch))
+            sy = scale * 2.0 ** (stretch * self._uniform(b, -cfg.max_stretch, cfg.max_stretch))
+            hflip = self._bernoulli(b, cfg.hflip_prob)
+            vflip = self._bernoulli(b, cfg.vflip_prob)
         else:
-            sx = sy = torch.ones(n, dtype=torch.float64)
-            hflip = vflip = torch.zeros(n, dtype=torch.bool)
+            sx = sy = torch.ones(b, dtype=torch.float64)
+            hflip = vflip = torch.zeros(b, dtype=torch.bool)
         min_scale = max(ch / height, cw / width)
         sx, sy = sx.clamp(min=min_scale), sy.clamp(min=min_scale)
-        ox = torch.floor(self._uniform(n, 0, 1) * (width * sx - cw + 1e-6).clamp(min=0))
-        oy = torch.floor(self._uniform(n, 0, 1) * (height * sy - ch + 1e-6).clamp(min=0))
+        ox = torch.floor(self._uniform(b, 0, 1) * (width * sx - cw + 1e-6).clamp(min=0))
+        oy = torch.floor(self._uniform(b, 0, 1) * (height * sy - ch + 1e-6).clamp(min=0))
 
         flip4 = hflip.to(device).view(b, 1, 1, 1)
         left, right = torch.where(flip4, right, left), torch.where(flip4, left, right)
 
         u = torch.arange(cw, dtype=torch.float64) + 0.5                          # output columns
         v = torch.arange(ch, dtype=torch.float64) + 0.5
-        uu, vv = u.view(1, 1, cw).expand(n, ch, cw), v.view(1, ch, 1).expand(n, ch, cw)
+        uu, vv = u.view(1, 1, cw).expand(b, ch, cw), v.view(1, ch, 1).expand(b, ch, cw)
 
         def grid(us: torch.Tensor, vs: torch.Tensor) -> torch.Tensor:
             """Crop coordinates [B,ch,cw] -> grid_sample grid [B,ch,cw,2] into the source."""
-            xs = (us + ox.view(n, 1, 1)) / sx.view(n, 1, 1)
-            ys = (vs + oy.view(n, 1, 1)) / sy.view(n, 1, 1)
-            xs = torch.where(hflip.view(n, 1, 1), width - xs, xs)
-            ys = torch.where(vflip.view(n, 1, 1), height - ys, ys)
+            xs = (us + ox.view(b, 1, 1)) / sx.view(b, 1, 1)
+            ys = (vs + oy.view(b, 1, 1)) / sy.view(b, 1, 1)
+            xs = torch.where(hflip.view(b, 1, 1), width - xs, xs)
+            ys = torch.where(vflip.view(b, 1, 1), height - ys, ys)
             return torch.stack([2 * xs / width - 1, 2 * ys / height - 1], dim=-1).float().to(device)
 
         clean_grid = grid(uu, vv)

@@ -53,8 +53,9 @@ class DemoConfig:
     """
     minutes: float = 9.0
     layouts: tuple[str, ...] = ("room", "objects", "forward")
-    views: tuple[int, ...] = (14, 20, 12)
+    views: tuple[int, ...] = (12, 20, 10)
     scene_size: tuple[int, int] = (320, 240)
+    supersample: int = 2
     nerf_preset: str = "cpu"
     nerf_steps: int | None = None
     buffer_size: tuple[int, int] = (160, 320)
@@ -70,7 +71,7 @@ class DemoConfig:
     estimates: dict = field(default_factory=lambda: {"scenes": 150.0, "nerf": 540.0, "eval": 120.0, "report": 30.0})
 
 
-FAST = DemoConfig(minutes=0.4, views=(8, 8, 8), scene_size=(160, 120), nerf_steps=80, buffer_size=(64, 128),
+FAST = DemoConfig(minutes=0.4, layouts=("room", "forward"), views=(8, 8), scene_size=(160, 120), supersample=1, nerf_steps=80, buffer_size=(64, 128),
                   capacity=32, min_fill=4, samples_per_insert=4.0, disparity_range=(2.0, 12.0), crop=(64, 128),
                   seconds_per_step=0.5, eval_scale=0.2, middlebury_limit=2,
                   estimates={"scenes": 40.0, "nerf": 30.0, "eval": 15.0, "report": 10.0})
@@ -158,7 +159,7 @@ def procedural_scenes(config: DemoConfig, workspace: Path) -> list[dict]:
         exact = workspace / "exact" / name
         start = time.perf_counter()
         make_scene(exact, name, layout=layout, n_views=views, width=width, height=height,
-                   seed=config.seed + k, force=True, progress=True)
+                   seed=config.seed + k, supersample=config.supersample, force=True, progress=True)
         made = time.perf_counter() - start
         root = scene_add(workspace, exact / "images", name)
         sfm = Scene.load(root).sfm or {}

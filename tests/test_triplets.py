@@ -222,7 +222,7 @@ def fit_nerf(root, preset: str):
 @pytest.fixture(scope="module")
 def fitted_room(tmp_path_factory):
     root = tmp_path_factory.mktemp("nerf") / "scenes" / "nroom"
-    scene = make_scene(root, "nroom", layout="room", n_views=12, width=64, height=48, seed=5)
+    scene = make_scene(root, "nroom", layout="room", n_views=24, width=64, height=48, seed=1)
     return scene, fit_nerf(root, "tiny"), SynthRenderer.from_scene(root)
 
 
