@@ -2,7 +2,7 @@
 
 Prints one JSON line. Streaming efficiency = steps/s drawing batches from a live Zarr buffer
 that a writer thread keeps filling (Reader with prefetch) / steps/s on one batch kept in memory,
-measured in the same run, in alternating blocks so machine load hits both alike (goal >= 0.9).
+measured in the same run, in alternating (ABBA) blocks so machine load hits both alike (goal >= 0.9).
 The writer runs in this process (it shares the CPU with the learner: the harsh case) at
 --writes-per-step records per learner step, paced from the warm-up speed; it keeps writing
 during the memory blocks too, so both see the same CPU load.
@@ -96,8 +96,8 @@ def main() -> None:
     parser.add_argument("--crop", type=int, nargs=2, default=[128, 256], metavar=("H", "W"))
     parser.add_argument("--batch", type=int, default=2)
     parser.add_argument("--iters", type=int, default=None, help="GRU iterations (default: the preset's train_iters)")
-    parser.add_argument("--steps", type=int, default=10, help="steps per timed block")
-    parser.add_argument("--blocks", type=int, default=2, help="alternating memory/stream blocks")
+    parser.add_argument("--steps", type=int, default=5, help="steps per timed block")
+    parser.add_argument("--blocks", type=int, default=4, help="memory/stream block pairs, in ABBA order")
     parser.add_argument("--writes-per-step", type=float, default=1.0,
                         help="writer records per learner step, paced from the warm-up speed (0 = unthrottled)")
     parser.add_argument("--device", default="auto")
@@ -137,11 +137,14 @@ def main() -> None:
         thread = threading.Thread(target=writer_loop, args=(writer, records, write_rate, stop, written), daemon=True)
         thread.start()
         mem_s = stream_s = wait_s = 0.0
-        for _ in range(args.blocks):
-            mem_s += timed_steps(memory, args.steps)[0]
-            seconds, wait = timed_steps(stream, args.steps)
-            stream_s += seconds
-            wait_s += wait
+        for block in range(args.blocks):            # ABBA order: drifts in machine load cancel
+            for which in ((memory, stream) if block % 2 == 0 else (stream, memory)):
+                seconds, wait = timed_steps(which, args.steps)
+                if which is memory:
+                    mem_s += seconds
+                else:
+                    stream_s += seconds
+                    wait_s += wait
         stop.set()
         thread.join()
         n = args.steps * args.blocks

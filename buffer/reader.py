@@ -1,7 +1,7 @@
 """`Reader`: validated training batches from the buffer, prefetched on a background thread.
 
 A batch is a loop of single-slot reads (Zarr's orthogonal indexing is slow). Each slot is
-validated: its meta row must carry the sampled version and every array its CRC-32C, so a slot
+validated: its meta row must carry the sampled version and every array its checksum (XXH3-64), so a slot
 overwritten or half-written meanwhile is dropped (reported to the coordinator) and another is
 sampled in its place. Batches are contiguous torch tensors, pinned when CUDA is available:
 ``{"left","center","right": uint8 [B,H,W,3], "disparity": float32 [B,H,W] (pixels),
@@ -26,7 +26,7 @@ _MAX_BAD_ROUNDS = 50  # consecutive sample rounds without one valid slot before 
 def read_valid(store: Store, slot: int, version: int) -> tuple[dict[str, np.ndarray], dict] | None:
     """The arrays and meta record of (slot, version), or None if the slot no longer holds
     exactly that sample: wrong version in its meta row (overwritten, being written), an array
-    not matching its CRC-32C (torn), or a chunk or row that fails to decode."""
+    not matching its checksum (torn), or a chunk or row that fails to decode."""
     try:
         arrays, meta = store.read_slot(slot)
     except Exception:  # noqa: BLE001 - a chunk replaced mid-read may fail to decode
@@ -90,8 +90,8 @@ class Reader:
                     failed.append([slot, version])
                     continue
                 arrays, meta = got
-                for name in ("left", "center", "right", "disparity", "ao"):
-                    batch[name][filled].copy_(torch.from_numpy(arrays[name]))
+                for name in ("left", "center", "right", "disparity", "ao"):  # ao: float16 -> float32
+                    np.copyto(batch[name][filled].numpy(), arrays[name])
                 batch["meta"].append(meta)
                 filled += 1
             if failed:

@@ -9,7 +9,12 @@ shard is rewritten whole, so concurrent writers of neighbouring slots would lose
 
 A meta row is a little-endian uint32 payload length followed by a msgpack map; length 0 means
 the slot holds nothing (free, or being written). The group attribute ``nsf_buffer`` declares
-the schema version, capacity, sample size, meta row bytes, compression and the checksum (CRC-32C of each array's bytes).
+the schema version, capacity, sample size, meta row bytes, compression and the checksum (XXH3-64 of each array's bytes).
+
+Slot I/O bypasses zarr's Array indexing (its per-chunk pipeline costs milliseconds per slot):
+`SlotChunks` encodes and decodes a whole chunk with the array's own codec chain (bytes, then
+Blosc-LZ4 or nothing) and moves it with the array's store (`StorePath.set/get`), so every
+URL zarr supports works and zarr itself reads and writes the same chunks.
 """
 from __future__ import annotations
 
@@ -19,16 +24,20 @@ import time
 from pathlib import Path
 from typing import Any
 
-import google_crc32c
 import msgpack
+import numcodecs
 import numpy as np
+import xxhash
 import zarr
-from zarr.codecs import BloscCodec
+from zarr.codecs import BloscCodec, BytesCodec
+from zarr.codecs.blosc import BloscShuffle
+from zarr.codecs.bytes import Endian
+from zarr.core.buffer import Buffer, default_buffer_prototype
 from zarr.core.sync import sync  # run a coroutine on zarr's own event loop
 
 from buffer.errors import BufferError
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: XXH3-64 checksums (1: CRC-32C)
 ATTR = "nsf_buffer"
 SNAPSHOT_BYTES = 1 << 20
 _LEN = struct.Struct("<I")
@@ -43,9 +52,9 @@ ARRAYS: dict[str, tuple[tuple[int, ...], str]] = {
 
 
 def checksum(array: np.ndarray) -> int:
-    """CRC-32C (Castagnoli, hardware-accelerated by google_crc32c, which zarr itself depends
-    on; about twice as fast as zlib.crc32) of an array's C-order bytes."""
-    return google_crc32c.value(memoryview(np.ascontiguousarray(array)).cast("B"))
+    """XXH3-64 of an array's C-order bytes (no copy when contiguous): a 64-bit integrity hash
+    at memory speed, 5x faster than CRC-32C, which cost as much as reading the sample."""
+    return xxhash.xxh3_64_intdigest(memoryview(np.ascontiguousarray(array)).cast("B"))
 
 
 def encode_row(record: dict | None, row_bytes: int) -> np.ndarray:
@@ -76,6 +85,61 @@ def decode_row(row: np.ndarray) -> dict | None:
     return record
 
 
+_SHUFFLE = {BloscShuffle.noshuffle: numcodecs.Blosc.NOSHUFFLE, BloscShuffle.shuffle: numcodecs.Blosc.SHUFFLE,
+            BloscShuffle.bitshuffle: numcodecs.Blosc.BITSHUFFLE}
+
+
+class SlotChunks:
+    """Whole-chunk I/O of one zarr v3 array chunked one slot per chunk along axis 0, with the
+    codec chain `Store.create` gives it: little-endian bytes, optionally followed by Blosc."""
+
+    def __init__(self, array: zarr.Array, url: str) -> None:
+        codecs = array.metadata.codecs
+        ok = (isinstance(codecs[0], BytesCodec) and codecs[0].endian in (None, Endian.little)
+              and all(isinstance(c, BloscCodec) for c in codecs[1:]) and len(codecs) <= 2)
+        if not ok or array.chunks[1:] != array.shape[1:] or array.chunks[0] != 1:
+            raise BufferError(f"{url}: array '{array.basename}' has codecs {codecs} and chunks {array.chunks}; "
+                              f"this buffer code reads only stores it created (use a new buffer path)")
+        self.path = array.async_array.store_path
+        self.key = array.metadata.encode_chunk_key
+        self.dtype = np.dtype(array.dtype).newbyteorder("<")
+        self.shape = tuple(array.shape[1:])
+        self.nbytes = int(np.prod(self.shape)) * self.dtype.itemsize
+        self.fill = array.metadata.fill_value
+        blosc = codecs[1] if len(codecs) == 2 else None
+        self.blosc = None if blosc is None else numcodecs.Blosc(
+            cname=blosc.cname.value, clevel=blosc.clevel, shuffle=_SHUFFLE[BloscShuffle(blosc.shuffle)],
+            blocksize=blosc.blocksize, typesize=blosc.typesize)
+        self.prototype = default_buffer_prototype()
+
+    def _where(self, slot: int):
+        return self.path / self.key((slot,) + (0,) * len(self.shape))
+
+    def encode(self, value: np.ndarray) -> Buffer:
+        """The stored bytes of a chunk holding `value` (no copy without compression)."""
+        flat = np.ascontiguousarray(value, dtype=self.dtype).reshape(-1).view(np.uint8)  # [nbytes]
+        if self.blosc is not None:
+            return self.prototype.buffer.from_bytes(self.blosc.encode(flat))
+        return self.prototype.buffer.from_array_like(flat)
+
+    def decode(self, stored: Buffer | None) -> np.ndarray:
+        """The slot's array (read-only view when uncompressed; the fill value when no chunk)."""
+        if stored is None:
+            return np.full(self.shape, self.fill, self.dtype)
+        raw = stored.as_numpy_array()
+        if self.blosc is not None:
+            raw = self.blosc.decode(raw)
+        if len(raw) != self.nbytes:
+            raise ValueError(f"chunk holds {len(raw)} bytes, expected {self.nbytes}")
+        return np.frombuffer(raw, self.dtype).reshape(self.shape)
+
+    async def put(self, slot: int, stored: Buffer) -> None:
+        await self._where(slot).set(stored)
+
+    async def get(self, slot: int) -> Buffer | None:
+        return await self._where(slot).get(self.prototype)
+
+
 def _describe(schema: dict) -> str:
     return (f"schema {schema.get('schema')}, capacity {schema.get('capacity')}, "
             f"{schema.get('height')}x{schema.get('width')}, meta_bytes {schema.get('meta_bytes')}")
@@ -101,6 +165,8 @@ class Store:
             self.snapshot = group["snapshot"].with_config(config)
         except KeyError as e:
             raise BufferError(f"{url}: buffer group lacks array {e}; the store is damaged or not a buffer") from None
+        self.chunks = {name: SlotChunks(array, url) for name, array in self.arrays.items()}
+        self.meta_chunks = SlotChunks(self.meta, url)
 
     # -- opening ---------------------------------------------------------------------------
     @staticmethod
@@ -126,7 +192,7 @@ class Store:
             if (Path(local) / "zarr.json").exists():
                 raise BufferError(f"{name}: a store already exists there; open it, or pick another path")
             raise BufferError(f"{name}: the folder exists and is not empty; a buffer needs a new or empty folder")
-        schema = {"schema": SCHEMA_VERSION, "checksum": "crc32c", "capacity": int(capacity),
+        schema = {"schema": SCHEMA_VERSION, "checksum": "xxh3_64", "capacity": int(capacity),
                   "height": int(height), "width": int(width), "meta_bytes": int(meta_bytes),
                   "compression": compression, "created": time.time()}
         try:
@@ -215,28 +281,32 @@ class Store:
         """Write every sample array of `slot` (concurrently); returns the raw bytes written."""
         slot = self._check_slot(slot)
         self.check_arrays(arrays)
-        sync(self._put_arrays(slot, arrays))
+        sync(self._put_arrays(slot, {name: self.chunks[name].encode(arrays[name]) for name in ARRAYS}))
         return sum(arrays[name].nbytes for name in ARRAYS)
 
-    async def _put_arrays(self, slot: int, arrays: dict[str, np.ndarray]) -> None:
-        await asyncio.gather(*(target.async_array.setitem(slot, arrays[name]) for name, target in self.arrays.items()))
+    async def _put_arrays(self, slot: int, stored: dict[str, Buffer]) -> None:
+        await asyncio.gather(*(self.chunks[name].put(slot, value) for name, value in stored.items()))
 
     def write_meta(self, slot: int, record: dict | None) -> None:
         """Write the meta row of `slot` (None clears it: the slot then holds nothing)."""
-        self.meta[self._check_slot(slot)] = encode_row(record, self.meta_bytes)
+        slot = self._check_slot(slot)
+        sync(self.meta_chunks.put(slot, self.meta_chunks.encode(encode_row(record, self.meta_bytes))))
 
     def write_slot(self, slot: int, arrays: dict[str, np.ndarray], record: dict) -> int:
         """The whole write protocol in one trip to zarr's event loop: clear the meta row, write
-        the arrays (concurrently), then the meta row. Returns the raw array bytes."""
+        the arrays (concurrently), then the meta row. Returns the raw array bytes.
+        The clearing write is what lets a rebuilt index trust a meta row: a writer killed
+        after it leaves an empty row, never the row of the sample it was overwriting."""
         slot = self._check_slot(slot)
         self.check_arrays(arrays)
-        row = encode_row(record, self.meta_bytes)
-        meta = self.meta.async_array
+        stored = {name: self.chunks[name].encode(arrays[name]) for name in ARRAYS}
+        empty = self.meta_chunks.encode(encode_row(None, self.meta_bytes))
+        row = self.meta_chunks.encode(encode_row(record, self.meta_bytes))
 
         async def put() -> None:
-            await meta.setitem(slot, np.zeros(self.meta_bytes, np.uint8))
-            await self._put_arrays(slot, arrays)
-            await meta.setitem(slot, row)
+            await self.meta_chunks.put(slot, empty)
+            await self._put_arrays(slot, stored)
+            await self.meta_chunks.put(slot, row)
 
         sync(put())
         return sum(arrays[name].nbytes for name in ARRAYS)
@@ -251,19 +321,21 @@ class Store:
     def read_meta(self, slot: int) -> dict | None:
         """The record of `slot` or None when empty; BufferError for a corrupt row."""
         slot = self._check_slot(slot)
-        return self._decode(slot, self.meta[slot])
+        return self._decode(slot, self.meta_chunks.decode(sync(self.meta_chunks.get(slot))))
 
     def read_slot(self, slot: int) -> tuple[dict[str, np.ndarray], dict | None]:
         """(arrays, meta record) of one slot, its chunks fetched concurrently; unvalidated.
+        Uncompressed arrays are read-only views of the fetched bytes.
         (Fetching several slots at once is slower: their decoding contends for the CPU.)"""
         slot = self._check_slot(slot)
-        sources = list(self.arrays.values()) + [self.meta]
+        sources = [self.chunks[name] for name in ARRAYS] + [self.meta_chunks]
 
         async def get() -> list:
-            return await asyncio.gather(*(source.async_array.getitem(slot) for source in sources))
+            return await asyncio.gather(*(source.get(slot) for source in sources))
 
-        *values, row = sync(get())
-        return dict(zip(self.arrays, values)), self._decode(slot, row)
+        stored = sync(get())
+        values = {name: source.decode(value) for name, source, value in zip(ARRAYS, sources, stored)}
+        return values, self._decode(slot, self.meta_chunks.decode(stored[-1]))
 
     def read_meta_rows(self) -> list[dict | None | Exception]:
         """Every slot's record: a dict, None (empty) or the ValueError of a corrupt row."""

@@ -2,7 +2,7 @@
 
 Protocol per record: checksums and summary first (outside the lease), then lease
 (slot, version) from the coordinator, clear the slot's meta row,
-write the arrays, write the meta row (the record's meta + version, insert time, CRC-32C of each
+write the arrays, write the meta row (the record's meta + version, insert time, XXH3-64 of each
 array, summary), then commit. A writer that dies part way leaves a cleared meta row, so a
 rebuilt index never lists its slot; its lease expires and the slot returns to the pool.
 """

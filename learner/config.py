@@ -11,6 +11,7 @@ from typing import Literal, Optional
 Photometric = Literal["none", "pair", "triplet"]
 Proxy = Literal["nerf", "sgm", "sgm-triplet"]
 Eta = Literal["one", "threshold", "ao"]
+Sequence = Literal["raft", "halving"]
 
 
 @dataclass(frozen=True)
@@ -18,7 +19,8 @@ class LossConfig:
     """The NS loss and its ablations (paper Sec. 3.3, Tab. 1). Defaults are row (I), the full L_NS.
 
     L = gamma_disp * eta * L_disp + mu * gamma_3rho * w_ph * L_ph, summed over the network's
-    predictions with the sequence weights gamma_adj^(N-i-1), gamma_adj = sequence_gamma^(15/(N-1)).
+    predictions with the sequence weights: "raft" gamma_adj^(N-i-1), gamma_adj =
+    sequence_gamma^(15/(N-1)) (RAFT-Stereo's iterations); "halving" 1/2^(N-i-1) (PSMNet's outputs).
 
     - photometric: "triplet" = L_3rho (per-pixel min of the left and right reconstructions of the
       center), "pair" = 2-view L_rho (right only), "none" = no photometric term.
@@ -46,6 +48,7 @@ class LossConfig:
     ssim_window: int = 7
     max_disparity: float = 512.0
     sequence_gamma: float = 0.9
+    sequence: Sequence = "raft"
 
     def __post_init__(self) -> None:
         if self.photometric == "none" and self.proxy is None:

@@ -77,12 +77,13 @@ def photometric_distance(a: torch.Tensor, b: torch.Tensor, beta: float = 0.85,
     return per_channel.mean(dim=1, keepdim=True)
 
 
-def sequence_weights(n: int, gamma: float = 0.9) -> list[float]:
-    """RAFT-Stereo's weights of n predictions: gamma_adj^(n-i-1), gamma_adj = gamma^(15/(n-1))."""
+def sequence_weights(n: int, gamma: float = 0.9, kind: str = "raft") -> list[float]:
+    """Weights of n predictions (last = final = 1). "raft": gamma_adj^(n-i-1) with
+    gamma_adj = gamma^(15/(n-1)) (RAFT-Stereo); "halving": 1/2^(n-i-1) (PSMNet, CFNet)."""
     if n == 1:
         return [1.0]
-    adjusted = gamma ** (15.0 / (n - 1))
-    return [adjusted ** (n - i - 1) for i in range(n)]
+    ratio = 0.5 if kind == "halving" else gamma ** (15.0 / (n - 1))
+    return [ratio ** (n - i - 1) for i in range(n)]
 
 
 def _sample_mean(values: torch.Tensor, count: torch.Tensor | None = None) -> torch.Tensor:
@@ -173,7 +174,7 @@ def ns_loss(predictions: list[torch.Tensor], left: torch.Tensor, center: torch.T
 
     total = center.new_zeros(())
     zero = center.new_zeros(b)
-    for weight, pred in zip(sequence_weights(len(predictions), config.sequence_gamma), predictions):
+    for weight, pred in zip(sequence_weights(len(predictions), config.sequence_gamma, config.sequence), predictions):
         pred = pred.float()
         disp_term, ph_term = zero, zero
         if eta is not None:

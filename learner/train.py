@@ -26,7 +26,7 @@ from learner.augment import TripletAugmenter, Views
 from learner.config import TrainConfig
 from learner.errors import LearnerError
 from learner.losses import ns_loss
-from learner.models import build_model, save_checkpoint
+from learner.models import PRESETS, build_model, save_checkpoint
 
 CHECKPOINT_GLOB = "step_*.pt"
 SCHEDULE_TAIL = 100      # OneCycle runs this many steps past the end (the lr never reaches 0)
@@ -140,6 +140,13 @@ class BufferSource:
         return stats
 
 
+def _build(preset: str, amp: bool, channels_last: bool) -> torch.nn.Module:
+    """build_model(preset) with the run-time options its config has (RAFT-Stereo: AMP, channels-last)."""
+    fields = PRESETS[preset].to_dict() if preset in PRESETS else {}
+    options = {"mixed_precision": amp, "channels_last": channels_last}
+    return build_model(preset, **{k: v for k, v in options.items() if k in fields})
+
+
 # -- the learner ---------------------------------------------------------------------------------
 
 class Learner:
@@ -161,8 +168,7 @@ class Learner:
         torch.manual_seed(config.seed)
         np.random.seed(config.seed)
         random.seed(config.seed)
-        self.model = build_model(config.model, mixed_precision=config.amp and on_cuda,
-                                 channels_last=on_cuda).to(self.device)
+        self.model = _build(config.model, amp=config.amp and on_cuda, channels_last=on_cuda).to(self.device)
         factor = self.model.factor
         if config.crop[0] % factor or config.crop[1] % factor:
             raise LearnerError(f"train crop {config.crop[0]}x{config.crop[1]} is not a multiple of {factor} "

@@ -44,7 +44,9 @@ CAPTURE_NERF = ["render.contraction=true", "render.bound=1.0", "render.backgroun
 class DemoConfig:
     """Sizes and budgets of one demo run (pixels, seconds, counts).
 
-    views: images per procedural layout; scene_size: their (width, height). buffer_size:
+    views: images per procedural layout; scene_size: their (width, height). nerf_steps and
+    nerf_overrides (``section.key=value``) adjust the NeRF preset (fewer samples per ray render
+    triplets faster on CPU). buffer_size:
     (height, width) of the triplets; disparity_range: median disparity per triplet (pixels at
     buffer_size). seconds_per_step: expected wall time per learner step including its share of
     rendering, used to set the learner's steps (so its lr schedule ends with the budget);
@@ -57,23 +59,26 @@ class DemoConfig:
     scene_size: tuple[int, int] = (320, 240)
     supersample: int = 2
     nerf_preset: str = "cpu"
-    nerf_steps: int | None = None
-    buffer_size: tuple[int, int] = (160, 320)
-    capacity: int = 192
-    min_fill: int = 12
-    samples_per_insert: float = 8.0
-    disparity_range: tuple[float, float] = (4.0, 36.0)
-    crop: tuple[int, int] = (128, 256)
-    seconds_per_step: float = 1.6
+    nerf_steps: int | None = 800
+    nerf_overrides: tuple[str, ...] = ("render.samples=128",)
+    buffer_size: tuple[int, int] = (112, 224)
+    capacity: int = 160
+    min_fill: int = 6
+    samples_per_insert: float = 16.0
+    disparity_range: tuple[float, float] = (3.0, 28.0)
+    min_ao_fraction: float = 0.3
+    crop: tuple[int, int] = (96, 192)
+    seconds_per_step: float = 1.0
     eval_scale: float = 0.5
     middlebury_limit: int | None = None
     seed: int = 0
     estimates: dict = field(default_factory=lambda: {"scenes": 150.0, "nerf": 540.0, "eval": 120.0, "report": 30.0})
 
 
-FAST = DemoConfig(minutes=0.4, layouts=("room", "forward"), views=(8, 8), scene_size=(160, 120), supersample=1, nerf_steps=80, buffer_size=(64, 128),
+FAST = DemoConfig(minutes=0.4, layouts=("room", "forward"), views=(8, 8), scene_size=(160, 120), supersample=1, nerf_preset="tiny", nerf_steps=60,
+                  buffer_size=(64, 128), min_ao_fraction=0.0,
                   capacity=32, min_fill=4, samples_per_insert=4.0, disparity_range=(2.0, 12.0), crop=(64, 128),
-                  seconds_per_step=0.5, eval_scale=0.2, middlebury_limit=2,
+                  nerf_overrides=(), seconds_per_step=0.5, eval_scale=0.2, middlebury_limit=2,
                   estimates={"scenes": 40.0, "nerf": 30.0, "eval": 15.0, "report": 10.0})
 
 
@@ -208,7 +213,7 @@ def fit_nerfs(config: DemoConfig, scenes: list[dict]) -> None:
     from learner.evaluate import default_device
     from nsf.config import load, resolve_preset
     for s in scenes:
-        overrides = [] if s["kind"].startswith("procedural") else list(CAPTURE_NERF)
+        overrides = list(config.nerf_overrides) + ([] if s["kind"].startswith("procedural") else CAPTURE_NERF)
         if config.nerf_steps is not None:
             overrides.append(f"fit.steps={config.nerf_steps}")
         nerf = load(NerfConfig, resolve_preset(config.nerf_preset, "nerf"), overrides)
@@ -236,7 +241,7 @@ def job_dict(config: DemoConfig, scene_names: list[str]) -> dict:
                    "snapshot_seconds": 10.0},
         "workers": {"per_scene": 1, "renderer": "nerf", "seed": config.seed,
                     "triplets": {"preset": "default", "disparity_range": list(config.disparity_range),
-                                 "min_ao_fraction": 0.3}},
+                                 "min_ao_fraction": config.min_ao_fraction}},
         "learner": {"preset": "tiny", "crop": list(config.crop), "steps": steps, "seed": config.seed,
                     "checkpoint_every": max(10, steps // 4), "log_every": max(1, steps // 200),
                     "image_every": max(10, steps // 10), "loss_row": "I",

@@ -183,6 +183,7 @@ def test_sequence_weights_and_their_use():
     w = sequence_weights(16)
     assert w[-1] == 1.0 and w[0] == pytest.approx(0.9 ** 15)
     assert w[-2] == pytest.approx(0.9)
+    assert sequence_weights(3, kind="halving") == [0.25, 0.5, 1.0]
     preds, (left, center, right), labels, ao = _random_inputs(1)
     config = LOSS_ROWS["I"]
     total, _ = ns_loss(preds, left, center, right, labels, ao, config)

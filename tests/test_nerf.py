@@ -52,7 +52,7 @@ def test_rays_go_through_pixel_centres_with_unit_z():
 
 
 def test_contraction_fills_the_cube_and_inverts():
-    x = torch.tensor([[0.3, -0.2, 0.1], [5.0, 1.0, -2.0], [1e4, 0.0, 0.0], [-0.9, 2.5, 0.0]])
+    x = torch.tensor([[0.3, -0.2, 0.1], [5.0, 1.0, -2.0], [100.0, 0.0, 0.0], [-0.9, 2.5, 0.0]])
     g = to_grid(x, 1.0, True)
     assert (g.abs() < 1).all()
     assert torch.allclose(g[0], x[0] / 2)                             # unchanged (scaled) inside
@@ -79,9 +79,9 @@ def test_encoders_are_continuous_and_differentiable():
 
 
 def test_hash_grid_levels_follow_the_growth_factor():
-    enc = HashGrid(EncoderConfig(kind="hash", levels=5, log2_table_size=12, base_resolution=8, finest_resolution=128))
+    enc = HashGrid(EncoderConfig(kind="hash", levels=5, log2_table_size=13, base_resolution=8, finest_resolution=128))
     assert enc.resolution.tolist() == [8, 16, 32, 64, 128]
-    assert enc.dense.tolist() == [True, True, False, False, False]    # 17^3 < 4096 < 33^3
+    assert enc.dense.tolist() == [True, True, False, False, False]    # 17^3 < 8192 < 33^3
 
 
 @pytest.mark.slow

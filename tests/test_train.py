@@ -58,9 +58,11 @@ def test_tiny_model_overfits_exact_triplets_with_the_ns_loss(records, tmp_path):
     with torch.no_grad():
         left, right = (batch[k].permute(0, 3, 1, 2).float() for k in ("center", "right"))
         prediction = learner.model(left, right, iters=4)[-1][:, 0]
-    epe = float((prediction - batch["disparity"]).abs().mean())
+    truth = batch["disparity"]
+    epe = float((prediction - truth).abs().mean())
+    best_constant = float((truth - truth.median()).abs().mean())
     assert first > 5.0
-    assert epe < 1.5
+    assert epe < 1.5 and epe < 0.5 * best_constant
 
 
 def test_resume_equals_a_straight_run(batches, tmp_path):

@@ -48,10 +48,14 @@ class OccupancyConfig:
 @dataclass
 class RenderConfig:
     bound: float = 1.0               # half side of the cube the field covers (scene units)
-    samples: int = 256               # samples per ray between near and far (padded layout)
+    samples: int = 256               # samples per ray between near and far when fitting (padded layout)
+    render_samples: int = 0          # samples per ray when rendering images (0: same as samples)
     contraction: bool = False        # mip-NeRF 360 style (L-inf) contraction of space beyond `bound`
     unbounded_far: float = 1000.0    # far z-depth when contraction is on (scene units)
-    background: Literal["black", "white", "color", "dir"] = "color"   # learned colour / env MLP
+    # what rays see beyond the field: a fixed colour, a learned colour, a learned environment
+    # (MLP of the direction), or "random": a random colour per ray while fitting (black when
+    # rendering), which forces opaque surfaces in closed or fully observed scenes
+    background: Literal["black", "white", "random", "color", "dir"] = "random"
     chunk: int = 16384               # rays per chunk when rendering images
 
 

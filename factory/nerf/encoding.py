@@ -18,8 +18,6 @@ from torch import nn
 
 from factory.nerf.config import EncoderConfig
 
-import os
-INIT = float(os.environ.get("INIT", "0.1"))
 _PRIMES = (1, 2654435761, 805459861)
 _CORNERS = torch.tensor([[i >> 2 & 1, i >> 1 & 1, i & 1] for i in range(8)])      # [8,3]
 
@@ -70,8 +68,8 @@ class TensorVM(nn.Module):
         r, c = cfg.resolution, cfg.components
         self.vm = cfg.vm
         self.components = c
-        self.planes = nn.Parameter(INIT * torch.randn(3, c, r, r))      # [mode, C, R, R]
-        self.lines = nn.Parameter(INIT * torch.randn(3, c, r, 1)) if cfg.vm else None
+        self.planes = nn.Parameter(0.1 * torch.randn(3, c, r, r))      # [mode, C, R, R]
+        self.lines = nn.Parameter(0.1 * torch.randn(3, c, r, 1)) if cfg.vm else None
 
     @property
     def out_dim(self) -> int:

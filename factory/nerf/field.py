@@ -68,8 +68,11 @@ class RadianceField(nn.Module):
         rgb = torch.sigmoid(self.color_mlp(torch.cat([h[:, 1:], encode_direction(d, self.cfg.dir_frequencies)], -1)))
         return sigma, rgb
 
-    def background_rgb(self, d: torch.Tensor) -> torch.Tensor:
-        """Colour [R,3] of what lies beyond the field along unit directions d [R,3]."""
+    def background_rgb(self, d: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+        """Colour [R,3] of what lies beyond the field along unit directions d [R,3]; with
+        background "random" and a generator (fitting) a uniform random colour per ray."""
+        if self.background == "random" and generator is not None:
+            return torch.rand(d.shape[0], 3, device=d.device, generator=generator)
         if self.background == "color":
             return torch.sigmoid(self.bg_color).expand(d.shape[0], 3)
         if self.background == "dir":

@@ -46,15 +46,17 @@ def image_rays(K: torch.Tensor, cam_from_world: torch.Tensor, height: int, width
 
 def sample_depths(n_rays: int, near: float, far: float, cfg: RenderConfig, perturb: bool,
                   device, generator=None) -> tuple[torch.Tensor, torch.Tensor]:
-    """Sample z-depths t [R,S] and their interval lengths in t [R,S] (cfg.samples per ray),
-    uniform in the spacing of factory/nerf/space.py; jittered within each bin when perturb."""
+    """Sample z-depths t [R,S] and their interval lengths in t [R,S], uniform in the spacing
+    of factory/nerf/space.py. Fitting (perturb): cfg.samples per ray, jittered within each
+    bin; rendering: cfg.render_samples (or cfg.samples) at the bin centres."""
+    n = cfg.samples if perturb or not cfg.render_samples else cfg.render_samples
     knee = cfg.bound if cfg.contraction else None
     s0, s1 = spacing(torch.tensor(near), knee), spacing(torch.tensor(far), knee)
-    edges = inverse_spacing(s0 + (s1 - s0) * torch.linspace(0, 1, cfg.samples + 1), knee).to(device)  # [S+1]
+    edges = inverse_spacing(s0 + (s1 - s0) * torch.linspace(0, 1, n + 1), knee).to(device)  # [S+1]
     if perturb:
-        f = torch.rand(n_rays, cfg.samples, device=device, generator=generator)
+        f = torch.rand(n_rays, n, device=device, generator=generator)
     else:
-        f = torch.full((n_rays, cfg.samples), 0.5, device=device)
+        f = torch.full((n_rays, n), 0.5, device=device)
     width = (edges[1:] - edges[:-1]).expand(n_rays, -1)              # [R,S]
     return edges[:-1] + f * width, width
 
@@ -85,7 +87,7 @@ def render_rays(model, origins: torch.Tensor, dirs: torch.Tensor, near: float, f
     trans = torch.cumprod(torch.cat([torch.ones_like(alpha[:, :1]), 1 - alpha[:, :-1] + 1e-10], 1), 1)
     w = trans * alpha                                                # [R,S]
     ao = w.sum(1)
-    color = (w[..., None] * rgb).sum(1) + (1 - ao)[:, None] * model.field.background_rgb(unit)
+    color = (w[..., None] * rgb).sum(1) + (1 - ao)[:, None] * model.field.background_rgb(unit, generator if perturb else None)
     depth = (w * t).sum(1) + (1 - ao) * t_far
     return {"rgb": color, "depth": depth, "ao": ao, "evaluated": int(mask.sum())}
 

@@ -34,11 +34,12 @@ def _print_presets() -> int:
     from rich.table import Table
     rows = describe_presets()
     table = Table(title="model presets")
-    for column in ("preset", "params", "n_downsample", "n_gru_layers", "train_iters", "test_iters"):
-        table.add_column(column, justify="left" if column == "preset" else "right")
+    details = ("n_downsample", "n_gru_layers", "train_iters", "test_iters")
+    for column in ("preset", "arch", "params", *details):
+        table.add_column(column, justify="left" if column in ("preset", "arch") else "right")
     for row in rows:
-        table.add_row(row["preset"], f"{row['params']:,} ({row['params'] / 1e6:.2f}M)", str(row["n_downsample"]),
-                      str(row["n_gru_layers"]), str(row["train_iters"]), str(row["test_iters"]))
+        table.add_row(row["preset"], str(row.get("arch", "-")), f"{row['params']:,} ({row['params'] / 1e6:.2f}M)",
+                      *(str(row.get(key, "-")) for key in details))
     Console(width=120).print(table)
     return 0
 

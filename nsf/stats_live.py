@@ -1,0 +1,88 @@
+"""Live statistics of a running job: `nsf stats --address ADDR [--json | --watch]`, and
+`nsf stats PATH --watch` (the store on disk, re-read every interval).
+
+The dict is JobHub.job_stats(): the buffer's stats() plus "workers" (alive, restarts, failed,
+per_worker, per_scene) and "learner" (steps, loss, steps/s, data-wait fraction, checkpoint).
+"""
+from __future__ import annotations
+
+import json
+import time
+
+from rich.console import Console, Group
+from rich.live import Live
+from rich.table import Table
+
+from nsf import stats_view
+
+
+def workers_table(stats: dict) -> Table:
+    table = Table(title="workers")
+    for column in ("worker", "state", "alive", "restarts", "rendered", "s/triplet", "node", "error"):
+        table.add_column(column, justify="left" if column in ("worker", "state", "node", "error") else "right")
+    for worker_id, w in sorted(stats["workers"]["per_worker"].items()):
+        spt = w.get("seconds_per_triplet")
+        table.add_row(worker_id, w["state"], "yes" if w["alive"] else "no", str(w["restarts"]),
+                      str(w.get("rendered", 0)), f"{spt:.2f}" if spt else "-", str(w.get("ip") or w.get("node", "")),
+                      w.get("error") or "")
+    return table
+
+
+def learner_table(stats: dict) -> Table:
+    lr = stats.get("learner") or {}
+    table = Table(title="learner", show_header=False)
+    table.add_column("figure", style="bold")
+    table.add_column("value")
+
+    def fmt(value, spec: str) -> str:
+        return "-" if value is None else format(value, spec)
+
+    rows = [("state", lr.get("state", "-")),
+            ("steps", f"{lr.get('steps', 0)} / {lr.get('target_steps', '?')}"),
+            ("loss (recent mean / first steps)", f"{fmt(lr.get('loss_mean'), '.4f')} / {fmt(lr.get('loss_first_mean'), '.4f')}"),
+            ("steps per second", fmt(lr.get("steps_per_s"), ".2f")),
+            ("data-wait fraction", fmt(lr.get("data_wait_fraction"), ".1%")),
+            ("verified / torn samples", f"{lr.get('verified_samples', 0)} / {lr.get('torn_samples', 0)}"),
+            ("checkpoint", str(lr.get("checkpoint") or "-"))]
+    for name, value in rows:
+        table.add_row(name, value)
+    return table
+
+
+def view(stats: dict) -> Group:
+    """Every table of a stats dict; the job tables only when it comes from a running job."""
+    parts = [stats_view.overview_table(stats), stats_view.scenes_table(stats)]
+    if "workers" in stats:
+        parts += [workers_table(stats), learner_table(stats)]
+    return Group(*parts)
+
+
+def run(args, load_offline) -> int:
+    """The live half of `nsf stats`: one snapshot (--json or tables) or a --watch view, from
+the running job (--address, or no PATH: $RAY_ADDRESS / the cluster on this machine) or from
+the store at PATH."""
+    def fetch() -> dict:
+        if args.path is not None and args.address is None:
+            return load_offline(args)
+        from nsf.job.cluster import live_stats
+        return live_stats(args.address, args.namespace)
+
+    if not args.watch:
+        stats = fetch()
+        if args.json:
+            print(json.dumps(stats))
+        else:
+            Console().print(view(stats))
+        return 0
+    try:
+        if args.json:  # one JSON line per interval
+            while True:
+                print(json.dumps(fetch()), flush=True)
+                time.sleep(args.interval)
+        with Live(view(fetch()), console=Console(), refresh_per_second=4) as live:
+            while True:
+                time.sleep(args.interval)
+                live.update(view(fetch()))
+    except KeyboardInterrupt:
+        pass
+    return 0

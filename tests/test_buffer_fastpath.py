@@ -1,0 +1,90 @@
+"""The store's own chunk I/O (`SlotChunks`, bypassing zarr's Array indexing) against zarr itself:
+what the buffer writes, zarr reads back identically, and the other way round, for both codec
+chains, on memory:// and a local path."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import zarr
+from zarr.codecs import ZstdCodec
+
+from buffer import BufferError, Store
+from buffer.check import token_record
+from buffer.store import ARRAYS, ATTR, checksum, decode_row
+
+H, W = 16, 24
+
+
+@pytest.fixture(params=["memory", "local"])
+def url(request, tmp_path):
+    if request.param == "memory":
+        return f"memory://nsf-fast-{tmp_path.name}/buf"
+    return str(tmp_path / "buf")
+
+
+def _sample(token: int) -> dict[str, np.ndarray]:
+    record = token_record(token, "a", H, W)  # random bytes in every array
+    return {name: record[name] for name in ARRAYS}
+
+
+@pytest.mark.parametrize("compression", ["lz4", "none"])
+def test_zarr_reads_what_the_store_writes(url, compression):
+    store = Store.create(url, 4, H, W, compression=compression)
+    arrays = _sample(1)
+    store.write_slot(2, arrays, {"version": 7, "scene": "a"})
+    group = zarr.open_group(url, mode="r")
+    for name in ARRAYS:
+        got = group[name][2]
+        assert got.dtype == arrays[name].dtype
+        np.testing.assert_array_equal(got, arrays[name])
+        np.testing.assert_array_equal(group[name][1], np.zeros_like(arrays[name]))  # never written: fill value
+    assert decode_row(group["meta"][2]) == {"version": 7, "scene": "a"}
+    assert decode_row(group["meta"][1]) is None
+
+
+@pytest.mark.parametrize("compression", ["lz4", "none"])
+def test_store_reads_what_zarr_writes(url, compression):
+    Store.create(url, 4, H, W, compression=compression)
+    arrays = _sample(2)
+    group = zarr.open_group(url, mode="r+")
+    for name in ARRAYS:
+        group[name][3] = arrays[name]
+    store = Store.open(url)
+    store.write_meta(3, {"version": 5})
+    got, meta = store.read_slot(3)
+    assert meta == {"version": 5} and store.read_meta(3) == {"version": 5}
+    for name in ARRAYS:
+        assert got[name].dtype == arrays[name].dtype and got[name].shape == arrays[name].shape
+        np.testing.assert_array_equal(got[name], arrays[name])
+        assert checksum(got[name]) == checksum(arrays[name])
+    empty, none = store.read_slot(0)  # no chunk yet: zeros and no record
+    assert none is None and all(not empty[name].any() for name in ARRAYS)
+
+
+def test_uncompressed_chunks_are_the_raw_bytes(tmp_path):
+    store = Store.create(tmp_path / "buf", 2, H, W, compression="none")
+    arrays = _sample(3)
+    store.write_arrays(1, arrays)
+    assert (tmp_path / "buf" / "disparity" / "c" / "1" / "0" / "0").read_bytes() == arrays["disparity"].tobytes()
+
+
+def test_checksum_sees_every_byte_and_ignores_layout():
+    arrays = _sample(4)
+    view = np.asfortranarray(arrays["disparity"])  # same values, other memory layout
+    assert checksum(view) == checksum(arrays["disparity"])
+    flipped = arrays["disparity"].copy()
+    flipped.view(np.uint8)[-1] ^= 1
+    assert checksum(flipped) != checksum(arrays["disparity"])
+
+
+def test_foreign_codec_or_old_schema_is_refused(tmp_path):
+    url = str(tmp_path / "buf")
+    Store.create(url, 2, H, W)
+    group = zarr.open_group(url, mode="r+")
+    group.create_array("left", shape=(2, H, W, 3), chunks=(1, H, W, 3), dtype="uint8",
+                       compressors=[ZstdCodec()], overwrite=True)
+    with pytest.raises(BufferError, match="'left' has codecs"):
+        Store.open(url)
+    group.attrs[ATTR] = dict(group.attrs[ATTR], schema=1)
+    with pytest.raises(BufferError, match="schema 1 but this code reads schema 2"):
+        Store.open(url)

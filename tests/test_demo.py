@@ -1,0 +1,60 @@
+"""`nsf demo --fast` end to end: scenes -> SfM -> NeRFs -> streaming job -> evaluation -> report."""
+from __future__ import annotations
+
+import json
+import re
+
+import cv2
+import pytest
+
+from learner.models import load_checkpoint
+from nsf.cli import main
+
+
+@pytest.mark.slow
+def test_fast_demo_writes_a_complete_report(tmp_path, capsys):
+    out = tmp_path / "demo"
+    assert main(["demo", "--fast", "--out", str(out)]) == 0
+
+    for name in ("report.md", "metrics.json", "model.pt", "demo.json", "job-demo.yaml"):
+        assert (out / name).is_file(), name
+    report = (out / "report.md").read_text()
+    pictures = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", report)
+    assert {"pictures/triplets.png", "pictures/buffer-disparity.png", "pictures/loss.png",
+            "pictures/predictions-motorcycle.png", "pictures/metrics.png"} <= set(pictures)
+    for rel in pictures:
+        assert (out / rel).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", rel
+        image = cv2.imread(str(out / rel))
+        assert image is not None and image.shape[0] > 100 and image.shape[1] > 100, rel
+
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert set(metrics["motorcycle"]) == {"trained", "untrained", "sgbm"}
+    for result in metrics["motorcycle"].values():
+        assert result["n_images"] == 1 and 0.0 <= result["all"]["bad2"] <= 100.0
+    # the trained and untrained networks are different weights, so their errors differ
+    assert metrics["motorcycle"]["trained"]["all"]["epe"] != metrics["motorcycle"]["untrained"]["all"]["epe"]
+
+    model, info = load_checkpoint(out / "model.pt")
+    assert model.preset == "tiny" and info["step"] >= 1
+    summary = json.loads((out / "demo.json").read_text())
+    assert [s["registered"] for s in summary["scenes"]] == [s["total"] for s in summary["scenes"]]
+    assert all(s["rotation_error_deg"] < 5.0 for s in summary["scenes"])
+    assert set(summary["stage_seconds"]) == {"scenes", "nerf", "train", "eval", "report"}
+    assert "stage 3/5" in capsys.readouterr().out
+
+
+def test_demo_rejects_bad_minutes_and_foreign_out(tmp_path, capsys):
+    assert main(["demo", "--minutes", "0", "--out", str(tmp_path / "a")]) == 2
+    assert "--minutes" in capsys.readouterr().err
+    foreign = tmp_path / "b" / "workspace"
+    (foreign / "scenes").mkdir(parents=True)
+    assert main(["demo", "--fast", "--out", str(tmp_path / "b")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "not made by nsf demo" in err[0]
+    assert (foreign / "scenes").is_dir()          # nothing of the user's deleted
+
+
+def test_demo_names_a_missing_capture(tmp_path, capsys):
+    assert main(["demo", "--scenes", str(tmp_path / "nowhere"), "--out", str(tmp_path / "c")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "nowhere" in err[0]

@@ -1,0 +1,151 @@
+"""The streaming job in local mode (one process, no Ray): job config loading, the job hub, and a
+real run over two procedural scenes fitted with tiny NeRFs — the buffer fills with both scenes,
+the loss falls, a SIGTERM stops it with a checkpoint, --resume continues from it."""
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from buffer import BufferConfig, Writer
+from nsf.cli import main
+from nsf.config import ConfigError, from_dict, to_dict
+from nsf.errors import JobError
+from nsf.job.hub import JobHub
+from nsf.job.local import run_local
+from nsf.job.scenes import parse_entry
+from nsf.jobconfig import JobConfig, load_job
+
+ROOT = Path(__file__).resolve().parent.parent
+TINY = ROOT / "configs" / "job-tiny.yaml"
+# Two 64x48 procedural scenes of 6 views, NeRFs fitted for 40 steps, 48x64 samples, a 16-slot
+# buffer; no augmentation so that 24 steps show the loss falling.
+SMALL = ["synth.width=64", "synth.height=48", "synth.views=6", "nerf.fit.steps=30", "nerf.render.samples=32",
+         "nerf.render.background=black", "buffer.capacity=16", "buffer.height=48", "buffer.width=64",
+         "buffer.min_fill=4", "workers.triplets.min_ao_fraction=0.0", "learner.crop=[48,64]",
+         "learner.steps=24", "learner.checkpoint_every=8", "learner.log_every=1", "learner.image_every=0",
+         "learner.augment.enabled=false", "learner.lr=0.001", "runtime.status_every=2",
+         "runtime.verify_batches=true"]
+
+
+def sets(items: list[str]) -> list[str]:
+    return [arg for item in items for arg in ("--set", item)]
+
+
+def test_job_config_presets_sizes_and_round_trip(tmp_path):
+    config = load_job(TINY, tmp_path)
+    assert config.buffer.url == str(tmp_path / "buffers" / "tiny")
+    assert (config.workers.triplets.height, config.workers.triplets.width) == (config.buffer.height, config.buffer.width)
+    assert config.workers.triplets.disparity_range == (2.0, 16.0)          # the job's key over the preset's
+    assert config.workers.triplets.jitter_rotation_deg == 3.0             # from configs/triplets-default.yaml
+    assert config.nerf.preset == "tiny" and config.nerf.encoder.resolution == 96
+    assert config.learner.model == "tiny" and config.learner.iters == 8 and config.learner.crop == (64, 96)
+    assert from_dict(JobConfig, to_dict(config)) == config               # what crosses Ray is plain values
+    overridden = load_job(TINY, tmp_path, ["buffer.height=48", "buffer.width=64", "learner.crop=[48,64]"])
+    assert (overridden.workers.triplets.height, overridden.workers.triplets.width) == (48, 64)
+
+
+def test_job_config_errors_name_the_key(tmp_path, capsys):
+    with pytest.raises(ConfigError, match=r"job-tiny.yaml: learner.stpes: unknown key"):
+        load_job(TINY, tmp_path, ["learner.stpes=3"])
+    with pytest.raises(ConfigError, match="learner.crop .* larger than the buffer"):
+        load_job(TINY, tmp_path, ["learner.crop=[128,256]"])
+    with pytest.raises(ConfigError, match="workers.triplets size 32x32 differs"):
+        load_job(TINY, tmp_path, ["workers.triplets.height=32", "workers.triplets.width=32"])
+    assert main(["run", str(TINY), "--local", "--workspace", str(tmp_path), "--set", "runtime.mode=cloud"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "runtime.mode: expected one of ['local', 'ray']" in err[0]
+
+
+def test_scene_entries():
+    assert parse_entry("synth:a") == parse_entry("synth:a:room")
+    assert parse_entry("synth:b:forward").layout == "forward"
+    assert parse_entry("lab").kind == "workspace"
+    capture = parse_entry("desk=/data/desk.mp4")
+    assert (capture.kind, capture.name, capture.source) == ("capture", "desk", "/data/desk.mp4")
+    assert parse_entry("./captures/kitchen").name == "kitchen"
+    with pytest.raises(JobError, match="synth:NAME"):
+        parse_entry("synth:")
+
+
+def test_hub_counts_restarts_and_stops_workers(tmp_path):
+    from factory.synth import make_scene
+    from factory.triplets import TripletConfig
+    from factory.worker import SceneWorker
+    root = tmp_path / "scenes" / "s"
+    make_scene(root, "s", layout="forward", n_views=4, width=32, height=24)
+    hub = JobHub(BufferConfig(url=str(tmp_path / "buf"), capacity=4, height=24, width=32, min_fill=1), {"name": "t"})
+    try:
+        assert hub.register_worker("s#0", "s", {"pid": 1}) == 0
+        worker = SceneWorker(root, TripletConfig(height=24, width=32, disparity_range=(1.0, 4.0)), renderer="exact")
+        slot = Writer(hub.store, hub).write(worker.next_triplet())
+        assert hub.heartbeat("s#0", worker.stats()) is True
+        assert hub.register_worker("s#0", "s", {"pid": 2}) == 1           # the same id again: a restart
+        assert hub.heartbeat("s#0", worker.stats()) is True
+        stats = hub.job_stats()
+        assert stats["scenes"]["s"]["count"] == 1 and slot is not None
+        assert stats["workers"]["restarts"] == 1 and stats["workers"]["alive"] == 1
+        assert stats["workers"]["per_worker"]["s#0"]["pid"] == 2
+        assert hub.stop_workers("s") == ["s#0"] and hub.heartbeat("s#0", worker.stats()) is False
+        hub.worker_exited("s#0")
+        assert hub.job_stats()["workers"]["alive"] == 0
+        assert hub.heartbeat("unknown#0", {}) is False
+    finally:
+        hub.close()
+
+
+def _read_metrics(run_dir: Path) -> list[dict]:
+    with (run_dir / "metrics.csv").open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.mark.slow
+def test_local_job_trains_stops_on_sigterm_and_resumes(tmp_path, capsys):
+    ws = tmp_path / "ws"
+    run_dir = ws / "runs" / "tiny"
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    cmd = [sys.executable, "-m", "nsf", "run", str(TINY), "--local", "--workspace", str(ws), *sets(SMALL)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env, cwd=ROOT)
+    try:
+        deadline = time.monotonic() + 240
+        while not (run_dir / "checkpoints" / "step_0000008.pt").exists():
+            assert proc.poll() is None, proc.stdout.read()[-2000:]
+            assert time.monotonic() < deadline, "no checkpoint within 240 s"
+            time.sleep(0.5)
+        proc.send_signal(signal.SIGTERM)
+        out, _ = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, out[-2000:]
+    summary = [line for line in out.splitlines() if line.startswith("nsf run: stopped at step")]
+    assert summary, out[-2000:]
+    stopped_at = int(summary[0].split("step ")[1].split("/")[0])
+    assert 8 <= stopped_at < 24
+    assert (run_dir / "checkpoints" / f"step_{stopped_at:07d}.pt").is_file()
+    assert str(ws / "buffers" / "tiny") in summary[0]
+
+    # resume in this process: from the checkpoint of the stopped step, with the existing buffer
+    summary = run_local(load_job(TINY, ws, SMALL), ws, resume=True)
+    assert summary["steps"] == 24 and not summary["stopped"]
+    assert summary["checkpoint"] == str(run_dir / "checkpoints" / "step_0000024.pt")
+    assert summary["learner"]["verified_samples"] == 2 * (24 - stopped_at)
+    assert summary["learner"]["torn_samples"] == 0
+    rows = _read_metrics(run_dir)
+    assert [int(r["step"]) for r in rows] == list(range(1, 25))      # one row per step, none repeated
+    losses = [float(r["loss"]) for r in rows]
+    assert sum(losses[-8:]) < sum(losses[:8]), losses
+
+    capsys.readouterr()
+    assert main(["stats", str(ws / "buffers" / "tiny"), "--json"]) == 0
+    stats = json.loads(capsys.readouterr().out)
+    assert set(stats["scenes"]) == {"tiny-room", "tiny-forward"}
+    assert all(s["count"] >= 2 for s in stats["scenes"].values())
+    assert stats["ready"] == 16 and stats["samples"] >= 2 * 24   # batch 2 per step, both runs
