@@ -5,7 +5,9 @@ that a writer thread keeps filling (Reader with prefetch) / steps/s on one batch
 measured in the same run, in alternating (ABBA) blocks so machine load hits both alike (goal >= 0.9).
 The writer runs in this process (it shares the CPU with the learner: the harsh case) at
 --writes-per-step records per learner step, paced from the warm-up speed; it keeps writing
-during the memory blocks too, so both see the same CPU load.
+during the memory blocks too, so both see the same CPU load. On a shared machine wall-clock
+figures follow other processes' load; ``streaming_efficiency_cpu`` compares the training
+thread's CPU seconds per step (plus its data waits) instead, which that load does not move.
 Optionally (--inference-size H W) the milliseconds of one inference at --inference-iters.
 
     .venv/bin/python benchmarks/learner.py                       # CPU: tiny, 128x256, batch 2
@@ -16,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import sys
 import tempfile
@@ -65,13 +68,13 @@ def writer_loop(writer: Writer, records: list[dict], rate: float, stop: threadin
             stop.wait(max(0.0, next_time - time.perf_counter()))
 
 
-def timed_steps(learner: Learner, steps: int) -> tuple[float, float]:
-    """(seconds for `steps` steps, summed data-wait seconds)."""
+def timed_steps(learner: Learner, steps: int) -> tuple[float, float, float]:
+    """(wall seconds, this thread's CPU seconds, summed data-wait seconds) of `steps` steps."""
     wait = 0.0
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.thread_time()
     for _ in range(steps):
         wait += learner.step()["data_wait_s"]
-    return time.perf_counter() - start, wait
+    return time.perf_counter() - start, time.thread_time() - cpu, wait
 
 
 def inference_ms(model: torch.nn.Module, size: tuple[int, int], iters: int, device: torch.device, repeats: int) -> float:
@@ -136,15 +139,11 @@ def main() -> None:
         stop, written = threading.Event(), [0]
         thread = threading.Thread(target=writer_loop, args=(writer, records, write_rate, stop, written), daemon=True)
         thread.start()
-        mem_s = stream_s = wait_s = 0.0
+        totals = {"memory": [0.0, 0.0, 0.0], "stream": [0.0, 0.0, 0.0]}   # wall, cpu, wait
         for block in range(args.blocks):            # ABBA order: drifts in machine load cancel
-            for which in ((memory, stream) if block % 2 == 0 else (stream, memory)):
-                seconds, wait = timed_steps(which, args.steps)
-                if which is memory:
-                    mem_s += seconds
-                else:
-                    stream_s += seconds
-                    wait_s += wait
+            for name in (("memory", "stream") if block % 2 == 0 else ("stream", "memory")):
+                figures = timed_steps(memory if name == "memory" else stream, args.steps)
+                totals[name] = [a + b for a, b in zip(totals[name], figures)]
         stop.set()
         thread.join()
         n = args.steps * args.blocks
@@ -152,9 +151,14 @@ def main() -> None:
             "benchmark": "learner", "preset": args.preset, "crop": [height, width], "batch": args.batch,
             "iters": iters, "device": str(device), "amp": config.amp and device.type == "cuda",
             "threads": torch.get_num_threads(),
-            "steps_per_s_memory": round(n / mem_s, 4), "steps_per_s_stream": round(n / stream_s, 4),
-            "streaming_efficiency": round(mem_s / stream_s, 4),
-            "stream_data_wait_s_per_step": round(wait_s / n, 5),
+            "steps_per_s_memory": round(n / totals["memory"][0], 4),
+            "steps_per_s_stream": round(n / totals["stream"][0], 4),
+            "streaming_efficiency": round(totals["memory"][0] / totals["stream"][0], 4),
+            # load-independent variant: the training thread's CPU time (+ its data waits)
+            "streaming_efficiency_cpu": round(totals["memory"][1] / (totals["stream"][1] + totals["stream"][2]), 4),
+            "cpu_s_per_step_memory": round(totals["memory"][1] / n, 4),
+            "stream_data_wait_s_per_step": round(totals["stream"][2] / n, 5),
+            "load_average_1min": round(os.getloadavg()[0], 2),
             "records_written": written[0], "writes_per_s": round(write_rate, 3),
             "peak_rss_mib": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
         }

@@ -16,27 +16,35 @@ DISPARITY_EDGES = np.linspace(0.0, 256.0, 65)
 AO_EDGES = np.linspace(0.0, 1.0, 21)
 HISTORY_POINTS = 512
 RATE_WINDOW = 60.0
-HIST_STRIDE = 2
+HIST_STRIDE = 4
 _COUNTERS = ("inserts", "samples", "leases", "expired_leases", "aborted", "rejected", "failed_validation",
              "overwritten_reads", "corrupt_rows", "bytes_written", "insert_blocked_seconds",
              "sample_blocked_seconds", "age_sum", "age_count", "age_max", "uses_sum", "evicted")
 
 
 def _hist(values: np.ndarray, edges: np.ndarray) -> list[int]:
-    """Counts over uniform `edges`; values outside land in the first / last bin, NaN nowhere."""
-    v = values[np.isfinite(values)] if np.isnan(values).any() else values
+    """Counts over uniform `edges`; values outside (infinities included) land in the first /
+    last bin, NaN nowhere. One float32 copy of `values`, quantized in place to uint8 bins."""
     bins = len(edges) - 1
-    idx = np.clip(((v - edges[0]) * (bins / (edges[-1] - edges[0]))).astype(np.int64), 0, bins - 1)
-    return np.bincount(idx, minlength=bins).tolist()
+    scaled = values.astype(np.float32)  # [h, w]
+    scaled -= np.float32(edges[0])
+    scaled *= np.float32(bins / (edges[-1] - edges[0]))
+    nan = np.count_nonzero(np.isnan(scaled))
+    np.fmax(scaled, 0, out=scaled)  # fmax / fmin put NaN on the bound: taken out of bin 0 below
+    np.fmin(scaled, bins - 1, out=scaled)
+    counts = np.bincount(scaled.astype(np.uint8).ravel(), minlength=bins)
+    counts[0] -= nan
+    return counts.tolist()
 
 
 def sample_summary(arrays: dict[str, np.ndarray], nbytes: int, render_seconds: float = 0.0) -> dict:
     """What a writer reports at commit (and stores in the meta row): byte count and histograms
-    of disparity and AO over every other pixel in x and y (`HIST_STRIDE`), to keep it cheap."""
+    of disparity and AO over every `HIST_STRIDE`-th pixel in x and y, to keep it cheap (a
+    sixteenth of a 384x768 sample is still 18432 pixels per histogram)."""
     grid = (slice(None, None, HIST_STRIDE), slice(None, None, HIST_STRIDE))
     return {"bytes": int(nbytes), "render_seconds": float(render_seconds),
-            "disparity_hist": _hist(arrays["disparity"][grid].astype(np.float32).ravel(), DISPARITY_EDGES),
-            "ao_hist": _hist(arrays["ao"][grid].astype(np.float32).ravel(), AO_EDGES)}
+            "disparity_hist": _hist(arrays["disparity"][grid], DISPARITY_EDGES),
+            "ao_hist": _hist(arrays["ao"][grid], AO_EDGES)}
 
 
 class Counters:

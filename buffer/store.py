@@ -9,12 +9,14 @@ shard is rewritten whole, so concurrent writers of neighbouring slots would lose
 
 A meta row is a little-endian uint32 payload length followed by a msgpack map; length 0 means
 the slot holds nothing (free, or being written). The group attribute ``nsf_buffer`` declares
-the schema version, capacity, sample size, meta row bytes, compression and the checksum (XXH3-64 of each array's bytes).
+the schema version, capacity, sample size, meta row bytes, compression and the checksum
+(XXH3-64 of each array's bytes).
 
 Slot I/O bypasses zarr's Array indexing (its per-chunk pipeline costs milliseconds per slot):
 `SlotChunks` encodes and decodes a whole chunk with the array's own codec chain (bytes, then
-Blosc-LZ4 or nothing) and moves it with the array's store (`StorePath.set/get`), so every
-URL zarr supports works and zarr itself reads and writes the same chunks.
+Blosc-LZ4 or nothing) and moves it through the array's own zarr store (`StorePath.set/get`,
+or their synchronous forms where the store has them), so every URL zarr supports works and
+zarr itself reads and writes the same chunks.
 """
 from __future__ import annotations
 
@@ -29,11 +31,13 @@ import numcodecs
 import numpy as np
 import xxhash
 import zarr
+from zarr.abc.store import SupportsSyncStore
 from zarr.codecs import BloscCodec, BytesCodec
 from zarr.codecs.blosc import BloscShuffle
 from zarr.codecs.bytes import Endian
 from zarr.core.buffer import Buffer, default_buffer_prototype
 from zarr.core.sync import sync  # run a coroutine on zarr's own event loop
+from zarr.storage import StorePath
 
 from buffer.errors import BufferError
 
@@ -112,7 +116,8 @@ class SlotChunks:
             blocksize=blosc.blocksize, typesize=blosc.typesize)
         self.prototype = default_buffer_prototype()
 
-    def _where(self, slot: int):
+    def where(self, slot: int) -> StorePath:
+        """The store path of the chunk of `slot`."""
         return self.path / self.key((slot,) + (0,) * len(self.shape))
 
     def encode(self, value: np.ndarray) -> Buffer:
@@ -133,11 +138,34 @@ class SlotChunks:
             raise ValueError(f"chunk holds {len(raw)} bytes, expected {self.nbytes}")
         return np.frombuffer(raw, self.dtype).reshape(self.shape)
 
-    async def put(self, slot: int, stored: Buffer) -> None:
-        await self._where(slot).set(stored)
 
-    async def get(self, slot: int) -> Buffer | None:
-        return await self._where(slot).get(self.prototype)
+def put_chunks(slot: int, stages: list[list[tuple[SlotChunks, Buffer]]], direct: bool) -> None:
+    """Store encoded chunks of `slot` stage after stage. direct (a store with synchronous I/O,
+    such as a local directory): one after another in this thread, since on busy CPUs the
+    thread hops of zarr's event loop cost more than concurrent writes save; else the chunks
+    of a stage concurrently on zarr's loop (remote stores), one trip for all stages."""
+    if direct:
+        for stage in stages:
+            for chunks, value in stage:
+                chunks.where(slot).set_sync(value)
+        return
+
+    async def put() -> None:
+        for stage in stages:
+            await asyncio.gather(*(chunks.where(slot).set(value) for chunks, value in stage))
+
+    sync(put())
+
+
+def get_chunks(slot: int, sources: list[SlotChunks], direct: bool) -> list[Buffer | None]:
+    """The stored chunks of `slot` in `sources` (None where absent); `direct` as in `put_chunks`."""
+    if direct:
+        return [chunks.where(slot).get_sync(prototype=chunks.prototype) for chunks in sources]
+
+    async def get() -> list[Buffer | None]:
+        return await asyncio.gather(*(chunks.where(slot).get(chunks.prototype) for chunks in sources))
+
+    return sync(get())
 
 
 def _describe(schema: dict) -> str:
@@ -167,6 +195,7 @@ class Store:
             raise BufferError(f"{url}: buffer group lacks array {e}; the store is damaged or not a buffer") from None
         self.chunks = {name: SlotChunks(array, url) for name, array in self.arrays.items()}
         self.meta_chunks = SlotChunks(self.meta, url)
+        self.direct = isinstance(group.store, SupportsSyncStore)  # local directory, zarr's MemoryStore
 
     # -- opening ---------------------------------------------------------------------------
     @staticmethod
@@ -278,37 +307,31 @@ class Store:
                 raise BufferError(f"{self.url}: record field '{name}' must be {dtype} {shape}, got {got}")
 
     def write_arrays(self, slot: int, arrays: dict[str, np.ndarray]) -> int:
-        """Write every sample array of `slot` (concurrently); returns the raw bytes written."""
+        """Write every sample array of `slot`; returns the raw bytes written."""
         slot = self._check_slot(slot)
         self.check_arrays(arrays)
-        sync(self._put_arrays(slot, {name: self.chunks[name].encode(arrays[name]) for name in ARRAYS}))
+        put_chunks(slot, [self._encode_arrays(arrays)], self.direct)
         return sum(arrays[name].nbytes for name in ARRAYS)
 
-    async def _put_arrays(self, slot: int, stored: dict[str, Buffer]) -> None:
-        await asyncio.gather(*(self.chunks[name].put(slot, value) for name, value in stored.items()))
+    def _encode_arrays(self, arrays: dict[str, np.ndarray]) -> list[tuple[SlotChunks, Buffer]]:
+        return [(self.chunks[name], self.chunks[name].encode(arrays[name])) for name in ARRAYS]
+
+    def _encode_row(self, record: dict | None) -> list[tuple[SlotChunks, Buffer]]:
+        return [(self.meta_chunks, self.meta_chunks.encode(encode_row(record, self.meta_bytes)))]
 
     def write_meta(self, slot: int, record: dict | None) -> None:
         """Write the meta row of `slot` (None clears it: the slot then holds nothing)."""
-        slot = self._check_slot(slot)
-        sync(self.meta_chunks.put(slot, self.meta_chunks.encode(encode_row(record, self.meta_bytes))))
+        put_chunks(self._check_slot(slot), [self._encode_row(record)], self.direct)
 
     def write_slot(self, slot: int, arrays: dict[str, np.ndarray], record: dict) -> int:
-        """The whole write protocol in one trip to zarr's event loop: clear the meta row, write
-        the arrays (concurrently), then the meta row. Returns the raw array bytes.
-        The clearing write is what lets a rebuilt index trust a meta row: a writer killed
-        after it leaves an empty row, never the row of the sample it was overwriting."""
+        """The whole write protocol: clear the meta row, write the arrays, then the meta row.
+        Returns the raw array bytes. The clearing write is what lets a rebuilt index trust a
+        meta row: a writer killed after it leaves an empty row, never the row of the sample
+        it was overwriting (whose arrays it may have half replaced)."""
         slot = self._check_slot(slot)
         self.check_arrays(arrays)
-        stored = {name: self.chunks[name].encode(arrays[name]) for name in ARRAYS}
-        empty = self.meta_chunks.encode(encode_row(None, self.meta_bytes))
-        row = self.meta_chunks.encode(encode_row(record, self.meta_bytes))
-
-        async def put() -> None:
-            await self.meta_chunks.put(slot, empty)
-            await self._put_arrays(slot, stored)
-            await self.meta_chunks.put(slot, row)
-
-        sync(put())
+        stages = [self._encode_row(None), self._encode_arrays(arrays), self._encode_row(record)]
+        put_chunks(slot, stages, self.direct)
         return sum(arrays[name].nbytes for name in ARRAYS)
 
     def _decode(self, slot: int, row: np.ndarray) -> dict | None:
@@ -321,20 +344,17 @@ class Store:
     def read_meta(self, slot: int) -> dict | None:
         """The record of `slot` or None when empty; BufferError for a corrupt row."""
         slot = self._check_slot(slot)
-        return self._decode(slot, self.meta_chunks.decode(sync(self.meta_chunks.get(slot))))
+        (row,) = get_chunks(slot, [self.meta_chunks], self.direct)
+        return self._decode(slot, self.meta_chunks.decode(row))
 
     def read_slot(self, slot: int) -> tuple[dict[str, np.ndarray], dict | None]:
-        """(arrays, meta record) of one slot, its chunks fetched concurrently; unvalidated.
-        Uncompressed arrays are read-only views of the fetched bytes.
-        (Fetching several slots at once is slower: their decoding contends for the CPU.)"""
+        """(arrays, meta record) of one slot; unvalidated. Uncompressed arrays are read-only
+        views of the fetched bytes. (Fetching several slots at once is slower: their decoding
+        contends for the CPU.)"""
         slot = self._check_slot(slot)
         sources = [self.chunks[name] for name in ARRAYS] + [self.meta_chunks]
-
-        async def get() -> list:
-            return await asyncio.gather(*(source.get(slot) for source in sources))
-
-        stored = sync(get())
-        values = {name: source.decode(value) for name, source, value in zip(ARRAYS, sources, stored)}
+        stored = get_chunks(slot, sources, self.direct)
+        values = {name: chunks.decode(value) for name, chunks, value in zip(ARRAYS, sources, stored)}
         return values, self._decode(slot, self.meta_chunks.decode(stored[-1]))
 
     def read_meta_rows(self) -> list[dict | None | Exception]:

@@ -161,7 +161,7 @@ def ns_loss(predictions: list[torch.Tensor], left: torch.Tensor, center: torch.T
         _check(name, image, (b, 3, h, w))
     for i, pred in enumerate(predictions):
         _check(f"predictions[{i}]", pred, (b, 1, h, w))
-    eta = None
+    eta = labels = None
     if config.proxy is not None:
         if nerf_disparity is None or ao is None:
             raise ValueError(f"ns_loss: proxy {config.proxy!r} needs labels and their confidence")

@@ -5,7 +5,8 @@ source is anything with ``next_batch(timeout) -> dict`` (the buffer's Reader, wh
 on a background thread so a step does not wait on storage) and optionally ``stats() -> dict``.
 
 Run folder: ``checkpoints/step_NNNNNNN.pt`` (model + optimizer + scheduler + step + every RNG
-state, all ``torch.load(weights_only=True)``-loadable), ``metrics.csv`` and ``validation.csv``
+state, all ``torch.load(weights_only=True)``-loadable; the scheduler is rebuilt at the step on
+resume, its lr being a function of the step), ``metrics.csv`` and ``validation.csv``
 (one row per logged step), ``tb/`` (TensorBoard: every figure, buffer stats and a picture of
 input / label disparity / prediction).
 """
@@ -177,12 +178,10 @@ class Learner:
         self.model.freeze_bn()
         self.optimizer = torch.optim.AdamW(self.model.parameters(), lr=config.lr,
                                            weight_decay=config.weight_decay, eps=1e-8)
-        self.scheduler = torch.optim.lr_scheduler.OneCycleLR(
-            self.optimizer, max_lr=config.lr, total_steps=config.steps + SCHEDULE_TAIL,
-            pct_start=config.pct_start, anneal_strategy="linear", cycle_momentum=False)
-        self.augmenter = TripletAugmenter(config.augment, config.crop, seed=config.seed)
         self.steps_done = 0
         self.skipped = 0
+        self.scheduler = self._schedule()
+        self.augmenter = TripletAugmenter(config.augment, config.crop, seed=config.seed)
         self._consecutive_skips = 0
         self.checkpoint_dir = self.run_dir / "checkpoints"
         latest = self.latest_checkpoint()
@@ -222,13 +221,22 @@ class Learner:
             self.model.load_state_dict(payload["state_dict"])
             info = payload["info"]
             self.optimizer.load_state_dict(info["optimizer"])
-            self.scheduler.load_state_dict(info["scheduler"])
             set_rng_state(info["rng"], self.augmenter)
+            self.steps_done = int(info["step"])
+            self.skipped = int(info["skipped"])
         except (KeyError, RuntimeError, ValueError) as e:
             raise LearnerError(f"cannot resume from {path} ({type(e).__name__}: {str(e).splitlines()[0]}): "
                                "the checkpoint is damaged or from another model/config") from None
-        self.steps_done = int(info["step"])
-        self.skipped = int(info["skipped"])
+        self.scheduler = self._schedule()
+
+    def _schedule(self) -> torch.optim.lr_scheduler.OneCycleLR:
+        """OneCycle over config.steps (+ a tail), positioned after steps_done steps. The lr is a
+        closed-form function of the step, so a resumed run continues exactly, and a run resumed
+        with more steps stretches its schedule from where it is."""
+        cfg = self.config
+        return torch.optim.lr_scheduler.OneCycleLR(
+            self.optimizer, max_lr=cfg.lr, total_steps=cfg.steps + SCHEDULE_TAIL, pct_start=cfg.pct_start,
+            anneal_strategy="linear", cycle_momentum=False, last_epoch=self.steps_done - 1)
 
     # -- one step --------------------------------------------------------------------------
     def _labels(self, views: Views) -> tuple[torch.Tensor | None, torch.Tensor | None]:

@@ -59,8 +59,8 @@ class DemoConfig:
     scene_size: tuple[int, int] = (320, 240)
     supersample: int = 2
     nerf_preset: str = "cpu"
-    nerf_steps: int | None = 800
-    nerf_overrides: tuple[str, ...] = ("render.samples=128",)
+    nerf_steps: int | None = 500
+    nerf_overrides: tuple[str, ...] = ("render.samples=128", "fit.samples_per_batch=32768")
     buffer_size: tuple[int, int] = (112, 224)
     capacity: int = 160
     min_fill: int = 6
@@ -95,16 +95,21 @@ def demo_config(fast: bool = False, minutes: float | None = None) -> DemoConfig:
 
 class Stages:
     """Announces each stage with its estimated duration and the estimated time left in all;
-    estimates of later stages are scaled by (actual / estimated) of the stages done so far."""
+    estimates of later stages are scaled by (actual / estimated) of the stages done so far
+    (adapt=False: not scaled, for work unlike the estimates' own, e.g. a user's capture).
+    Records each stage's wall seconds and this process's CPU seconds (all its threads): on a
+    shared machine the CPU time is the figure other processes' load does not move."""
 
-    def __init__(self, estimates: dict[str, float]) -> None:
+    def __init__(self, estimates: dict[str, float], adapt: bool = True) -> None:
         self.estimates = dict(estimates)
+        self.adapt = adapt
         self.seconds: dict[str, float] = {}
-        self.current: tuple[str, float] | None = None
+        self.cpu_seconds: dict[str, float] = {}
+        self.current: tuple[str, float, float] | None = None
 
     def _speed(self) -> float:
         done = [k for k in self.seconds if k in self.estimates and self.estimates[k] > 0]
-        if not done:
+        if not done or not self.adapt:
             return 1.0
         return sum(self.seconds[k] for k in done) / sum(self.estimates[k] for k in done)
 
@@ -116,12 +121,14 @@ class Stages:
         index = list(self.estimates).index(name) + 1
         print(f"\n== nsf demo: stage {index}/{len(self.estimates)}: {title} "
               f"(about {_minutes(this)}; about {_minutes(left)} left in all) ==", flush=True)
-        self.current = (name, time.perf_counter())
+        self.current = (name, time.perf_counter(), time.process_time())
 
     def end(self) -> float:
-        name, start = self.current
+        name, start, cpu_start = self.current
         self.seconds[name] = time.perf_counter() - start
-        print(f"== {name} done in {_minutes(self.seconds[name])} ==", flush=True)
+        self.cpu_seconds[name] = time.process_time() - cpu_start
+        print(f"== {name} done in {_minutes(self.seconds[name])} "
+              f"({_minutes(self.cpu_seconds[name])} of CPU time in this process) ==", flush=True)
         return self.seconds[name]
 
 
@@ -366,9 +373,10 @@ def run_demo(config: DemoConfig, out: Path, captures: list[Path] | None = None) 
     (out / "pictures").mkdir(parents=True, exist_ok=True)
     workspace.mkdir(parents=True)
     (workspace / MARKER).write_text("made by nsf demo; replaced by the next run with the same --out\n")
+    per_scene = config.estimates["nerf"] / len(config.layouts)
     stages = Stages({"scenes": config.estimates["scenes"], "nerf": config.estimates["nerf"],
                      "train": config.minutes * 60.0, "eval": config.estimates["eval"],
-                     "report": config.estimates["report"]})
+                     "report": config.estimates["report"]}, adapt=not captures)
     summary = {"config": dataclasses.asdict(config), "machine": machine(), "captures": [str(p) for p in captures or []]}
     started = time.perf_counter()
 
@@ -376,7 +384,8 @@ def run_demo(config: DemoConfig, out: Path, captures: list[Path] | None = None) 
                  else f"{len(config.layouts)} procedural scenes, posed by SfM from their images")
     scenes = capture_scenes(captures, workspace) if captures else procedural_scenes(config, workspace)
     stages.end()
-    stages.begin("nerf", f"fit {len(scenes)} NeRFs ({config.nerf_preset} preset)")
+    stages.estimates["nerf"] = per_scene * len(scenes)
+    stages.begin("nerf", f"fit {len(scenes)} NeRF{'s' if len(scenes) > 1 else ''} ({config.nerf_preset} preset)")
     fit_nerfs(config, scenes)
     stages.end()
     stages.begin("train", f"streaming job, local mode, tiny RAFT-Stereo, full NS loss, {config.minutes:g} min")
@@ -392,6 +401,7 @@ def run_demo(config: DemoConfig, out: Path, captures: list[Path] | None = None) 
     pictures = demo_pictures(out, summary, metrics, predictors, datasets)
     stages.end()
     summary["stage_seconds"] = stages.seconds
+    summary["stage_cpu_seconds"] = stages.cpu_seconds
     summary["total_seconds"] = time.perf_counter() - started
     (out / "report.md").write_text(demo_markdown(out, summary, metrics, pictures))
     (out / "demo.json").write_text(json.dumps(summary, indent=1, default=str))

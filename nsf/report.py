@@ -224,7 +224,7 @@ def demo_markdown(out: Path, summary: dict, metrics: dict, pictures: dict[str, P
                 f"against {u:.1f} % untrained** ({u - t:+.1f} points better{'' if t < u else ' - NOT better'}; "
                 f"SGBM, for reference: {s:.1f} %). bad-2 = share of pixels whose disparity is off by more "
                 f"than 2 px at the pair's full resolution; lower is better.")
-    stage = summary["stage_seconds"]
+    stage, cpu = summary["stage_seconds"], summary.get("stage_cpu_seconds", {})
     m = summary["machine"]
     lines = [
         "# NS-Factory demo", "",
@@ -234,8 +234,10 @@ def demo_markdown(out: Path, summary: dict, metrics: dict, pictures: dict[str, P
         head, "",
         f"Total {summary['total_seconds'] / 60:.1f} min on {m['cpu']} ({m['cores']} cores, "
         f"{m['torch_threads']} torch threads{', GPU ' + m['gpu'] if m['gpu'] else ', no GPU'}; load average at "
-        f"start {m['load_average_1_5_15'][0]}). Stages: "
-        + ", ".join(f"{k} {v / 60:.1f} min" for k, v in stage.items()) + ".", "",
+        f"start {m['load_average_1_5_15'][0]}). Stage wall times (CPU time of the demo process, all "
+        "threads, in brackets: on a shared machine the part other processes' load does not move):", "",
+        markdown_table(list(stage), [[f"{v / 60:.1f} min ({cpu.get(k, float('nan')) / 60:.1f})"
+                                      for k, v in stage.items()]]), "",
         figure_block(pictures["table"], out, "Evaluation on real stereo pairs. All methods see the pairs at "
                      f"{cfg['eval_scale']:g} x their resolution (a tiny CPU network); each prediction is resized "
                      "to the ground truth and its values scaled by gt_W / pred_W. Untrained = same preset, "

@@ -7,6 +7,7 @@ import fsspec
 
 from buffer import BufferConfig, Coordinator, Reader, Writer
 from buffer.check import token_record
+from buffer.stats import HIST_STRIDE
 from nsf.cli import main
 
 H, W = 16, 24
@@ -30,7 +31,8 @@ def test_stats_from_disk(tmp_path, capsys):
     assert stats["samples_per_insert"] == 0.2
     assert {k: v["count"] for k, v in stats["scenes"].items()} == {"far": 4, "near": 4}
     assert stats["scenes"]["near"]["mean_disparity"] == 42.0 and stats["scenes"]["far"]["mean_disparity"] == 6.0
-    assert sum(stats["scenes"]["far"]["disparity_hist"]) == 4 * (H // 2) * (W // 2)  # every other pixel
+    grid = -(-H // HIST_STRIDE) * -(-W // HIST_STRIDE)  # pixels on the histogram grid
+    assert sum(stats["scenes"]["far"]["disparity_hist"]) == 4 * grid
     assert (tmp_path / "fig.png").stat().st_size > 10_000
 
     assert main(["stats", url]) == 0

@@ -10,6 +10,7 @@ from zarr.codecs import ZstdCodec
 
 from buffer import BufferError, Store
 from buffer.check import token_record
+from buffer.stats import AO_EDGES, DISPARITY_EDGES, _hist
 from buffer.store import ARRAYS, ATTR, checksum, decode_row
 
 H, W = 16, 24
@@ -88,3 +89,19 @@ def test_foreign_codec_or_old_schema_is_refused(tmp_path):
     group.attrs[ATTR] = dict(group.attrs[ATTR], schema=1)
     with pytest.raises(BufferError, match="schema 1 but this code reads schema 2"):
         Store.open(url)
+
+
+def test_histogram_bins_like_numpy_and_drops_nan():
+    rng = np.random.default_rng(0)
+    values = (rng.random((40, 60)) * 300 - 20).astype(np.float32)  # some below 0, some above 256
+    values[0, :3] = [np.nan, np.inf, -np.inf]
+    finite = values[np.isfinite(values)]
+    expected = np.histogram(np.clip(finite, 0, 255.999), bins=DISPARITY_EDGES)[0]
+    expected[[-1, 0]] += 1  # +inf in the last bin, -inf in the first
+    got = _hist(values[::2, ::3], DISPARITY_EDGES)  # a strided view, as the writer passes
+    sub = values[::2, ::3]
+    sub_expected = np.histogram(np.clip(sub[np.isfinite(sub)], 0, 255.999), bins=DISPARITY_EDGES)[0]
+    assert got == sub_expected.tolist()  # the NaN at [0, 0] is on the grid
+    assert _hist(values, DISPARITY_EDGES) == expected.tolist() and sum(expected) == values.size - 1
+    ao = rng.random((8, 8)).astype(np.float16)
+    assert _hist(ao, AO_EDGES) == np.histogram(ao.astype(np.float32), bins=AO_EDGES)[0].tolist()

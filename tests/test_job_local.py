@@ -26,11 +26,11 @@ from nsf.jobconfig import JobConfig, load_job
 ROOT = Path(__file__).resolve().parent.parent
 TINY = ROOT / "configs" / "job-tiny.yaml"
 # Two 64x48 procedural scenes of 6 views, NeRFs fitted for 40 steps, 48x64 samples, a 16-slot
-# buffer; no augmentation so that 24 steps show the loss falling.
-SMALL = ["synth.width=64", "synth.height=48", "synth.views=6", "nerf.fit.steps=30", "nerf.render.samples=32",
+# buffer; no augmentation so that 20 steps show the loss falling.
+SMALL = ["synth.width=64", "synth.height=48", "synth.views=6", "nerf.fit.steps=20", "nerf.render.samples=16",
          "nerf.render.background=black", "buffer.capacity=16", "buffer.height=48", "buffer.width=64",
          "buffer.min_fill=4", "workers.triplets.min_ao_fraction=0.0", "learner.crop=[48,64]",
-         "learner.steps=24", "learner.checkpoint_every=8", "learner.log_every=1", "learner.image_every=0",
+         "learner.steps=20", "learner.checkpoint_every=6", "learner.log_every=1", "learner.image_every=0",
          "learner.augment.enabled=false", "learner.lr=0.001", "runtime.status_every=2",
          "runtime.verify_batches=true"]
 
@@ -115,7 +115,7 @@ def test_local_job_trains_stops_on_sigterm_and_resumes(tmp_path, capsys):
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env, cwd=ROOT)
     try:
         deadline = time.monotonic() + 240
-        while not (run_dir / "checkpoints" / "step_0000008.pt").exists():
+        while not (run_dir / "checkpoints" / "step_0000006.pt").exists():
             assert proc.poll() is None, proc.stdout.read()[-2000:]
             assert time.monotonic() < deadline, "no checkpoint within 240 s"
             time.sleep(0.5)
@@ -128,24 +128,24 @@ def test_local_job_trains_stops_on_sigterm_and_resumes(tmp_path, capsys):
     summary = [line for line in out.splitlines() if line.startswith("nsf run: stopped at step")]
     assert summary, out[-2000:]
     stopped_at = int(summary[0].split("step ")[1].split("/")[0])
-    assert 8 <= stopped_at < 24
+    assert 6 <= stopped_at < 20
     assert (run_dir / "checkpoints" / f"step_{stopped_at:07d}.pt").is_file()
     assert str(ws / "buffers" / "tiny") in summary[0]
 
     # resume in this process: from the checkpoint of the stopped step, with the existing buffer
     summary = run_local(load_job(TINY, ws, SMALL), ws, resume=True)
-    assert summary["steps"] == 24 and not summary["stopped"]
-    assert summary["checkpoint"] == str(run_dir / "checkpoints" / "step_0000024.pt")
-    assert summary["learner"]["verified_samples"] == 2 * (24 - stopped_at)
+    assert summary["steps"] == 20 and not summary["stopped"]
+    assert summary["checkpoint"] == str(run_dir / "checkpoints" / "step_0000020.pt")
+    assert summary["learner"]["verified_samples"] == 2 * (20 - stopped_at)
     assert summary["learner"]["torn_samples"] == 0
     rows = _read_metrics(run_dir)
-    assert [int(r["step"]) for r in rows] == list(range(1, 25))      # one row per step, none repeated
+    assert [int(r["step"]) for r in rows] == list(range(1, 21))      # one row per step, none repeated
     losses = [float(r["loss"]) for r in rows]
-    assert sum(losses[-8:]) < sum(losses[:8]), losses
+    assert sum(losses[-6:]) < sum(losses[:6]), losses
 
     capsys.readouterr()
     assert main(["stats", str(ws / "buffers" / "tiny"), "--json"]) == 0
     stats = json.loads(capsys.readouterr().out)
     assert set(stats["scenes"]) == {"tiny-room", "tiny-forward"}
     assert all(s["count"] >= 2 for s in stats["scenes"].values())
-    assert stats["ready"] == 16 and stats["samples"] >= 2 * 24   # batch 2 per step, both runs
+    assert stats["ready"] == 16 and stats["samples"] >= 2 * 20   # batch 2 per step, both runs

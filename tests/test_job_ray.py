@@ -191,7 +191,7 @@ def test_streaming_job_attach_kill_restart_stats_two_nodes(cluster, tmp_path, ca
     assert offline["writing"] == 0
 
 
-def test_a_second_job_in_the_same_namespace_is_refused_and_attach_needs_a_job(cluster, tmp_path, capsys):
+def test_attach_without_a_running_job_is_a_one_line_error(cluster, tmp_path, capsys):
     assert main(["attach", "synth:x", "--address", cluster["address"], "--workspace", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert "no running job in Ray namespace 'nsf'" in err

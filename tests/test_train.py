@@ -3,7 +3,6 @@ checkpoints and logs, validation, ablation rows, and `nsf train` on a real Zarr 
 from __future__ import annotations
 
 import csv
-import dataclasses
 
 import cv2
 import numpy as np

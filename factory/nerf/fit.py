@@ -22,7 +22,7 @@ import torch.nn.functional as F
 from factory.errors import FactoryError
 from factory.nerf.config import NerfConfig
 from factory.nerf.model import NerfModel, save_checkpoint
-from factory.nerf.render import pixel_rays, render_image, render_rays
+from factory.nerf.render import distortion_loss, far_bound, pixel_rays, render_image, render_rays
 from factory.scene import Scene
 
 
@@ -108,6 +108,9 @@ def fit_scene(scene_root: str | Path, config: NerfConfig, progress: bool = True,
         out = render_rays(model, o, d, scene.near, scene.far, perturb=True, generator=gen)
         mse = F.mse_loss(out["rgb"], target)
         loss = mse if fc.loss == "l2" else F.huber_loss(out["rgb"], target, delta=fc.huber_delta)
+        if fc.distortion > 0:
+            loss = loss + fc.distortion * distortion_loss(out["weights"], out["t"], out["dt"], scene.near,
+                                                          far_bound(scene.far, config.render))
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()

@@ -89,7 +89,21 @@ def render_rays(model, origins: torch.Tensor, dirs: torch.Tensor, near: float, f
     ao = w.sum(1)
     color = (w[..., None] * rgb).sum(1) + (1 - ao)[:, None] * model.field.background_rgb(unit, generator if perturb else None)
     depth = (w * t).sum(1) + (1 - ao) * t_far
-    return {"rgb": color, "depth": depth, "ao": ao, "evaluated": int(mask.sum())}
+    return {"rgb": color, "depth": depth, "ao": ao, "evaluated": int(mask.sum()),
+            "weights": w, "t": t, "dt": dt}
+
+
+def distortion_loss(weights: torch.Tensor, t: torch.Tensor, dt: torch.Tensor, near: float, far: float) -> torch.Tensor:
+    """mip-NeRF 360's distortion loss on [R,S] weights at sorted depths t (intervals dt),
+    with t normalized to [0,1] over [near, far]: sum_ij w_i w_j |u_i - u_j| + 1/3 sum_i w_i^2 du_i,
+    the pairwise term in O(S) via prefix sums. Mean over rays; it concentrates each ray's
+    weight, removing fog and sharpening depth."""
+    u = (t - near) / (far - near)
+    du = dt / (far - near)
+    w_before = torch.cumsum(weights, 1) - weights                     # [R,S] sum_{j<i} w_j
+    wu_before = torch.cumsum(weights * u, 1) - weights * u             # [R,S] sum_{j<i} w_j u_j
+    pairwise = 2 * (weights * (u * w_before - wu_before)).sum(1)
+    return (pairwise + (weights ** 2 * du).sum(1) / 3).mean()
 
 
 @torch.no_grad()

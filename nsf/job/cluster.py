@@ -266,11 +266,13 @@ def _take_over(namespace: str, resume: bool) -> None:
 def run_ray(config: JobConfig, workspace: str | Path, resume: bool = False) -> dict:
     """Run the job on Ray (connect to runtime.address, or start Ray here) until the learner
     reaches its steps, max_seconds passes or SIGINT/SIGTERM arrives; then checkpoint, stop the
-    workers, write the buffer's last snapshot and remove the job's actors -> summary (as run_local)."""
+    workers, write the buffer's last snapshot and remove the job's actors -> summary (as run_local;
+    seconds count from after connecting to Ray)."""
     rt = config.runtime
     roots = prepare_scenes(config, workspace)
     start = {"num_cpus": rt.num_cpus, "include_dashboard": rt.dashboard, "dashboard_host": rt.dashboard_host}
     connect(rt.address, rt.namespace, start=start)
+    began = time.monotonic()
     job = to_dict(config)
     _take_over(rt.namespace, resume)
     hub = ray.remote(HubActor).options(name=HUB_NAME, lifetime="detached", max_concurrency=64, num_cpus=0,
@@ -289,13 +291,14 @@ def run_ray(config: JobConfig, workspace: str | Path, resume: bool = False) -> d
                                                    max_restarts=0).remote(job, str(run_dir(config, workspace)), resume)
         figures = get(learner.open.remote())
         ticker = Ticker(rt.status_every)
-        began = time.monotonic()
+        first_step = None
         with stop_on_signals() as stop:
             while figures["steps"] < config.learner.steps:
                 if stop.is_set() or (rt.max_seconds and time.monotonic() - began > rt.max_seconds):
                     stopped = True
                     break
                 figures = get(learner.train.remote(CHUNK_SECONDS))
+                first_step = first_step or time.monotonic() - began
                 hub.report_learner.remote(figures)
                 if ticker.due():
                     print(f"nsf run: {status_line(get(hub.job_stats.remote()))}", flush=True)
@@ -310,7 +313,8 @@ def run_ray(config: JobConfig, workspace: str | Path, resume: bool = False) -> d
     return {"steps": figures["steps"], "target_steps": config.learner.steps, "checkpoint": figures["checkpoint"],
             "buffer": config.buffer.url, "ready": stats["ready"], "scenes": sorted(stats["scenes"]),
             "stopped": stopped, "run_dir": str(run_dir(config, workspace)), "learner": stats["learner"],
-            "workers": stats["workers"]}
+            "workers": stats["workers"], "inserts": stats["inserts"], "seconds": time.monotonic() - began,
+            "first_step_seconds": first_step}
 
 
 def _shutdown(hub, learner) -> dict:

@@ -77,7 +77,8 @@ class CooperativeSource:
 def run_local(config: JobConfig, workspace: str | Path, resume: bool = False) -> dict:
     """Run the job in this process until the learner reaches its steps, max_seconds passes or
     SIGINT/SIGTERM arrives; always ends with a checkpoint and a consistent buffer -> summary
-    {steps, target_steps, checkpoint, buffer, ready, scenes, stopped, run_dir, learner}."""
+    {steps, target_steps, checkpoint, buffer, ready, scenes, stopped, run_dir, learner (figures),
+    workers, inserts, seconds (after scene preparation), first_step_seconds}."""
     import torch
     roots = prepare_scenes(config, workspace)
     hub = JobHub(config.buffer, to_dict(config))
@@ -100,6 +101,7 @@ def run_local(config: JobConfig, workspace: str | Path, resume: bool = False) ->
         meter = LearnerMeter()
         ticker = Ticker(config.runtime.status_every)
         start = time.monotonic()
+        first_step = None
         with stop_on_signals() as stop:
             while learner.steps_done < config.learner.steps:
                 if stop.is_set() or (config.runtime.max_seconds and time.monotonic() - start > config.runtime.max_seconds):
@@ -107,6 +109,7 @@ def run_local(config: JobConfig, workspace: str | Path, resume: bool = False) ->
                     break
                 producer.produce(config.runtime.render_per_step)
                 meter.add(learner.step())
+                first_step = first_step or time.monotonic() - start
                 hub.report_learner(meter.figures(learner, latest_checkpoint(learner), source, "training"))
                 if ticker.due():
                     print(f"nsf run: {status_line(hub.job_stats())}", flush=True)
@@ -125,4 +128,5 @@ def run_local(config: JobConfig, workspace: str | Path, resume: bool = False) ->
     return {"steps": learner.steps_done, "target_steps": config.learner.steps, "checkpoint": checkpoint,
             "buffer": hub.store.url, "ready": stats["ready"], "scenes": sorted(stats["scenes"]),
             "stopped": stopped, "run_dir": str(learner.run_dir), "learner": stats["learner"],
-            "workers": stats["workers"]}
+            "workers": stats["workers"], "inserts": stats["inserts"], "seconds": time.monotonic() - start,
+            "first_step_seconds": first_step}
