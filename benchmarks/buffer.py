@@ -5,8 +5,12 @@ with smooth, render-like content. Writes through Writer (checksums, summary, lea
 meta, commit) by 1 writer (in process) and by 2 writer processes (as scene workers are; the
 coordinator is served over buffer.service) vs np.save of the same arrays (one file each) in
 the same arrangement; reads as validated batches of 8 through Reader vs np.load of the same
-files into the same tensors. Each figure is the best of --repeats runs, buffer and .npy interleaved, since
-the CPUs may be shared. ratio = npy time / buffer time (> 1: the buffer is faster).
+files into the same tensors. Buffer and .npy alternate record by record (batch by batch for
+reads) so both see the same load on shared CPUs; write figures use the median seconds per
+record over --repeats runs, read throughput the 25th percentile per batch, latencies medians.
+Neither side fsyncs (zarr's local store writes each chunk to a temporary file and renames it;
+np.save writes in place): both leave flushing to the OS, as the buffer does in use.
+ratio = npy time / buffer time (> 1: the buffer is faster).
 Usage: python benchmarks/buffer.py [--samples N] [--repeats R] [--dir D]
 """
 from __future__ import annotations
@@ -53,43 +57,42 @@ def make_records(n: int, rng: np.random.Generator) -> list[dict]:
     return records
 
 
-def write_all(target: str, records: list[dict], first: int, writer: Writer | None) -> float:
-    """Seconds to write `records` through `writer`, or as .npy files under `target` if None."""
-    t0 = time.perf_counter()
+def write_all(npy_root: Path, records: list[dict], first: int, writer: Writer) -> list[list[float]]:
+    """Seconds per record through `writer` and as .npy files under `npy_root`, alternating
+    record by record so that both see the same load: [[buffer seconds...], [npy seconds...]]."""
+    times: list[list[float]] = [[], []]
     for i, record in enumerate(records):
-        if writer is None:
-            npy_write(Path(target), first + i, record)
-        else:
-            writer.write(record)
-    return time.perf_counter() - t0
+        times[0].append(timed(lambda: writer.write(record)))
+        times[1].append(timed(lambda: npy_write(npy_root, first + i, record)))
+    return times
 
 
 def child(args: list[str]) -> None:
     """A writer process: make its records, say ready, write them on 'go', print the seconds."""
-    target, count, seed, address, key = args[0], int(args[1]), int(args[2]), args[3], args[4]
+    url, npy_root, count, seed, address, key = args[0], Path(args[1]), int(args[2]), int(args[3]), args[4], args[5]
     records = make_records(count, np.random.default_rng(seed))
-    writer = None
-    if address != "-":
-        writer = Writer(Store.open(target), CoordinatorClient(address, bytes.fromhex(key)))
+    writer = Writer(Store.open(url), CoordinatorClient(address, bytes.fromhex(key)))
     print("ready", flush=True)
     sys.stdin.readline()
-    print(json.dumps(write_all(target, records, seed * count, writer)), flush=True)
+    print(json.dumps(write_all(npy_root, records, seed * count, writer)), flush=True)
 
 
-def in_processes(target: str, n: int, server: CoordinatorServer | None, processes: int = 2) -> float:
-    """Seconds the slowest of `processes` writer processes takes for its n / processes records."""
-    cmd = [sys.executable, __file__, "--child", target, str(n // processes)]
-    procs = [subprocess.Popen(cmd + [str(k), server.address if server else "-", server.authkey.hex() if server else "-"],
+def in_processes(url: str, npy_root: Path, n: int, server: CoordinatorServer, processes: int = 2) -> list[list[float]]:
+    """`write_all` times of `processes` writer processes writing n / processes records each at once."""
+    cmd = [sys.executable, __file__, "--child", url, str(npy_root), str(n // processes)]
+    procs = [subprocess.Popen(cmd + [str(k), server.address, server.authkey.hex()],
                               stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True) for k in range(processes)]
     for p in procs:
         assert p.stdout.readline().strip() == "ready"
     for p in procs:
         p.stdin.write("go\n")
         p.stdin.flush()
-    seconds = [float(p.stdout.readline()) for p in procs]
+    times: list[list[float]] = [[], []]
     for p in procs:
+        for mine, theirs in zip(times, json.loads(p.stdout.readline())):
+            mine.extend(theirs)
         p.wait()
-    return max(seconds)
+    return times
 
 
 def npy_write(root: Path, i: int, record: dict) -> None:
@@ -121,25 +124,26 @@ def run(n: int, repeats: int, workdir: Path, compression: str, records: list[dic
     out: dict = {}
     npy_root = workdir / "npy"
     for writers in (1, 2):
-        t_zarr, t_npy = [], []
+        times: list[list[float]] = [[], []]
         for r in range(repeats):
             url = workdir / f"zarr-{compression}-{writers}-{r}"
             coordinator = Coordinator(BufferConfig(url=str(url), capacity=n, height=H, width=W, min_fill=1,
                                                    compression=compression, seed=0))
             shutil.rmtree(npy_root, ignore_errors=True)
             if writers == 1:
-                t_zarr.append(write_all(str(url), records, 0, Writer(coordinator.store, coordinator)))
-                t_npy.append(write_all(str(npy_root), records, 0, None))
+                got = write_all(npy_root, records, 0, Writer(coordinator.store, coordinator))
             else:
                 server = CoordinatorServer(coordinator)
-                t_zarr.append(in_processes(str(url), n, server))
+                got = in_processes(str(url), npy_root, n, server)
                 server.close()
-                t_npy.append(in_processes(str(npy_root), n, None))
+            times[0] += got[0]
+            times[1] += got[1]
             if writers == 2 or r < repeats - 1:
                 coordinator.close()
                 shutil.rmtree(url)
-        out[f"write_{writers}w"] = {"samples_per_s": n / min(t_zarr), "MB_per_s": n * mb / min(t_zarr),
-                                    "npy_MB_per_s": n * mb / min(t_npy), "ratio": min(t_npy) / min(t_zarr)}
+        t_zarr, t_npy = float(np.median(times[0])) / writers, float(np.median(times[1])) / writers
+        out[f"write_{writers}w"] = {"samples_per_s": 1 / t_zarr, "MB_per_s": mb / t_zarr,
+                                    "npy_MB_per_s": mb / t_npy, "ratio": t_npy / t_zarr}
         if writers == 1:
             out["store_MB"] = sum(f.stat().st_size for f in url.rglob("*") if f.is_file()) / 1e6
             reader = Reader(coordinator.store, coordinator, BATCH, prefetch=0)

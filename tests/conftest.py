@@ -28,5 +28,6 @@ def shared_data() -> Path:
 @pytest.fixture(autouse=True, scope="session")
 def _threads():
     import torch
-    torch.set_num_threads(max(1, min(2, os.cpu_count() or 1)))
+    # NSF_TORCH_THREADS=1 helps when other jobs share the cores (oversubscription is slow).
+    torch.set_num_threads(int(os.environ.get("NSF_TORCH_THREADS", max(1, min(2, os.cpu_count() or 1)))))
     yield

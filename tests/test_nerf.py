@@ -152,13 +152,14 @@ def test_occupancy_grid_render_matches_dense_with_fewer_samples(fitted):
 def test_cli_fit_writes_checkpoint_and_report(tmp_path, capsys):
     ws = str(tmp_path)
     make_scene(tmp_path / "scenes" / "s", "s", n_views=4, width=24, height=16, seed=2)
-    assert main(["--workspace", ws, "scene", "fit", "s", "--preset", "tiny", "--steps", "12",
+    small = ["--set", "fit.batch_rays=64", "--set", "fit.samples_per_batch=4096", "--set", "render.render_samples=64"]
+    assert main(["--workspace", ws, "scene", "fit", "s", "--preset", "tiny", "--steps", "8", *small,
                  "--set", "occupancy.warmup_steps=4", "--set", "occupancy.update_every=4", "--device", "cpu"]) == 0
     assert "held-out PSNR" in capsys.readouterr().out
     report = json.loads((tmp_path / "scenes" / "s" / "fit.json").read_text())
-    assert report["steps"] == 12 and report["heldout_views"] == [0] and report["heldout_psnr"] > 0
+    assert report["steps"] == 8 and report["heldout_views"] == [0] and report["heldout_psnr"] > 0
     first = load_nerf(tmp_path / "scenes" / "s")
-    assert main(["--workspace", ws, "scene", "fit", "s", "--preset", "tiny", "--steps", "12",
+    assert main(["--workspace", ws, "scene", "fit", "s", "--preset", "tiny", "--steps", "4", *small,
                  "--set", "fit.seed=1"]) == 0
     assert load_nerf(tmp_path / "scenes" / "s").version != first.version
     assert main(["--workspace", ws, "scene", "fit", "nope", "--preset", "tiny"]) == 2

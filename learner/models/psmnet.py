@@ -143,10 +143,12 @@ class PSMNet(FreezableBatchNorm, nn.Module):
             for _ in range(3))
 
     def _cost_volume(self, f_left: torch.Tensor, f_right: torch.Tensor) -> torch.Tensor:
-        """[B,2C,D/4,h,w]: left features beside right features shifted right by d (zero where x < d)."""
+        """[B,2C,D/4,h,w]: left features beside right features shifted right by d (zero where x < d).
+
+        Levels with d >= w (wider than the feature map) stay zero."""
         b, c, h, w = f_left.shape
         volume = f_left.new_zeros(b, 2 * c, self.config.max_disparity // 4, h, w)
-        for d in range(volume.shape[2]):
+        for d in range(min(volume.shape[2], w)):
             volume[:, :c, d, :, d:] = f_left[..., d:]
             volume[:, c:, d, :, d:] = f_right[..., :w - d]
         return volume
