@@ -11,7 +11,8 @@ class BufferConfig:
 
     url: local directory (default) or fsspec URL (``file://``, ``memory://``, ``s3://``...).
     capacity: number of slots N; height, width: sample size in pixels (fixed per store).
-    compression: ``lz4`` (Blosc-LZ4, fast) or ``none``. meta_bytes: bytes per meta row.
+    compression: ``none`` (default: fastest on local disks, benchmarks/buffer.py) or ``lz4``
+    (Blosc-LZ4: about 30% fewer bytes, for slow network stores). meta_bytes: bytes per meta row.
     sampler: ``uniform`` over ready slots, ``scene_balanced`` (a scene uniformly, then a slot in
     it) or ``recency`` (weight 2^(-age/recency_half_life), age counted in later inserts).
     min_fill: ready slots needed before any sample. samples_per_insert: target ratio of sampled
@@ -26,7 +27,7 @@ class BufferConfig:
     capacity: int = 1024
     height: int = 384
     width: int = 768
-    compression: Literal["lz4", "none"] = "lz4"
+    compression: Literal["lz4", "none"] = "none"
     meta_bytes: int = 4096
     sampler: Literal["uniform", "scene_balanced", "recency"] = "uniform"
     recency_half_life: float = 1000.0

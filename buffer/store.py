@@ -210,7 +210,7 @@ class Store:
         return {"store": url}
 
     @classmethod
-    def create(cls, url: Any, capacity: int, height: int, width: int, *, compression: str = "lz4",
+    def create(cls, url: Any, capacity: int, height: int, width: int, *, compression: str = "none",
                meta_bytes: int = 4096, storage_options: dict | None = None) -> "Store":
         """Create an empty buffer; BufferError if a store, or any local file, is already there."""
         name = str(url)

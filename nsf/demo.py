@@ -52,6 +52,7 @@ class DemoConfig:
     rendering, used to set the learner's steps (so its lr schedule ends with the budget);
     the budget itself is a hard stop. eval_scale: fraction of the evaluation pairs' resolution
     the methods see. middlebury_limit: evaluate only the first N Middlebury pairs (None: all).
+    estimates: expected wall seconds of the stages other than training (progress display only).
     """
     minutes: float = 9.0
     layouts: tuple[str, ...] = ("room", "objects", "forward")
@@ -75,10 +76,10 @@ class DemoConfig:
     estimates: dict = field(default_factory=lambda: {"scenes": 150.0, "nerf": 540.0, "eval": 120.0, "report": 30.0})
 
 
-FAST = DemoConfig(minutes=0.4, layouts=("room", "forward"), views=(8, 8), scene_size=(160, 120), supersample=1, nerf_preset="tiny", nerf_steps=60,
-                  buffer_size=(64, 128), min_ao_fraction=0.0,
-                  capacity=32, min_fill=4, samples_per_insert=4.0, disparity_range=(2.0, 12.0), crop=(64, 128),
-                  nerf_overrides=(), seconds_per_step=0.5, eval_scale=0.2, middlebury_limit=2,
+FAST = DemoConfig(minutes=0.4, layouts=("room", "forward"), views=(8, 8), scene_size=(160, 120), supersample=1,
+                  nerf_preset="tiny", nerf_steps=60, nerf_overrides=(), buffer_size=(64, 128), capacity=32,
+                  min_fill=4, samples_per_insert=4.0, disparity_range=(2.0, 12.0), min_ao_fraction=0.0,
+                  crop=(64, 128), seconds_per_step=0.5, eval_scale=0.2, middlebury_limit=2,
                   estimates={"scenes": 40.0, "nerf": 30.0, "eval": 15.0, "report": 10.0})
 
 

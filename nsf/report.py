@@ -228,7 +228,8 @@ def demo_markdown(out: Path, summary: dict, metrics: dict, pictures: dict[str, P
     m = summary["machine"]
     lines = [
         "# NS-Factory demo", "",
-        f"{len(scenes)} scenes -> SfM poses -> one NeRF each -> stereo triplets streamed into a replay buffer -> "
+        f"{len(scenes)} scene{'s' if len(scenes) > 1 else ''} -> camera poses -> one NeRF each -> stereo "
+        "triplets streamed into a replay buffer -> "
         f"a tiny RAFT-Stereo trained for {cfg['minutes']:g} min with the NeRF-Supervised loss, without any "
         f"ground truth -> evaluated on real photographs.", "",
         head, "",

@@ -7,11 +7,11 @@ import csv
 import json
 import os
 import signal
-import subprocess
-import sys
+import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from buffer import BufferConfig, Writer
@@ -31,7 +31,7 @@ SMALL = ["synth.width=64", "synth.height=48", "synth.views=6", "nerf.fit.steps=2
          "nerf.render.background=black", "buffer.capacity=16", "buffer.height=48", "buffer.width=64",
          "buffer.min_fill=4", "workers.triplets.min_ao_fraction=0.0", "learner.crop=[48,64]",
          "learner.steps=20", "learner.checkpoint_every=6", "learner.log_every=1", "learner.image_every=0",
-         "learner.augment.enabled=false", "learner.lr=0.001", "runtime.status_every=2",
+         "learner.augment.enabled=false", "runtime.status_every=2",
          "runtime.verify_batches=true"]
 
 
@@ -106,42 +106,74 @@ def _read_metrics(run_dir: Path) -> list[dict]:
         return list(csv.DictReader(f))
 
 
+def _fixed_batch_loss(model, store, config) -> float:
+    """The NS loss of `model` on the store's first 4 slots, unaugmented (the same data for any model)."""
+    import dataclasses
+
+    import torch
+
+    from learner.augment import TripletAugmenter
+    from learner.losses import ns_loss
+    slots = [store.read_slot(i)[0] for i in range(store.capacity)]
+    batch = {name: torch.from_numpy(np.stack([a[name] for a in slots])) for name in ("left", "center", "right", "disparity")}
+    batch["ao"] = torch.from_numpy(np.stack([a["ao"] for a in slots]).astype(np.float32))
+    views = TripletAugmenter(dataclasses.replace(config.augment, enabled=False), config.crop)(batch)
+    model.eval()
+    with torch.no_grad():
+        predictions = model(views.net_center, views.net_right, iters=config.iters)
+        loss, _ = ns_loss(predictions, views.left, views.center, views.right, views.disparity, views.ao, config.loss)
+    return float(loss)
+
+
+def _sigterm_when(path: Path, timeout: float) -> threading.Thread:
+    """SIGTERM this process once `path` exists (the job's handler turns it into a clean stop)."""
+    def wait() -> None:
+        deadline = time.monotonic() + timeout
+        while not path.exists() and time.monotonic() < deadline:
+            time.sleep(0.2)
+        if path.exists():
+            os.kill(os.getpid(), signal.SIGTERM)
+    thread = threading.Thread(target=wait, daemon=True)
+    thread.start()
+    return thread
+
+
 @pytest.mark.slow
 def test_local_job_trains_stops_on_sigterm_and_resumes(tmp_path, capsys):
+    import torch
+
+    from buffer import Store
+    from learner.models import build_model, load_checkpoint
     ws = tmp_path / "ws"
     run_dir = ws / "runs" / "tiny"
-    env = dict(os.environ, OMP_NUM_THREADS="1")
-    cmd = [sys.executable, "-m", "nsf", "run", str(TINY), "--local", "--workspace", str(ws), *sets(SMALL)]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env, cwd=ROOT)
-    try:
-        deadline = time.monotonic() + 240
-        while not (run_dir / "checkpoints" / "step_0000006.pt").exists():
-            assert proc.poll() is None, proc.stdout.read()[-2000:]
-            assert time.monotonic() < deadline, "no checkpoint within 240 s"
-            time.sleep(0.5)
-        proc.send_signal(signal.SIGTERM)
-        out, _ = proc.communicate(timeout=120)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert proc.returncode == 0, out[-2000:]
+    killer = _sigterm_when(run_dir / "checkpoints" / "step_0000006.pt", timeout=600)
+    assert main(["run", str(TINY), "--local", "--workspace", str(ws), *sets(SMALL)]) == 0
+    killer.join()
+    out = capsys.readouterr().out
     summary = [line for line in out.splitlines() if line.startswith("nsf run: stopped at step")]
     assert summary, out[-2000:]
     stopped_at = int(summary[0].split("step ")[1].split("/")[0])
     assert 6 <= stopped_at < 20
     assert (run_dir / "checkpoints" / f"step_{stopped_at:07d}.pt").is_file()
     assert str(ws / "buffers" / "tiny") in summary[0]
+    assert (ws / "scenes" / "tiny-room" / "nerf" / "model.pt").is_file()          # fitted on first use
 
-    # resume in this process: from the checkpoint of the stopped step, with the existing buffer
-    summary = run_local(load_job(TINY, ws, SMALL), ws, resume=True)
+    # resume: from the checkpoint of the stopped step, with the existing buffer
+    config = load_job(TINY, ws, SMALL)
+    summary = run_local(config, ws, resume=True)
     assert summary["steps"] == 20 and not summary["stopped"]
     assert summary["checkpoint"] == str(run_dir / "checkpoints" / "step_0000020.pt")
     assert summary["learner"]["verified_samples"] == 2 * (20 - stopped_at)
     assert summary["learner"]["torn_samples"] == 0
     rows = _read_metrics(run_dir)
     assert [int(r["step"]) for r in rows] == list(range(1, 21))      # one row per step, none repeated
-    losses = [float(r["loss"]) for r in rows]
-    assert sum(losses[-6:]) < sum(losses[:6]), losses
+
+    # the loss falls: the trained network against its initialisation, on the same buffer samples
+    store = Store.open(config.buffer.url, read_only=True)
+    torch.manual_seed(config.learner.seed)
+    initial = _fixed_batch_loss(build_model(config.learner.model), store, config.learner)
+    trained = _fixed_batch_loss(load_checkpoint(summary["checkpoint"])[0], store, config.learner)
+    assert trained < 0.8 * initial, (initial, trained)
 
     capsys.readouterr()
     assert main(["stats", str(ws / "buffers" / "tiny"), "--json"]) == 0

@@ -212,3 +212,12 @@ def test_ray_job_submit_runs_the_job(cluster, tmp_path):
     assert "nsf run: finished at step 6/6" in out
     assert any(line.startswith("nsf run: step ") for line in out.splitlines())   # learner steps in the job logs
     assert (ws / "runs" / "tiny" / "checkpoints" / "step_0000006.pt").is_file()
+
+
+def test_a_wrong_token_is_refused_with_a_one_line_error(cluster):
+    env = dict(os.environ, RAY_AUTH_TOKEN=secrets.token_hex(32))
+    result = subprocess.run([sys.executable, "-m", "nsf", "stats", "--json", "--address", cluster["address"]],
+                            capture_output=True, text=True, env=env, timeout=120, cwd=ROOT)
+    assert result.returncode == 2
+    errors = [line for line in result.stderr.splitlines() if line.startswith("nsf: error:")]
+    assert len(errors) == 1 and "token" in errors[0] and "RAY_AUTH_TOKEN" in errors[0], result.stderr[-2000:]

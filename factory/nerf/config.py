@@ -30,7 +30,7 @@ class FieldConfig:
     hidden: int = 64                 # density MLP width
     geo_features: int = 15           # features passed from the density MLP to the colour MLP
     color_hidden: int = 64           # colour MLP width
-    dir_frequencies: int = 4         # sin/cos frequencies of the view direction (0: no view dependence)
+    dir_frequencies: int = 4         # sin/cos frequencies of the view direction (0: colour ignores the view)
     density_bias: float = -1.0       # initial log-density: untrained space starts below the occupancy threshold
 
 

@@ -45,7 +45,8 @@ class RadianceField(nn.Module):
         with torch.no_grad():
             self.density_mlp[-1].bias[0] = cfg.density_bias
         dir_dim = 3 + 6 * cfg.dir_frequencies
-        self.color_mlp = nn.Sequential(nn.Linear(cfg.geo_features + dir_dim, cfg.color_hidden), nn.ReLU(),
+        view_dim = dir_dim if cfg.dir_frequencies > 0 else 0          # 0 frequencies: Lambertian colour
+        self.color_mlp = nn.Sequential(nn.Linear(cfg.geo_features + view_dim, cfg.color_hidden), nn.ReLU(),
                                        nn.Linear(cfg.color_hidden, cfg.color_hidden), nn.ReLU(),
                                        nn.Linear(cfg.color_hidden, 3))
         self.background = render_cfg.background
@@ -65,7 +66,10 @@ class RadianceField(nn.Module):
         """g [P,3] grid coords, d [P,3] unit directions -> (sigma [P], rgb [P,3])."""
         h = self.density_mlp(self.encoder(g))                         # [P,1+geo]
         sigma = _TruncExp.apply(h[:, 0])
-        rgb = torch.sigmoid(self.color_mlp(torch.cat([h[:, 1:], encode_direction(d, self.cfg.dir_frequencies)], -1)))
+        colour_in = h[:, 1:]
+        if self.cfg.dir_frequencies > 0:
+            colour_in = torch.cat([colour_in, encode_direction(d, self.cfg.dir_frequencies)], -1)
+        rgb = torch.sigmoid(self.color_mlp(colour_in))
         return sigma, rgb
 
     def background_rgb(self, d: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
