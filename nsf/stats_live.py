@@ -57,6 +57,21 @@ def view(stats: dict) -> Group:
     return Group(*parts)
 
 
+def add_arguments(parser) -> None:
+    """The live flags of `nsf stats`."""
+    parser.add_argument("--address", help="Ray address of a running job (default without PATH: $RAY_ADDRESS, "
+                                          "else the cluster on this machine)")
+    parser.add_argument("--namespace", default="nsf", help="Ray namespace of the job (default nsf)")
+    parser.add_argument("--watch", action="store_true", help="a live view, refreshed every --interval seconds "
+                                                             "(with --json: one JSON line per interval)")
+    parser.add_argument("--interval", type=float, default=2.0, help="seconds between refreshes (default 2)")
+
+
+def wanted(args) -> bool:
+    """True when `nsf stats` should show the running job or a watch view (not one offline snapshot)."""
+    return bool(args.watch or args.address or args.path is None)
+
+
 def run(args, load_offline) -> int:
     """The live half of `nsf stats`: one snapshot (--json or tables) or a --watch view, from
 the running job (--address, or no PATH: $RAY_ADDRESS / the cluster on this machine) or from
@@ -73,6 +88,8 @@ the store at PATH."""
             print(json.dumps(stats))
         else:
             Console().print(view(stats))
+        if args.plot:
+            stats_view.plot(stats, args.plot)
         return 0
     try:
         if args.json:  # one JSON line per interval

@@ -12,6 +12,7 @@ from nsf.cli import main
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1200)      # ~2 min on 2 idle cores; a shared, loaded machine needs far longer
 def test_fast_demo_writes_a_complete_report(tmp_path, capsys):
     out = tmp_path / "demo"
     assert main(["demo", "--fast", "--out", str(out)]) == 0

@@ -4,6 +4,7 @@ the loss falls, a SIGTERM stops it with a checkpoint, --resume continues from it
 from __future__ import annotations
 
 import csv
+import io
 import json
 import os
 import signal
@@ -13,8 +14,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from rich.console import Console
 
 from buffer import BufferConfig, Writer
+from nsf import stats_live
 from nsf.cli import main
 from nsf.config import ConfigError, from_dict, to_dict
 from nsf.errors import JobError
@@ -33,6 +36,17 @@ SMALL = ["synth.width=64", "synth.height=48", "synth.views=6", "nerf.fit.steps=2
          "learner.steps=20", "learner.checkpoint_every=6", "learner.log_every=1", "learner.image_every=0",
          "learner.augment.enabled=false", "runtime.status_every=2",
          "runtime.verify_batches=true"]
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    """Renderer and learner share this process in local mode: one torch thread each step (two
+    threads on shared cores slow the loop down many times over)."""
+    import torch
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
 
 
 def sets(items: list[str]) -> list[str]:
@@ -95,7 +109,12 @@ def test_hub_counts_restarts_and_stops_workers(tmp_path):
         assert stats["workers"]["per_worker"]["s#0"]["pid"] == 2
         assert hub.stop_workers("s") == ["s#0"] and hub.heartbeat("s#0", worker.stats()) is False
         hub.worker_exited("s#0")
-        assert hub.job_stats()["workers"]["alive"] == 0
+        stats = hub.job_stats()
+        assert stats["workers"]["alive"] == 0
+        console = Console(file=io.StringIO(), width=200)
+        console.print(stats_live.view(stats))                           # the `nsf stats --watch` view
+        text = console.file.getvalue()
+        assert "s#0" in text and "exited" in text and "learner" in text
         assert hub.heartbeat("unknown#0", {}) is False
     finally:
         hub.close()

@@ -8,12 +8,13 @@ HELP = "replay-buffer statistics, live from a job or from a store on disk"
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("path", help="buffer store: a directory or an fsspec URL (memory://, s3://...)")
+    parser.add_argument("path", nargs="?", help="buffer store: a directory or an fsspec URL (memory://, s3://...); "
+                                                "omit it for the running job (--address)")
     parser.add_argument("--json", action="store_true", help="print the stats dict as one JSON line")
     parser.add_argument("--plot", type=Path, metavar="PNG",
                         help="also draw per-scene disparity distributions and the fill/rate history")
-    # Live mode (`--watch`, `--address ADDR` of a running job) is added by the job wiring:
-    # it only needs to replace `_load` with a call to the job's coordinator `stats()`.
+    from nsf import stats_live
+    stats_live.add_arguments(parser)
 
 
 def _load(args) -> dict:
@@ -23,7 +24,9 @@ def _load(args) -> dict:
 
 
 def run(args) -> int:
-    from nsf import stats_view
+    from nsf import stats_live, stats_view
+    if stats_live.wanted(args):
+        return stats_live.run(args, _load)
     stats = _load(args)
     if args.json:
         print(json.dumps(stats))

@@ -68,12 +68,13 @@ def connect(address: str | None, namespace: str, start: dict | None = None) -> N
             kwargs.update(start)
     try:
         ray.init(address=address, **kwargs)
+    except ray.exceptions.AuthenticationError:  # a ConnectionError too: test it first
+        raise JobError(f"Ray token authentication failed at {address or os.environ.get('RAY_ADDRESS')}: use the "
+                       f"cluster's token (`ray get-auth-token` on the head) in $RAY_AUTH_TOKEN, the file "
+                       f"$RAY_AUTH_TOKEN_PATH names, or ~/.ray/auth_token") from None
     except ConnectionError as e:
         raise JobError(f"cannot reach a Ray cluster at {address or os.environ.get('RAY_ADDRESS')} "
                        f"({str(e).splitlines()[0]}); start one with `ray start --head` or pass --address") from None
-    except ray.exceptions.AuthenticationError as e:
-        raise JobError(f"Ray token authentication failed ({str(e).splitlines()[0][:120]}); use the cluster's "
-                       f"token: `ray get-auth-token` on the head into ~/.ray/auth_token, or $RAY_AUTH_TOKEN") from None
 
 
 def find_hub(namespace: str):
