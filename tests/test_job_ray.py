@@ -104,10 +104,13 @@ def _stats(cluster) -> dict:
 
 
 def _metrics_text(cluster) -> str:
+    """Both nodes' Prometheus pages; the metrics endpoint wants the cluster token too."""
     text = ""
     for port in cluster["metrics"]:
+        request = urllib.request.Request(f"http://127.0.0.1:{port}/metrics",
+                                         headers={"Authorization": f"Bearer {os.environ['RAY_AUTH_TOKEN']}"})
         try:
-            text += urllib.request.urlopen(f"http://127.0.0.1:{port}/metrics", timeout=5).read().decode()
+            text += urllib.request.urlopen(request, timeout=5).read().decode()
         except OSError:
             pass
     return text
@@ -164,9 +167,13 @@ def test_streaming_job_attach_kill_restart_stats_two_nodes(cluster, tmp_path, ca
         assert lr["verified_samples"] >= 2 * lr["steps"] > 0 and lr["torn_samples"] == 0
         assert stats["failed_validation"] == 0 and stats["corrupt_rows"] == 0
 
-        text = wait_for(lambda: (t := _metrics_text(cluster)) and "nsf_buffer_fill" in t and t, 60,
-                        "the job's Ray metrics")
-        assert "nsf_scene_share" in text and "nsf_learner_steps" in text
+        def exported():
+            lines = [line for line in _metrics_text(cluster).splitlines() if line.startswith("ray_nsf_")]
+            share = any(line.startswith("ray_nsf_scene_share{") and 'scene="third"' in line for line in lines)
+            fill = any(line.startswith("ray_nsf_buffer_fill{") for line in lines)
+            steps = any(line.startswith("ray_nsf_learner_steps{") and not line.endswith(" 0.0") for line in lines)
+            return share and fill and steps
+        wait_for(exported, 60, "the job's Ray metrics (fill, the attached scene's share, learner steps)")
 
         assert main(["detach", "third", "--address", cluster["address"]]) == 0
         after = _stats(cluster)["workers"]["per_worker"]["third#0"]
