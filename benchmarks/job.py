@@ -60,7 +60,8 @@ def main() -> None:
     from nsf.job.cluster import run_ray
     remote = load_job(args.config, workspace, overrides + ["name=bench-ray"])
     t0 = time.perf_counter()
-    ray.init(num_cpus=args.cpus, include_dashboard=False, namespace=remote.runtime.namespace, log_to_driver=False)
+    ray.init(num_cpus=args.cpus, include_dashboard=False, namespace=remote.runtime.namespace, log_to_driver=False,
+             _temp_dir=str(workspace / "ray"))
     out["ray_init_s"] = time.perf_counter() - t0
     out["ray"] = figures(run_ray(remote, workspace))
     ray.shutdown()
