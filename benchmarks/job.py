@@ -12,6 +12,7 @@ ratios: ray / local. Usage: python benchmarks/job.py [--config C] [--steps N] [-
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import shutil
 import sys
@@ -48,6 +49,14 @@ def main() -> None:
     overrides = args.overrides + [f"learner.steps={args.steps}", f"learner.checkpoint_every={args.steps}",
                                   "learner.image_every=0", "runtime.status_every=1000", "runtime.dashboard=false",
                                   f"runtime.num_cpus={args.cpus}"]
+    with contextlib.redirect_stdout(sys.stderr):   # progress lines; stdout carries the JSON line only
+        out = measure(args, workspace, overrides)
+    if args.workspace is None:
+        shutil.rmtree(workspace, ignore_errors=True)
+    print(json.dumps(out))
+
+
+def measure(args, workspace: Path, overrides: list[str]) -> dict:
     base = load_job(args.config, workspace, overrides)
     prepare_scenes(base, workspace)
     out = {"config": str(args.config), "steps": args.steps, "cpus": args.cpus, "scenes": len(base.scenes),
@@ -67,9 +76,7 @@ def main() -> None:
     ray.shutdown()
     out["ratios"] = {key: out["ray"][key] / out["local"][key] if out["local"][key] else None
                      for key in ("triplets_per_s", "steps_per_s", "first_step_s")}
-    if args.workspace is None:
-        shutil.rmtree(workspace, ignore_errors=True)
-    print(json.dumps(out))
+    return out
 
 
 if __name__ == "__main__":

@@ -212,7 +212,7 @@ class LearnerActor:
 
 # -- job control -------------------------------------------------------------------------------
 
-def start_worker(hub, config: JobConfig, job: dict, scene: str, root: Path, index: int,
+def start_worker(config: JobConfig, job: dict, scene: str, root: Path, index: int,
                  resources: dict | None = None) -> str:
     """Create worker actor `scene#index` (detached, restarted by Ray) -> its worker id."""
     w = config.workers
@@ -287,7 +287,7 @@ def run_ray(config: JobConfig, workspace: str | Path, resume: bool = False) -> d
     try:
         for name, root in roots.items():
             for i in range(config.workers.per_scene):
-                start_worker(hub, config, job, name, root, i)
+                start_worker(config, job, name, root, i)
         learner = ray.remote(LearnerActor).options(num_cpus=rt.learner_num_cpus, num_gpus=gpus,
                                                    max_restarts=0).remote(job, str(run_dir(config, workspace)), resume)
         figures = get(learner.open.remote())
@@ -348,7 +348,7 @@ def attach_scene(entry: str, workspace: str | Path, address: str | None, namespa
     table = get(hub.worker_table.remote())
     # fresh indices: reusing a detached worker's id would count as its restart
     first = 1 + max((int(i.rsplit("#", 1)[1]) for i, w in table.items() if w["scene"] == scene.name), default=-1)
-    return [start_worker(hub, config, job, scene.name, root, i, resources) for i in range(first, first + workers)]
+    return [start_worker(config, job, scene.name, root, i, resources) for i in range(first, first + workers)]
 
 
 def detach_scene(name: str, address: str | None, namespace: str, timeout: float = STOP_SECONDS) -> list[str]:
