@@ -74,8 +74,8 @@ class RuntimeConfig:
     namespace: the Ray namespace holding the job's named actors. render_per_step: local mode's
     triplets rendered per learner step. learner_num_cpus / learner_num_gpus: the learner actor's
     resources (None GPUs: 1 when the cluster has a GPU). dashboard: start Ray's dashboard with a
-    Ray started here, bound to dashboard_host. max_seconds: stop (checkpointed) after this wall
-    time. status_every: seconds between progress lines. verify_batches: re-check every batch's
+    Ray started here, bound to dashboard_host. max_seconds: stop (checkpointed) after this many wall
+    seconds of training, counted from the learner's first step (once the buffer holds min_fill). status_every: seconds between progress lines. verify_batches: re-check every batch's
     crc32 against its meta row in the learner (counts torn reads; costs a little CPU)."""
     mode: Literal["local", "ray"] = "ray"
     address: str | None = None

@@ -151,6 +151,6 @@ def test_bad_input_gives_one_line_errors(tmp_path, legacy, capsys):
     other = tmp_path / "other.pt"
     torch.save(torch.nn.Linear(3, 2).state_dict(), other)
     _one_line_error(capsys, main(["eval", "--model", str(other), "--dataset", "motorcycle"]),
-                    "not an NS-Factory RAFT-Stereo checkpoint")
+                    "not an NS-Factory stereo checkpoint")
     _one_line_error(capsys, main(["eval", "--dataset", "motorcycle"]), "--model CKPT or --method")
     _one_line_error(capsys, main(["eval", "--compare", str(other)]), "not JSON")

@@ -295,11 +295,14 @@ def run_ray(config: JobConfig, workspace: str | Path, resume: bool = False) -> d
         first_step = None
         with stop_on_signals() as stop:
             while figures["steps"] < config.learner.steps:
-                if stop.is_set() or (rt.max_seconds and time.monotonic() - began > rt.max_seconds):
+                # As in local mode, the time budget counts training only (from the first step).
+                trained = time.monotonic() - began - (first_step or 0.0)
+                if stop.is_set() or (rt.max_seconds and first_step and trained > rt.max_seconds):
                     stopped = True
                     break
                 figures = get(learner.train.remote(CHUNK_SECONDS))
-                first_step = first_step or time.monotonic() - began
+                if figures["steps"] > 0:
+                    first_step = first_step or time.monotonic() - began
                 hub.report_learner.remote(figures)
                 if ticker.due():
                     print(f"nsf run: {status_line(get(hub.job_stats.remote()))}", flush=True)

@@ -104,7 +104,9 @@ def run_local(config: JobConfig, workspace: str | Path, resume: bool = False) ->
         first_step = None
         with stop_on_signals() as stop:
             while learner.steps_done < config.learner.steps:
-                if stop.is_set() or (config.runtime.max_seconds and time.monotonic() - start > config.runtime.max_seconds):
+                # The time budget counts training only: from the first step (the buffer filled to min_fill).
+                trained = time.monotonic() - start - (first_step or 0.0)
+                if stop.is_set() or (config.runtime.max_seconds and first_step and trained > config.runtime.max_seconds):
                     stopped = True
                     break
                 producer.produce(config.runtime.render_per_step)
