@@ -71,8 +71,6 @@ class FitConfig:
     loss: Literal["l2", "huber"] = "l2"
     huber_delta: float = 0.1
     distortion: float = 0.01         # weight of mip-NeRF 360's distortion loss (0: off)
-    sparsity: float = 0.0            # weight of the mean render-step opacity at random points of the cube (0: off)
-    sparsity_points: int = 4096      # random points per step for the sparsity penalty
     heldout_every: int = 8           # every 8th image (0, 8, 16, ...) is held out; 0: none
     eval_every: int = 0              # steps between held-out PSNR checks during fitting (0: only at the end)
     log_every: int = 25

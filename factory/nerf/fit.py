@@ -61,15 +61,6 @@ class RayBatches:
         return o, d, self.pixels[img, v, u].float() / 255
 
 
-def free_space_opacity(model: NerfModel, n: int, generator: torch.Generator) -> torch.Tensor:
-    """Mean opacity of one render step, 1 - exp(-sigma * step), at n uniform random points of
-    the field's cube: a sparsity prior that removes the fog the photometric loss leaves in
-    space no view constrains, while observed surfaces keep their density."""
-    dev = next(model.parameters()).device
-    g = torch.rand(n, 3, device=dev, generator=generator) * 2 - 1         # [n,3] grid coords
-    return (1 - torch.exp(-model.field.density(g) * model.render_step())).mean()
-
-
 def heldout_psnr(model: NerfModel, scene: Scene, ids: list[int]) -> float | None:
     """Mean-squared error over all pixels of the held-out views, as PSNR (dB)."""
     if not ids:
@@ -120,8 +111,6 @@ def fit_scene(scene_root: str | Path, config: NerfConfig, progress: bool = True,
         if fc.distortion > 0:
             loss = loss + fc.distortion * distortion_loss(out["weights"], out["t"], out["dt"], scene.near,
                                                           far_bound(scene.far, config.render))
-        if fc.sparsity > 0:
-            loss = loss + fc.sparsity * free_space_opacity(model, fc.sparsity_points, gen)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
