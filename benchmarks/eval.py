@@ -10,12 +10,16 @@ from __future__ import annotations
 import json
 import os
 import platform
+import sys
 from pathlib import Path
 
 import cv2
 
-from learner.datasets import open_dataset
-from learner.evaluate import evaluate, sgbm_predictor
+# Run as a script, this folder comes first on sys.path and its learner.py would shadow the package.
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from learner.datasets import open_dataset  # noqa: E402
+from learner.evaluate import evaluate, sgbm_predictor  # noqa: E402
 
 DATA = Path(os.environ.get("NSF_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
 
