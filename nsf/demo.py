@@ -254,7 +254,10 @@ def job_dict(config: DemoConfig, scene_names: list[str]) -> dict:
                     "checkpoint_every": max(10, steps // 4), "log_every": max(1, steps // 200),
                     "image_every": max(10, steps // 10), "loss_row": "I",
                     "augment": {"eraser_size": [max(1, config.crop[0] // 8), max(2, config.crop[0] // 4)]}},
-        "runtime": {"mode": "local", "render_per_step": 1, "max_seconds": budget,
+        # render_per_step 0: render only when the rate limiter has no sample to give (a CPU
+        # NeRF triplet costs seconds, a tiny learner step a fraction of one), so the learner
+        # trains at samples_per_insert uses per triplet instead of waiting on every render.
+        "runtime": {"mode": "local", "render_per_step": 0, "max_seconds": budget,
                     "status_every": 30.0},
     }
 
