@@ -31,3 +31,11 @@ def _threads():
     # NSF_TORCH_THREADS=1 helps when other jobs share the cores (oversubscription is slow).
     torch.set_num_threads(int(os.environ.get("NSF_TORCH_THREADS", max(1, min(2, os.cpu_count() or 1)))))
     yield
+
+
+@pytest.fixture(params=["memory", "local"])
+def url(request, tmp_path) -> str:
+    """A buffer location: zarr's in-process memory:// store, then a local folder (same suite)."""
+    if request.param == "memory":
+        return f"memory://nsf-{tmp_path.name}/buf"
+    return str(tmp_path / "buf")

@@ -14,13 +14,6 @@ H, W = 16, 24
 SUMMARY = {"bytes": 10}
 
 
-@pytest.fixture(params=["memory", "local"])
-def url(request, tmp_path):
-    if request.param == "memory":
-        return f"memory://nsf-coord-{tmp_path.name}/buf"
-    return str(tmp_path / "buf")
-
-
 def _coordinator(url, **kw):
     return Coordinator(BufferConfig(**{"url": url, "capacity": 12, "height": H, "width": W, "min_fill": 1,
                                        "seed": 0, **kw}))

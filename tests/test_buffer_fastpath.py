@@ -16,13 +16,6 @@ from buffer.store import ARRAYS, ATTR, checksum, decode_row
 H, W = 16, 24
 
 
-@pytest.fixture(params=["memory", "local"])
-def url(request, tmp_path):
-    if request.param == "memory":
-        return f"memory://nsf-fast-{tmp_path.name}/buf"
-    return str(tmp_path / "buf")
-
-
 def _sample(token: int) -> dict[str, np.ndarray]:
     record = token_record(token, "a", H, W)  # random bytes in every array
     return {name: record[name] for name in ARRAYS}

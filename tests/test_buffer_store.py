@@ -16,13 +16,6 @@ from buffer.store import encode_row
 H, W = 16, 24
 
 
-@pytest.fixture(params=["memory", "local"])
-def url(request, tmp_path):
-    if request.param == "memory":
-        return f"memory://nsf-test-{tmp_path.name}/buf"
-    return str(tmp_path / "buf")
-
-
 def _config(url, **kw):
     return BufferConfig(**{"url": url, "capacity": 6, "height": H, "width": W, "min_fill": 1, **kw})
 
