@@ -29,7 +29,7 @@ sys.path.insert(0, str(ROOT))
 DATA = ROOT.parent / "shared" / "data"
 
 from factory.nerf import NerfConfig, fit_scene, load_nerf  # noqa: E402
-from factory.nerf.render import image_rays, render_rays  # noqa: E402
+from factory.nerf.render import image_rays, march_rays, render_rays  # noqa: E402
 from factory.scene import Scene  # noqa: E402
 from factory.synth import make_scene  # noqa: E402
 from nsf.config import load, resolve_preset  # noqa: E402
@@ -47,19 +47,23 @@ def seconds_to(report: dict, target: float) -> float | None:
 
 
 def rays_per_second(renderer, scene: Scene, device: str) -> dict:
-    """Render one held-out view with and without the occupancy grid (same model, same run)."""
+    """Render one held-out view with and without the occupancy grid (same model, same run,
+    both with early ray termination, as images are rendered), and with the grid but without
+    early termination (render_rays, the fitting path) for reference."""
     f = scene.frames[0]
     K = torch.tensor(f.K, dtype=torch.float32, device=device)
     P = torch.tensor(f.cam_from_world, dtype=torch.float32, device=device)
     o, d = image_rays(K, P, f.height, f.width)
+    model, chunk = renderer.model, renderer.model.config.render.chunk
+    ways = {"grid": lambda a, b: march_rays(model, a, b, scene.near, scene.far, use_grid=True),
+            "dense": lambda a, b: march_rays(model, a, b, scene.near, scene.far, use_grid=False),
+            "grid_no_early_termination": lambda a, b: render_rays(model, a, b, scene.near, scene.far, use_grid=True)}
     out = {}
-    for name, grid in (("grid", True), ("dense", False)):
+    for name, fn in ways.items():
         start, evaluated = time.perf_counter(), 0
         with torch.no_grad():
-            chunk = renderer.model.config.render.chunk
             for i in range(0, len(o), chunk):
-                evaluated += render_rays(renderer.model, o[i:i + chunk], d[i:i + chunk], scene.near, scene.far,
-                                         use_grid=grid)["evaluated"]
+                evaluated += fn(o[i:i + chunk], d[i:i + chunk])["evaluated"]
         if device.startswith("cuda"):
             torch.cuda.synchronize()
         out[name] = {"rays_per_s": round(len(o) / (time.perf_counter() - start), 1),

@@ -39,3 +39,15 @@ def url(request, tmp_path) -> str:
     if request.param == "memory":
         return f"memory://nsf-{tmp_path.name}/buf"
     return str(tmp_path / "buf")
+
+
+@pytest.fixture(scope="session")
+def fitted_room(tmp_path_factory):
+    """A dense handheld arc of a procedural room (24 views of 64x48) and its `tiny` NeRF, fitted
+    once per session (the slow part of the NeRF and triplet tests) -> (Scene, fit report)."""
+    from factory.nerf import NerfConfig, fit_scene
+    from factory.synth import make_scene
+    from nsf.config import load, resolve_preset
+    root = tmp_path_factory.mktemp("nerf") / "scenes" / "room"
+    scene = make_scene(root, "room", layout="room", n_views=24, width=64, height=48, seed=1, texture_size=64)
+    return scene, fit_scene(root, load(NerfConfig, resolve_preset("tiny", "nerf")), progress=False)

@@ -10,12 +10,12 @@ import torch
 
 from factory.errors import FactoryError
 from factory.nerf import NerfConfig, fit_scene, load_nerf
-from factory.nerf.config import EncoderConfig
+from factory.nerf.config import EncoderConfig, OccupancyConfig
 from factory.nerf.encoding import HashGrid, TensorVM
 from factory.nerf.model import NerfModel, checkpoint_path, save_checkpoint
-from factory.nerf.render import image_rays, render_rays
+from factory.nerf.occupancy import OccupancyGrid
+from factory.nerf.render import image_rays, march_rays, render_rays
 from factory.nerf.space import from_grid, inverse_spacing, spacing, to_grid
-from factory.scene import Scene
 from factory.synth import load_depth, make_scene
 from nsf.cli import main
 from nsf.config import load, resolve_preset
@@ -25,15 +25,6 @@ W, H = 64, 48
 
 def tiny(*overrides: str) -> NerfConfig:
     return load(NerfConfig, resolve_preset("tiny", "nerf"), list(overrides))
-
-
-@pytest.fixture(scope="module")
-def fitted(tmp_path_factory):
-    """A dense handheld arc of a procedural room, fitted with the tiny preset (the slow part)."""
-    root = tmp_path_factory.mktemp("ws") / "scenes" / "room"
-    make_scene(root, "room", layout="room", n_views=24, width=W, height=H, seed=1, texture_size=64)
-    report = fit_scene(root, tiny(), progress=False)
-    return Scene.load(root), report
 
 
 def test_rays_go_through_pixel_centres_with_unit_z():
@@ -86,8 +77,8 @@ def test_hash_grid_levels_follow_the_growth_factor():
 
 @pytest.mark.slow
 @pytest.mark.timeout(1800)
-def test_fit_reaches_25db_on_heldout_views(fitted):
-    scene, report = fitted
+def test_fit_reaches_25db_on_heldout_views(fitted_room):
+    scene, report = fitted_room
     assert report["heldout_views"] == [0, 8, 16]
     assert report["heldout_psnr"] >= 25.0, report["heldout_psnr"]
     saved = json.loads((scene.root / "fit.json").read_text())
@@ -99,13 +90,14 @@ def test_fit_reaches_25db_on_heldout_views(fitted):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="known gap: within the tiny budget the room's far walls (z > 1.4) are "
-                   "reconstructed ~45% too near, while objects (z < 0.8) are within 0.5%; passing here must be noticed")
+@pytest.mark.xfail(strict=True, reason="known gap (issue 3): the room's dark far wall (z > 1.4) comes out 25-35% too "
+                   "near; surfaces at z < 0.8 have ~2% median depth error, the 60 px target needs < 0.8%; "
+                   "passing here must be noticed")
 @pytest.mark.parametrize("target_px", [10.0, 30.0, 60.0])
-def test_rendered_disparity_matches_exact_disparity(fitted, target_px):
+def test_rendered_disparity_matches_exact_disparity(fitted_room, target_px):
     """d = b fx / z from the NeRF's depth vs from the exact depth, at held-out poses, with b
     chosen so the exact median disparity is target_px."""
-    scene, _ = fitted
+    scene, _ = fitted_room
     nerf = load_nerf(scene.root)
     errors = []
     for i in (8, 16):
@@ -124,8 +116,8 @@ def test_rendered_disparity_matches_exact_disparity(fitted, target_px):
 
 
 @pytest.mark.slow
-def test_checkpoint_reload_renders_the_identical_image(fitted, tmp_path):
-    scene, _ = fitted
+def test_checkpoint_reload_renders_the_identical_image(fitted_room, tmp_path):
+    scene, _ = fitted_room
     first = load_nerf(scene.root)
     f = scene.frames[8]
     a = first.render_views(f.K[None], f.cam_from_world[None], H, W)
@@ -138,18 +130,51 @@ def test_checkpoint_reload_renders_the_identical_image(fitted, tmp_path):
 
 
 @pytest.mark.slow
-def test_occupancy_grid_render_matches_dense_with_fewer_samples(fitted):
-    scene, _ = fitted
+def test_occupancy_grid_render_matches_dense_with_fewer_samples(fitted_room):
+    scene, _ = fitted_room
     model = load_nerf(scene.root).model
     f = scene.frames[16]
     o, d = image_rays(torch.tensor(f.K, dtype=torch.float32), torch.tensor(f.cam_from_world, dtype=torch.float32), H, W)
-    with torch.no_grad():
-        grid = render_rays(model, o, d, scene.near, scene.far, use_grid=True)
-        dense = render_rays(model, o, d, scene.near, scene.far, use_grid=False)
+    grid = march_rays(model, o, d, scene.near, scene.far, use_grid=True)
+    dense = march_rays(model, o, d, scene.near, scene.far, use_grid=False)
     mse = float(((grid["rgb"] - dense["rgb"]) ** 2).mean())
     assert -10 * np.log10(mse + 1e-12) > 35
     assert (grid["depth"] - dense["depth"]).abs().median() < 2e-3
     assert grid["evaluated"] < dense["evaluated"]
+
+
+@pytest.mark.slow
+def test_early_ray_termination_matches_the_full_quadrature(fitted_room):
+    """march_rays (front to back, stopping opaque rays) vs render_rays (every sample)."""
+    scene, _ = fitted_room
+    model = load_nerf(scene.root).model
+    f = scene.frames[8]
+    o, d = image_rays(torch.tensor(f.K, dtype=torch.float32), torch.tensor(f.cam_from_world, dtype=torch.float32), H, W)
+    with torch.no_grad():
+        full = render_rays(model, o, d, scene.near, scene.far, use_grid=False)
+    marched = march_rays(model, o, d, scene.near, scene.far, use_grid=False)
+    assert (marched["rgb"] - full["rgb"]).abs().max() < 2e-3
+    assert (marched["ao"] - full["ao"]).abs().max() < 2e-3
+    assert (marched["depth"] - full["depth"]).abs().max() < 2e-3 * scene.far
+    assert marched["evaluated"] < 0.8 * full["evaluated"]             # a closed room: rays stop at the walls
+
+
+def test_occupancy_grid_forgets_density_that_is_gone():
+    """Every update decays all cells, so cells whose density vanished become empty; refresh
+    marks exactly the cells that hold density now."""
+    grid = OccupancyGrid(OccupancyConfig(resolution=8, threshold=0.01, ema=0.5, cells_per_update=0.25))
+    full = lambda g: torch.full((len(g),), 100.0)                     # noqa: E731
+    ball = lambda g: torch.where(g.norm(dim=-1) < 0.5, 100.0, 0.0)     # noqa: E731
+    assert grid.occupied(torch.rand(16, 3) * 2 - 1).all()              # before any update: all occupied
+    assert grid.update(full, 0.01) == 1.0
+    for _ in range(30):
+        fraction = grid.update(ball, 0.01)
+    assert fraction < 0.2
+    assert not grid.occupied(torch.tensor([[0.9, 0.9, 0.9]])).any()
+    grid.refresh(ball, 0.01)
+    centres = (torch.stack(torch.meshgrid(*[torch.arange(8)] * 3, indexing="ij"), -1).view(-1, 3) + 0.5) / 4 - 1
+    occupied = grid.occupied(centres)
+    assert occupied[centres.norm(dim=-1) < 0.3].all() and not occupied[centres.norm(dim=-1) > 0.8].any()
 
 
 def test_cli_fit_writes_checkpoint_and_report(tmp_path, capsys):

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 
+from factory.nerf import load_nerf
 from factory.synth import SynthRenderer, make_scene
 from factory.triplets import (PoseMix, TripletConfig, interpolate_pose, jitter_pose, quality_reason,
                               render_intrinsics, render_stereo_views, render_triplet, sample_pose,
@@ -212,23 +213,10 @@ def test_config_rejects_bad_values():
 
 # -- with a fitted NeRF ---------------------------------------------------------------------------
 
-def fit_nerf(root, preset: str):
-    from factory.nerf import NerfConfig, fit_scene, load_nerf
-    from nsf.config import load, resolve_preset
-    fit_scene(root, load(NerfConfig, resolve_preset(preset, "nerf")), progress=False)
-    return load_nerf(root, "cpu")
-
-
-@pytest.fixture(scope="module")
-def fitted_room(tmp_path_factory):
-    root = tmp_path_factory.mktemp("nerf") / "scenes" / "nroom"
-    scene = make_scene(root, "nroom", layout="room", n_views=24, width=64, height=48, seed=1)
-    return scene, fit_nerf(root, "tiny"), SynthRenderer.from_scene(root)
-
-
 def nerf_stereo_psnrs(fitted_room, b=0.05):
     """PSNR of the NeRF's right/left views vs exact renders from the camera moved +b / -b."""
-    scene, nerf, exact = fitted_room
+    scene, _ = fitted_room
+    nerf, exact = load_nerf(scene.root), SynthRenderer.from_scene(scene.root)
     rows = []
     for i in (1, 4):                                   # training viewpoints (held-out: every 8th)
         K, pose = scene.frames[i].K, scene.frames[i].cam_from_world
@@ -255,10 +243,42 @@ def test_nerf_side_views_reach_25db(fitted_room):
 @pytest.mark.slow
 def test_scene_worker_renders_with_the_fitted_nerf(fitted_room):
     from factory.worker import SceneWorker
-    scene, nerf, _ = fitted_room
+    scene, _ = fitted_room
+    nerf = load_nerf(scene.root)
     config = TripletConfig(height=24, width=32, disparity_range=(1.0, 4.0))
     worker = SceneWorker(scene.root, config, renderer="nerf", seed=0)
     assert worker.nerf_version == nerf.version and worker.nerf_version != "exact"
     rec = worker.next_triplet()
     assert rec["meta"]["nerf_version"] == nerf.version and rec["center"].shape == (24, 32, 3)
     assert worker.stats()["rendered"] == 1
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(1200)
+def test_fern_nerf_triplets_are_consistent_under_the_disparity_warp(tmp_path):
+    """A real capture (fern, LLFF poses, 1/32 of its full resolution) with the `cpu` preset as
+    `nsf demo --scenes` fits captures (contraction, learned background), on a step budget a CI
+    machine affords: warping the right (left) view by -d (+d) must leave at most a third of
+    the error of no warp, over AO >= 0.5 pixels."""
+    from conftest import require_data
+    from factory.importers import import_llff
+    from factory.nerf import NerfConfig, fit_scene
+    from nsf.config import load, resolve_preset
+    from nsf.demo import CAPTURE_NERF
+    fern = require_data("scenes", "fern")
+    scene = import_llff(fern, tmp_path / "scenes" / "fern", "fern", downscale=4)
+    fit_scene(scene.root, load(NerfConfig, resolve_preset("cpu", "nerf"), [*CAPTURE_NERF, FERN_STEPS]), progress=False)
+    nerf = load_nerf(scene.root)
+    config = TripletConfig(height=64, width=84, poses=PoseMix(train=1, jitter=0, interpolate=0),
+                           disparity_range=(3.0, 6.0), focal_scale=(1.0, 1.0), random_crop=False)
+    rng = np.random.default_rng(0)
+    for _ in range(3):
+        rec, reason = sample_triplet(nerf, scene, rng, config)
+        assert reason is None
+        d = rec["disparity"].astype(np.float64)
+        mask = rec["ao"].astype(np.float32) >= 0.5
+        assert mask.mean() > 0.5
+        zero = np.zeros_like(d)
+        right = warp_error(rec["center"], rec["right"], -d, mask) / warp_error(rec["center"], rec["right"], zero, mask)
+        left = warp_error(rec["center"], rec["left"], d, mask) / warp_error(rec["center"], rec["left"], zero, mask)
+        assert max(right, left) <= 1 / 3, (right, left)

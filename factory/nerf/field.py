@@ -58,19 +58,25 @@ class RadianceField(nn.Module):
     def mlp_parameters(self):
         return [p for n, p in self.named_parameters() if not n.startswith("encoder.")]
 
+    def geometry(self, g: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """g [P,3] grid coords -> (sigma [P] in 1/scene units, geometry features [P,geo])."""
+        h = self.density_mlp(self.encoder(g))                         # [P,1+geo]
+        return _TruncExp.apply(h[:, 0]), h[:, 1:]
+
     def density(self, g: torch.Tensor) -> torch.Tensor:
         """g [P,3] grid coords -> sigma [P] (1/scene units)."""
-        return _TruncExp.apply(self.density_mlp(self.encoder(g))[:, 0])
+        return self.geometry(g)[0]
+
+    def color(self, features: torch.Tensor, d: torch.Tensor) -> torch.Tensor:
+        """Geometry features [P,geo] and unit directions d [P,3] -> rgb [P,3] in [0,1]."""
+        if self.cfg.dir_frequencies > 0:
+            features = torch.cat([features, encode_direction(d, self.cfg.dir_frequencies)], -1)
+        return torch.sigmoid(self.color_mlp(features))
 
     def forward(self, g: torch.Tensor, d: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """g [P,3] grid coords, d [P,3] unit directions -> (sigma [P], rgb [P,3])."""
-        h = self.density_mlp(self.encoder(g))                         # [P,1+geo]
-        sigma = _TruncExp.apply(h[:, 0])
-        colour_in = h[:, 1:]
-        if self.cfg.dir_frequencies > 0:
-            colour_in = torch.cat([colour_in, encode_direction(d, self.cfg.dir_frequencies)], -1)
-        rgb = torch.sigmoid(self.color_mlp(colour_in))
-        return sigma, rgb
+        sigma, features = self.geometry(g)
+        return sigma, self.color(features, d)
 
     def background_rgb(self, d: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
         """Colour [R,3] of what lies beyond the field along unit directions d [R,3]; with

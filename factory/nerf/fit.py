@@ -125,6 +125,8 @@ def fit_scene(scene_root: str | Path, config: NerfConfig, progress: bool = True,
             curve.append({"step": step, "seconds": round(seconds, 3), "train_psnr": round(train_psnr, 3),
                           "heldout_psnr": None if held is None else round(held, 3)})
         bar.set_postfix(loss=f"{loss.item():.4f}", psnr=f"{train_psnr:.2f}", rays=rays, occ=f"{occupied:.2f}")
+    if config.occupancy.enabled:
+        occupied = model.refresh_grid()
     final = heldout_psnr(model, scene, held_ids)
     save_checkpoint(model, scene.root, fc.steps)
     report = {"preset": config.preset, "steps": fc.steps, "seconds": round(seconds, 3),

@@ -36,6 +36,9 @@ class NerfModel(nn.Module):
     def update_grid(self, generator=None) -> float:
         return self.grid.update(self.field.density, self.render_step(), generator)
 
+    def refresh_grid(self) -> float:
+        return self.grid.refresh(self.field.density, self.render_step())
+
 
 def checkpoint_path(scene_root: str | Path) -> Path:
     return Path(scene_root) / "nerf" / "model.pt"

@@ -1,6 +1,12 @@
 """Occupancy grid over the field's cube [-1,1]^3: an EMA of the density per cell, refreshed
 every few steps, so rendering evaluates the field only at samples inside occupied cells.
 
+Each update decays every cell by `ema` (as Instant-NGP does) and takes the max with the
+density at a jittered point of a random subset of cells, so early densities fade once the
+field has carved out empty space. `refresh` (at the end of fitting) replaces the EMA by the
+field's current maximum density over a lattice of points in every cell, the grid the renders
+of a finished NeRF use.
+
 A cell is occupied when its density would make one render step opaque beyond `threshold`:
 sigma > -ln(1 - threshold) / step (step: the typical distance between samples, scene units),
 or exceeds the grid's mean density when that is lower (as Instant-NGP does), so an early grid
@@ -39,21 +45,45 @@ class OccupancyGrid(nn.Module):
 
     @torch.no_grad()
     def update(self, density_fn, step_length: float, generator: torch.Generator | None = None) -> float:
-        """Re-evaluate a random fraction of the cells at a jittered point each; returns the
-        occupied fraction. density_fn: grid coords [P,3] -> sigma [P]."""
+        """Decay all cells, re-evaluate a random fraction of them at a jittered point each;
+        returns the occupied fraction. density_fn: grid coords [P,3] -> sigma [P]."""
         r = self.cfg.resolution
         dev = self.density.device
         flat = self.density.view(-1)
         first = torch.isinf(flat).all()
         n = r ** 3 if first else max(1, int(self.cfg.cells_per_update * r ** 3))
         cells = torch.arange(r ** 3, device=dev) if first else torch.randint(r ** 3, (n,), device=dev, generator=generator)
-        ijk = torch.stack([cells // (r * r), cells // r % r, cells % r], -1).float()   # [n,3]
         jitter = torch.rand(n, 3, device=dev, generator=generator)
-        g = (ijk + jitter) / r * 2 - 1
-        sigma = torch.cat([density_fn(part) for part in g.split(65536)])
-        old = torch.where(torch.isinf(flat[cells]), torch.zeros_like(sigma), flat[cells])
-        flat[cells] = torch.maximum(old * self.cfg.ema, sigma)
+        sigma = self._density_at(density_fn, cells, jitter)
         if first:
-            flat[torch.isinf(flat)] = 0.0
+            flat.zero_()
+        flat.mul_(self.cfg.ema)
+        flat[cells] = torch.maximum(flat[cells], sigma)
+        return self._set_threshold(step_length)
+
+    @torch.no_grad()
+    def refresh(self, density_fn, step_length: float, points_per_side: int = 3) -> float:
+        """Set every cell to the max density over a points_per_side^3 lattice of points in
+        it (no EMA); returns the occupied fraction."""
+        r, k = self.cfg.resolution, points_per_side
+        dev = self.density.device
+        cells = torch.arange(r ** 3, device=dev)
+        offsets = (torch.stack(torch.meshgrid(*[torch.arange(k, device=dev)] * 3, indexing="ij"), -1)
+                   .view(-1, 3).float() + 0.5) / k                       # [k^3,3] in the unit cell
+        best = torch.zeros(r ** 3, device=dev)
+        for off in offsets:
+            best = torch.maximum(best, self._density_at(density_fn, cells, off.expand(r ** 3, 3)))
+        self.density.view(-1).copy_(best)
+        return self._set_threshold(step_length)
+
+    def _density_at(self, density_fn, cells: torch.Tensor, offset: torch.Tensor) -> torch.Tensor:
+        """sigma [n] at cell-local offsets [n,3] in [0,1) of flat cell indices [n]."""
+        r = self.cfg.resolution
+        ijk = torch.stack([cells // (r * r), cells // r % r, cells % r], -1).float()   # [n,3]
+        g = (ijk + offset) / r * 2 - 1
+        return torch.cat([density_fn(part) for part in g.split(65536)])
+
+    def _set_threshold(self, step_length: float) -> float:
+        flat = self.density.view(-1)
         self.sigma_threshold.fill_(min(-math.log(1 - self.cfg.threshold) / step_length, float(flat.mean())))
         return float((flat > self.sigma_threshold).float().mean())

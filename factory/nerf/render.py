@@ -107,12 +107,67 @@ def distortion_loss(weights: torch.Tensor, t: torch.Tensor, dt: torch.Tensor, ne
 
 
 @torch.no_grad()
+def march_rays(model, origins: torch.Tensor, dirs: torch.Tensor, near: float, far: float,
+               use_grid: bool = True, segment: int = 32, min_transmittance: float = 1e-4,
+               min_weight: float = 1e-5) -> dict:
+    """Inference rendering (no grad) with early ray termination: the bin-centre samples and
+    quadrature of render_rays(perturb=False), evaluated front to back `segment` samples at a
+    time, only for rays whose transmittance is still above `min_transmittance`; the colour
+    MLP runs only at samples of weight above `min_weight`. So the result equals render_rays up
+    to the skipped weight (< min_transmittance + S * min_weight per ray). origins, dirs [R,3]
+    (dirs with camera z = 1) -> rgb [R,3], depth [R] (z-depth), ao [R], "evaluated" (density
+    evaluations)."""
+    cfg = model.config.render
+    t_far = far_bound(far, cfg)
+    n, dev = len(origins), origins.device
+    t, dt = sample_depths(1, near, t_far, cfg, False, dev)             # [1,S]: the same for every ray
+    length = dirs.norm(dim=-1)                                         # [R]
+    unit = dirs / length[:, None]
+    ao, depth, color = torch.zeros(n, device=dev), torch.zeros(n, device=dev), torch.zeros(n, 3, device=dev)
+    # the rays still marching, compacted: their index, origin, direction, length, transmittance
+    alive, o, d, ln, trans = torch.arange(n, device=dev), origins, dirs, length, torch.ones(n, device=dev)
+    evaluated = 0
+    with_grid = use_grid and model.config.occupancy.enabled
+    for s0 in range(0, t.shape[1], segment):
+        ts, dts = t[:, s0:s0 + segment], dt[:, s0:s0 + segment]        # [1,s]
+        g = to_grid(o[:, None] + ts[..., None] * d[:, None], cfg.bound, cfg.contraction)   # [A,s,3]
+        mask = model.grid.occupied(g) if with_grid else (g.abs() <= 1).all(-1)            # [A,s]
+        flat = mask.view(-1).nonzero().squeeze(1)                      # [M] evaluated samples
+        if not len(flat):
+            continue
+        evaluated += len(flat)
+        sigma_s, features = model.field.geometry(g.view(-1, 3).index_select(0, flat))
+        tau = torch.zeros(mask.numel(), device=dev, dtype=sigma_s.dtype).index_copy_(0, flat, sigma_s)
+        tau = tau.view(mask.shape) * dts * ln[:, None]                  # [A,s] optical depth per sample
+        before = tau.cumsum(1)                                          # [A,s] up to and including i
+        w = (trans[:, None] * torch.exp(tau - before)) * (1 - torch.exp(-tau))   # [A,s] T_i alpha_i
+        ray_s = flat // mask.shape[1]                                   # [M] ray (index into alive)
+        w_s = w.view(-1).index_select(0, flat)
+        shade = (w_s > min_weight).nonzero().squeeze(1)
+        ray_shade = ray_s.index_select(0, shade)
+        rgb = model.field.color(features.index_select(0, shade), unit.index_select(0, alive.index_select(0, ray_shade)))
+        color.index_add_(0, alive.index_select(0, ray_shade), w_s.index_select(0, shade)[:, None] * rgb)
+        ao.index_add_(0, alive, w.sum(1))
+        depth.index_add_(0, alive, (w * ts).sum(1))
+        trans = trans * torch.exp(-before[:, -1])
+        keep = (trans > min_transmittance).nonzero().squeeze(1)
+        if len(keep) < len(alive):
+            if not len(keep):
+                break
+            alive, o, d, ln, trans = (x.index_select(0, keep) for x in (alive, o, d, ln, trans))
+    color += (1 - ao)[:, None] * model.field.background_rgb(unit)
+    depth += (1 - ao) * t_far
+    return {"rgb": color, "depth": depth, "ao": ao, "evaluated": evaluated}
+
+
+@torch.no_grad()
 def render_image(model, K: torch.Tensor, cam_from_world: torch.Tensor, height: int, width: int,
                  near: float, far: float, use_grid: bool = True) -> dict:
-    """One full view -> rgb [H,W,3], depth [H,W] (z-depth), ao [H,W] (chunked, no grad)."""
+    """One full view -> rgb [H,W,3], depth [H,W] (z-depth), ao [H,W] (march_rays in chunks of
+    render.chunk rays)."""
     o, d = image_rays(K, cam_from_world, height, width)
     chunk = model.config.render.chunk
-    parts = [render_rays(model, o[i:i + chunk], d[i:i + chunk], near, far, use_grid=use_grid)
+    parts = [march_rays(model, o[i:i + chunk], d[i:i + chunk], near, far, use_grid=use_grid)
              for i in range(0, len(o), chunk)]
     return {"rgb": torch.cat([p["rgb"] for p in parts]).view(height, width, 3),
             "depth": torch.cat([p["depth"] for p in parts]).view(height, width),
