@@ -89,7 +89,25 @@ def real_scene(kind: str, work: Path, steps: int, device: str) -> dict:
                          "render.background=dir"])
     report = fit_scene(root, cfg, progress=False, device=device)
     return {"steps": steps, "seconds": report["seconds"], "heldout_psnr": report["heldout_psnr"],
-            "heldout_views": len(report["heldout_views"])}
+            "heldout_views": len(report["heldout_views"]),
+            "warp_ratios": triplet_consistency(load_nerf(root, device), Scene.load(root))}
+
+
+def triplet_consistency(renderer, scene: Scene, count: int = 3) -> list[list[float]]:
+    """[[right, left]] warp ratios (factory/consistency.py; issue 3 asks <= 1/3) of `count`
+    triplets at training viewpoints, 64 px high, median disparity 3-6 px."""
+    from factory.consistency import warp_ratios
+    from factory.triplets import PoseMix, TripletConfig, sample_triplet
+    f = scene.frames[0]
+    config = TripletConfig(height=64, width=round(64 * f.width / f.height), poses=PoseMix(train=1, jitter=0, interpolate=0),
+                           disparity_range=(3.0, 6.0), focal_scale=(1.0, 1.0), random_crop=False)
+    rng = np.random.default_rng(0)
+    out = []
+    for _ in range(count):
+        record, _reason = sample_triplet(renderer, scene, rng, config)
+        if record is not None:
+            out.append([round(r, 3) for r in warp_ratios(record)])
+    return out
 
 
 def triplets_per_second(renderer, scene: Scene, sizes, count: int) -> dict:
@@ -112,7 +130,7 @@ def triplets_per_second(renderer, scene: Scene, sizes, count: int) -> dict:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
-    ap.add_argument("--steps", type=int, default=300, help="fixed step budget for fern and fox")
+    ap.add_argument("--steps", type=int, default=400, help="fixed step budget for fern and fox")
     ap.add_argument("--synth-steps", type=int, default=600)
     ap.add_argument("--eval-every", type=int, default=50)
     ap.add_argument("--triplets", type=int, default=2, help="triplets rendered per size")

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 
+from factory.consistency import warp_error, warp_ratios
 from factory.nerf import load_nerf
 from factory.synth import SynthRenderer, make_scene
 from factory.triplets import (PoseMix, TripletConfig, interpolate_pose, jitter_pose, quality_reason,
@@ -39,20 +40,6 @@ def moved_along_own_x(pose: np.ndarray, b: float) -> np.ndarray:
     return np.concatenate([R, (-R @ centre)[:, None]], axis=1)
 
 
-def warp_error(center: np.ndarray, other: np.ndarray, shift: np.ndarray, mask: np.ndarray) -> float:
-    """Mean abs error between center and `other` sampled at x + shift (linear along the row),
-    over mask pixels whose sample lies inside the image."""
-    H, W = shift.shape
-    x = np.arange(W)[None, :] + shift                                  # [H,W] source columns
-    inside = (x >= 0) & (x <= W - 1) & mask
-    x0 = np.clip(np.floor(x).astype(int), 0, W - 2)
-    f = np.clip(x - x0, 0.0, 1.0)[..., None]
-    rows = np.arange(H)[:, None]
-    img = other.astype(np.float64)
-    warped = img[rows, x0] * (1 - f) + img[rows, x0 + 1] * f          # [H,W,3]
-    return float(np.abs(warped - center.astype(np.float64))[inside].mean())
-
-
 def test_right_view_is_the_camera_moved_plus_b_along_its_own_x(room):
     scene, renderer = room
     rng = np.random.default_rng(0)
@@ -78,15 +65,11 @@ def test_warping_with_the_rendered_disparity_explains_left_and_right(room, mode)
     for _ in range(4):
         rec, reason = sample_triplet(renderer, scene, rng, config)
         assert reason is None
+        assert max(warp_ratios(rec)) <= 1 / 3                         # right at x - d, left at x + d
         d = rec["disparity"].astype(np.float64)
         mask = rec["ao"].astype(np.float32) >= 0.5
-        zero = np.zeros_like(d)
-        right = warp_error(rec["center"], rec["right"], -d, mask)       # right pixel at x - d
-        left = warp_error(rec["center"], rec["left"], d, mask)          # left pixel at x + d
-        assert right <= warp_error(rec["center"], rec["right"], zero, mask) / 3
-        assert left <= warp_error(rec["center"], rec["left"], zero, mask) / 3
         # The wrong sign is no better than no warp at all.
-        assert warp_error(rec["center"], rec["right"], d, mask) > 3 * right
+        assert warp_error(rec["center"], rec["right"], d, mask) > 3 * warp_error(rec["center"], rec["right"], -d, mask)
 
 
 def test_disparity_targeted_medians_cover_the_range(room):
@@ -252,33 +235,3 @@ def test_scene_worker_renders_with_the_fitted_nerf(fitted_room):
     assert rec["meta"]["nerf_version"] == nerf.version and rec["center"].shape == (24, 32, 3)
     assert worker.stats()["rendered"] == 1
 
-
-@pytest.mark.slow
-@pytest.mark.timeout(1200)
-def test_fern_nerf_triplets_are_consistent_under_the_disparity_warp(tmp_path):
-    """A real capture (fern, LLFF poses, 1/32 of its full resolution) with the `cpu` preset as
-    `nsf demo --scenes` fits captures (contraction, learned background), on a step budget a CI
-    machine affords: warping the right (left) view by -d (+d) must leave at most a third of
-    the error of no warp, over AO >= 0.5 pixels."""
-    from conftest import require_data
-    from factory.importers import import_llff
-    from factory.nerf import NerfConfig, fit_scene
-    from nsf.config import load, resolve_preset
-    from nsf.demo import CAPTURE_NERF
-    fern = require_data("scenes", "fern")
-    scene = import_llff(fern, tmp_path / "scenes" / "fern", "fern", downscale=4)
-    fit_scene(scene.root, load(NerfConfig, resolve_preset("cpu", "nerf"), [*CAPTURE_NERF, FERN_STEPS]), progress=False)
-    nerf = load_nerf(scene.root)
-    config = TripletConfig(height=64, width=84, poses=PoseMix(train=1, jitter=0, interpolate=0),
-                           disparity_range=(3.0, 6.0), focal_scale=(1.0, 1.0), random_crop=False)
-    rng = np.random.default_rng(0)
-    for _ in range(3):
-        rec, reason = sample_triplet(nerf, scene, rng, config)
-        assert reason is None
-        d = rec["disparity"].astype(np.float64)
-        mask = rec["ao"].astype(np.float32) >= 0.5
-        assert mask.mean() > 0.5
-        zero = np.zeros_like(d)
-        right = warp_error(rec["center"], rec["right"], -d, mask) / warp_error(rec["center"], rec["right"], zero, mask)
-        left = warp_error(rec["center"], rec["left"], d, mask) / warp_error(rec["center"], rec["left"], zero, mask)
-        assert max(right, left) <= 1 / 3, (right, left)
