@@ -3,13 +3,14 @@
 Triplet samples of 384x768 (left/center/right uint8, disparity float32, ao float16: 4.42 MB)
 with smooth, render-like content. Writes through Writer (checksums, summary, lease, arrays,
 meta, commit) by 1 writer (in process) and by 2 writer processes (as scene workers are; the
-coordinator is served over buffer.service) vs np.save of the same arrays (one file each) in
-the same arrangement; reads as validated batches of 8 through Reader vs np.load of the same
-files into the same tensors. Buffer and .npy alternate record by record (batch by batch for
-reads) so both see the same load on shared CPUs; write figures use the median seconds per
-record over --repeats runs, read throughput the 25th percentile per batch, latencies medians.
-Neither side fsyncs (zarr's local store writes each chunk to a temporary file and renames it;
-np.save writes in place): both leave flushing to the OS, as the buffer does in use.
+coordinator is served over buffer.service, lease_ahead: one round trip per record) vs
+np.save of the same arrays (one file each) in the same arrangement; reads as validated
+batches of 8 through Reader vs np.load of the same files into the same tensors. Buffer and
+.npy alternate record by record (batch by batch for reads) so both see the same load on
+shared CPUs; write figures use the median seconds per record over --repeats runs, read
+throughput the 25th percentile per batch, latencies medians. Neither side fsyncs (on a local
+folder the buffer writes sample chunks in place and each meta row to a temporary file then
+renames it; np.save writes in place): both leave flushing to the OS, as the buffer does in use.
 ratio = npy time / buffer time (> 1: the buffer is faster).
 Usage: python benchmarks/buffer.py [--samples N] [--repeats R] [--dir D]
 """
@@ -71,10 +72,12 @@ def child(args: list[str]) -> None:
     """A writer process: make its records, say ready, write them on 'go', print the seconds."""
     url, npy_root, count, seed, address, key = args[0], Path(args[1]), int(args[2]), int(args[3]), args[4], args[5]
     records = make_records(count, np.random.default_rng(seed))
-    writer = Writer(Store.open(url), CoordinatorClient(address, bytes.fromhex(key)))
+    writer = Writer(Store.open(url), CoordinatorClient(address, bytes.fromhex(key)), lease_ahead=True)
     print("ready", flush=True)
     sys.stdin.readline()
-    print(json.dumps(write_all(npy_root, records, seed * count, writer)), flush=True)
+    times = write_all(npy_root, records, seed * count, writer)
+    writer.close()  # gives back the lease taken for a next sample
+    print(json.dumps(times), flush=True)
 
 
 def in_processes(url: str, npy_root: Path, n: int, server: CoordinatorServer, processes: int = 2) -> list[list[float]]:

@@ -100,6 +100,12 @@ class Coordinator:
             self.cond.notify_all()
             return True
 
+    def commit_lease(self, slot: int, version: int, summary: dict, scene: str) -> list:
+        """`commit`, then a lease for the writer's next sample of `scene` if one is free right
+        now (never blocks), in one call: one round trip per sample for a served coordinator.
+        Returns [committed, [slot, version] or None, lease_seconds]."""
+        return [self.commit(slot, version, summary), self.lease(scene, timeout=0.0), self.config.lease_seconds]
+
     def abort(self, slot: int, version: int) -> bool:
         """Give a leased slot back unwritten (a failed write); it becomes free."""
         with self.cond:

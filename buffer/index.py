@@ -3,9 +3,14 @@
 Not thread-safe on its own: the `Coordinator` serialises access. Times are unix seconds.
 Versions come from one counter shared by all slots, so a (slot, version) pair names one
 committed sample for the life of the store and is never reissued to the same slot.
+Leases in flight are kept apart from the slots (a map slot -> version and a heap of
+(deadline, slot, version)), so expiry and the next deadline cost O(log leases) per lease
+that ends, not a scan of every slot; a heap entry of a lease that was committed or aborted
+is dropped when it reaches the top.
 """
 from __future__ import annotations
 
+import heapq
 from dataclasses import dataclass, field
 
 FREE, WRITING, READY = "free", "writing", "ready"
@@ -19,7 +24,6 @@ class Slot:
     inserted: float = 0.0       # commit time (unix seconds)
     order: int = 0              # insert sequence number (for oldest-first and recency)
     sampled: int = 0            # times handed to a reader since commit
-    deadline: float = 0.0       # lease deadline while WRITING
     summary: dict = field(default_factory=dict)
 
 
@@ -30,12 +34,16 @@ class Index:
         self.slots = [Slot() for _ in range(capacity)]
         self.next_version = 1
         self.next_order = 0
+        self.leased: dict[int, int] = {}  # slot -> version of every WRITING slot
+        self._deadlines: list[tuple[float, int, int]] = []  # heap of (deadline, slot, version)
 
     # -- queries ---------------------------------------------------------------------------
     def ready(self) -> list[int]:
         return [i for i, s in enumerate(self.slots) if s.state == READY]
 
     def count(self, state: str) -> int:
+        if state == WRITING:
+            return len(self.leased)
         return sum(s.state == state for s in self.slots)
 
     def scene_counts(self, states: tuple[str, ...] = (READY,)) -> dict[str, int]:
@@ -49,9 +57,18 @@ class Index:
         s = self.slots[slot]
         return s.state == READY and s.version == version
 
+    def _live_top(self) -> tuple[float, int, int] | None:
+        """The earliest heap entry of a lease still in flight (stale entries popped)."""
+        while self._deadlines:
+            top = self._deadlines[0]
+            if self.leased.get(top[1]) == top[2]:
+                return top
+            heapq.heappop(self._deadlines)
+        return None
+
     def next_deadline(self) -> float | None:
-        deadlines = [s.deadline for s in self.slots if s.state == WRITING]
-        return min(deadlines) if deadlines else None
+        top = self._live_top()
+        return None if top is None else top[0]
 
     # -- transitions -----------------------------------------------------------------------
     def victim(self, scene: str) -> int | None:
@@ -84,7 +101,9 @@ class Index:
         evicted = old if old.state == READY else None
         version = self.next_version
         self.next_version += 1
-        self.slots[slot] = Slot(state=WRITING, version=version, scene=scene, deadline=now + lease_seconds)
+        self.slots[slot] = Slot(state=WRITING, version=version, scene=scene)
+        self.leased[slot] = version
+        heapq.heappush(self._deadlines, (now + lease_seconds, slot, version))
         return slot, version, evicted
 
     def commit(self, slot: int, version: int, now: float, summary: dict) -> bool:
@@ -93,6 +112,7 @@ class Index:
             return False
         s.state, s.inserted, s.order, s.summary = READY, now, self.next_order, summary
         self.next_order += 1
+        del self.leased[slot]
         return True
 
     def abort(self, slot: int, version: int) -> bool:
@@ -100,6 +120,7 @@ class Index:
         if s.state != WRITING or s.version != version:
             return False
         self.slots[slot] = Slot(version=version)
+        del self.leased[slot]
         return True
 
     def drop(self, slot: int, version: int) -> bool:
@@ -110,10 +131,13 @@ class Index:
         return True
 
     def expire(self, now: float) -> list[int]:
-        """Free slots whose lease deadline has passed; returns them."""
-        expired = [i for i, s in enumerate(self.slots) if s.state == WRITING and s.deadline <= now]
-        for i in expired:
-            self.slots[i] = Slot(version=self.slots[i].version)
+        """Free slots whose lease deadline has passed; returns them, earliest deadline first."""
+        expired = []
+        while (top := self._live_top()) is not None and top[0] <= now:
+            _, slot, version = heapq.heappop(self._deadlines)
+            del self.leased[slot]
+            self.slots[slot] = Slot(version=version)
+            expired.append(slot)
         return expired
 
     # -- persistence -----------------------------------------------------------------------

@@ -18,7 +18,7 @@ import msgpack
 
 from buffer.errors import BufferError
 
-METHODS = ("lease", "commit", "abort", "sample", "report_reads", "report_rejected", "is_current",
+METHODS = ("lease", "commit", "commit_lease", "abort", "sample", "report_reads", "report_rejected", "is_current",
            "stats", "index_table")
 _ERRORS = {"BufferError": BufferError, "TimeoutError": TimeoutError, "ValueError": ValueError}
 
@@ -102,6 +102,9 @@ class CoordinatorClient:
 
     def commit(self, slot: int, version: int, summary: dict) -> bool:
         return self._call("commit", slot, version, summary)
+
+    def commit_lease(self, slot: int, version: int, summary: dict, scene: str) -> list:
+        return self._call("commit_lease", slot, version, summary, scene)
 
     def abort(self, slot: int, version: int) -> bool:
         return self._call("abort", slot, version)

@@ -1,10 +1,18 @@
 """`Writer`: puts triplet records (docs/interfaces.md "Triplet record") into the buffer.
 
-Protocol per record: checksums and summary first (outside the lease), then lease
-(slot, version) from the coordinator, clear the slot's meta row,
-write the arrays, write the meta row (the record's meta + version, insert time, XXH3-64 of each
-array, summary), then commit. A writer that dies part way leaves a cleared meta row, so a
-rebuilt index never lists its slot; its lease expires and the slot returns to the pool.
+Protocol per record: summary first (outside the lease), then lease (slot, version) from the
+coordinator, clear the slot's meta row, hash (XXH3-64) and write each array in turn, write
+the meta row (the record's meta + version, insert time, summary, the hashes), then commit.
+A writer that dies part way leaves a cleared meta row, so a rebuilt index never lists its
+slot; its lease expires and the slot returns to the pool.
+
+lease_ahead=True (for a writer that writes sample after sample, such as a scene worker with
+a served coordinator): each commit also takes the lease for the next sample of the same
+scene (`commit_lease`), so a sample costs one coordinator round trip instead of two. The
+held lease keeps one slot per writer out of the pool until the next write (its old sample
+is evicted when the lease is taken); a held lease older than half of lease_seconds, or of
+another scene, is given back and a fresh one taken; `close()` gives it back, and a writer
+that dies without closing loses it to expiry like any lease.
 """
 from __future__ import annotations
 
@@ -12,15 +20,38 @@ import time
 
 from buffer.errors import BufferError
 from buffer.stats import sample_summary
-from buffer.store import ARRAYS, Store, checksum
+from buffer.store import ARRAYS, Store
 
 
 class Writer:
-    """`coordinator` is a `Coordinator` or any proxy with the same methods."""
+    """`coordinator` is a `Coordinator` or any proxy with the same methods (`commit_lease`
+    too when lease_ahead)."""
 
-    def __init__(self, store: Store, coordinator) -> None:
+    def __init__(self, store: Store, coordinator, lease_ahead: bool = False) -> None:
         self.store = store
         self.coordinator = coordinator
+        self.lease_ahead = lease_ahead
+        self._held: tuple[int, int, str, float] | None = None  # slot, version, scene, monotonic use-by
+
+    def _lease(self, scene: str, timeout: float | None) -> tuple[int, int] | None:
+        """The held lease when it is for `scene` and fresh, else a new one from the coordinator."""
+        held, self._held = self._held, None
+        if held is not None:
+            slot, version, held_scene, use_by = held
+            if held_scene == scene and time.monotonic() < use_by:
+                return slot, version
+            self.coordinator.abort(slot, version)
+        pair = self.coordinator.lease(scene, timeout=timeout)
+        return None if pair is None else (int(pair[0]), int(pair[1]))
+
+    def _commit(self, slot: int, version: int, summary: dict, scene: str) -> bool:
+        if not self.lease_ahead:
+            return bool(self.coordinator.commit(slot, version, summary))
+        sent = time.monotonic()
+        committed, following, lease_seconds = self.coordinator.commit_lease(slot, version, summary, scene)
+        if following is not None:
+            self._held = (int(following[0]), int(following[1]), scene, sent + float(lease_seconds) / 2)
+        return bool(committed)
 
     def write(self, record: dict, timeout: float | None = None) -> int | None:
         """Store one record; returns its slot, or None when no lease came within `timeout` s."""
@@ -31,14 +62,13 @@ class Writer:
         self.store.check_arrays(arrays)
         nbytes = sum(arrays[name].nbytes for name in ARRAYS)
         summary = sample_summary(arrays, nbytes, float(meta.get("render_seconds", 0.0)))
-        crc = {name: checksum(arrays[name]) for name in ARRAYS}
-        pair = self.coordinator.lease(meta["scene"], timeout=timeout)
+        pair = self._lease(meta["scene"], timeout)
         if pair is None:
             return None
-        slot, version = int(pair[0]), int(pair[1])
-        row = dict(meta, slot=slot, version=version, inserted=time.time(), summary=summary, crc=crc)
+        slot, version = pair
+        row = dict(meta, slot=slot, version=version, inserted=time.time(), summary=summary)
         try:
-            self.store.write_slot(slot, arrays, row)
+            self.store.write_slot(slot, arrays, row, checksums=True)
         except BaseException as e:
             self.coordinator.abort(slot, version)
             if isinstance(e, BufferError):
@@ -47,7 +77,13 @@ class Writer:
                 raise BufferError(f"{self.store.url}: writing slot {slot} failed ({e}); free space on the "
                                   f"store or fix its permissions (committed samples are intact)") from None
             raise
-        if not self.coordinator.commit(slot, version, summary):
+        if not self._commit(slot, version, summary, meta["scene"]):
             raise BufferError(f"{self.store.url}: the lease on slot {slot} expired before its commit; "
                               f"raise lease_seconds (writing took longer than the lease)")
         return slot
+
+    def close(self) -> None:
+        """Give back the lease held for the next sample (lease_ahead), if any."""
+        held, self._held = self._held, None
+        if held is not None:
+            self.coordinator.abort(held[0], held[1])

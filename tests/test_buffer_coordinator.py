@@ -9,6 +9,7 @@ import pytest
 
 from buffer import BufferConfig, BufferError, Coordinator, Writer
 from buffer.check import token_record
+from buffer.index import READY, WRITING, Index
 
 H, W = 16, 24
 SUMMARY = {"bytes": 10}
@@ -64,6 +65,23 @@ def test_expired_lease_frees_the_slot(url):
     assert stats["expired_leases"] == 1 and stats["writing"] == 0 and stats["ready"] == 1
     assert c.lease("a")[0] == 1  # the freed slot is reused, the committed one kept
     c.close()
+
+
+def test_expiry_takes_only_leases_past_their_deadline():
+    index = Index(6)
+    leases = [index.acquire("a", 0.0, seconds)[:2] for seconds in (5, 1, 3, 2)]  # slots 0-3
+    assert [slot for slot, _ in leases] == [0, 1, 2, 3]
+    assert index.commit(*leases[1], 0.5, {})  # ended leases never expire later
+    assert index.abort(*leases[3])
+    assert index.count(WRITING) == 2 and index.next_deadline() == 3.0
+    assert index.expire(2.5) == []
+    assert index.expire(4.0) == [2]
+    assert index.count(WRITING) == 1 and index.next_deadline() == 5.0
+    slot, version, _ = index.acquire("a", 4.0, 0.5)  # the expired slot again, a new version
+    assert slot == 2 and version == 5
+    assert index.expire(10.0) == [2, 0]  # earliest deadline first
+    assert index.next_deadline() is None and index.count(WRITING) == 0
+    assert [s.state for s in index.slots].count(READY) == 1 and index.slots[1].state == READY
 
 
 def test_abort_and_lease_timeout(url):

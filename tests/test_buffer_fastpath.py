@@ -59,7 +59,30 @@ def test_uncompressed_chunks_are_the_raw_bytes(tmp_path):
     store = Store.create(tmp_path / "buf", 2, H, W, compression="none")
     arrays = _sample(3)
     store.write_arrays(1, arrays)
-    assert (tmp_path / "buf" / "disparity" / "c" / "1" / "0" / "0").read_bytes() == arrays["disparity"].tobytes()
+    assert (tmp_path / "buf" / "disparity" / "c.1.0.0").read_bytes() == arrays["disparity"].tobytes()
+
+
+def test_local_chunks_are_written_in_place_and_old_nested_keys_still_work(tmp_path):
+    url = str(tmp_path / "buf")
+    Store.create(url, 4, H, W, compression="none")
+    group = zarr.open_group(url, mode="r+")  # "left" as an older store laid it out: "/" keys
+    group.create_array("left", shape=(4, H, W, 3), chunks=(1, H, W, 3), dtype="uint8", compressors=[],
+                       fill_value=0, overwrite=True, chunk_key_encoding={"name": "default", "separator": "/"})
+    store = Store.open(url)
+    for slot, token in ((1, 5), (1, 6), (3, 7)):  # a new chunk, an overwritten one, another new one
+        store.write_slot(slot, _sample(token), {"version": token}, checksums=True)
+    group = zarr.open_group(url, mode="r")
+    for slot, token in ((1, 6), (3, 7)):
+        arrays = _sample(token)
+        assert decode_row(group["meta"][slot])["crc"] == {name: checksum(arrays[name]) for name in ARRAYS}
+        for name in ARRAYS:
+            np.testing.assert_array_equal(group[name][slot], arrays[name])
+    assert (tmp_path / "buf" / "left" / "c" / "3" / "0" / "0" / "0").is_file()
+    assert sorted(p.name for p in (tmp_path / "buf" / "center").iterdir()) == ["c.1.0.0.0", "c.3.0.0.0", "zarr.json"]
+    assert not [p for p in (tmp_path / "buf").rglob("*.partial")]  # no temporary file left behind
+    store.write_meta(3, None)  # clearing a row deletes its chunk: zarr reads the empty row
+    assert not (tmp_path / "buf" / "meta" / "c.3.0").exists() and store.read_meta(3) is None
+    assert decode_row(zarr.open_group(url, mode="r")["meta"][3]) is None and store.read_meta(1)["version"] == 6
 
 
 def test_checksum_sees_every_byte_and_ignores_layout():
