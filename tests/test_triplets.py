@@ -212,15 +212,9 @@ def nerf_stereo_psnrs(fitted_room, b=0.05):
 
 @pytest.mark.slow
 def test_nerf_right_view_is_the_camera_moved_plus_b_along_its_own_x(fitted_room):
-    for right_plus, right_minus, _ in nerf_stereo_psnrs(fitted_room):
-        assert right_plus > right_minus + 3            # the sign and axis of the baseline
-
-
-@pytest.mark.slow
-@pytest.mark.xfail(reason="issue 3: the tiny NeRF's side views reach 24-26 dB, the target is 25 dB on both", strict=False)
-def test_nerf_side_views_reach_25db(fitted_room):
-    for right_plus, _, left_minus in nerf_stereo_psnrs(fitted_room):
-        assert right_plus >= 25 and left_minus >= 25
+    for right_plus, right_minus, left_minus in nerf_stereo_psnrs(fitted_room):
+        assert right_plus >= 25 and left_minus >= 25                   # measured: 27.2-27.5 and 25.7-27.4 dB
+        assert right_plus > right_minus + 3                            # the sign and axis of the baseline
 
 
 @pytest.mark.slow

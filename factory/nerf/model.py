@@ -65,10 +65,13 @@ def load_checkpoint(scene_root: str | Path, device: str = "cpu") -> tuple[NerfMo
     try:
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # noqa: BLE001 - any unpickling failure means a bad file
-        raise FactoryError(f"{path}: unreadable NeRF checkpoint ({type(e).__name__}); refit with `nsf scene fit --force`") from None
+        raise FactoryError(f"{path}: unreadable NeRF checkpoint ({type(e).__name__}); refit with `nsf scene fit`") from None
     if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
         raise FactoryError(f"{path}: not an NS-Factory NeRF checkpoint; refit with `nsf scene fit`")
-    config = config_from_dict(ckpt["config"])
+    try:
+        config = config_from_dict(ckpt["config"])
+    except TypeError as e:                                         # keys this version does not know
+        raise FactoryError(f"{path}: NeRF checkpoint from another NS-Factory version ({e}); refit with `nsf scene fit`") from None
     model = NerfModel(config, ckpt["near"], ckpt["far"])
     model.load_state_dict(ckpt["state"])
     return model.to(device).eval(), hashlib.sha1(blob).hexdigest()[:16]
