@@ -9,7 +9,7 @@ synth: {width: 320, height: 240, views: 12, seed: 0}
 nerf:
   preset: cpu
   fit: {steps: 800}
-  render: {samples: 128}
+  render: {samples: 128, render_samples: 128}
 buffer:
   capacity: 160
   height: 112

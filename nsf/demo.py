@@ -61,7 +61,7 @@ class DemoConfig:
     supersample: int = 2
     nerf_preset: str = "cpu"
     nerf_steps: int | None = 500
-    nerf_overrides: tuple[str, ...] = ("render.samples=128", "fit.samples_per_batch=32768")
+    nerf_overrides: tuple[str, ...] = ("render.samples=128", "render.render_samples=128", "fit.samples_per_batch=32768")
     buffer_size: tuple[int, int] = (112, 224)
     capacity: int = 160
     min_fill: int = 6
