@@ -49,7 +49,8 @@ def seconds_to(report: dict, target: float) -> float | None:
 def rays_per_second(renderer, scene: Scene, device: str) -> dict:
     """Render one held-out view with and without the occupancy grid (same model, same run,
     both with early ray termination, as images are rendered), and with the grid but without
-    early termination (render_rays, the fitting path) for reference."""
+    early termination (render_rays, the fitting path) for reference; one warm-up round, then
+    three rounds alternating the three ways, median seconds of each."""
     f = scene.frames[0]
     K = torch.tensor(f.K, dtype=torch.float32, device=device)
     P = torch.tensor(f.cam_from_world, dtype=torch.float32, device=device)
@@ -58,17 +59,23 @@ def rays_per_second(renderer, scene: Scene, device: str) -> dict:
     ways = {"grid": lambda a, b: march_rays(model, a, b, scene.near, scene.far, use_grid=True),
             "dense": lambda a, b: march_rays(model, a, b, scene.near, scene.far, use_grid=False),
             "grid_no_early_termination": lambda a, b: render_rays(model, a, b, scene.near, scene.far, use_grid=True)}
-    out = {}
-    for name, fn in ways.items():
-        start, evaluated = time.perf_counter(), 0
-        with torch.no_grad():
-            for i in range(0, len(o), chunk):
-                evaluated += fn(o[i:i + chunk], d[i:i + chunk])["evaluated"]
-        if device.startswith("cuda"):
-            torch.cuda.synchronize()
-        out[name] = {"rays_per_s": round(len(o) / (time.perf_counter() - start), 1),
-                     "samples_per_ray": round(evaluated / len(o), 2)}
+    seconds = {name: [] for name in ways}
+    evaluated = {}
+    for round_ in range(4):                                           # round 0 warms up; then alternate
+        for name, fn in ways.items():
+            start, count = time.perf_counter(), 0
+            with torch.no_grad():
+                for i in range(0, len(o), chunk):
+                    count += fn(o[i:i + chunk], d[i:i + chunk])["evaluated"]
+            if device.startswith("cuda"):
+                torch.cuda.synchronize()
+            if round_:
+                seconds[name].append(time.perf_counter() - start)
+            evaluated[name] = count
+    out = {name: {"rays_per_s": round(len(o) / float(np.median(seconds[name])), 1),
+                  "samples_per_ray": round(evaluated[name] / len(o), 2)} for name in ways}
     out["ratio"] = round(out["grid"]["rays_per_s"] / out["dense"]["rays_per_s"], 3)
+    out["early_termination_ratio"] = round(out["grid"]["rays_per_s"] / out["grid_no_early_termination"]["rays_per_s"], 3)
     return out
 
 
