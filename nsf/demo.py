@@ -44,9 +44,10 @@ CAPTURE_NERF = ["render.contraction=true", "render.bound=1.0", "render.backgroun
 class DemoConfig:
     """Sizes and budgets of one demo run (pixels, seconds, counts).
 
-    views: images per procedural layout; scene_size: their (width, height). nerf_steps and
-    nerf_overrides (``section.key=value``) adjust the NeRF preset (fewer samples per ray render
-    triplets faster on CPU). buffer_size:
+    views: images per procedural layout; scene_size: their (width, height). nerf_steps,
+    nerf_seconds (per scene: whichever runs out first ends its fit) and nerf_overrides
+    (``section.key=value``) adjust the NeRF preset (fewer samples per ray render triplets faster
+    on CPU). buffer_size:
     (height, width) of the triplets; disparity_range: median disparity per triplet (pixels at
     buffer_size). seconds_per_step: expected wall time per learner step including its share of
     rendering, used to set the learner's steps (so its lr schedule ends with the budget);
@@ -60,8 +61,9 @@ class DemoConfig:
     scene_size: tuple[int, int] = (320, 240)
     supersample: int = 2
     nerf_preset: str = "cpu"
-    nerf_steps: int | None = 500
-    nerf_overrides: tuple[str, ...] = ("render.samples=128", "render.render_samples=128", "fit.samples_per_batch=32768")
+    nerf_steps: int | None = 3000
+    nerf_seconds: float | None = 150.0
+    nerf_overrides: tuple[str, ...] = ("render.samples=64", "render.render_samples=128", "fit.samples_per_batch=32768")
     buffer_size: tuple[int, int] = (112, 224)
     capacity: int = 160
     min_fill: int = 6
@@ -77,7 +79,7 @@ class DemoConfig:
 
 
 FAST = DemoConfig(minutes=0.4, layouts=("room", "forward"), views=(8, 8), scene_size=(160, 120), supersample=1,
-                  nerf_preset="tiny", nerf_steps=60, nerf_overrides=(), buffer_size=(64, 128), capacity=32,
+                  nerf_preset="tiny", nerf_steps=60, nerf_seconds=None, nerf_overrides=(), buffer_size=(64, 128), capacity=32,
                   min_fill=4, samples_per_insert=4.0, disparity_range=(2.0, 12.0), min_ao_fraction=0.0,
                   crop=(64, 128), seconds_per_step=0.5, eval_scale=0.2, middlebury_limit=2,
                   estimates={"scenes": 40.0, "nerf": 30.0, "eval": 15.0, "report": 10.0})
@@ -224,6 +226,8 @@ def fit_nerfs(config: DemoConfig, scenes: list[dict]) -> None:
         overrides = list(config.nerf_overrides) + ([] if s["kind"].startswith("procedural") else CAPTURE_NERF)
         if config.nerf_steps is not None:
             overrides.append(f"fit.steps={config.nerf_steps}")
+        if config.nerf_seconds is not None:
+            overrides.append(f"fit.max_seconds={config.nerf_seconds}")
         nerf = load(NerfConfig, resolve_preset(config.nerf_preset, "nerf"), overrides)
         report = fit_scene(s["root"], nerf, progress=True, device=default_device())
         s.update(nerf_preset=nerf.preset, nerf_steps=report["steps"], nerf_seconds=report["seconds"],

@@ -62,6 +62,8 @@ class RenderConfig:
 @dataclass
 class FitConfig:
     steps: int = 2000
+    max_seconds: float = 0.0         # stop once fitting took this long (0: off); the lr schedule follows
+                                     # whichever of steps and seconds runs out first
     batch_rays: int = 2048           # rays per step to start with
     samples_per_batch: int = 131072  # target of evaluated samples per step (adapts the ray count)
     max_batch_rays: int = 16384

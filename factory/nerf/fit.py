@@ -3,7 +3,8 @@
 Every `heldout_every`-th image (index 0, k, 2k, ...) is held out and only used for PSNR. The
 number of rays per step adapts so that about `samples_per_batch` samples are evaluated (few
 rays while the occupancy grid is still full, more once empty space is skipped). Writes
-``SCENE/nerf/model.pt`` and ``SCENE/fit.json`` (preset, steps, seconds, psnr_curve rows
+``SCENE/nerf/model.pt`` and ``SCENE/fit.json`` (preset, steps done (fewer than fit.steps when
+fit.max_seconds ran out first), seconds, psnr_curve rows
 {step, seconds, train_psnr, heldout_psnr|null}, heldout_psnr, ...). `seconds` counts fitting
 only, not the held-out evaluations.
 """
@@ -101,7 +102,8 @@ def fit_scene(scene_root: str | Path, config: NerfConfig, progress: bool = True,
     bar = tqdm(range(1, fc.steps + 1), desc=f"fit {scene.name}", unit="step", disable=not progress)
     for step in bar:
         t0 = time.perf_counter()
-        decay = fc.lr_decay ** (step / fc.steps)
+        progress = max(step / fc.steps, seconds / fc.max_seconds if fc.max_seconds > 0 else 0.0)
+        decay = fc.lr_decay ** min(progress, 1.0)
         for g, lr in zip(opt.param_groups, base_lrs):
             g["lr"] = lr * decay
         o, d, target = data.sample(rays, gen)
@@ -120,16 +122,20 @@ def fit_scene(scene_root: str | Path, config: NerfConfig, progress: bool = True,
         rays = int(min(fc.max_batch_rays, max(256, rays * fc.samples_per_batch / max(out["evaluated"], 1))))
         seconds += time.perf_counter() - t0
         train_psnr = psnr(mse.item())
-        if step % fc.log_every == 0 or step == fc.steps:
+        done = step == fc.steps or 0 < fc.max_seconds <= seconds
+        if step % fc.log_every == 0 or done:
             held = heldout_psnr(model, scene, held_ids) if fc.eval_every and step % fc.eval_every == 0 else None
             curve.append({"step": step, "seconds": round(seconds, 3), "train_psnr": round(train_psnr, 3),
                           "heldout_psnr": None if held is None else round(held, 3)})
         bar.set_postfix(loss=f"{loss.item():.4f}", psnr=f"{train_psnr:.2f}", rays=rays, occ=f"{occupied:.2f}")
+        if done:
+            break
+    bar.close()
     if config.occupancy.enabled:
         occupied = model.refresh_grid()
     final = heldout_psnr(model, scene, held_ids)
-    save_checkpoint(model, scene.root, fc.steps)
-    report = {"preset": config.preset, "steps": fc.steps, "seconds": round(seconds, 3),
+    save_checkpoint(model, scene.root, step)
+    report = {"preset": config.preset, "steps": step, "seconds": round(seconds, 3),
               "psnr_curve": curve, "heldout_psnr": None if final is None else round(final, 3),
               "heldout_views": held_ids, "train_views": len(train_ids), "occupied_fraction": round(occupied, 4),
               "device": str(device), "config": dataclasses.asdict(config)}
