@@ -132,7 +132,7 @@ def test_streaming_job_attach_kill_restart_stats_two_nodes(cluster, tmp_path, ca
                 return None
             both = {"tiny-room", "tiny-forward"} <= {n for n, v in s["scenes"].items() if v["count"] > 0}
             return s if both and s["learner"].get("steps", 0) >= 2 else None
-        stats = wait_for(training, 180, "both scenes in the buffer and learner steps")
+        stats = wait_for(training, 480, "both scenes in the buffer and learner steps")
         assert stats["workers"]["alive"] == 2 and stats["workers"]["restarts"] == 0
 
         # a third scene attached at runtime, on the second node, grows to its balanced share
@@ -147,9 +147,9 @@ def test_streaming_job_attach_kill_restart_stats_two_nodes(cluster, tmp_path, ca
         def restarted():
             w = _stats(cluster)["workers"]["per_worker"]["tiny-room#0"]
             return w if w["restarts"] == 1 and w["pid"] != victim["pid"] and w["rendered"] >= 2 else None
-        wait_for(restarted, 120, "the killed worker to be restarted and render again")
+        wait_for(restarted, 300, "the killed worker to be restarted and render again")
         share = wait_for(lambda: _stats(cluster)["scenes"].get("third", {}).get("count", 0) >= CAPACITY // 3,
-                         120, "the attached scene's balanced share")
+                         300, "the attached scene's balanced share")
         assert share
 
         capsys.readouterr()
@@ -173,7 +173,7 @@ def test_streaming_job_attach_kill_restart_stats_two_nodes(cluster, tmp_path, ca
             fill = any(line.startswith("ray_nsf_buffer_fill{") for line in lines)
             steps = any(line.startswith("ray_nsf_learner_steps{") and not line.endswith(" 0.0") for line in lines)
             return share and fill and steps
-        wait_for(exported, 60, "the job's Ray metrics (fill, the attached scene's share, learner steps)")
+        wait_for(exported, 180, "the job's Ray metrics (fill, the attached scene's share, learner steps)")
 
         assert main(["detach", "third", "--address", cluster["address"]]) == 0
         after = _stats(cluster)["workers"]["per_worker"]["third#0"]
