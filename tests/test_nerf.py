@@ -129,12 +129,17 @@ def test_checkpoint_reload_renders_the_identical_image(fitted_room, tmp_path):
     assert a["rgb"].dtype == torch.float32 and a["rgb"].shape == (1, H, W, 3)
 
 
+def view_rays(scene, i: int):
+    """All pixel rays of view i -> (origins, dirs) [H*W,3]."""
+    f = scene.frames[i]
+    return image_rays(torch.tensor(f.K, dtype=torch.float32), torch.tensor(f.cam_from_world, dtype=torch.float32), H, W)
+
+
 @pytest.mark.slow
 def test_occupancy_grid_render_matches_dense_with_fewer_samples(fitted_room):
     scene, _ = fitted_room
     model = load_nerf(scene.root).model
-    f = scene.frames[16]
-    o, d = image_rays(torch.tensor(f.K, dtype=torch.float32), torch.tensor(f.cam_from_world, dtype=torch.float32), H, W)
+    o, d = view_rays(scene, 16)
     grid = march_rays(model, o, d, scene.near, scene.far, use_grid=True)
     dense = march_rays(model, o, d, scene.near, scene.far, use_grid=False)
     mse = float(((grid["rgb"] - dense["rgb"]) ** 2).mean())
@@ -148,8 +153,7 @@ def test_early_ray_termination_matches_the_full_quadrature(fitted_room):
     """march_rays (front to back, stopping opaque rays) vs render_rays (every sample)."""
     scene, _ = fitted_room
     model = load_nerf(scene.root).model
-    f = scene.frames[8]
-    o, d = image_rays(torch.tensor(f.K, dtype=torch.float32), torch.tensor(f.cam_from_world, dtype=torch.float32), H, W)
+    o, d = view_rays(scene, 8)
     with torch.no_grad():
         full = render_rays(model, o, d, scene.near, scene.far, use_grid=False)
     marched = march_rays(model, o, d, scene.near, scene.far, use_grid=False)
