@@ -31,7 +31,8 @@ class CoordinatorServer:
         self.authkey = authkey or os.urandom(16)
         self._listener = Listener(family="AF_UNIX", authkey=self.authkey)
         self.address = self._listener.address
-        self._connections: list[Connection] = []
+        self._connections: set[Connection] = set()
+        self._lock = threading.Lock()                 # guards _connections: each is closed exactly once
         self._closed = False
         self._thread = threading.Thread(target=self._accept, name="buffer-service", daemon=True)
         self._thread.start()
@@ -42,7 +43,8 @@ class CoordinatorServer:
                 conn = self._listener.accept()
             except Exception:  # noqa: BLE001 - closed listener, or a client failing the handshake
                 continue
-            self._connections.append(conn)
+            with self._lock:
+                self._connections.add(conn)
             threading.Thread(target=self._serve, args=(conn,), name="buffer-service-conn", daemon=True).start()
 
     def _serve(self, conn: Connection) -> None:
@@ -60,13 +62,24 @@ class CoordinatorServer:
         except (EOFError, OSError):
             pass
         finally:
+            self._release(conn)
+
+    def _release(self, conn: Connection) -> None:
+        """Close `conn` unless the other side (its serving thread, or close()) already did:
+        a second close of the same descriptor fails, or closes an unrelated file reusing it."""
+        with self._lock:
+            if conn not in self._connections:
+                return
+            self._connections.discard(conn)
             conn.close()
 
     def close(self) -> None:
         self._closed = True
         self._listener.close()
-        for conn in self._connections:
-            conn.close()
+        with self._lock:
+            open_now = list(self._connections)
+        for conn in open_now:
+            self._release(conn)
 
 
 class CoordinatorClient:
