@@ -102,8 +102,8 @@ def fit_scene(scene_root: str | Path, config: NerfConfig, progress: bool = True,
     bar = tqdm(range(1, fc.steps + 1), desc=f"fit {scene.name}", unit="step", disable=not progress)
     for step in bar:
         t0 = time.perf_counter()
-        progress = max(step / fc.steps, seconds / fc.max_seconds if fc.max_seconds > 0 else 0.0)
-        decay = fc.lr_decay ** min(progress, 1.0)
+        spent = max(step / fc.steps, seconds / fc.max_seconds if fc.max_seconds > 0 else 0.0)  # budget used
+        decay = fc.lr_decay ** min(spent, 1.0)
         for g, lr in zip(opt.param_groups, base_lrs):
             g["lr"] = lr * decay
         o, d, target = data.sample(rays, gen)
