@@ -69,6 +69,21 @@ def test_encoders_are_continuous_and_differentiable():
         g.grad = None
 
 
+def test_total_variation_is_zero_only_for_constant_grids():
+    enc = TensorVM(EncoderConfig(resolution=8, components=2))
+    assert enc.total_variation() > 0
+    with torch.no_grad():
+        enc.planes.fill_(0.3)
+        enc.lines.fill_(-0.1)
+    assert enc.total_variation() == 0
+
+
+def test_total_variation_needs_the_tensorial_encoder(tmp_path):
+    make_scene(tmp_path / "s", "s", layout="room", n_views=4, width=16, height=12, texture_size=8)
+    with pytest.raises(FactoryError, match="fit.tv"):
+        fit_scene(tmp_path / "s", tiny("encoder.kind=hash", "fit.steps=1"), progress=False)
+
+
 def test_hash_grid_levels_follow_the_growth_factor():
     enc = HashGrid(EncoderConfig(kind="hash", levels=5, log2_table_size=13, base_resolution=8, finest_resolution=128))
     assert enc.resolution.tolist() == [8, 16, 32, 64, 128]
@@ -89,11 +104,14 @@ def test_fit_reaches_25db_on_heldout_views(fitted_room):
     assert ckpt["config"]["preset"] == "tiny" and ckpt["steps"] == saved["steps"]
 
 
+STRICT_TARGETS = pytest.mark.xfail(strict=True, reason=(
+    "known gap (issue 3): the tiny fit's median relative depth error is 2.5% near and 5-9% on the "
+    "room's dim far wall; 30 px needs < 1.7% and 60 px < 0.8%; passing here must be noticed"))
+
+
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="known gap (issue 3): the room's dark far wall (z > 1.4) comes out 25-35% too "
-                   "near; surfaces at z < 0.8 have ~2% median depth error, the 60 px target needs < 0.8%; "
-                   "passing here must be noticed")
-@pytest.mark.parametrize("target_px", [10.0, 30.0, 60.0])
+@pytest.mark.parametrize("target_px", [10.0, pytest.param(30.0, marks=STRICT_TARGETS),
+                                       pytest.param(60.0, marks=STRICT_TARGETS)])
 def test_rendered_disparity_matches_exact_disparity(fitted_room, target_px):
     """d = b fx / z from the NeRF's depth vs from the exact depth, at held-out poses, with b
     chosen so the exact median disparity is target_px."""
@@ -144,7 +162,9 @@ def test_occupancy_grid_render_matches_dense_with_fewer_samples(fitted_room):
     dense = march_rays(model, o, d, scene.near, scene.far, use_grid=False)
     mse = float(((grid["rgb"] - dense["rgb"]) ** 2).mean())
     assert -10 * np.log10(mse + 1e-12) > 35
-    assert (grid["depth"] - dense["depth"]).abs().median() < 2e-3
+    # the grid skips cells below the opacity threshold: with the TV prior's smooth density that
+    # is the faint fog in front of surfaces (cells the fit itself skipped), ~0.4% of the depth
+    assert ((grid["depth"] - dense["depth"]).abs() / dense["depth"]).median() < 0.01
     assert grid["evaluated"] < dense["evaluated"]
 
 

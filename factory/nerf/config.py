@@ -73,6 +73,7 @@ class FitConfig:
     loss: Literal["l2", "huber"] = "l2"
     huber_delta: float = 0.1
     distortion: float = 0.01         # weight of mip-NeRF 360's distortion loss (0: off)
+    tv: float = 0.0                  # weight of the tensorial encoder's total variation (0: off)
     heldout_every: int = 8           # every 8th image (0, 8, 16, ...) is held out; 0: none
     eval_every: int = 0              # steps between held-out PSNR checks during fitting (0: only at the end)
     log_every: int = 25

@@ -86,6 +86,16 @@ class TensorVM(nn.Module):
             feats = feats * F.grid_sample(self.lines, line_xy, mode="bilinear", align_corners=True)[..., 0]
         return feats.permute(2, 0, 1).reshape(g.shape[0], self.out_dim)   # [P,3C]
 
+    def total_variation(self) -> torch.Tensor:
+        """Mean squared difference of neighbouring cells of the planes (both axes) and lines:
+        TensoRF's smoothness prior, which spreads the depth of textured edges over weakly
+        textured surfaces instead of letting them hold floaters."""
+        p = self.planes
+        tv = ((p[..., 1:, :] - p[..., :-1, :]) ** 2).mean() + ((p[..., 1:] - p[..., :-1]) ** 2).mean()
+        if self.vm:
+            tv = tv + ((self.lines[:, :, 1:] - self.lines[:, :, :-1]) ** 2).mean()
+        return tv
+
 
 def build_encoder(cfg: EncoderConfig) -> nn.Module:
     return HashGrid(cfg) if cfg.kind == "hash" else TensorVM(cfg)

@@ -88,6 +88,8 @@ def fit_scene(scene_root: str | Path, config: NerfConfig, progress: bool = True,
     scene = Scene.load(scene_root)
     fc = config.fit
     train_ids, held_ids = split_views(len(scene.frames), fc.heldout_every)
+    if fc.tv > 0 and config.encoder.kind != "tensorf":
+        raise FactoryError(f"fit.tv={fc.tv}: total variation is defined for encoder.kind=tensorf only; set fit.tv=0")
     if len(train_ids) < 2:
         raise FactoryError(f"{scene_root}: {len(scene.frames)} images; a NeRF needs at least 3")
     torch.manual_seed(fc.seed)
@@ -113,6 +115,8 @@ def fit_scene(scene_root: str | Path, config: NerfConfig, progress: bool = True,
         if fc.distortion > 0:
             loss = loss + fc.distortion * distortion_loss(out["weights"], out["t"], out["dt"], scene.near,
                                                           far_bound(scene.far, config.render))
+        if fc.tv > 0:
+            loss = loss + fc.tv * model.field.encoder.total_variation()
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
