@@ -42,7 +42,7 @@ from learner.config import AugmentConfig, TrainConfig  # noqa: E402
 from learner.evaluate import evaluate, model_predictor  # noqa: E402
 from learner.models import build_model  # noqa: E402
 from learner.train import BufferSource, Learner  # noqa: E402
-from nsf.demo import at_scale, eval_datasets  # noqa: E402
+from nsf.demo import DemoConfig, at_scale, eval_datasets  # noqa: E402
 
 ROWS = ("A", "C", "F", "I")
 
@@ -91,7 +91,7 @@ def train_row(row: str | None, url: str, run_dir: Path, args) -> tuple[torch.nn.
         torch.manual_seed(args.seed)                  # the Learner's seeding before it builds the model
         return build_model("tiny"), 0.0
     eraser = (max(1, args.crop[0] // 8), max(2, args.crop[0] // 4))
-    config = TrainConfig(model="tiny", iters=8, batch_size=2, crop=tuple(args.crop), lr=4e-4,
+    config = TrainConfig(model="tiny", iters=8, batch_size=2, crop=tuple(args.crop), lr=args.lr,
                          steps=max(1, args.steps), checkpoint_every=max(1, args.steps),
                          log_every=max(1, args.steps // 20), image_every=0, seed=args.seed, loss_row=row,
                          augment=AugmentConfig(eraser_size=eraser))
@@ -123,6 +123,8 @@ def buffer_info(url: str) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=150, help="training steps per row (same for every row)")
+    parser.add_argument("--lr", type=float, default=DemoConfig.lr,
+                        help="peak learning rate (one-cycle schedule; default: the demo's)")
     parser.add_argument("--rows", default=",".join(ROWS), help="comma-separated rows of learner.config.LOSS_ROWS")
     parser.add_argument("--buffer", type=Path, default=None, help="copy this existing buffer instead of rendering one")
     parser.add_argument("--samples", type=int, default=32, help="triplets rendered into a new buffer")

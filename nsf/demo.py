@@ -49,15 +49,17 @@ class DemoConfig:
     (``section.key=value``) adjust the NeRF preset (fewer samples per ray render triplets faster
     on CPU). buffer_size:
     (height, width) of the triplets; disparity_range: median disparity per triplet (pixels at
-    buffer_size). seconds_per_step: expected wall time per learner step including its share of
+    buffer_size). lr: the learner's peak learning rate (one-cycle schedule): for a few hundred
+    steps 2e-3 trains much further than the tiny preset's 4e-4 (exact labels, 540 steps:
+    Motorcycle bad-2 56.5 % vs 78.0 %, benchmarks/ablation.py --renderer exact). seconds_per_step: expected wall time per learner step including its share of
     rendering, used to set the learner's steps (so its lr schedule ends with the budget);
     the budget itself is a hard stop. eval_scale: fraction of the evaluation pairs' resolution
     the methods see. middlebury_limit: evaluate only the first N Middlebury pairs (None: all).
     estimates: expected wall seconds of the stages other than training (progress display only).
     """
-    minutes: float = 9.0
+    minutes: float = 12.0
     layouts: tuple[str, ...] = ("room", "objects", "forward")
-    views: tuple[int, ...] = (12, 20, 10)
+    views: tuple[int, ...] = (24, 24, 16)
     scene_size: tuple[int, int] = (320, 240)
     supersample: int = 2
     nerf_preset: str = "cpu"
@@ -71,6 +73,7 @@ class DemoConfig:
     disparity_range: tuple[float, float] = (3.0, 28.0)
     min_ao_fraction: float = 0.3
     crop: tuple[int, int] = (96, 192)
+    lr: float = 2e-3
     seconds_per_step: float = 1.0
     eval_scale: float = 0.5
     middlebury_limit: int | None = None
@@ -254,8 +257,8 @@ def job_dict(config: DemoConfig, scene_names: list[str]) -> dict:
         "workers": {"per_scene": 1, "renderer": "nerf", "seed": config.seed,
                     "triplets": {"preset": "default", "disparity_range": list(config.disparity_range),
                                  "min_ao_fraction": config.min_ao_fraction}},
-        "learner": {"preset": "tiny", "crop": list(config.crop), "steps": steps, "seed": config.seed,
-                    "checkpoint_every": max(10, steps // 4), "log_every": max(1, steps // 200),
+        "learner": {"preset": "tiny", "crop": list(config.crop), "steps": steps, "lr": config.lr,
+                    "seed": config.seed, "checkpoint_every": max(10, steps // 4), "log_every": max(1, steps // 200),
                     "image_every": max(10, steps // 10), "loss_row": "I",
                     "augment": {"eraser_size": [max(1, config.crop[0] // 8), max(2, config.crop[0] // 4)]}},
         # render_per_step 0: render only when the rate limiter has no sample to give (a CPU

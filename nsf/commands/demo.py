@@ -8,7 +8,7 @@ HELP = "the whole pipeline on built-in procedural scenes (or your captures) with
 
 def add_arguments(parser) -> None:
     parser.add_argument("--minutes", type=float, default=None, metavar="M",
-                        help="wall-clock minutes of the training stage (default 9; --fast: 0.4)")
+                        help="wall-clock minutes of the training stage (default 12; --fast: 0.4)")
     parser.add_argument("--scenes", type=Path, nargs="+", default=None, metavar="PATH",
                         help="your captures (image folders, videos, LLFF folders, ...: anything `nsf scene add` "
                              "takes) instead of the procedural scenes")
