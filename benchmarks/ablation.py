@@ -123,8 +123,9 @@ def buffer_info(url: str) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=150, help="training steps per row (same for every row)")
-    parser.add_argument("--lr", type=float, default=DemoConfig.lr,
-                        help="peak learning rate (one-cycle schedule; default: the demo's)")
+    parser.add_argument("--lr", type=float, default=4e-4,
+                        help="peak learning rate (one-cycle schedule; the demo's 2e-3 suits >= 500 steps, "
+                             "at 150 steps it overshoots: every row worse than untrained)")
     parser.add_argument("--rows", default=",".join(ROWS), help="comma-separated rows of learner.config.LOSS_ROWS")
     parser.add_argument("--buffer", type=Path, default=None, help="copy this existing buffer instead of rendering one")
     parser.add_argument("--samples", type=int, default=32, help="triplets rendered into a new buffer")
@@ -147,7 +148,6 @@ def main() -> None:
         args.disparity_range, args.eval_scale, args.middlebury_limit = [2.0, 12.0], 0.2, 2
         args.renderer = "exact"
     rows = [r.strip() for r in args.rows.split(",") if r.strip()]
-    from nsf.demo import DemoConfig
     datasets = eval_datasets(DemoConfig(middlebury_limit=args.middlebury_limit))
     out = {"benchmark": "ablation", "steps": args.steps, "eval_scale": args.eval_scale,
            "torch_threads": torch.get_num_threads()}

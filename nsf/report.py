@@ -143,6 +143,7 @@ def metrics_figure(table: list[list[str]], header: list[str], path: Path) -> Pat
     t = ax.table(cellText=table, colLabels=header, loc="center", cellLoc="center")
     t.auto_set_font_size(False)
     t.set_fontsize(9)
+    t.auto_set_column_width(list(range(len(header))))       # long dataset names fit their cell
     t.scale(1, 1.4)
     for (r, _), cell in t.get_celld().items():
         if r == 0:
