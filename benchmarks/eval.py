@@ -7,6 +7,7 @@ of each (SGBM with left-right check and hole filling, OpenCV threads as configur
 """
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import platform
@@ -34,6 +35,7 @@ def summary(result: dict) -> dict:
 
 
 def main() -> None:
+    argparse.ArgumentParser(description=__doc__.splitlines()[0]).parse_args()     # --help; no options
     sets = {"legacy": f"middlebury-legacy:{DATA / 'stereo' / 'middlebury-2001-2006'}",
             "teddy_h": f"middlebury:{DATA / 'stereo' / 'middlebury-2014-teddy-H'}",
             "motorcycle": "motorcycle"}

@@ -49,9 +49,11 @@ class DemoConfig:
     (``section.key=value``) adjust the NeRF preset (fewer samples per ray render triplets faster
     on CPU). buffer_size:
     (height, width) of the triplets; disparity_range: median disparity per triplet (pixels at
-    buffer_size). lr: the learner's peak learning rate (one-cycle schedule): for a few hundred
-    steps 2e-3 trains much further than the tiny preset's 4e-4 (exact labels, 540 steps:
-    Motorcycle bad-2 56.5 % vs 78.0 %, benchmarks/ablation.py --renderer exact). seconds_per_step: expected wall time per learner step including its share of
+    buffer_size). lr: the learner's peak learning rate (one-cycle schedule) for runs of at
+    least lr_steps steps, short_lr below: over ~500+ steps 2e-3 trains much further than the
+    tiny preset's 4e-4 (exact labels, 540 steps: Motorcycle bad-2 56.5 % vs 78.0 %,
+    benchmarks/ablation.py --renderer exact), over 150 steps it overshoots (every loss row
+    worse than untrained). seconds_per_step: expected wall time per learner step including its share of
     rendering, used to set the learner's steps (so its lr schedule ends with the budget);
     the budget itself is a hard stop. eval_scale: fraction of the evaluation pairs' resolution
     the methods see. middlebury_limit: evaluate only the first N Middlebury pairs (None: all).
@@ -74,6 +76,8 @@ class DemoConfig:
     min_ao_fraction: float = 0.3
     crop: tuple[int, int] = (96, 192)
     lr: float = 2e-3
+    short_lr: float = 4e-4
+    lr_steps: int = 500
     seconds_per_step: float = 1.0
     eval_scale: float = 0.5
     middlebury_limit: int | None = None
@@ -257,7 +261,8 @@ def job_dict(config: DemoConfig, scene_names: list[str]) -> dict:
         "workers": {"per_scene": 1, "renderer": "nerf", "seed": config.seed,
                     "triplets": {"preset": "default", "disparity_range": list(config.disparity_range),
                                  "min_ao_fraction": config.min_ao_fraction}},
-        "learner": {"preset": "tiny", "crop": list(config.crop), "steps": steps, "lr": config.lr,
+        "learner": {"preset": "tiny", "crop": list(config.crop), "steps": steps,
+                    "lr": config.lr if steps >= config.lr_steps else config.short_lr,
                     "seed": config.seed, "checkpoint_every": max(10, steps // 4), "log_every": max(1, steps // 200),
                     "image_every": max(10, steps // 10), "loss_row": "I",
                     "augment": {"eraser_size": [max(1, config.crop[0] // 8), max(2, config.crop[0] // 4)]}},

@@ -44,6 +44,13 @@ def test_fast_demo_writes_a_complete_report(tmp_path, capsys):
     assert "stage 3/5" in capsys.readouterr().out
 
 
+def test_demo_learning_rate_follows_the_step_budget():
+    from nsf.demo import demo_config, job_dict
+    full, short = demo_config(), demo_config(minutes=3)
+    assert job_dict(full, ["a"])["learner"]["lr"] == full.lr               # 720 steps
+    assert job_dict(short, ["a"])["learner"]["lr"] == short.short_lr       # 180 steps
+
+
 def test_demo_rejects_bad_minutes_and_foreign_out(tmp_path, capsys):
     assert main(["demo", "--minutes", "0", "--out", str(tmp_path / "a")]) == 2
     assert "--minutes" in capsys.readouterr().err
