@@ -28,7 +28,9 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 DATA = ROOT.parent / "shared" / "data"
 
+from factory.consistency import training_view_ratios  # noqa: E402
 from factory.nerf import NerfConfig, fit_scene, load_nerf  # noqa: E402
+from factory.nerf.config import CAPTURE_OVERRIDES  # noqa: E402
 from factory.nerf.render import image_rays, march_rays, render_rays  # noqa: E402
 from factory.scene import Scene  # noqa: E402
 from factory.synth import make_scene  # noqa: E402
@@ -92,29 +94,12 @@ def real_scene(kind: str, work: Path, steps: int, device: str) -> dict:
         if not src.exists():
             return {"skipped": f"{src} missing"}
         importers.import_transforms(src, root, "fox")
-    cfg = preset("cpu", [f"fit.steps={steps}", "render.contraction=true", "render.bound=1.0",
-                         "render.background=dir"])
+    cfg = preset("cpu", [f"fit.steps={steps}", *CAPTURE_OVERRIDES])
     report = fit_scene(root, cfg, progress=False, device=device)
     return {"steps": steps, "seconds": report["seconds"], "heldout_psnr": report["heldout_psnr"],
             "heldout_views": len(report["heldout_views"]),
-            "warp_ratios": triplet_consistency(load_nerf(root, device), Scene.load(root))}
-
-
-def triplet_consistency(renderer, scene: Scene, count: int = 3) -> list[list[float]]:
-    """[[right, left]] warp ratios (factory/consistency.py; issue 3 asks <= 1/3) of `count`
-    triplets at training viewpoints, 64 px high, median disparity 3-6 px."""
-    from factory.consistency import warp_ratios
-    from factory.triplets import PoseMix, TripletConfig, sample_triplet
-    f = scene.frames[0]
-    config = TripletConfig(height=64, width=round(64 * f.width / f.height), poses=PoseMix(train=1, jitter=0, interpolate=0),
-                           disparity_range=(3.0, 6.0), focal_scale=(1.0, 1.0), random_crop=False)
-    rng = np.random.default_rng(0)
-    out = []
-    for _ in range(count):
-        record, _reason = sample_triplet(renderer, scene, rng, config)
-        if record is not None:
-            out.append([round(r, 3) for r in warp_ratios(record)])
-    return out
+            "warp_ratios": [[round(r, 3) for r in pair]
+                            for pair in training_view_ratios(load_nerf(root, device), Scene.load(root))]}
 
 
 def triplets_per_second(renderer, scene: Scene, sizes, count: int) -> dict:

@@ -34,3 +34,22 @@ def warp_ratios(record: dict, ao_threshold: float = 0.5) -> tuple[float, float]:
     return tuple(warp_error(record["center"], record[view], sign * d, mask)
                  / max(warp_error(record["center"], record[view], zero, mask), 1e-9)
                  for view, sign in (("right", -1.0), ("left", 1.0)))
+
+
+def training_view_ratios(renderer, scene, count: int = 3, height: int = 64,
+                         disparity_range: tuple[float, float] = (3.0, 6.0), seed: int = 0) -> list[tuple[float, float]]:
+    """warp_ratios of `count` triplets rendered by `renderer` at training viewpoints of `scene`
+    (the paper's poses), `height` pixels high at the frames' aspect ratio, uncropped, with a
+    median disparity drawn in `disparity_range` pixels: the real-scene check of issue 3 (<= 1/3)."""
+    from factory.triplets import PoseMix, TripletConfig, sample_triplet
+    f = scene.frames[0]
+    config = TripletConfig(height=height, width=round(height * f.width / f.height),
+                           poses=PoseMix(train=1, jitter=0, interpolate=0), disparity_range=disparity_range,
+                           focal_scale=(1.0, 1.0), random_crop=False)
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(count):
+        record, _reason = sample_triplet(renderer, scene, rng, config)
+        if record is not None:
+            out.append(warp_ratios(record))
+    return out

@@ -37,7 +37,6 @@ SHARED_DATA = REPO.parent / "shared" / "data"
 MIDDLEBURY = SHARED_DATA / "stereo" / "middlebury-2001-2006" / "manifest.json"
 MARKER = ".nsf-demo"                  # marks a workspace the demo made (and may replace)
 JOB_NAME = "demo"
-CAPTURE_NERF = ["render.contraction=true", "render.bound=1.0", "render.background=dir"]
 
 
 @dataclass
@@ -227,10 +226,11 @@ def capture_scenes(paths: list[Path], workspace: Path) -> list[dict]:
 def fit_nerfs(config: DemoConfig, scenes: list[dict]) -> None:
     """Fit every scene's NeRF (cpu preset; contracted space for real captures); adds psnr/seconds."""
     from factory.nerf import NerfConfig, fit_scene
+    from factory.nerf.config import CAPTURE_OVERRIDES
     from learner.evaluate import default_device
     from nsf.config import load, resolve_preset
     for s in scenes:
-        overrides = list(config.nerf_overrides) + ([] if s["kind"].startswith("procedural") else CAPTURE_NERF)
+        overrides = list(config.nerf_overrides) + ([] if s["kind"].startswith("procedural") else list(CAPTURE_OVERRIDES))
         if config.nerf_steps is not None:
             overrides.append(f"fit.steps={config.nerf_steps}")
         if config.nerf_seconds is not None:

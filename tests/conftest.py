@@ -43,11 +43,13 @@ def url(request, tmp_path) -> str:
 
 @pytest.fixture(scope="session")
 def fitted_room(tmp_path_factory):
-    """A dense handheld arc of a procedural room (24 views of 64x48) and its `tiny` NeRF, fitted
-    once per session (the slow part of the NeRF and triplet tests) -> (Scene, fit report)."""
+    """A dense handheld arc of a procedural room (24 views of 64x48) and its `tiny` NeRF with a
+    1800-step budget (the preset's 600 steps reach 25 dB, but the disparity test needs
+    sub-percent depth), fitted once per session (the slow part of the NeRF and triplet tests)
+    -> (Scene, fit report)."""
     from factory.nerf import NerfConfig, fit_scene
     from factory.synth import make_scene
     from nsf.config import load, resolve_preset
     root = tmp_path_factory.mktemp("nerf") / "scenes" / "room"
     scene = make_scene(root, "room", layout="room", n_views=24, width=64, height=48, seed=1, texture_size=64)
-    return scene, fit_scene(root, load(NerfConfig, resolve_preset("tiny", "nerf")), progress=False)
+    return scene, fit_scene(root, load(NerfConfig, resolve_preset("tiny", "nerf"), ["fit.steps=1800"]), progress=False)

@@ -14,7 +14,7 @@ from factory.nerf.config import EncoderConfig, OccupancyConfig
 from factory.nerf.encoding import HashGrid, TensorVM
 from factory.nerf.model import NerfModel, checkpoint_path, save_checkpoint
 from factory.nerf.occupancy import OccupancyGrid
-from factory.nerf.render import image_rays, march_rays, render_rays
+from factory.nerf.render import distortion_loss, image_rays, march_rays, render_rays
 from factory.nerf.space import from_grid, inverse_spacing, spacing, to_grid
 from factory.synth import load_depth, make_scene
 from nsf.cli import main
@@ -84,6 +84,31 @@ def test_total_variation_needs_the_tensorial_encoder(tmp_path):
         fit_scene(tmp_path / "s", tiny("encoder.kind=hash", "fit.steps=1"), progress=False)
 
 
+def test_distortion_loss_is_the_pairwise_sum_and_prefers_one_sharp_surface():
+    S = 32
+    u = ((torch.arange(S) + 0.5) / S).expand(1, S)
+    w = torch.rand(1, S) / S
+    brute = (w[0, :, None] * w[0, None, :] * (u[0, :, None] - u[0, None, :]).abs()).sum() + (w ** 2).sum() / (3 * S)
+    assert torch.allclose(distortion_loss(w, u), brute, rtol=1e-5)
+    sharp, spread, split = torch.zeros(3, 1, S)
+    sharp[0, 10], spread[0, 5:15], split[0, [5, 25]] = 1.0, 0.1, 0.5
+    assert distortion_loss(sharp, u) < distortion_loss(spread, u) < distortion_loss(split, u)
+
+
+def test_distortion_loss_waits_for_its_share_of_the_budget(tmp_path):
+    make_scene(tmp_path / "s", "s", layout="room", n_views=4, width=16, height=12, texture_size=8)
+
+    def fitted(*overrides):
+        fit_scene(tmp_path / "s", tiny("fit.steps=6", "occupancy.enabled=false", *overrides), progress=False)
+        return torch.load(checkpoint_path(tmp_path / "s"), weights_only=True)["state"]
+
+    off = fitted("fit.distortion=0")
+    never = fitted("fit.distortion=0.5", "fit.distortion_from=1.0")
+    late = fitted("fit.distortion=0.5", "fit.distortion_from=0.5")
+    assert all(torch.equal(off[k], never[k]) for k in off)
+    assert not all(torch.equal(off[k], late[k]) for k in off)
+
+
 def test_hash_grid_levels_follow_the_growth_factor():
     enc = HashGrid(EncoderConfig(kind="hash", levels=5, log2_table_size=13, base_resolution=8, finest_resolution=128))
     assert enc.resolution.tolist() == [8, 16, 32, 64, 128]
@@ -104,14 +129,8 @@ def test_fit_reaches_25db_on_heldout_views(fitted_room):
     assert ckpt["config"]["preset"] == "tiny" and ckpt["steps"] == saved["steps"]
 
 
-STRICT_TARGETS = pytest.mark.xfail(strict=True, reason=(
-    "known gap (issue 3): the tiny fit's median relative depth error is 2.5% near and 5-9% on the "
-    "room's dim far wall; 30 px needs < 1.7% and 60 px < 0.8%; passing here must be noticed"))
-
-
 @pytest.mark.slow
-@pytest.mark.parametrize("target_px", [10.0, pytest.param(30.0, marks=STRICT_TARGETS),
-                                       pytest.param(60.0, marks=STRICT_TARGETS)])
+@pytest.mark.parametrize("target_px", [10.0, 30.0, 60.0])
 def test_rendered_disparity_matches_exact_disparity(fitted_room, target_px):
     """d = b fx / z from the NeRF's depth vs from the exact depth, at held-out poses, with b
     chosen so the exact median disparity is target_px."""

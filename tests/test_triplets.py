@@ -7,6 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 import torch
+from conftest import require_data
 
 from factory.consistency import warp_error, warp_ratios
 from factory.nerf import load_nerf
@@ -229,3 +230,27 @@ def test_scene_worker_renders_with_the_fitted_nerf(fitted_room):
     assert rec["meta"]["nerf_version"] == nerf.version and rec["center"].shape == (24, 32, 3)
     assert worker.stats()["rendered"] == 1
 
+
+
+FERN_STEPS = 600      # of the cpu preset's 1500: enough for the ratio (measured <= 0.27), ~2 min on 2 cores
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(1800)
+def test_fern_triplets_are_explained_by_their_disparity(tmp_path):
+    """The real-scene check: the cpu preset fitted on fern (LLFF, 20 photos), triplets at its
+    training viewpoints; warping right by -d (left by +d) to the center leaves at most a third
+    of the error of no warp, over AO >= 0.5 pixels."""
+    from factory.consistency import training_view_ratios
+    from factory.importers import import_llff
+    from factory.nerf import NerfConfig, fit_scene
+    from factory.nerf.config import CAPTURE_OVERRIDES
+    from factory.scene import Scene
+    from nsf.config import load, resolve_preset
+    root = tmp_path / "fern"
+    import_llff(require_data("scenes", "fern"), root, "fern")
+    config = load(NerfConfig, resolve_preset("cpu", "nerf"), [*CAPTURE_OVERRIDES, f"fit.steps={FERN_STEPS}"])
+    fit_scene(root, config, progress=False)
+    ratios = training_view_ratios(load_nerf(root), Scene.load(root), count=3)
+    assert len(ratios) == 3
+    assert max(max(pair) for pair in ratios) <= 1 / 3, ratios

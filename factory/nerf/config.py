@@ -70,9 +70,13 @@ class FitConfig:
     lr: float = 0.02                 # encoder learning rate
     mlp_lr: float = 0.005
     lr_decay: float = 0.1            # final / initial learning rate (exponential schedule)
+    pixel_jitter: bool = True        # rays through a random point of their pixel (False: the centre)
     loss: Literal["l2", "huber"] = "l2"
     huber_delta: float = 0.1
     distortion: float = 0.01         # weight of mip-NeRF 360's distortion loss (0: off)
+    distortion_from: float = 0.0     # fraction of the budget after which the distortion loss applies:
+                                     # on from the start it pulls far surfaces towards the cameras
+                                     # before they form; late, it only sharpens formed surfaces
     tv: float = 0.0                  # weight of the tensorial encoder's total variation (0: off)
     heldout_every: int = 8           # every 8th image (0, 8, 16, ...) is held out; 0: none
     eval_every: int = 0              # steps between held-out PSNR checks during fitting (0: only at the end)
@@ -88,6 +92,11 @@ class NerfConfig:
     occupancy: OccupancyConfig = _field(default_factory=OccupancyConfig)
     render: RenderConfig = _field(default_factory=RenderConfig)
     fit: FitConfig = _field(default_factory=FitConfig)
+
+
+# Overrides of any preset for real captures (unbounded, with a sky or far background): contract
+# space beyond the unit cube and learn an environment colour per direction.
+CAPTURE_OVERRIDES = ("render.contraction=true", "render.bound=1.0", "render.background=dir")
 
 
 def config_from_dict(data: dict) -> NerfConfig:

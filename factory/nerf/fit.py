@@ -23,7 +23,7 @@ import torch.nn.functional as F
 from factory.errors import FactoryError
 from factory.nerf.config import NerfConfig
 from factory.nerf.model import NerfModel, save_checkpoint
-from factory.nerf.render import distortion_loss, far_bound, pixel_rays, render_image, render_rays
+from factory.nerf.render import distortion_loss, pixel_rays, render_image, render_rays
 from factory.scene import Scene
 
 
@@ -52,13 +52,19 @@ class RayBatches:
         self.pose = torch.tensor(np.stack([scene.frames[i].cam_from_world for i in ids]),
                                  dtype=torch.float32, device=device)
 
-    def sample(self, n: int, generator: torch.Generator):
+    def sample(self, n: int, generator: torch.Generator, jitter: bool = True):
+        """n random training pixels -> (origins [n,3], dirs [n,3], rgb [n,3] in [0,1]). With
+        `jitter` each ray passes through a uniform random point of its pixel instead of its
+        centre, so the field is fitted to the pixel's footprint (what a camera pixel, and the
+        synthetic box filter, integrate) rather than to one point of it."""
         dev = self.pixels.device
         img = torch.randint(len(self.pixels), (n,), device=dev, generator=generator)
         hw = self.size[img]
         v = (torch.rand(n, device=dev, generator=generator) * hw[:, 0]).long().clamp_max(hw[:, 0] - 1)
         u = (torch.rand(n, device=dev, generator=generator) * hw[:, 1]).long().clamp_max(hw[:, 1] - 1)
-        o, d = pixel_rays(self.K[img], self.pose[img], u.float() + 0.5, v.float() + 0.5)
+        du, dv = (torch.rand(2, n, device=dev, generator=generator) if jitter
+                  else torch.full((2, n), 0.5, device=dev))
+        o, d = pixel_rays(self.K[img], self.pose[img], u.float() + du, v.float() + dv)
         return o, d, self.pixels[img, v, u].float() / 255
 
 
@@ -108,13 +114,12 @@ def fit_scene(scene_root: str | Path, config: NerfConfig, progress: bool = True,
         decay = fc.lr_decay ** min(spent, 1.0)
         for g, lr in zip(opt.param_groups, base_lrs):
             g["lr"] = lr * decay
-        o, d, target = data.sample(rays, gen)
+        o, d, target = data.sample(rays, gen, fc.pixel_jitter)
         out = render_rays(model, o, d, scene.near, scene.far, perturb=True, generator=gen)
         mse = F.mse_loss(out["rgb"], target)
         loss = mse if fc.loss == "l2" else F.huber_loss(out["rgb"], target, delta=fc.huber_delta)
-        if fc.distortion > 0:
-            loss = loss + fc.distortion * distortion_loss(out["weights"], out["t"], out["dt"], scene.near,
-                                                          far_bound(scene.far, config.render))
+        if fc.distortion > 0 and spent > fc.distortion_from:
+            loss = loss + fc.distortion * distortion_loss(out["weights"], out["u"])
         if fc.tv > 0:
             loss = loss + fc.tv * model.field.encoder.total_variation()
         opt.zero_grad(set_to_none=True)

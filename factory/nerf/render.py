@@ -69,7 +69,8 @@ def render_rays(model, origins: torch.Tensor, dirs: torch.Tensor, near: float, f
                 perturb: bool = False, use_grid: bool = True, generator=None) -> dict:
     """Volume-render rays (origins, dirs [R,3], dirs with camera z = 1) through `model`
     (a NerfModel). Returns rgb [R,3], depth [R] (z-depth), ao [R], and the number of
-    evaluated samples ("evaluated")."""
+    evaluated samples ("evaluated"); for the fitting losses, the weights [R,S] and the samples'
+    positions u [R,S] in the normalized spacing."""
     cfg = model.config.render
     t_far = far_bound(far, cfg)
     t, dt = sample_depths(len(origins), near, t_far, cfg, perturb, origins.device, generator)   # [R,S]
@@ -89,21 +90,22 @@ def render_rays(model, origins: torch.Tensor, dirs: torch.Tensor, near: float, f
     ao = w.sum(1)
     color = (w[..., None] * rgb).sum(1) + (1 - ao)[:, None] * model.field.background_rgb(unit, generator if perturb else None)
     depth = (w * t).sum(1) + (1 - ao) * t_far
+    knee = cfg.bound if cfg.contraction else None
+    s0, s1 = spacing(torch.tensor(near), knee), spacing(torch.tensor(t_far), knee)
     return {"rgb": color, "depth": depth, "ao": ao, "evaluated": int(mask.sum()),
-            "weights": w, "t": t, "dt": dt}
+            "weights": w, "u": (spacing(t, knee) - s0) / (s1 - s0)}        # u [R,S]: normalized spacing
 
 
-def distortion_loss(weights: torch.Tensor, t: torch.Tensor, dt: torch.Tensor, near: float, far: float) -> torch.Tensor:
-    """mip-NeRF 360's distortion loss on [R,S] weights at sorted depths t (intervals dt),
-    with t normalized to [0,1] over [near, far]: sum_ij w_i w_j |u_i - u_j| + 1/3 sum_i w_i^2 du_i,
-    the pairwise term in O(S) via prefix sums. Mean over rays; it concentrates each ray's
-    weight, removing fog and sharpening depth."""
-    u = (t - near) / (far - near)
-    du = dt / (far - near)
+def distortion_loss(weights: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+    """mip-NeRF 360's distortion loss on [R,S] weights of S equal bins at sorted positions u
+    [R,S] in the normalized sample spacing ([0,1] from near to far, so far contracted space
+    counts like near space): sum_ij w_i w_j |u_i - u_j| + 1/3 sum_i w_i^2 / S, the pairwise
+    term in O(S) via prefix sums. Mean over rays; it concentrates each ray's weight, removing
+    fog and sharpening depth."""
     w_before = torch.cumsum(weights, 1) - weights                     # [R,S] sum_{j<i} w_j
     wu_before = torch.cumsum(weights * u, 1) - weights * u             # [R,S] sum_{j<i} w_j u_j
     pairwise = 2 * (weights * (u * w_before - wu_before)).sum(1)
-    return (pairwise + (weights ** 2 * du).sum(1) / 3).mean()
+    return (pairwise + (weights ** 2).sum(1) / (3 * weights.shape[1])).mean()
 
 
 @torch.no_grad()
