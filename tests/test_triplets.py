@@ -232,7 +232,7 @@ def test_scene_worker_renders_with_the_fitted_nerf(fitted_room):
 
 
 
-FERN_STEPS = 600      # of the cpu preset's 1500: enough for the ratio (measured <= 0.27), ~2 min on 2 cores
+FERN_STEPS = 400      # of the cpu preset's 1500: enough for the ratio (benchmarks/nerf.py, the same fit: <= 0.25), ~1.5 min on 2 cores
 
 
 @pytest.mark.slow
