@@ -9,12 +9,16 @@ import pytest
 import torch
 from conftest import require_data
 
-from factory.consistency import warp_error, warp_ratios
-from factory.nerf import load_nerf
+from factory.consistency import training_view_ratios, warp_error, warp_ratios
+from factory.importers import import_llff
+from factory.nerf import NerfConfig, fit_scene, load_nerf
+from factory.nerf.config import CAPTURE_OVERRIDES
+from factory.scene import Scene
 from factory.synth import SynthRenderer, make_scene
 from factory.triplets import (PoseMix, TripletConfig, interpolate_pose, jitter_pose, quality_reason,
                               render_intrinsics, render_stereo_views, render_triplet, sample_pose,
                               sample_triplet)
+from nsf.config import load, resolve_preset
 
 
 @pytest.fixture(scope="module")
@@ -231,7 +235,6 @@ def test_scene_worker_renders_with_the_fitted_nerf(fitted_room):
     assert worker.stats()["rendered"] == 1
 
 
-
 FERN_STEPS = 400      # of the cpu preset's 1500: enough for the ratio (benchmarks/nerf.py, the same fit: <= 0.25), ~1.5 min on 2 cores
 
 
@@ -241,12 +244,6 @@ def test_fern_triplets_are_explained_by_their_disparity(tmp_path):
     """The real-scene check: the cpu preset fitted on fern (LLFF, 20 photos), triplets at its
     training viewpoints; warping right by -d (left by +d) to the center leaves at most a third
     of the error of no warp, over AO >= 0.5 pixels."""
-    from factory.consistency import training_view_ratios
-    from factory.importers import import_llff
-    from factory.nerf import NerfConfig, fit_scene
-    from factory.nerf.config import CAPTURE_OVERRIDES
-    from factory.scene import Scene
-    from nsf.config import load, resolve_preset
     root = tmp_path / "fern"
     import_llff(require_data("scenes", "fern"), root, "fern")
     config = load(NerfConfig, resolve_preset("cpu", "nerf"), [*CAPTURE_OVERRIDES, f"fit.steps={FERN_STEPS}"])

@@ -45,10 +45,11 @@ def image_rays(K: torch.Tensor, cam_from_world: torch.Tensor, height: int, width
 
 
 def sample_depths(n_rays: int, near: float, far: float, cfg: RenderConfig, perturb: bool,
-                  device, generator=None) -> tuple[torch.Tensor, torch.Tensor]:
-    """Sample z-depths t [R,S] and their interval lengths in t [R,S], uniform in the spacing
-    of factory/nerf/space.py. Fitting (perturb): cfg.samples per ray, jittered within each
-    bin; rendering: cfg.render_samples (or cfg.samples) at the bin centres."""
+                  device, generator=None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Sample z-depths t [R,S], their interval lengths in t [R,S] and their positions u [R,S]
+    in the normalized spacing ([0,1] from near to far), uniform in the spacing of
+    factory/nerf/space.py. Fitting (perturb): cfg.samples per ray, jittered within each bin;
+    rendering: cfg.render_samples (or cfg.samples) at the bin centres."""
     n = cfg.samples if perturb or not cfg.render_samples else cfg.render_samples
     knee = cfg.bound if cfg.contraction else None
     s0, s1 = spacing(torch.tensor(near), knee), spacing(torch.tensor(far), knee)
@@ -58,7 +59,8 @@ def sample_depths(n_rays: int, near: float, far: float, cfg: RenderConfig, pertu
     else:
         f = torch.full((n_rays, n), 0.5, device=device)
     width = (edges[1:] - edges[:-1]).expand(n_rays, -1)              # [R,S]
-    return edges[:-1] + f * width, width
+    t = edges[:-1] + f * width
+    return t, width, (spacing(t, knee) - s0.to(device)) / (s1 - s0).to(device)
 
 
 def far_bound(far: float, cfg: RenderConfig) -> float:
@@ -73,7 +75,7 @@ def render_rays(model, origins: torch.Tensor, dirs: torch.Tensor, near: float, f
     positions u [R,S] in the normalized spacing."""
     cfg = model.config.render
     t_far = far_bound(far, cfg)
-    t, dt = sample_depths(len(origins), near, t_far, cfg, perturb, origins.device, generator)   # [R,S]
+    t, dt, u = sample_depths(len(origins), near, t_far, cfg, perturb, origins.device, generator)   # [R,S]
     length = dirs.norm(dim=-1, keepdim=True)                         # [R,1]
     unit = dirs / length
     g = to_grid(origins[:, None] + t[..., None] * dirs[:, None], cfg.bound, cfg.contraction)  # [R,S,3]
@@ -90,10 +92,7 @@ def render_rays(model, origins: torch.Tensor, dirs: torch.Tensor, near: float, f
     ao = w.sum(1)
     color = (w[..., None] * rgb).sum(1) + (1 - ao)[:, None] * model.field.background_rgb(unit, generator if perturb else None)
     depth = (w * t).sum(1) + (1 - ao) * t_far
-    knee = cfg.bound if cfg.contraction else None
-    s0, s1 = spacing(torch.tensor(near), knee), spacing(torch.tensor(t_far), knee)
-    return {"rgb": color, "depth": depth, "ao": ao, "evaluated": int(mask.sum()),
-            "weights": w, "u": (spacing(t, knee) - s0) / (s1 - s0)}        # u [R,S]: normalized spacing
+    return {"rgb": color, "depth": depth, "ao": ao, "evaluated": int(mask.sum()), "weights": w, "u": u}
 
 
 def distortion_loss(weights: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
@@ -122,7 +121,7 @@ def march_rays(model, origins: torch.Tensor, dirs: torch.Tensor, near: float, fa
     cfg = model.config.render
     t_far = far_bound(far, cfg)
     n, dev = len(origins), origins.device
-    t, dt = sample_depths(1, near, t_far, cfg, False, dev)             # [1,S]: the same for every ray
+    t, dt, _ = sample_depths(1, near, t_far, cfg, False, dev)          # [1,S]: the same for every ray
     length = dirs.norm(dim=-1)                                         # [R]
     unit = dirs / length[:, None]
     ao, depth, color = torch.zeros(n, device=dev), torch.zeros(n, device=dev), torch.zeros(n, 3, device=dev)
