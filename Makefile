@@ -4,7 +4,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.nsf-installed
 
-.PHONY: install test demo clean
+.PHONY: install test test-fast demo clean
 
 install: $(STAMP)
 
@@ -22,6 +22,10 @@ $(STAMP): pyproject.toml
 
 test: install
 	$(PY) -m pytest -q $(PYTEST_ARGS)
+
+# The edit loop: everything but the slow and the Ray tests.
+test-fast: install
+	$(PY) -m pytest -q -m "not slow and not ray" $(PYTEST_ARGS)
 
 demo: install
 	$(VENV)/bin/nsf demo $(DEMO_ARGS)
