@@ -70,10 +70,13 @@ def writer_loop(store: Store, coordinator, scene: str, stop: Callable[[], bool],
 
 def _writer_main(url: str, address: str, authkey_hex: str, scene: str, seconds: float) -> None:
     """Entry of a writer process (`python -m buffer.check writer ...`); writes for `seconds`
-    (or until the parent kills it)."""
+    (or until the parent kills it). The storage options come as JSON on stdin (not in argv,
+    where other users could read credentials)."""
+    storage_options = json.loads(sys.stdin.read() or "{}")
     client = CoordinatorClient(address, bytes.fromhex(authkey_hex))
     deadline = time.time() + seconds
-    writer_loop(Store.open(url), client, scene, lambda: time.time() >= deadline, np.random.default_rng())
+    store = Store.open(url, storage_options=storage_options or None)
+    writer_loop(store, client, scene, lambda: time.time() >= deadline, np.random.default_rng())
 
 
 class _Writers:
@@ -82,8 +85,10 @@ class _Writers:
 
     LIFETIME = 3600.0  # writer processes outlive the test; they are killed at its end
 
-    def __init__(self, coordinator: Coordinator, url: str, count: int, in_process: bool) -> None:
+    def __init__(self, coordinator: Coordinator, url: str, count: int, in_process: bool,
+                 storage_options: dict | None = None) -> None:
         self.coordinator, self.url, self.in_process = coordinator, url, in_process
+        self.storage_options = storage_options or {}
         self.scenes = [f"s{k}" for k in range(count)]
         self.stopped = threading.Event()
         self.server = None if in_process else CoordinatorServer(coordinator)
@@ -95,8 +100,11 @@ class _Writers:
                 self.coordinator.store, self.coordinator, scene, self.stopped.is_set, np.random.default_rng(k)))
             worker.start()
             return worker
-        return subprocess.Popen([sys.executable, "-m", "buffer.check", "writer", self.url, self.server.address,
-                                 self.server.authkey.hex(), scene, repr(self.LIFETIME)])
+        process = subprocess.Popen([sys.executable, "-m", "buffer.check", "writer", self.url, self.server.address,
+                                    self.server.authkey.hex(), scene, repr(self.LIFETIME)], stdin=subprocess.PIPE)
+        with process.stdin:
+            process.stdin.write(json.dumps(self.storage_options).encode())
+        return process
 
     def wait_started(self, timeout: float = 120.0) -> None:
         """Return once every writer has committed once (start-up is not part of the test)."""
@@ -142,13 +150,13 @@ def _count_batch(batch: dict, counts: dict) -> None:
         counts["mixed_versions"] += verdict == "mixed"
 
 
-def _audit(coordinator: Coordinator, url: str) -> dict:
+def _audit(coordinator: Coordinator, url: str, storage_options: dict | None) -> dict:
     """lost_committed: ready slots that do not read back valid or that a rebuilt index lacks.
     A writer killed between its meta row and its commit leaves a complete sample that the
     rebuilt index lists although the coordinator never did: counted as uncommitted_complete
     (and those failing validation, which should never happen, as uncommitted_invalid)."""
     ready = {(slot, version) for slot, state, version, _ in coordinator.index_table() if state == "ready"}
-    rebuilt, _ = rebuild(Store.open(url))
+    rebuilt, _ = rebuild(Store.open(url, storage_options=storage_options))
     rebuilt_ready = {(slot, version) for slot, state, version, _ in rebuilt.table() if state == "ready"}
     extra = rebuilt_ready - ready
     return {"lost_committed": len(ready - rebuilt_ready) + sum(
@@ -158,20 +166,21 @@ def _audit(coordinator: Coordinator, url: str) -> dict:
 
 
 def run_check(location: str, writers: int = 2, seconds: float = 10.0, height: int = 32, width: int = 48,
-              capacity: int = 32, batch_size: int = 4, min_reads: int = 0) -> dict:
-    """Hammer a temporary buffer under `location` (path or fsspec URL) for `seconds` (longer,
-    up to 10x, until `min_reads` samples were read), audit it, remove it; returns the counts."""
+              capacity: int = 32, batch_size: int = 4, min_reads: int = 0, storage_options: dict | None = None) -> dict:
+    """Hammer a temporary buffer under `location` (path or fsspec URL, opened with the fsspec
+    `storage_options`) for `seconds` (longer, up to 10x, until `min_reads` samples were read),
+    audit it, remove it; returns the counts."""
     url = location.rstrip("/") + f"/nsf-check-{uuid.uuid4().hex[:8]}"
-    fs, fs_path = fsspec.core.url_to_fs(url)
+    fs, fs_path = fsspec.core.url_to_fs(url, **(storage_options or {}))
     in_process = url.startswith("memory://")
     config = BufferConfig(url=url, capacity=capacity, height=height, width=width, min_fill=1,
-                          lease_seconds=2.0, snapshot_seconds=1.0, seed=0)
+                          lease_seconds=2.0, snapshot_seconds=1.0, seed=0, storage_options=dict(storage_options or {}))
     start = time.time()
-    coordinator = Coordinator(config, Store.create(url, capacity, height, width))
+    coordinator = Coordinator(config, Store.create(url, capacity, height, width, storage_options=storage_options))
     counts = {"reads": 0, "torn": 0, "mixed_versions": 0}
     team = None
     try:
-        team = _Writers(coordinator, url, writers, in_process)
+        team = _Writers(coordinator, url, writers, in_process, storage_options)
         team.wait_started()
         begin, killed = time.time(), in_process
         reader = Reader(coordinator.store, coordinator, batch_size, prefetch=2)
@@ -189,7 +198,7 @@ def run_check(location: str, writers: int = 2, seconds: float = 10.0, height: in
         team.stop()
         time.sleep(config.lease_seconds + 0.2)  # let the leases of killed writers expire
         stats = coordinator.stats()
-        return {**counts, "writes": stats["inserts"], **_audit(coordinator, url),
+        return {**counts, "writes": stats["inserts"], **_audit(coordinator, url, storage_options),
                 "expired_leases": stats["expired_leases"], "dropped_reads": reader.counts["dropped"],
                 "seconds": round(time.time() - start, 2), "url": url}
     finally:

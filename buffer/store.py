@@ -10,7 +10,7 @@ shard is rewritten whole, so concurrent writers of neighbouring slots would lose
 Chunk keys use zarr v3's default encoding with the "." separator (``left/c.7.0.0.0`` is slot
 7), so a local store is one flat folder per array: writing a slot creates no directories
 (the "/" separator nests up to four folders per chunk; creating them took 0.4-1.4 ms of a
-3-4 ms first write of a 384x768 slot here).
+3-4 ms first write of a 768x384 slot here).
 Stores made with "/" open and work the same (the key encoding is read from zarr's metadata).
 
 A meta row is a little-endian uint32 payload length followed by a msgpack map; length 0 means
@@ -211,7 +211,22 @@ def get_chunks(slot: int, sources: list[SlotChunks], direct: bool) -> list[Buffe
 
 def _describe(schema: dict) -> str:
     return (f"schema {schema.get('schema')}, capacity {schema.get('capacity')}, "
-            f"{schema.get('height')}x{schema.get('width')}, meta_bytes {schema.get('meta_bytes')}")
+            f"height {schema.get('height')}, width {schema.get('width')}, meta_bytes {schema.get('meta_bytes')}")
+
+
+def _check_new_folder(name: str, folder: Path) -> None:
+    """BufferError unless a buffer can be created in the local `folder` (new, or empty)."""
+    if folder.is_file():
+        raise BufferError(f"{name} is a file, not a buffer: point the buffer at a new folder or an existing buffer")
+    if folder.is_dir() and any(folder.iterdir()):
+        if (folder / "zarr.json").exists():
+            raise BufferError(f"{name}: a store already exists there; open it, or pick another path")
+        raise BufferError(f"{name}: the folder exists and is not empty; a buffer needs a new or empty folder")
+    existing = next(p for p in (folder, *folder.parents) if p.exists())
+    if not existing.is_dir():
+        raise BufferError(f"{name}: {existing} is a file, not a folder; point the buffer at a path under a folder")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise BufferError(f"{name}: cannot create the buffer, {existing} is not writable; pick a writable path")
 
 
 class Store:
@@ -258,10 +273,8 @@ class Store:
         if compression not in ("lz4", "none"):
             raise BufferError(f"{name}: compression must be lz4 or none, got {compression!r}")
         local = cls._location(url, storage_options)["store"]
-        if isinstance(local, str) and "://" not in local and Path(local).is_dir() and any(Path(local).iterdir()):
-            if (Path(local) / "zarr.json").exists():
-                raise BufferError(f"{name}: a store already exists there; open it, or pick another path")
-            raise BufferError(f"{name}: the folder exists and is not empty; a buffer needs a new or empty folder")
+        if isinstance(local, str) and "://" not in local:
+            _check_new_folder(name, Path(local))
         schema = {"schema": SCHEMA_VERSION, "checksum": "xxh3_64", "capacity": int(capacity),
                   "height": int(height), "width": int(width), "meta_bytes": int(meta_bytes),
                   "compression": compression, "created": time.time()}
@@ -272,6 +285,9 @@ class Store:
             raise BufferError(f"{name}: a store already exists there; open it, or pick another path") from None
         except OSError as e:
             raise BufferError(f"{name}: cannot create the buffer ({e}); check the path and free space") from None
+        except Exception as e:  # noqa: BLE001 - a remote store's client errors (botocore's are no OSErrors)
+            raise BufferError(f"{name}: cannot create the buffer ({str(e).splitlines()[0]}); check the URL and its "
+                              f"storage options (endpoint, credentials)") from None
 
         def compressors(dtype: str) -> list:
             if compression == "none":
@@ -302,12 +318,15 @@ class Store:
         try:
             group = zarr.open_group(mode="r" if read_only else "r+", zarr_format=3,
                                     **cls._location(url, storage_options))
-        except Exception as e:  # noqa: BLE001 - any failure to find a group means "not a buffer"
-            raise BufferError(f"{name}: not a replay buffer ({type(e).__name__}: {e}); "
-                              f"create one with Store.create or `nsf run`") from None
+        except FileNotFoundError:  # zarr's "no group here" is one too
+            raise BufferError(f"{name}: not a replay buffer (nothing there); pass a buffer folder written by "
+                              f"`nsf run` (WORKSPACE/buffers/NAME)") from None
+        except Exception as e:  # noqa: BLE001 - a remote store's client errors (botocore's are no OSErrors)
+            raise BufferError(f"{name}: cannot open the buffer ({str(e).splitlines()[0]}); check the URL and its "
+                              f"storage options (endpoint, credentials)") from None
         schema = group.attrs.get(ATTR)
         if not isinstance(schema, dict):
-            raise BufferError(f"{name}: a Zarr group but not a replay buffer (no '{ATTR}' attribute)")
+            raise BufferError(f"{name}: a Zarr store but not a replay buffer (it has no buffer schema)")
         if schema.get("schema") != SCHEMA_VERSION:
             raise BufferError(f"{name}: buffer schema {schema.get('schema')} but this code reads schema "
                               f"{SCHEMA_VERSION}; use a new buffer path")
@@ -319,18 +338,41 @@ class Store:
         return cls(group, name)
 
     @classmethod
+    def _group_exists(cls, config) -> bool:
+        try:
+            zarr.open_group(mode="r", zarr_format=3, **cls._location(config.url, config.storage_options or None))
+        except Exception:  # noqa: BLE001 - nothing readable there
+            return False
+        return True
+
+    @staticmethod
+    def _expect(config) -> dict:
+        return {"capacity": config.capacity, "height": config.height, "width": config.width,
+                "meta_bytes": config.meta_bytes}
+
+    @classmethod
     def open_or_create(cls, config) -> "Store":
         """The store of a `BufferConfig`: opened if it exists (shape checked), else created."""
-        expect = {"capacity": config.capacity, "height": config.height, "width": config.width,
-                  "meta_bytes": config.meta_bytes}
         options = config.storage_options or None
-        try:
-            zarr.open_group(mode="r", zarr_format=3, **cls._location(config.url, options))
-        except Exception:  # noqa: BLE001 - nothing there yet: create it
+        if not cls._group_exists(config):
             return cls.create(config.url, config.capacity, config.height, config.width,
                               compression=config.compression, meta_bytes=config.meta_bytes,
                               storage_options=options)
-        return cls.open(config.url, storage_options=options, expect=expect)
+        return cls.open(config.url, storage_options=options, expect=cls._expect(config))
+
+    @classmethod
+    def check(cls, config) -> None:
+        """BufferError unless `open_or_create(config)` can succeed, creating and changing nothing:
+        an existing store is opened read-only and its shape compared with the config; a local
+        path must be a new or empty folder under a writable one (a remote URL with no store yet is
+        only checked when it is created)."""
+        options = config.storage_options or None
+        if cls._group_exists(config):
+            cls.open(config.url, storage_options=options, read_only=True, expect=cls._expect(config))
+            return
+        local = cls._location(config.url, options)["store"]
+        if isinstance(local, str) and "://" not in local:
+            _check_new_folder(str(config.url), Path(local))
 
     # -- slot I/O --------------------------------------------------------------------------
     def _check_slot(self, slot: int) -> int:

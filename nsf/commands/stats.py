@@ -4,6 +4,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from nsf import storage_options
+
 HELP = "replay-buffer statistics, live from a job or from a store on disk"
 
 
@@ -11,6 +13,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("path", nargs="?", help="buffer store: a directory or an fsspec URL (memory://, s3://...); "
                                                 "omit it for the running job (--address)")
     parser.add_argument("--json", action="store_true", help="print the stats dict as one JSON line")
+    storage_options.add_argument(parser)
     parser.add_argument("--plot", type=Path, metavar="PNG",
                         help="also draw per-scene disparity distributions and the fill/rate history")
     from nsf import stats_live
@@ -20,7 +23,7 @@ def add_arguments(parser) -> None:
 def _load(args) -> dict:
     """The stats dict to show: from the store on disk (no running job needed)."""
     from buffer import Store, offline_stats
-    return offline_stats(Store.open(args.path, read_only=True))
+    return offline_stats(Store.open(args.path, read_only=True, storage_options=storage_options.options(args) or None))
 
 
 def run(args) -> int:
