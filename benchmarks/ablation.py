@@ -43,6 +43,7 @@ from learner.evaluate import evaluate, model_predictor  # noqa: E402
 from learner.models import build_model  # noqa: E402
 from learner.train import BufferSource, Learner  # noqa: E402
 from nsf.demo import DemoConfig, at_scale, eval_datasets  # noqa: E402
+from nsf.sizes import parse_size  # noqa: E402
 
 ROWS = ("A", "C", "F", "I")
 
@@ -55,14 +56,14 @@ def procedural_buffer(work: Path, args) -> str:
     from factory.triplets import TripletConfig
     from factory.worker import SceneWorker
     from nsf.config import load, resolve_preset
-    width, height = args.scene_size
+    height, width = args.scene_hw
     nerf = load(NerfConfig, resolve_preset("tiny", "nerf"), [f"fit.steps={args.nerf_steps}"])
-    triplets = TripletConfig(height=args.buffer_size[0], width=args.buffer_size[1],
+    triplets = TripletConfig(height=args.buffer_hw[0], width=args.buffer_hw[1],
                              disparity_range=tuple(args.disparity_range), min_ao_fraction=0.0)
     url = str(work / "buffer")
-    store = Store.create(url, args.samples, args.buffer_size[0], args.buffer_size[1])
-    coordinator = Coordinator(BufferConfig(url=url, capacity=args.samples, height=args.buffer_size[0],
-                                           width=args.buffer_size[1], min_fill=0), store)
+    store = Store.create(url, args.samples, args.buffer_hw[0], args.buffer_hw[1])
+    coordinator = Coordinator(BufferConfig(url=url, capacity=args.samples, height=args.buffer_hw[0],
+                                           width=args.buffer_hw[1], min_fill=0), store)
     writer = Writer(store, coordinator)
     workers = []
     for k, layout in enumerate(("room", "forward")):
@@ -90,8 +91,8 @@ def train_row(row: str | None, url: str, run_dir: Path, args) -> tuple[torch.nn.
     if row is None:
         torch.manual_seed(args.seed)                  # the Learner's seeding before it builds the model
         return build_model("tiny"), 0.0
-    eraser = (max(1, args.crop[0] // 8), max(2, args.crop[0] // 4))
-    config = TrainConfig(model="tiny", iters=8, batch_size=2, crop=tuple(args.crop), lr=args.lr,
+    eraser = (max(1, args.crop_hw[0] // 8), max(2, args.crop_hw[0] // 4))
+    config = TrainConfig(model="tiny", iters=8, batch_size=2, crop=args.crop_hw, lr=args.lr,
                          steps=max(1, args.steps), checkpoint_every=max(1, args.steps),
                          log_every=max(1, args.steps // 20), image_every=0, seed=args.seed, loss_row=row,
                          augment=AugmentConfig(eraser_size=eraser))
@@ -130,13 +131,13 @@ def main() -> None:
     parser.add_argument("--buffer", type=Path, default=None, help="copy this existing buffer instead of rendering one")
     parser.add_argument("--samples", type=int, default=32, help="triplets rendered into a new buffer")
     parser.add_argument("--views", type=int, default=12)
-    parser.add_argument("--scene-size", type=int, nargs=2, default=[240, 180], metavar=("W", "H"))
+    parser.add_argument("--scene-size", dest="scene_hw", type=parse_size, default=(180, 240), metavar="WxH")
     parser.add_argument("--nerf-steps", type=int, default=300)
     parser.add_argument("--renderer", choices=("nerf", "exact"), default="nerf",
                         help="render the new buffer with fitted tiny NeRFs or the exact ray caster (AO = 1)")
-    parser.add_argument("--buffer-size", type=int, nargs=2, default=[112, 224], metavar=("H", "W"))
+    parser.add_argument("--buffer-size", dest="buffer_hw", type=parse_size, default=(112, 224), metavar="WxH")
     parser.add_argument("--disparity-range", type=float, nargs=2, default=[3.0, 28.0])
-    parser.add_argument("--crop", type=int, nargs=2, default=[96, 192], metavar=("H", "W"))
+    parser.add_argument("--crop", dest="crop_hw", type=parse_size, default=(96, 192), metavar="WxH")
     parser.add_argument("--eval-scale", type=float, default=0.5)
     parser.add_argument("--middlebury-limit", type=int, default=None, help="first N Middlebury pairs only")
     parser.add_argument("--seed", type=int, default=0)
@@ -144,7 +145,7 @@ def main() -> None:
     args = parser.parse_args()
     if args.quick:
         args.steps, args.samples, args.views, args.nerf_steps = 3, 6, 8, 40
-        args.scene_size, args.buffer_size, args.crop = [160, 120], [64, 128], [64, 128]
+        args.scene_hw, args.buffer_hw, args.crop_hw = (120, 160), (64, 128), (64, 128)
         args.disparity_range, args.eval_scale, args.middlebury_limit = [2.0, 12.0], 0.2, 2
         args.renderer = "exact"
     rows = [r.strip() for r in args.rows.split(",") if r.strip()]

@@ -1,6 +1,6 @@
 """Replay-buffer throughput against plain .npy files, measured in one run; prints one JSON line.
 
-Triplet samples of 384x768 (left/center/right uint8, disparity float32, ao float16: 4.42 MB)
+Triplet samples of 768x384 (left/center/right uint8, disparity float32, ao float16: 4.42 MB)
 with smooth, render-like content. Writes through Writer (checksums, summary, lease, arrays,
 meta, commit) by 1 writer (in process) and by 2 writer processes (as scene workers are; the
 coordinator is served over buffer.service, lease_ahead: one round trip per record) vs

@@ -8,11 +8,11 @@ The writer runs in this process (it shares the CPU with the learner: the harsh c
 during the memory blocks too, so both see the same CPU load. On a shared machine wall-clock
 figures follow other processes' load; ``streaming_efficiency_cpu`` compares the training
 thread's CPU seconds per step (plus its data waits) instead, which that load does not move.
-Optionally (--inference-size H W) the milliseconds of one inference at --inference-iters.
+Sizes are WIDTHxHEIGHT. Optionally (--inference-size WxH) the milliseconds of one inference at --inference-iters.
 
-    .venv/bin/python benchmarks/learner.py                       # CPU: tiny, 128x256, batch 2
-    .venv/bin/python benchmarks/learner.py --preset raft-stereo --crop 384 768 --steps 20 \\
-        --inference-size 496 736 --device cuda                   # GPU figures
+    .venv/bin/python benchmarks/learner.py                       # CPU: tiny, 256x128, batch 2
+    .venv/bin/python benchmarks/learner.py --preset raft-stereo --crop 768x384 --steps 20 \\
+        --inference-size 736x496 --device cuda                   # GPU figures
 """
 from __future__ import annotations
 
@@ -33,6 +33,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from buffer import BufferConfig, Coordinator, Reader, Store, Writer  # noqa: E402
 from learner.config import AugmentConfig, TrainConfig  # noqa: E402
 from learner.train import BufferSource, Learner  # noqa: E402
+from nsf.sizes import format_size, parse_size  # noqa: E402
 
 
 def render_records(root: Path, n: int, height: int, width: int) -> list[dict]:
@@ -77,9 +78,9 @@ def timed_steps(learner: Learner, steps: int) -> tuple[float, float, float]:
     return time.perf_counter() - start, time.thread_time() - cpu, wait
 
 
-def inference_ms(model: torch.nn.Module, size: tuple[int, int], iters: int, device: torch.device, repeats: int) -> float:
+def inference_ms(model: torch.nn.Module, hw: tuple[int, int], iters: int, device: torch.device, repeats: int) -> float:
     model.eval()
-    pair = torch.rand(2, 1, 3, *size, device=device) * 255
+    pair = torch.rand(2, 1, 3, *hw, device=device) * 255          # [2,1,3,H,W]
     with torch.no_grad():
         model(pair[0], pair[1], iters=iters, final_only=True)
         if device.type == "cuda":
@@ -96,7 +97,7 @@ def inference_ms(model: torch.nn.Module, size: tuple[int, int], iters: int, devi
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--preset", default="tiny")
-    parser.add_argument("--crop", type=int, nargs=2, default=[128, 256], metavar=("H", "W"))
+    parser.add_argument("--crop", dest="crop_hw", type=parse_size, default=(128, 256), metavar="WxH")
     parser.add_argument("--batch", type=int, default=2)
     parser.add_argument("--iters", type=int, default=None, help="GRU iterations (default: the preset's train_iters)")
     parser.add_argument("--steps", type=int, default=5, help="steps per timed block")
@@ -105,12 +106,12 @@ def main() -> None:
                         help="writer records per learner step, paced from the warm-up speed (0 = unthrottled)")
     parser.add_argument("--device", default="auto")
     parser.add_argument("--no-amp", action="store_true")
-    parser.add_argument("--inference-size", type=int, nargs=2, default=None, metavar=("H", "W"))
+    parser.add_argument("--inference-size", dest="inference_hw", type=parse_size, default=None, metavar="WxH")
     parser.add_argument("--inference-iters", type=int, default=32)
     args = parser.parse_args()
 
     from learner.models import PRESETS
-    height, width = args.crop
+    height, width = args.crop_hw
     iters = args.iters or PRESETS[args.preset].train_iters
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
@@ -165,10 +166,10 @@ def main() -> None:
         if device.type == "cuda":
             result["peak_gpu_mib"] = round(torch.cuda.max_memory_allocated(device) / 2 ** 20, 1)
             result["gpu"] = torch.cuda.get_device_name(device)
-        if args.inference_size:
-            result["inference_size"] = args.inference_size
+        if args.inference_hw:
+            result["inference_size"] = format_size(args.inference_hw)
             result["inference_iters"] = args.inference_iters
-            result["inference_ms"] = round(inference_ms(memory.model, tuple(args.inference_size),
+            result["inference_ms"] = round(inference_ms(memory.model, args.inference_hw,
                                                         args.inference_iters, device, repeats=3), 2)
         reader.close()
         coordinator.close()

@@ -2,10 +2,10 @@
 
 - params per preset;
 - ``tiny`` training step (forward + backward over its train iterations) at 128x256, batch 2;
-- ``tiny`` inference at 32 iterations on a Middlebury-Q-sized pair (480x640, a multiple of 32);
+- ``tiny`` inference at 32 iterations on a Middlebury-Q-sized pair (640x480, a multiple of 32);
 - correlation state kept by the all-pairs and lean lookups (bytes each holds beyond the feature
-  maps) and one lookup's time, for ``raft-stereo`` (1/4 res) and ``tiny`` (1/8), at 480x640 and
-  on a 240x2880 strip (Middlebury-F width): the volume grows with width squared, lean linearly.
+  maps) and one lookup's time, for ``raft-stereo`` (1/4 res) and ``tiny`` (1/8), at 640x480 and
+  on a 2880x240 strip (Middlebury-F width): the volume grows with width squared, lean linearly.
 
 Run: ``OMP_NUM_THREADS=1 .venv/bin/python benchmarks/models.py [--threads N] [--repeats R]``.
 """
@@ -24,6 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from learner.models import PRESETS, build_model, describe  # noqa: E402
 from learner.models.corr import AllPairsCorr, LeanCorr  # noqa: E402
+from nsf.sizes import format_size  # noqa: E402
 
 
 def _seconds(fn, repeats: int) -> float:
@@ -68,7 +69,7 @@ def corr_memory(preset: str, height: int, width: int) -> dict:
     h, w = height // 2 ** c.n_downsample, width // 2 ** c.n_downsample
     fmap1, fmap2 = torch.randn(1, c.feature_dim, h, w), torch.randn(1, c.feature_dim, h, w)
     positions = torch.rand(1, 1, h, w) * w
-    out = {"image": f"{height}x{width}", "grid": f"{h}x{w}", "feature_dim": c.feature_dim}
+    out = {"image": format_size((height, width)), "grid": format_size((h, w)), "feature_dim": c.feature_dim}
     for name, kind in (("all_pairs", AllPairsCorr), ("lean", LeanCorr)):
         corr = kind(fmap1, fmap2, c.corr_levels, c.corr_radius)
         with torch.no_grad():
@@ -91,7 +92,7 @@ def main() -> None:
         "params": {name: describe(name)["params"] for name in PRESETS},
         "tiny_train_step_s_128x256_b2": round(train_step_seconds(args.repeats), 3),
         "tiny_train_iters": PRESETS["tiny"].train_iters,
-        "tiny_inference_s_480x640_32iters": round(inference_seconds(args.repeats), 3),
+        "tiny_inference_s_640x480_32iters": round(inference_seconds(args.repeats), 3),
         # Middlebury-Q size, and a 240-row strip at Middlebury-F width (state grows linearly with rows).
         "corr": [corr_memory(p, h, w) for p in ("raft-stereo", "tiny") for h, w in ((480, 640), (240, 2880))],
     }

@@ -6,7 +6,7 @@
   contracted space);
 - rays/s of the same fitted model rendered with the occupancy grid and densely (the ratio is
   the figure), in the same run;
-- triplets/s at 256x512 and 384x768 through factory.triplets when it exists;
+- triplets/s at 512x256 and 768x384 through factory.triplets when it exists;
 - peak memory (process RSS; CUDA allocator peak when on a GPU).
 
 Usage: python benchmarks/nerf.py [--device cpu|cuda] [--steps N] [--quick]
@@ -35,6 +35,7 @@ from factory.nerf.render import image_rays, march_rays, render_rays  # noqa: E40
 from factory.scene import Scene  # noqa: E402
 from factory.synth import make_scene  # noqa: E402
 from nsf.config import load, resolve_preset  # noqa: E402
+from nsf.sizes import format_size  # noqa: E402
 
 
 def preset(name: str, overrides: list[str]) -> NerfConfig:
@@ -115,7 +116,7 @@ def triplets_per_second(renderer, scene: Scene, sizes, count: int) -> dict:
         for _ in range(count):
             record, _reason = sample_triplet(renderer, scene, rng, cfg)
             made += record is not None
-        out[f"{h}x{w}"] = round(made / (time.perf_counter() - start), 4)
+        out[format_size((h, w))] = round(made / (time.perf_counter() - start), 4)
     return out
 
 

@@ -17,7 +17,7 @@ import numpy as np
 from buffer import stats as stats_mod
 from buffer.config import BufferConfig
 from buffer.errors import BufferError
-from buffer.index import WRITING
+from buffer.index import READY, WRITING
 from buffer.ratelimit import RateLimiter
 from buffer.sampling import make_sampler
 from buffer.store import Store
@@ -29,12 +29,13 @@ class Coordinator:
         self.store = store if store is not None else Store.open_or_create(config)
         shape = (self.store.capacity, self.store.height, self.store.width)
         if shape != (config.capacity, config.height, config.width):
-            raise BufferError(f"{self.store.url}: store holds capacity {shape[0]}, {shape[1]}x{shape[2]} but the "
-                              f"config asks for capacity {config.capacity}, {config.height}x{config.width}")
+            raise BufferError(f"{self.store.url}: store holds capacity {shape[0]}, height {shape[1]}, width {shape[2]} "
+                              f"but the config asks for capacity {config.capacity}, height {config.height}, "
+                              f"width {config.width}")
         self.index, self.counters = stats_mod.rebuild(self.store)
         self.counters.history_seconds = config.snapshot_seconds
         self.limiter = RateLimiter(config.min_fill, config.samples_per_insert, config.spi_error_margin)
-        self.limiter.inserts = len(self.index.ready())  # a reopened buffer's content counts as inserted
+        self.limiter.inserts = self.index.count(READY)  # a reopened buffer's content counts as inserted
         self.sampler = make_sampler(config.sampler, config.recency_half_life)
         self.rng = np.random.default_rng(config.seed)
         self.cond = threading.Condition()
@@ -73,7 +74,7 @@ class Coordinator:
                 now = time.time()
                 self._expire(now)
                 pending = self.index.count(WRITING)
-                if self.limiter.can_insert(len(self.index.ready()), pending):
+                if self.limiter.can_insert(self.index.count(READY), pending):
                     got = self.index.acquire(scene, now, self.config.lease_seconds)
                     if got is not None:
                         slot, version, evicted = got
@@ -115,10 +116,11 @@ class Coordinator:
                 self.cond.notify_all()
             return done
 
-    def report_rejected(self, scene: str, count: int = 1) -> None:
-        """Count renders the factory's quality gate threw away."""
+    def report_rejected(self, scene: str, count: int, reason: str) -> None:
+        """Count `count` records of `scene` refused for `reason` (a writer's `buffer.validate`
+        reason, or a quality gate's): per scene and reason in `stats()`."""
         with self.cond:
-            self.counters.add("rejected", int(count), scene=str(scene))
+            self.counters.rejected(str(scene), str(reason), int(count))
 
     # -- readers ---------------------------------------------------------------------------
     def sample(self, batch_size: int, timeout: float | None = None) -> list[list[int]]:
@@ -137,7 +139,7 @@ class Coordinator:
             while True:
                 now = time.time()
                 self._expire(now)
-                if self.limiter.can_sample(len(self.index.ready()), batch_size):
+                if self.limiter.can_sample(self.index.count(READY), batch_size):
                     break
                 if not self._wait(deadline):
                     self.counters.add("sample_blocked_seconds", time.time() - start)
@@ -157,7 +159,8 @@ class Coordinator:
 
     def report_reads(self, failed: list[list[int]]) -> None:
         """Readers report [slot, version] pairs that failed validation. A pair still current in
-        the index is a damaged sample: its slot is freed; an outdated one was overwritten."""
+        the index is a damaged sample: its slot is quarantined (freed, so never sampled again, and
+        listed in stats()["quarantined"] until a commit rewrites it); an outdated one was overwritten."""
         with self.cond:
             for slot, version in failed:
                 if self.index.drop(int(slot), int(version)):
@@ -175,7 +178,7 @@ class Coordinator:
         with self.cond:
             now = time.time()
             self._expire(now)
-            self.counters.tick(now, len(self.index.ready()))
+            self.counters.tick(now, self.index.count(READY))
             out = stats_mod.summarize(self.index, self.counters, self.store.describe(),
                                       self.config.samples_per_insert, now)
         out["snapshot_error"] = self._snapshot_error
@@ -191,8 +194,9 @@ class Coordinator:
         """Write the counters to the store now (also done every snapshot_seconds)."""
         with self.cond:
             now = time.time()
-            self.counters.tick(now, len(self.index.ready()))
+            self.counters.tick(now, self.index.count(READY))
             snap = self.counters.to_snapshot(now, self.index.next_version)
+            snap["quarantined"] = sorted([slot, version] for slot, version in self.index.quarantined.items())
         snap["target_samples_per_insert"] = self.config.samples_per_insert
         try:
             self.store.write_snapshot(snap)

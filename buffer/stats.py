@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 
-from buffer.index import WRITING, Index
+from buffer.index import READY, WRITING, Index
 
 DISPARITY_EDGES = np.linspace(0.0, 256.0, 65)
 AO_EDGES = np.linspace(0.0, 1.0, 21)
@@ -40,7 +40,7 @@ def _hist(values: np.ndarray, edges: np.ndarray) -> list[int]:
 def sample_summary(arrays: dict[str, np.ndarray], nbytes: int, render_seconds: float = 0.0) -> dict:
     """What a writer reports at commit (and stores in the meta row): byte count and histograms
     of disparity and AO over every `HIST_STRIDE`-th pixel in x and y, to keep it cheap (a
-    sixteenth of a 384x768 sample is still 18432 pixels per histogram)."""
+    sixteenth of a 768x384 sample is still 18432 pixels per histogram)."""
     grid = (slice(None, None, HIST_STRIDE), slice(None, None, HIST_STRIDE))
     return {"bytes": int(nbytes), "render_seconds": float(render_seconds),
             "disparity_hist": _hist(arrays["disparity"][grid], DISPARITY_EDGES),
@@ -54,6 +54,7 @@ class Counters:
         self.started = time.time() if now is None else now
         self.values: dict[str, float] = {name: 0 for name in _COUNTERS}
         self.scenes: dict[str, dict[str, float]] = {}
+        self.rejections: dict[str, dict[str, int]] = {}  # scene -> reason -> refused records
         self.history: list[list[float]] = []
         self.history_seconds = history_seconds
 
@@ -63,6 +64,11 @@ class Counters:
             per = self.scenes.setdefault(scene, {"inserts": 0, "samples": 0, "rejected": 0, "bytes": 0})
             key = {"inserts": "inserts", "samples": "samples", "rejected": "rejected", "bytes_written": "bytes"}[name]
             per[key] += amount
+
+    def rejected(self, scene: str, reason: str, count: int) -> None:
+        self.add("rejected", count, scene=scene)
+        per = self.rejections.setdefault(scene, {})
+        per[reason] = per.get(reason, 0) + count
 
     def sampled(self, ages: list[float]) -> None:
         if ages:
@@ -82,7 +88,8 @@ class Counters:
 
     def to_snapshot(self, now: float, next_version: int) -> dict:
         return {"time": now, "started": self.started, "next_version": next_version, "values": dict(self.values),
-                "scenes": {k: dict(v) for k, v in self.scenes.items()}, "history": [list(p) for p in self.history]}
+                "scenes": {k: dict(v) for k, v in self.scenes.items()}, "history": [list(p) for p in self.history],
+                "rejections": {k: dict(v) for k, v in self.rejections.items()}}
 
     @classmethod
     def from_snapshot(cls, snapshot: dict | None, history_seconds: float = 10.0) -> "Counters":
@@ -93,6 +100,7 @@ class Counters:
                 if name in counters.values:
                     counters.values[name] = value
             counters.scenes = {k: dict(v) for k, v in (snapshot.get("scenes") or {}).items()}
+            counters.rejections = {k: dict(v) for k, v in (snapshot.get("rejections") or {}).items()}
             counters.history = [list(p) for p in snapshot.get("history") or []]
         return counters
 
@@ -112,25 +120,31 @@ def _rates(counters: Counters, now: float) -> tuple[float, float]:
     return (counters.values["inserts"] - i0) / dt, (counters.values["samples"] - s0) / dt
 
 
+def _reasons(rejections: dict[str, dict[str, int]]) -> dict[str, int]:
+    """Refused records per reason, summed over scenes."""
+    total: dict[str, int] = {}
+    for per in rejections.values():
+        for reason, n in per.items():
+            total[reason] = total.get(reason, 0) + n
+    return dict(sorted(total.items()))
+
+
 def summarize(index: Index, counters: Counters, store_info: dict, target_spi: float, now: float) -> dict:
     """The `stats()` dict: top level capacity, ready, inserts, samples, samples_per_insert, scenes..."""
     v = counters.values
-    ready = index.ready()
+    ready = index.count(READY)
     counts = index.scene_counts()
     scenes: dict[str, dict] = {}
     for name in sorted(set(counts) | set(counters.scenes)):
         per = counters.scenes.get(name, {})
-        disparity = np.zeros(len(DISPARITY_EDGES) - 1, np.int64)
-        ao = np.zeros(len(AO_EDGES) - 1, np.int64)
-        for i in ready:
-            s = index.slots[i]
-            if s.scene == name and s.summary.get("disparity_hist"):
-                disparity += np.asarray(s.summary["disparity_hist"], np.int64)
-                ao += np.asarray(s.summary["ao_hist"], np.int64)
+        disparity, ao = index.ready_hists(name) or (np.zeros(len(DISPARITY_EDGES) - 1, np.int64),
+                                                    np.zeros(len(AO_EDGES) - 1, np.int64))
         centers = (DISPARITY_EDGES[:-1] + DISPARITY_EDGES[1:]) / 2
-        scenes[name] = {"count": counts.get(name, 0), "share": counts.get(name, 0) / len(ready) if ready else 0.0,
+        scenes[name] = {"count": counts.get(name, 0), "share": counts.get(name, 0) / ready if ready else 0.0,
                         "inserts": int(per.get("inserts", 0)), "samples": int(per.get("samples", 0)),
-                        "rejected": int(per.get("rejected", 0)), "bytes_written": int(per.get("bytes", 0)),
+                        "rejected": int(per.get("rejected", 0)),
+                        "rejected_reasons": dict(sorted(counters.rejections.get(name, {}).items())),
+                        "bytes_written": int(per.get("bytes", 0)),
                         "mean_disparity": float((disparity * centers).sum() / disparity.sum()) if disparity.sum() else 0.0,
                         "disparity_hist": disparity.tolist(), "ao_hist": ao.tolist()}
     insert_rate, sample_rate = _rates(counters, now)
@@ -138,10 +152,10 @@ def summarize(index: Index, counters: Counters, store_info: dict, target_spi: fl
         **store_info,
         "time": now,
         "uptime": now - counters.started,
-        "ready": len(ready),
+        "ready": ready,
         "writing": index.count(WRITING),
-        "free": store_info["capacity"] - len(ready) - index.count(WRITING),
-        "fill": len(ready) / store_info["capacity"],
+        "free": store_info["capacity"] - ready - index.count(WRITING),
+        "fill": ready / store_info["capacity"],
         "inserts": int(v["inserts"]),
         "samples": int(v["samples"]),
         "samples_per_insert": v["samples"] / v["inserts"] if v["inserts"] else 0.0,
@@ -152,7 +166,9 @@ def summarize(index: Index, counters: Counters, store_info: dict, target_spi: fl
         "uses_before_eviction": {"mean": v["uses_sum"] / v["evicted"] if v["evicted"] else 0.0,
                                  "evicted": int(v["evicted"])},
         "leases": int(v["leases"]), "expired_leases": int(v["expired_leases"]), "aborted": int(v["aborted"]),
-        "rejected": int(v["rejected"]), "failed_validation": int(v["failed_validation"]),
+        "rejected": int(v["rejected"]), "rejected_reasons": _reasons(counters.rejections),
+        "failed_validation": int(v["failed_validation"]),
+        "quarantined": sorted(index.quarantined),
         "overwritten_reads": int(v["overwritten_reads"]), "corrupt_rows": int(v["corrupt_rows"]),
         "bytes_written": int(v["bytes_written"]),
         "blocked_seconds": {"insert": v["insert_blocked_seconds"], "sample": v["sample_blocked_seconds"]},
@@ -164,14 +180,19 @@ def summarize(index: Index, counters: Counters, store_info: dict, target_spi: fl
 
 def rebuild(store) -> tuple[Index, Counters]:
     """Index and counters of a store from its meta rows and its last snapshot (no job needed).
-    Corrupt meta rows leave their slot free and are counted in `corrupt_rows`."""
+    Corrupt meta rows leave their slot free and are counted in `corrupt_rows`. A slot the
+    snapshot lists as quarantined stays free and quarantined while its row names the same
+    version (the damaged sample is still there)."""
     index = Index(store.capacity)
     snapshot = store.read_snapshot()
     counters = Counters.from_snapshot(snapshot)
+    quarantined = {int(slot): int(version) for slot, version in (snapshot or {}).get("quarantined") or []}
     corrupt = 0
     for slot, record in enumerate(store.read_meta_rows()):
         if isinstance(record, Exception) or (isinstance(record, dict) and "version" not in record):
             corrupt += 1
+        elif record is not None and quarantined.get(slot) == record["version"]:
+            index.quarantined[slot] = quarantined[slot]
         elif record is not None:
             index.restore(slot, record)
     index.renumber()

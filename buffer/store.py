@@ -47,6 +47,7 @@ from zarr.core.sync import sync  # run a coroutine on zarr's own event loop
 from zarr.storage import LocalStore, StorePath
 
 from buffer.errors import BufferError
+from buffer.validate import layout_problem
 
 SCHEMA_VERSION = 2  # 2: XXH3-64 checksums (1: CRC-32C)
 ATTR = "nsf_buffer"
@@ -382,13 +383,9 @@ class Store:
 
     def check_arrays(self, arrays: dict) -> None:
         """Raise BufferError unless `arrays` holds every array with this store's shape and dtype."""
-        for name, (tail, dtype) in ARRAYS.items():
-            value = arrays.get(name)
-            shape = (self.height, self.width) + tail
-            if not isinstance(value, np.ndarray) or value.shape != shape or value.dtype != np.dtype(dtype):
-                got = ("missing" if value is None else
-                       f"{getattr(value, 'dtype', type(value).__name__)} {getattr(value, 'shape', '')}")
-                raise BufferError(f"{self.url}: record field '{name}' must be {dtype} {shape}, got {got}")
+        problem = layout_problem(arrays, ARRAYS, (self.height, self.width))
+        if problem is not None:
+            raise BufferError(f"{self.url}: {problem[1]}")
 
     def write_arrays(self, slot: int, arrays: dict[str, np.ndarray]) -> int:
         """Write every sample array of `slot`; returns the raw bytes written."""

@@ -1,5 +1,5 @@
 # Smoke-test job: two procedural scenes made and fitted with the tiny NeRF preset on first use,
-# a 64-slot buffer of 64x96 samples, a few hundred steps of the tiny RAFT-Stereo with the full
+# a 64-slot buffer of 96x64 samples, a few hundred steps of the tiny RAFT-Stereo with the full
 # NS loss. `nsf run configs/job-tiny.yaml --local` runs it in one process (no Ray);
 # `--address HOST:PORT` on a Ray cluster. Sizes in pixels.
 name: tiny

@@ -1,6 +1,6 @@
-# CPU training of the `tiny` RAFT-Stereo (tests, laptops, `nsf demo`): 128x256 crops, batch 2,
+# CPU training of the `tiny` RAFT-Stereo (tests, laptops, `nsf demo`): 256x128 crops, batch 2,
 # 8 GRU iterations, the full NS loss (row I of the paper's Tab. 1). Buffer samples should be at
-# least 128x256; larger samples are scaled by the augmentation and cropped.
+# least 256x128; larger samples are scaled by the augmentation and cropped.
 model: tiny
 iters: 8
 batch_size: 2
@@ -23,5 +23,5 @@ seed: 0
 # the full NS loss (row I) is the LossConfig default; `--set loss_row=C` picks an ablation row
 loss_row: null
 augment:
-  # the authors' recipe, with the eraser scaled to the small crop (50-100 px at 384x768)
+  # the authors' recipe, with the eraser scaled to the small crop (50-100 px at 768x384)
   eraser_size: [16, 32]

@@ -14,14 +14,14 @@ jitter_rotation_deg: 3.0
 jitter_translation: 0.03
 interpolate_neighbours: 2
 # "disparity": the median disparity of each triplet is drawn uniform in disparity_range (pixels
-# at the rendered 256x320), whatever the scene's scale, so the medians cover [2, 60] px and the
+# at the rendered 320x256), whatever the scene's scale, so the medians cover [2, 60] px and the
 # per-pixel disparities spread around them. Disparity scales with the render width: for a
 # 512-wide render, [4, 120] gives the same geometry. "paper": b drawn from baselines (scene units).
 baseline_mode: disparity
 disparity_range: [2.0, 60.0]
 baselines: [0.5, 0.3, 0.1]
 # Scale augmentation as a focal change: the frame is scaled by s_min * U(1.0, 1.25), s_min being
-# the scale at which it just covers 256x320; a random 256x320 window (principal-point shift).
+# the scale at which it just covers 320x256; a random 320x256 window (principal-point shift).
 focal_scale: [1.0, 1.25]
 random_crop: true
 # Quality gate: keep a triplet when all values are finite and >= 50% of the center pixels

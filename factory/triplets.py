@@ -32,9 +32,12 @@ REJECT_LOW_AO = "low_ao"
 @dataclass
 class PoseMix:
     """Relative weights of the three pose sources (need not sum to 1)."""
-    train: float = 0.5          # the training viewpoints themselves (the paper)
-    jitter: float = 0.25        # training viewpoints perturbed by a small random motion
-    interpolate: float = 0.25   # slerp + lerp between a training view and a neighbour
+    # the training viewpoints themselves (the paper)
+    train: float = field(default=0.5, metadata={"range": "[0, inf)"})
+    # training viewpoints perturbed by a small random motion
+    jitter: float = field(default=0.25, metadata={"range": "[0, inf)"})
+    # slerp + lerp between a training view and a neighbour
+    interpolate: float = field(default=0.25, metadata={"range": "[0, inf)"})
 
 
 @dataclass
@@ -57,38 +60,31 @@ class TripletConfig:
     ao_threshold, min_ao_fraction: the quality gate keeps a triplet only when all values are
       finite and at least ``min_ao_fraction`` of the center pixels have AO >= ``ao_threshold``.
     max_attempts: a worker gives up after this many rejected renders in a row.
+    A field's ``range`` metadata is the interval of values the config loader accepts.
     """
-    height: int = 256
-    width: int = 320
+    height: int = field(default=256, metadata={"range": "[1, inf)"})
+    width: int = field(default=320, metadata={"range": "[1, inf)"})
     poses: PoseMix = field(default_factory=PoseMix)
-    jitter_rotation_deg: float = 3.0
-    jitter_translation: float = 0.03
-    interpolate_neighbours: int = 2
+    jitter_rotation_deg: float = field(default=3.0, metadata={"range": "[0, inf)"})
+    jitter_translation: float = field(default=0.03, metadata={"range": "[0, inf)"})
+    interpolate_neighbours: int = field(default=2, metadata={"range": "[1, inf)"})
     baseline_mode: Literal["paper", "disparity"] = "disparity"
-    baselines: list[float] = field(default_factory=lambda: [0.5, 0.3, 0.1])
+    baselines: list[float] = field(default_factory=lambda: [0.5, 0.3, 0.1], metadata={"range": "(0, inf)"})
     disparity_range: tuple[float, float] = (2.0, 60.0)
     focal_scale: tuple[float, float] = (1.0, 1.25)
     random_crop: bool = True
-    ao_threshold: float = 0.5
-    min_ao_fraction: float = 0.5
-    max_attempts: int = 20
+    ao_threshold: float = field(default=0.5, metadata={"range": "[0, 1]"})
+    min_ao_fraction: float = field(default=0.5, metadata={"range": "[0, 1]"})
+    max_attempts: int = field(default=20, metadata={"range": "[1, inf)"})
 
     def __post_init__(self):
         checks = [
-            (self.height >= 1 and self.width >= 1, f"height/width {self.height}x{self.width}: must be positive"),
-            (min(self.poses.train, self.poses.jitter, self.poses.interpolate) >= 0
-             and self.poses.train + self.poses.jitter + self.poses.interpolate > 0,
-             "poses: weights must be >= 0 and not all 0"),
-            (self.jitter_rotation_deg >= 0 and self.jitter_translation >= 0, "jitter magnitudes must be >= 0"),
-            (self.interpolate_neighbours >= 1, "interpolate_neighbours: must be at least 1"),
-            (len(self.baselines) > 0 and min(self.baselines) > 0, "baselines: need at least one, all > 0"),
+            (self.poses.train + self.poses.jitter + self.poses.interpolate > 0, "poses: weights must not all be 0"),
+            (len(self.baselines) > 0, "baselines: need at least one"),
             (0 < self.disparity_range[0] <= self.disparity_range[1],
              f"disparity_range {list(self.disparity_range)}: need 0 < d_min <= d_max"),
             (1.0 <= self.focal_scale[0] <= self.focal_scale[1],
              f"focal_scale {list(self.focal_scale)}: need 1 <= lo <= hi"),
-            (0.0 <= self.ao_threshold <= 1.0 and 0.0 <= self.min_ao_fraction <= 1.0,
-             "ao_threshold and min_ao_fraction: must lie in [0, 1]"),
-            (self.max_attempts >= 1, "max_attempts: must be at least 1"),
         ]
         for ok, message in checks:
             if not ok:

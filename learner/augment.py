@@ -95,7 +95,7 @@ class TripletAugmenter:
         ch, cw = self.crop
         cfg = self.config
         if not cfg.enabled and (ch > height or cw > width):
-            raise LearnerError(f"augment: crop {ch}x{cw} is larger than the buffer's {height}x{width} "
+            raise LearnerError(f"augment: crop {cw}x{ch} is larger than the buffer's {width}x{height} (WIDTHxHEIGHT) "
                                "samples; lower the train crop or enable augmentation (it upscales)")
         if cfg.enabled:
             scale = 2.0 ** self._uniform(b, cfg.scale_min, cfg.scale_max)

@@ -75,7 +75,8 @@ def export_model(model: nn.Module, fmt: str, out: str | Path, height: int, width
         raise LearnerError(f"unknown export format {fmt!r}: use one of {', '.join(FORMATS)}")
     factor = getattr(model, "factor", 1)
     if height <= 0 or width <= 0 or height % factor or width % factor:
-        raise LearnerError(f"export size {height}x{width} must be positive multiples of {factor} for this model")
+        raise LearnerError(f"export size {width}x{height} (WIDTHxHEIGHT): width and height must be positive "
+                           f"multiples of {factor} for this model")
     iters = int(iters or getattr(model.config, "test_iters", 1))
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)

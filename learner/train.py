@@ -16,6 +16,7 @@ import csv
 import dataclasses
 import math
 import random
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -24,12 +25,12 @@ import numpy as np
 import torch
 
 from learner.augment import TripletAugmenter, Views
+from learner.checkpoints import checkpoint_files, checkpoint_name, newest_intact_checkpoint
 from learner.config import TrainConfig
 from learner.errors import LearnerError
 from learner.losses import ns_loss
 from learner.models import PRESETS, build_model, save_checkpoint
 
-CHECKPOINT_GLOB = "step_*.pt"
 SCHEDULE_TAIL = 100      # OneCycle runs this many steps past the end (the lr never reaches 0)
 
 
@@ -148,13 +149,30 @@ def _build(preset: str, amp: bool, channels_last: bool) -> torch.nn.Module:
     return build_model(preset, **{k: v for k, v in options.items() if k in fields})
 
 
+def check_run_folder(run_dir: str | Path, resume: bool) -> None:
+    """LearnerError when `run_dir` already holds checkpoints and this is not a resume."""
+    if not resume and checkpoint_files(Path(run_dir) / "checkpoints"):
+        raise LearnerError(f"{run_dir} already holds checkpoints: resume it (--resume) or choose another run name")
+
+
+def check_model(config: TrainConfig) -> None:
+    """LearnerError unless config.model is a known preset whose stride divides config.crop.
+    Builds the model on torch's meta device: no memory, no weights, a few milliseconds."""
+    with torch.device("meta"):
+        factor = _build(config.model, amp=False, channels_last=False).factor
+    if config.crop[0] % factor or config.crop[1] % factor:
+        raise LearnerError(f"train crop {list(config.crop)} (height, width) is not a multiple of {factor} "
+                           f"(model {config.model}): choose a crop divisible by {factor}")
+
+
 # -- the learner ---------------------------------------------------------------------------------
 
 class Learner:
     """Trains ``config.model`` on batches from ``source``; state lives in ``run_dir``.
 
-    resume=True continues from the newest checkpoint in run_dir (exactly: model, optimizer,
-    scheduler, step, RNG states); resume=False refuses a run_dir that already has checkpoints.
+    resume=True continues from the newest intact checkpoint in run_dir (exactly: model, optimizer,
+    scheduler, step, RNG states); newer ones that do not load are renamed to ``*.pt.damaged``
+    with a warning on stderr. resume=False refuses a run_dir that already has checkpoints.
     validate: optional ``fn(model) -> dict of figures`` called every config.validate_every steps;
     by default built from config.validation with learner.datasets and learner.evaluate.
     """
@@ -169,11 +187,8 @@ class Learner:
         torch.manual_seed(config.seed)
         np.random.seed(config.seed)
         random.seed(config.seed)
+        check_model(config)
         self.model = _build(config.model, amp=config.amp and on_cuda, channels_last=on_cuda).to(self.device)
-        factor = self.model.factor
-        if config.crop[0] % factor or config.crop[1] % factor:
-            raise LearnerError(f"train crop {config.crop[0]}x{config.crop[1]} is not a multiple of {factor} "
-                               f"(model {config.model}): choose a crop divisible by {factor}")
         self.model.train()
         self.model.freeze_bn()
         self.optimizer = torch.optim.AdamW(self.model.parameters(), lr=config.lr,
@@ -184,12 +199,8 @@ class Learner:
         self.augmenter = TripletAugmenter(config.augment, config.crop, seed=config.seed)
         self._consecutive_skips = 0
         self.checkpoint_dir = self.run_dir / "checkpoints"
-        latest = self.latest_checkpoint()
-        if latest is not None and not resume:
-            raise LearnerError(f"{self.run_dir} already holds checkpoints: resume it (--resume) "
-                               "or choose another run name")
-        if latest is not None:
-            self._restore(latest)
+        check_run_folder(self.run_dir, resume)
+        latest = self._restore_newest_intact() if self.latest_checkpoint() is not None else None
         self.run_dir.mkdir(parents=True, exist_ok=True)
         resumed = self.steps_done if latest is not None else None
         self.metrics = _CsvLog(self.run_dir / "metrics.csv", resumed)
@@ -202,7 +213,7 @@ class Learner:
 
     # -- checkpoints -----------------------------------------------------------------------
     def latest_checkpoint(self) -> Path | None:
-        found = sorted(self.checkpoint_dir.glob(CHECKPOINT_GLOB))
+        found = checkpoint_files(self.checkpoint_dir)
         return found[-1] if found else None
 
     def save_checkpoint(self) -> Path:
@@ -210,14 +221,28 @@ class Learner:
         info = {"step": self.steps_done, "skipped": self.skipped,
                 "optimizer": self.optimizer.state_dict(), "scheduler": self.scheduler.state_dict(),
                 "rng": rng_state(self.augmenter), "train_config": dataclasses.asdict(self.config)}
-        path = save_checkpoint(self.checkpoint_dir / f"step_{self.steps_done:07d}.pt", self.model, info)
-        for old in sorted(self.checkpoint_dir.glob(CHECKPOINT_GLOB))[:-self.config.keep_checkpoints]:
+        path = save_checkpoint(self.checkpoint_dir / checkpoint_name(self.steps_done), self.model, info)
+        for old in checkpoint_files(self.checkpoint_dir)[:-self.config.keep_checkpoints]:
             old.unlink()
         return path
 
-    def _restore(self, path: Path) -> None:
+    def _restore_newest_intact(self) -> Path:
+        """Restore the newest checkpoint that loads; set the newer, damaged ones aside (warned) -> its path."""
+        found = newest_intact_checkpoint(self.checkpoint_dir)
+        if found.path is None:
+            names = ", ".join(p.name for p in found.damaged)
+            raise LearnerError(f"cannot resume: no checkpoint in {self.checkpoint_dir} loads ({names} damaged); "
+                               "move them away to start the run over")
+        for path in found.damaged:
+            aside = path.with_name(path.name + ".damaged")
+            path.replace(aside)
+            print(f"warning: checkpoint {path} is damaged (it does not load); renamed it to {aside.name} "
+                  f"and resuming from {found.path.name}", file=sys.stderr, flush=True)
+        self._restore(found.path, found.payload)
+        return found.path
+
+    def _restore(self, path: Path, payload: dict) -> None:
         try:
-            payload = torch.load(path, map_location="cpu", weights_only=True)
             self.model.load_state_dict(payload["state_dict"])
             info = payload["info"]
             self.optimizer.load_state_dict(info["optimizer"])
@@ -225,7 +250,8 @@ class Learner:
             self.steps_done = int(info["step"])
             self.skipped = int(info["skipped"])
         except (KeyError, RuntimeError, ValueError) as e:
-            raise LearnerError(f"cannot resume from {path} ({type(e).__name__}: {str(e).splitlines()[0]}): "
+            reason = f"no {e} entry" if isinstance(e, KeyError) else str(e).splitlines()[0]
+            raise LearnerError(f"cannot resume from {path} ({reason}): "
                                "the checkpoint is damaged or from another model/config") from None
         self.scheduler = self._schedule()
 

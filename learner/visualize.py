@@ -28,7 +28,8 @@ def colorize(values: np.ndarray, vmin: float, vmax: float, colormap: int = cv2.C
 
 def add_colour_bar(image: np.ndarray, vmin: float, vmax: float, unit: str = "px",
                    colormap: int = cv2.COLORMAP_MAGMA, ticks: int = 5) -> np.ndarray:
-    """``image`` with a vertical colour bar (top = vmax) and tick labels appended on the right."""
+    """``image`` with a vertical colour bar (top = vmax) and tick labels appended on the right;
+    ``unit`` (e.g. "px"; "" for a unitless quantity) follows the top tick's value."""
     h = image.shape[0]
     ramp = np.linspace(vmax, vmin, h, dtype=np.float32)[:, None].repeat(BAR_WIDTH, axis=1)  # [H,BAR]
     strip = colorize(ramp, vmin, vmax, colormap)
@@ -53,6 +54,11 @@ def disparity_picture(disparity: np.ndarray, vmin: float | None = None, vmax: fl
         vmax = float(np.percentile(finite, 99)) if finite.size else 1.0
     vmax = max(vmax, vmin + 1e-3)
     return add_colour_bar(colorize(disparity, vmin, vmax), vmin, vmax)
+
+
+def ao_picture(ao: np.ndarray) -> np.ndarray:
+    """Colorized ambient occlusion (a confidence in [0, 1], no unit) with a 0..1 colour bar."""
+    return add_colour_bar(colorize(np.asarray(ao, np.float32), 0.0, 1.0), 0.0, 1.0, unit="")
 
 
 def error_picture(pred: np.ndarray, gt: np.ndarray, tau: float = 2.0) -> np.ndarray:

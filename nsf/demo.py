@@ -10,8 +10,10 @@ ran on this machine):
 4. evaluation: the real Middlebury Motorcycle pair (scikit-image) and, when present, the
    Middlebury 2001-2006 pairs of ../shared/data, for the trained network, the untrained one
    (same preset and seed) and SGBM, all at ``eval_scale`` of the pair's resolution (each
-   prediction resized to the GT and scaled by gt_W / pred_W, the metrics' rule);
-5. report: OUT/report.md, OUT/metrics.json, OUT/model.pt, OUT/demo.json, OUT/pictures/*.png.
+   prediction resized to the GT and scaled by gt_W / pred_W, the metrics' rule), exactly as
+   the `nsf eval ... --scale` command lines the report lists for its rows;
+5. report: OUT/report.md, OUT/metrics.json, OUT/model.pt, OUT/untrained.pt, OUT/demo.json,
+   OUT/pictures/*.png.
 
 Everything the pipeline makes lives in OUT/workspace (an `nsf` workspace: scenes/, buffers/,
 runs/), so `nsf stats`, `nsf eval` etc. work on it afterwards.
@@ -22,6 +24,7 @@ import dataclasses
 import json
 import os
 import platform
+import shlex
 import shutil
 import sys
 import time
@@ -43,14 +46,14 @@ JOB_NAME = "demo"
 class DemoConfig:
     """Sizes and budgets of one demo run (pixels, seconds, counts).
 
-    views: images per procedural layout; scene_size: their (width, height). nerf_steps,
+    views: images per procedural layout; scene_hw: their (height, width). nerf_steps,
     nerf_seconds (per scene: whichever runs out first ends its fit) and nerf_overrides
     (``section.key=value``) adjust the NeRF preset (fewer samples per ray render triplets faster
-    on CPU). buffer_size:
-    (height, width) of the triplets; disparity_range: median disparity per triplet (pixels at
-    buffer_size). lr: the learner's peak learning rate (one-cycle schedule) for runs of at
-    least lr_steps steps, short_lr below: over ~500+ steps 2e-3 trains much further than the
-    tiny preset's 4e-4 (exact labels, 540 steps: Motorcycle bad-2 56.5 % vs 78.0 %,
+    on CPU). buffer_hw: (height, width) of the triplets; crop_hw: the learner's (height, width)
+    crop; disparity_range: median disparity per triplet (pixels at buffer_hw). smoke: a
+    smoke-test configuration (``--fast``) whose figures mean nothing about the method.
+    lr: the learner's peak learning rate (one-cycle schedule) for runs of at least lr_steps
+    steps, short_lr below: over ~500+ steps 2e-3 trains much further than the tiny preset's 4e-4 (exact labels, 540 steps: Motorcycle bad-2 56.5 % vs 78.0 %,
     benchmarks/ablation.py --renderer exact), over 150 steps it overshoots (every loss row
     worse than untrained). seconds_per_step: expected wall time per learner step including its share of
     rendering, used to set the learner's steps (so its lr schedule ends with the budget);
@@ -61,19 +64,19 @@ class DemoConfig:
     minutes: float = 12.0
     layouts: tuple[str, ...] = ("room", "objects", "forward")
     views: tuple[int, ...] = (24, 24, 16)
-    scene_size: tuple[int, int] = (320, 240)
+    scene_hw: tuple[int, int] = (240, 320)
     supersample: int = 2
     nerf_preset: str = "cpu"
     nerf_steps: int | None = 3000
     nerf_seconds: float | None = 150.0
     nerf_overrides: tuple[str, ...] = ("render.samples=64", "render.render_samples=128", "fit.samples_per_batch=32768")
-    buffer_size: tuple[int, int] = (112, 224)
+    buffer_hw: tuple[int, int] = (112, 224)
     capacity: int = 160
     min_fill: int = 6
     samples_per_insert: float = 16.0
     disparity_range: tuple[float, float] = (3.0, 28.0)
     min_ao_fraction: float = 0.3
-    crop: tuple[int, int] = (96, 192)
+    crop_hw: tuple[int, int] = (96, 192)
     lr: float = 2e-3
     short_lr: float = 4e-4
     lr_steps: int = 500
@@ -82,13 +85,14 @@ class DemoConfig:
     middlebury_limit: int | None = None
     seed: int = 0
     estimates: dict = field(default_factory=lambda: {"scenes": 150.0, "nerf": 540.0, "eval": 120.0, "report": 30.0})
+    smoke: bool = False
 
 
-FAST = DemoConfig(minutes=0.4, layouts=("room", "forward"), views=(8, 8), scene_size=(160, 120), supersample=1,
-                  nerf_preset="tiny", nerf_steps=60, nerf_seconds=None, nerf_overrides=(), buffer_size=(64, 128), capacity=32,
+FAST = DemoConfig(minutes=0.4, layouts=("room", "forward"), views=(8, 8), scene_hw=(120, 160), supersample=1,
+                  nerf_preset="tiny", nerf_steps=60, nerf_seconds=None, nerf_overrides=(), buffer_hw=(64, 128), capacity=32,
                   min_fill=4, samples_per_insert=4.0, disparity_range=(2.0, 12.0), min_ao_fraction=0.0,
-                  crop=(64, 128), seconds_per_step=0.5, eval_scale=0.2, middlebury_limit=2,
-                  estimates={"scenes": 40.0, "nerf": 30.0, "eval": 15.0, "report": 10.0})
+                  crop_hw=(64, 128), seconds_per_step=0.5, eval_scale=0.2, middlebury_limit=2,
+                  estimates={"scenes": 40.0, "nerf": 30.0, "eval": 15.0, "report": 10.0}, smoke=True)
 
 
 def demo_config(fast: bool = False, minutes: float | None = None) -> DemoConfig:
@@ -173,7 +177,7 @@ def procedural_scenes(config: DemoConfig, workspace: Path) -> list[dict]:
     """Make each layout's scene in workspace/exact/, pose its images by SfM into scenes/."""
     from factory.scene import Scene
     from factory.synth import make_scene
-    width, height = config.scene_size
+    height, width = config.scene_hw
     out = []
     for k, (layout, views) in enumerate(zip(config.layouts, config.views)):
         name = f"demo-{layout}"
@@ -247,7 +251,7 @@ def fit_nerfs(config: DemoConfig, scenes: list[dict]) -> None:
 
 def job_dict(config: DemoConfig, scene_names: list[str]) -> dict:
     """The job file of the training stage (written to OUT/job-demo.yaml; `nsf run` can rerun it)."""
-    height, width = config.buffer_size
+    height, width = config.buffer_hw
     budget = config.minutes * 60.0
     steps = max(10, int(budget / config.seconds_per_step))
     return {
@@ -261,11 +265,11 @@ def job_dict(config: DemoConfig, scene_names: list[str]) -> dict:
         "workers": {"per_scene": 1, "renderer": "nerf", "seed": config.seed,
                     "triplets": {"preset": "default", "disparity_range": list(config.disparity_range),
                                  "min_ao_fraction": config.min_ao_fraction}},
-        "learner": {"preset": "tiny", "crop": list(config.crop), "steps": steps,
+        "learner": {"preset": "tiny", "crop": list(config.crop_hw), "steps": steps,
                     "lr": config.lr if steps >= config.lr_steps else config.short_lr,
                     "seed": config.seed, "checkpoint_every": max(10, steps // 4), "log_every": max(1, steps // 200),
                     "image_every": max(10, steps // 10), "loss_row": "I",
-                    "augment": {"eraser_size": [max(1, config.crop[0] // 8), max(2, config.crop[0] // 4)]}},
+                    "augment": {"eraser_size": [max(1, config.crop_hw[0] // 8), max(2, config.crop_hw[0] // 4)]}},
         # render_per_step 0: render only when the rate limiter has no sample to give (a CPU
         # NeRF triplet costs seconds, a tiny learner step a fraction of one), so the learner
         # trains at samples_per_insert uses per triplet instead of waiting on every render.
@@ -302,60 +306,51 @@ def export_model(checkpoint: str, path: Path, summary: dict) -> Path:
 
 # -- stage 4: evaluation -----------------------------------------------------------------------------
 
-def at_scale(predict, scale: float):
-    """A predictor that sees both images resized by `scale` (area filter) and returns its
-    disparity at that size; the metrics resize it back and scale it by gt_W / pred_W."""
-    import cv2
-
-    def predict_scaled(left: np.ndarray, right: np.ndarray, ndisp: int | None = None) -> np.ndarray:
-        if scale == 1.0:
-            return predict(left, right, ndisp)
-        h, w = left.shape[:2]
-        size = (max(32, round(w * scale)), max(32, round(h * scale)))
-        small = [cv2.resize(im, size, interpolation=cv2.INTER_AREA) for im in (left, right)]
-        return predict(small[0], small[1], None if ndisp is None else max(16, round(ndisp * size[0] / w)))
-    return predict_scaled
-
-
-def methods(config: DemoConfig, model_path: Path) -> dict:
-    """label -> predictor: the trained network, the untrained one (same preset and seed), SGBM."""
+def untrained_checkpoint(config: DemoConfig, model_path: Path, path: Path) -> Path:
+    """The untrained network (the trained one's preset, built after seeding torch as the Learner
+    does) as a checkpoint, so `nsf eval --model` reproduces its rows of the report too."""
     import torch
 
-    from learner.evaluate import default_device, model_predictor, sgbm_predictor
-    from learner.models import build_model, load_checkpoint
-    device = default_device()
-    trained, _ = load_checkpoint(model_path, device=device)
-    torch.manual_seed(config.seed)                    # the Learner seeds torch like this before building
-    untrained = build_model(trained.preset or "tiny")
-    iters = trained.config.test_iters
-    return {"trained": at_scale(model_predictor(trained, iters=iters, device=device), config.eval_scale),
-            "untrained": at_scale(model_predictor(untrained, iters=iters, device=device), config.eval_scale),
-            "sgbm": at_scale(sgbm_predictor(), config.eval_scale)}
+    from learner.models import build_model, load_checkpoint, save_checkpoint
+    trained, _ = load_checkpoint(model_path)
+    torch.manual_seed(config.seed)
+    return save_checkpoint(path, build_model(trained.preset or "tiny"), {"step": 0, "made_by": "nsf demo"})
 
 
-def eval_datasets(config: DemoConfig) -> dict:
-    """name -> list of StereoSample: the Motorcycle pair, and Middlebury 2001-2006 when present."""
-    from learner.datasets import open_dataset
-    sets = {"motorcycle": open_dataset("motorcycle")}
+def eval_specs() -> dict[str, str]:
+    """report name -> `nsf eval --dataset` spec: the Motorcycle pair, Middlebury 2001-2006 when present."""
+    specs = {"motorcycle": "motorcycle"}
     if MIDDLEBURY.is_file():
-        samples = open_dataset(f"middlebury-legacy:{MIDDLEBURY}")
-        sets["middlebury-2001-2006"] = samples[:config.middlebury_limit] if config.middlebury_limit else samples
-    return sets
+        specs["middlebury-2001-2006"] = f"middlebury-legacy:{MIDDLEBURY}"
+    return specs
 
 
-def evaluate_all(config: DemoConfig, model_path: Path) -> tuple[dict, dict, dict]:
-    """-> (metrics {dataset: {method: result}}, predictors, datasets)."""
-    from learner.evaluate import evaluate
-    predictors = methods(config, model_path)
-    datasets = eval_datasets(config)
-    results = {}
-    for dname, samples in datasets.items():
-        results[dname] = {}
+def evaluate_all(config: DemoConfig, checkpoints: dict[str, Path]) -> tuple[dict, dict, dict, dict]:
+    """Each checkpoint's network and SGBM, made and scored as `nsf eval` does, at eval_scale.
+
+    -> (metrics {dataset: {method: result}}, predictors at eval_scale (for the pictures),
+    datasets {dataset: samples}, commands {dataset: {method: the `nsf eval` command line that
+    reproduces the row, run in the folder of the checkpoints}}).
+    """
+    from learner.datasets import open_dataset
+    from learner.evaluate import at_scale, evaluate, make_predictor
+    predictors = {label: make_predictor(model_path=path)[0] for label, path in checkpoints.items()}
+    predictors["sgbm"] = make_predictor(method="sgbm")[0]
+    method_args = {label: ["--model", path.name] for label, path in checkpoints.items()} | {"sgbm": ["--method", "sgbm"]}
+    metrics, datasets, commands = {}, {}, {}
+    for dname, spec in eval_specs().items():
+        available = open_dataset(spec)
+        samples = datasets[dname] = available[:config.middlebury_limit]
+        limit = [] if len(samples) == len(available) else ["--limit", str(len(samples))]
+        metrics[dname], commands[dname] = {}, {}
         for label, predict in predictors.items():
-            results[dname][label] = evaluate(predict, samples, name=dname, method=label, progress=True)
-            print(f"nsf demo: {label} on {dname}: bad-2 {results[dname][label]['all']['bad2']:.1f} %, "
-                  f"EPE {results[dname][label]['all']['epe']:.2f} px", flush=True)
-    return results, predictors, datasets
+            result = metrics[dname][label] = evaluate(predict, samples, name=dname, method=label, progress=True,
+                                                      scale=config.eval_scale)
+            commands[dname][label] = shlex.join(["nsf", "eval", *method_args[label], "--dataset", spec,
+                                                 "--scale", str(config.eval_scale), *limit])
+            print(f"nsf demo: {label} on {dname} (inputs at {config.eval_scale:g}x): bad-2 "
+                  f"{result['all']['bad2']:.1f} %, EPE {result['all']['epe']:.2f} px", flush=True)
+    return metrics, {label: at_scale(p, config.eval_scale) for label, p in predictors.items()}, datasets, commands
 
 
 # -- stage 5: report -----------------------------------------------------------------------------------
@@ -409,11 +404,12 @@ def run_demo(config: DemoConfig, out: Path, captures: list[Path] | None = None) 
     model_path = export_model(training["checkpoint"], out / "model.pt", training)
     stages.end()
     stages.begin("eval", "trained vs untrained vs SGBM on real stereo pairs")
-    metrics, predictors, datasets = evaluate_all(config, model_path)
+    checkpoints = {"trained": model_path, "untrained": untrained_checkpoint(config, model_path, out / "untrained.pt")}
+    metrics, predictors, datasets, commands = evaluate_all(config, checkpoints)
     (out / "metrics.json").write_text(json.dumps(metrics, indent=1))
     stages.end()
     stages.begin("report", "pictures and report.md")
-    summary.update(scenes=scenes, training=training, model=str(model_path))
+    summary.update(scenes=scenes, training=training, model=str(model_path), eval_commands=commands)
     pictures = demo_pictures(out, summary, metrics, predictors, datasets)
     stages.end()
     summary["stage_seconds"] = stages.seconds
@@ -421,5 +417,6 @@ def run_demo(config: DemoConfig, out: Path, captures: list[Path] | None = None) 
     summary["total_seconds"] = time.perf_counter() - started
     (out / "report.md").write_text(demo_markdown(out, summary, metrics, pictures))
     (out / "demo.json").write_text(json.dumps(summary, indent=1, default=str))
-    print(f"\nnsf demo: done in {_minutes(summary['total_seconds'])}: {out / 'report.md'}", file=sys.stderr)
+    print(f"\nnsf demo: done in {_minutes(summary['total_seconds'])}: {out / 'report.md'}"
+          + (" (a smoke run: its numbers say nothing about the method)" if config.smoke else ""), file=sys.stderr)
     return summary

@@ -12,6 +12,7 @@ Scene entries (strings):
 - ``PATH`` or ``NAME=PATH``: a capture (anything `nsf scene add` takes), added on first use.
 Every scene without a fitted NeRF is fitted with the ``nerf`` section before the job starts
 (unless ``workers.renderer`` is ``exact``, the procedural ray caster).
+A field's ``range`` metadata is the interval of values the config loader accepts (nsf.config).
 """
 from __future__ import annotations
 
@@ -30,11 +31,11 @@ from nsf.config import ConfigError, apply_overrides, from_dict, read_yaml, resol
 @dataclass
 class SynthSpec:
     """How ``synth:`` scenes are made: image size in pixels, number of views, seed."""
-    width: int = 128
-    height: int = 96
-    views: int = 12
+    width: int = field(default=128, metadata={"range": "[8, inf)"})
+    height: int = field(default=96, metadata={"range": "[8, inf)"})
+    views: int = field(default=12, metadata={"range": "[3, inf)"})
     seed: int = 0
-    supersample: int = 2
+    supersample: int = field(default=2, metadata={"range": "[1, inf)"})
 
 
 @dataclass
@@ -46,24 +47,16 @@ class WorkersConfig:
     device: torch device of the renderer; ``auto`` = cuda when the worker has a GPU.
     max_restarts: how often Ray restarts a dead worker actor (-1: always).
     write_timeout: seconds a worker waits for a lease before checking whether it should stop."""
-    per_scene: int = 1
-    num_cpus: float = 1.0
-    num_gpus: float = 0.0
+    per_scene: int = field(default=1, metadata={"range": "[1, inf)"})
+    num_cpus: float = field(default=1.0, metadata={"range": "[0, inf)"})
+    num_gpus: float = field(default=0.0, metadata={"range": "[0, inf)"})
     resources: dict[str, float] = field(default_factory=dict)
     renderer: Literal["nerf", "exact"] = "nerf"
     device: str = "auto"
     seed: int = 0
-    max_restarts: int = 5
-    write_timeout: float = 1.0
+    max_restarts: int = field(default=5, metadata={"range": "[-1, inf)"})
+    write_timeout: float = field(default=1.0, metadata={"range": "(0, inf)"})
     triplets: TripletConfig = field(default_factory=TripletConfig)
-
-    def __post_init__(self) -> None:
-        if self.per_scene < 1:
-            raise ValueError(f"per_scene must be >= 1, got {self.per_scene}")
-        if self.num_cpus < 0 or self.num_gpus < 0:
-            raise ValueError("num_cpus and num_gpus must be >= 0")
-        if self.write_timeout <= 0:
-            raise ValueError(f"write_timeout must be > 0, got {self.write_timeout}")
 
 
 @dataclass
@@ -80,21 +73,15 @@ class RuntimeConfig:
     mode: Literal["local", "ray"] = "ray"
     address: str | None = None
     namespace: str = "nsf"
-    render_per_step: int = 1
-    num_cpus: int | None = None
-    learner_num_cpus: float = 1.0
-    learner_num_gpus: float | None = None
+    render_per_step: int = field(default=1, metadata={"range": "[0, inf)"})
+    num_cpus: int | None = field(default=None, metadata={"range": "[1, inf)"})
+    learner_num_cpus: float = field(default=1.0, metadata={"range": "[0, inf)"})
+    learner_num_gpus: float | None = field(default=None, metadata={"range": "[0, inf)"})
     dashboard: bool = True
     dashboard_host: str = "127.0.0.1"
-    max_seconds: float | None = None
-    status_every: float = 10.0
+    max_seconds: float | None = field(default=None, metadata={"range": "(0, inf)"})
+    status_every: float = field(default=10.0, metadata={"range": "(0, inf)"})
     verify_batches: bool = False
-
-    def __post_init__(self) -> None:
-        if self.render_per_step < 0:
-            raise ValueError(f"render_per_step must be >= 0, got {self.render_per_step}")
-        if self.max_seconds is not None and self.max_seconds <= 0:
-            raise ValueError(f"max_seconds must be > 0, got {self.max_seconds}")
 
 
 @dataclass
@@ -116,11 +103,11 @@ class JobConfig:
             raise ValueError("scenes: list at least one scene (NAME, synth:NAME[:LAYOUT] or a capture path)")
         t, b = self.workers.triplets, self.buffer
         if (t.height, t.width) != (b.height, b.width):
-            raise ValueError(f"workers.triplets size {t.height}x{t.width} differs from the buffer's "
-                             f"{b.height}x{b.width}; set only buffer.height/width")
+            raise ValueError(f"workers.triplets height/width {t.height}/{t.width} differ from the buffer's "
+                             f"{b.height}/{b.width}; set only buffer.height/width")
         if self.learner.crop[0] > b.height or self.learner.crop[1] > b.width:
-            raise ValueError(f"learner.crop {list(self.learner.crop)} is larger than the buffer's samples "
-                             f"{b.height}x{b.width}")
+            raise ValueError(f"learner.crop {list(self.learner.crop)} (height, width) is larger than the "
+                             f"buffer's samples (height {b.height}, width {b.width})")
 
 
 def _merge(base: dict, top: dict) -> dict:
@@ -161,4 +148,4 @@ def load_job(path: str | Path, workspace: str | Path, overrides: list[str] | Non
             triplets[key] = buffer.get(key, getattr(BufferConfig, key))
     workers["triplets"] = triplets
     raw["workers"], raw["buffer"] = workers, buffer
-    return from_dict(JobConfig, raw, source=source)
+    return from_dict(JobConfig, raw, source=source, overrides=overrides)

@@ -18,7 +18,8 @@ import numpy as np  # noqa: E402
 
 from buffer import Store  # noqa: E402
 from learner.metrics import match_size  # noqa: E402
-from learner.visualize import disparity_picture, error_picture  # noqa: E402
+from learner.visualize import ao_picture, disparity_picture, error_picture  # noqa: E402
+from nsf.sizes import format_size  # noqa: E402
 
 DPI = 110
 
@@ -49,6 +50,12 @@ def read_buffer(url: str) -> dict[str, list[dict]]:
     return by_scene
 
 
+def buffer_hw(url: str) -> tuple[int, int]:
+    """(height, width) of the samples of the buffer at url."""
+    store = Store.open(url, read_only=True)
+    return store.height, store.width
+
+
 def triplet_figure(samples: dict[str, list[dict]], path: Path) -> Path:
     """One row per scene: left, center, right views, the NeRF disparity of the center, its AO."""
     scenes = sorted(samples)
@@ -60,7 +67,7 @@ def triplet_figure(samples: dict[str, list[dict]], path: Path) -> Path:
         _panel(row[1], s["center"], f"center (b = {b:.3f} scene units)")
         _panel(row[2], s["right"], "right (+b)")
         _panel(row[3], disparity_picture(s["disparity"]), "NeRF disparity of center (px)")
-        _panel(row[4], disparity_picture(s["ao"].astype(np.float32), 0.0, 1.0), "NeRF AO (0..1)")
+        _panel(row[4], ao_picture(s["ao"]), "NeRF AO (0..1, no unit)")
     return _save(fig, path)
 
 
@@ -116,9 +123,19 @@ def loss_figure(csv_path: Path, path: Path) -> Path:
 
 # -- evaluation ---------------------------------------------------------------------------------------
 
-def prediction_figure(rows: list[dict], labels: list[str], path: Path, tau: float = 2.0) -> Path:
-    """Per image two picture rows: left image, GT, each method's disparity; then the right image,
-    an empty cell and each method's error map. rows: {"name", "left", "right", "gt", "preds": [..]}."""
+def prediction_rows(samples: list, predictors: dict, results: dict) -> list[dict]:
+    """The rows of `prediction_figure` for `samples`: each method's prediction and that image's
+    own metrics (from results = {method: evaluate() result}, matched by image name)."""
+    per_image = {m: {r["name"]: r["all"] for r in results[m]["per_image"]} for m in predictors}
+    return [{"name": s.name, "left": s.left, "right": s.right, "gt": s.gt,
+             "preds": [predictors[m](s.left, s.right, s.ndisp) for m in predictors],
+             "metrics": [per_image[m][s.name] for m in predictors]} for s in samples]
+
+
+def prediction_plot(rows: list[dict], labels: list[str], tau: float = 2.0):
+    """Per image two picture rows: left image, GT, each method's disparity titled with its bad-2
+    and EPE on that image; then the right image, an empty cell and each method's error map.
+    rows: `prediction_rows`. -> the matplotlib figure."""
     n = len(labels) + 2
     fig, axes = plt.subplots(2 * len(rows), n, figsize=(3.0 * n, 2.4 * 2 * len(rows)), squeeze=False)
     for k, row in enumerate(rows):
@@ -130,10 +147,11 @@ def prediction_figure(rows: list[dict], labels: list[str], path: Path, tau: floa
         _panel(top[1], disparity_picture(gt, vmin, vmax), "ground truth (px)")
         _panel(bottom[0], row["right"], "right")
         bottom[1].axis("off")
-        for j, (label, pred) in enumerate(zip(labels, row["preds"])):
-            _panel(top[2 + j], disparity_picture(match_size(pred, gt.shape), vmin, vmax), label)
+        for j, (label, pred, m) in enumerate(zip(labels, row["preds"], row["metrics"])):
+            _panel(top[2 + j], disparity_picture(match_size(pred, gt.shape), vmin, vmax),
+                   f"{label}: bad-2 {m['bad2']:.1f} %, EPE {m['epe']:.2f} px")
             _panel(bottom[2 + j], error_picture(pred, gt, tau), f"{label}: |error| (0..{4 * tau:g} px)")
-    return _save(fig, path)
+    return fig
 
 
 def metrics_figure(table: list[list[str]], header: list[str], path: Path) -> Path:
@@ -153,6 +171,15 @@ def metrics_figure(table: list[list[str]], header: list[str], path: Path) -> Pat
 
 # -- the page -------------------------------------------------------------------------------------------
 
+def reproduce_block(commands: dict[str, dict[str, str]]) -> str:
+    """The `nsf eval` command lines ({dataset: {method: line}}) that reproduce the metrics
+    table, in its row order, as Markdown."""
+    lines = [line for by_method in commands.values() for line in by_method.values()]
+    return ("The same rows again with `nsf eval`, one command per row, run in this folder (same input "
+            "scale, pairs and iterations; add `--json FILE` to keep a result):\n\n```\n"
+            + "\n".join(lines) + "\n```\n")
+
+
 def markdown_table(header: list[str], rows: list[list[str]]) -> str:
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     lines += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
@@ -167,8 +194,44 @@ def figure_block(picture: Path, out_dir: Path, caption: str) -> str:
 
 # -- the demo's pictures and page ------------------------------------------------------------------------
 
-def _bad2(result: dict) -> float:
-    return result["all"]["bad2"]
+# (result key, name, unit, format) of the metrics the headline compares; lower is better for each
+HEADLINE_METRICS = (("bad2", "bad-2", "%", ".1f"), ("epe", "EPE", "px", ".2f"))
+
+
+def _change(trained: float, untrained: float, unit: str, spec: str) -> tuple[float, str]:
+    """(untrained - trained, e.g. '1.4 points better' / '10.90 px worse'), both from the values
+    as printed, so the text agrees with the figures beside it (lower is better)."""
+    diff = float(format(untrained, spec)) - float(format(trained, spec))
+    if diff == 0:
+        return 0.0, "the same at this precision"
+    return diff, f"{abs(diff):{spec}} {'points' if unit == '%' else unit} {'better' if diff > 0 else 'worse'}"
+
+
+def headline(results: dict, dataset: str) -> str:
+    """The trained against the untrained network on one dataset ({method: evaluate() result}),
+    each metric's direction stated on its own, and which of them improved."""
+    t, u, s = (results[m]["all"] for m in ("trained", "untrained", "sgbm"))
+    parts, improved = [], []
+    for key, name, unit, spec in HEADLINE_METRICS:
+        diff, change = _change(t[key], u[key], unit, spec)
+        parts.append(f"{name} {t[key]:{spec}} {unit} against {u[key]:{spec}} {unit} untrained ({change})")
+        if diff > 0:
+            improved.append(name)
+    if len(improved) == len(HEADLINE_METRICS):
+        verdict = "better than the untrained network in every metric shown"
+    elif improved:
+        verdict = f"better than the untrained network in {' and '.join(improved)} only"
+    else:
+        verdict = "NOT better than the untrained network in any metric shown"
+    reference = " / ".join(f"{s[key]:{spec}} {unit}" for key, _, unit, spec in HEADLINE_METRICS)
+    return (f"**On {dataset} the NS-trained network gets {' and '.join(parts)}: {verdict}** "
+            f"(SGBM, for reference: {reference}). bad-2 = share of pixels whose disparity is off by "
+            "more than 2 px, EPE = mean absolute disparity error, both at the pair's full resolution; "
+            "lower is better for both.")
+
+
+SMOKE_NOTE = ("**Smoke run (`nsf demo --fast`)**: the smallest sizes and budgets that run every stage. "
+              "Its numbers say nothing about the method; run `nsf demo` without `--fast` for a result.")
 
 
 def metric_rows(metrics: dict) -> tuple[list[str], list[list[str]]]:
@@ -201,10 +264,8 @@ def demo_pictures(out: Path, summary: dict, metrics: dict, predictors: dict, dat
         made["loss"] = loss_figure(metrics_csv, pics / "loss.png")
     labels = list(predictors)
     for dname, dsamples in datasets.items():
-        rows = [{"name": s.name, "left": s.left, "right": s.right, "gt": s.gt,
-                 "preds": [predictors[m](s.left, s.right, s.ndisp) for m in labels]} for s in _shown(dsamples, 3)]
-        made[f"pred:{dname}"] = prediction_figure(rows, [f"{m} (bad-2 {_bad2(metrics[dname][m]):.1f} %)" for m in labels],
-                                                  pics / f"predictions-{dname}.png")
+        rows = prediction_rows(_shown(dsamples, 3), predictors, metrics[dname])
+        made[f"pred:{dname}"] = _save(prediction_plot(rows, labels), pics / f"predictions-{dname}.png")
     header, rows = metric_rows(metrics)
     made["table"] = metrics_figure(rows, header, pics / "metrics.png")
     return made
@@ -217,18 +278,13 @@ def _fmt(value, spec: str = ".2f", none: str = "-") -> str:
 def demo_markdown(out: Path, summary: dict, metrics: dict, pictures: dict[str, Path]) -> str:
     """The text of report.md."""
     cfg, training, scenes = summary["config"], summary["training"], summary["scenes"]
-    moto = metrics.get("motorcycle", {})
-    head = ""
-    if moto:
-        t, u, s = (_bad2(moto[m]) for m in ("trained", "untrained", "sgbm"))
-        head = (f"**On the real Middlebury Motorcycle pair the NS-trained network gets bad-2 = {t:.1f} % "
-                f"against {u:.1f} % untrained** ({u - t:+.1f} points better{'' if t < u else ' - NOT better'}; "
-                f"SGBM, for reference: {s:.1f} %). bad-2 = share of pixels whose disparity is off by more "
-                f"than 2 px at the pair's full resolution; lower is better.")
+    head = headline(metrics["motorcycle"], "the real Middlebury Motorcycle pair") if "motorcycle" in metrics else ""
+    smoke = cfg.get("smoke", False)
     stage, cpu = summary["stage_seconds"], summary.get("stage_cpu_seconds", {})
     m = summary["machine"]
     lines = [
-        "# NS-Factory demo", "",
+        "# NS-Factory demo" + (" (smoke run)" if smoke else ""), "",
+        *([SMOKE_NOTE, ""] if smoke else []),
         f"{len(scenes)} scene{'s' if len(scenes) > 1 else ''} -> camera poses -> one NeRF each -> stereo "
         "triplets streamed into a replay buffer -> "
         f"a tiny RAFT-Stereo trained for {cfg['minutes']:g} min with the NeRF-Supervised loss, without any "
@@ -262,7 +318,7 @@ def demo_markdown(out: Path, summary: dict, metrics: dict, pictures: dict[str, P
                      "confidence: bright = reliable)."),
         figure_block(pictures["disparities"], out, "Distribution of the NeRF disparities in the buffer per "
                      f"scene. Baselines are chosen per triplet so that its median disparity is uniform in "
-                     f"{cfg['disparity_range']} px at the {cfg['buffer_size'][1]}x{cfg['buffer_size'][0]} sample size."),
+                     f"{cfg['disparity_range']} px at the {format_size(buffer_hw(training['buffer']))} sample size."),
         "## 3. Training", "",
         f"{training['steps']} steps of the `tiny` preset (target {training['target_steps']}; "
         f"{'stopped by the time budget' if training['stopped'] else 'all steps done'}) in "
@@ -281,7 +337,8 @@ def demo_markdown(out: Path, summary: dict, metrics: dict, pictures: dict[str, P
                                       "each method's |error| against the ground truth, 0 to 8 px (bottom rows)."))
     header, rows = metric_rows(metrics)
     lines += ["## 5. Metrics", "", markdown_table(header, rows), "",
-              "Files: `metrics.json` (the evaluation results), `model.pt` (the trained network: "
-              "`nsf eval --model model.pt --dataset motorcycle`), `demo.json` (everything above), "
+              reproduce_block(summary["eval_commands"]),
+              "Files: `metrics.json` (the evaluation results), `model.pt` (the trained network), "
+              "`untrained.pt` (the untrained one), `demo.json` (everything above), "
               "`workspace/` (scenes, buffer, run).", ""]
     return "\n".join(lines)

@@ -10,9 +10,22 @@ from pathlib import Path
 from rich.console import Console
 from rich.table import Table
 
+from nsf.sizes import format_size
+
 
 def _mb(n: float) -> str:
     return f"{n / 1e6:.1f} MB"
+
+
+def _rejected(count: int, reasons: dict | None) -> str:
+    """'3 (flat_image 2, nan_disparity 1)': refused records and their reasons."""
+    detail = ", ".join(f"{reason} {n}" for reason, n in sorted((reasons or {}).items()))
+    return f"{count} ({detail})" if detail else str(count)
+
+
+def _quarantined(slots: list | None) -> str:
+    """'2 (slots 3, 7)': slots holding a damaged sample, never sampled until rewritten."""
+    return f"{len(slots)} (slots {', '.join(map(str, slots))})" if slots else "0"
 
 
 def overview_table(stats: dict) -> Table:
@@ -21,7 +34,8 @@ def overview_table(stats: dict) -> Table:
     table.add_column("figure", style="bold")
     table.add_column("value")
     rows = [
-        ("size", f"{stats['capacity']} slots of {stats.get('height')}x{stats.get('width')} ({stats.get('compression')})"),
+        ("size", f"{stats['capacity']} slots of {format_size((stats.get('height'), stats.get('width')))} "
+                 f"({stats.get('compression')})"),
         ("ready / writing / free", f"{stats['ready']} / {stats.get('writing', 0)} / {stats.get('free', 0)}"
                                    f"  (fill {stats.get('fill', 0):.0%})"),
         ("inserts / samples", f"{stats['inserts']} / {stats['samples']}"),
@@ -32,7 +46,8 @@ def overview_table(stats: dict) -> Table:
                                  f"{stats['uses_before_eviction']['evicted']} evicted"),
         ("blocked insert / sample", f"{stats['blocked_seconds']['insert']:.1f} / {stats['blocked_seconds']['sample']:.1f} s"),
         ("leases / expired / aborted", f"{stats['leases']} / {stats['expired_leases']} / {stats['aborted']}"),
-        ("rejected / failed validation", f"{stats['rejected']} / {stats['failed_validation']}"),
+        ("rejected records", _rejected(stats["rejected"], stats.get("rejected_reasons"))),
+        ("failed validation / quarantined", f"{stats['failed_validation']} / {_quarantined(stats.get('quarantined'))}"),
         ("overwritten reads / corrupt rows", f"{stats['overwritten_reads']} / {stats['corrupt_rows']}"),
         ("bytes written", _mb(stats["bytes_written"])),
     ]
@@ -48,7 +63,7 @@ def scenes_table(stats: dict) -> Table:
         table.add_column(column, justify="left" if column == "scene" else "right")
     for name, s in sorted(stats["scenes"].items()):
         table.add_row(name, str(s["count"]), f"{s['share']:.1%}", str(s["inserts"]), str(s["samples"]),
-                      str(s["rejected"]), f"{s['mean_disparity']:.1f}")
+                      _rejected(s["rejected"], s.get("rejected_reasons")), f"{s['mean_disparity']:.1f}")
     return table
 
 

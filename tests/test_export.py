@@ -36,10 +36,11 @@ def test_onnx_export_matches_pytorch_on_a_new_pair(tmp_path, checkpoint):
 def test_cli_exports_torchscript_and_reports_the_difference(tmp_path, checkpoint, capsys):
     out = tmp_path / "tiny.ts"
     code = main(["export", "--model", str(checkpoint), "--format", "torchscript", "--out", str(out),
-                 "--size", "64x128", "--iters", "3"])
+                 "--size", "128x64", "--iters", "3"])           # WIDTHxHEIGHT
     assert code == 0
     text = capsys.readouterr().out
     assert "max abs difference vs PyTorch" in text and "3 iters" in text
+    assert "input 128x64: [1,3,64,128]" in text
     traced = torch.jit.load(str(out))
     left, right = torch.full((1, 3, 64, 128), 90.0), torch.full((1, 3, 64, 128), 30.0)
     model = build_model("tiny")
@@ -53,6 +54,14 @@ def test_export_bad_input_is_a_one_line_error(tmp_path, checkpoint, capsys):
         export_model(build_model("tiny"), "tflite", tmp_path / "x", 64, 128)
     assert main(["export", "--model", str(checkpoint), "--format", "onnx", "--out", str(tmp_path / "x.onnx"),
                  "--size", "60x128"]) == 2
-    assert "multiples of 8" in capsys.readouterr().err
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "60x128 (WIDTHxHEIGHT)" in err[0] and "multiples of 8" in err[0]
+    with pytest.raises(SystemExit) as exit_:                  # argparse refuses it before anything runs
+        main(["export", "--model", str(checkpoint), "--format", "onnx", "--out", str(tmp_path / "x.onnx"),
+              "--size", "64"])
+    assert exit_.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "WIDTHxHEIGHT" in err[0]
+    assert not (tmp_path / "x.onnx").exists()
     assert main(["export", "--model", str(tmp_path / "none.pt"), "--format", "onnx",
                  "--out", str(tmp_path / "x.onnx")]) == 2

@@ -28,7 +28,7 @@ from nsf.jobconfig import JobConfig, load_job
 
 ROOT = Path(__file__).resolve().parent.parent
 TINY = ROOT / "configs" / "job-tiny.yaml"
-# Two 64x48 procedural scenes of 6 views, NeRFs fitted for 40 steps, 48x64 samples, a 16-slot
+# Two 64x48 procedural scenes of 6 views, NeRFs fitted for 40 steps, 64x48 samples, a 16-slot
 # buffer; no augmentation so that 20 steps show the loss falling.
 SMALL = ["synth.width=64", "synth.height=48", "synth.views=6", "nerf.fit.steps=20", "nerf.render.samples=16",
          "nerf.render.background=black", "buffer.capacity=16", "buffer.height=48", "buffer.width=64",

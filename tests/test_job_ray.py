@@ -30,7 +30,7 @@ ROOT = Path(__file__).resolve().parent.parent
 TINY = ROOT / "configs" / "job-tiny.yaml"
 RAY = Path(sys.executable).with_name("ray")
 CAPACITY = 12
-# 64x48 procedural scenes rendered exactly into a 12-slot buffer of 48x64 samples; fractional CPUs
+# 64x48 procedural scenes rendered exactly into a 12-slot buffer of 64x48 samples; fractional CPUs
 # so two workers, an attached third and the learner fit the 2 + 1 CPUs of the cluster.
 SMALL = ["synth.width=64", "synth.height=48", "synth.views=6", f"buffer.capacity={CAPACITY}", "buffer.height=48",
          "buffer.width=64", "buffer.min_fill=4", "buffer.samples_per_insert=0", "workers.renderer=exact",

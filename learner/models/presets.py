@@ -5,7 +5,7 @@
 - ``raft-stereo-realtime``: RAFT-Stereo's fast variant — shared context/feature backbone,
   1/8 resolution, 2 GRU levels, slow-fast GRU, 7 test iterations.
 - ``tiny``: ~0.6M-parameter RAFT-Stereo at 1/8 resolution with 2 GRU levels and 8/12
-  iterations, for CPU training in tests and on laptops (128x256 crops, batch 2).
+  iterations, for CPU training in tests and on laptops (256x128 crops, batch 2).
 - ``psmnet``: PSMNet stacked hourglass with d_max 256 (~5.22M parameters), the paper's
   second backbone.
 """

@@ -120,7 +120,7 @@ class RAFTStereo(FreezableBatchNorm, nn.Module):
                                f"{tuple(left.shape)} and {tuple(right.shape)}")
         h, w = left.shape[-2:]
         if h % self.factor or w % self.factor:
-            raise LearnerError(f"image size {h}x{w} is not a multiple of {self.factor}: pad the pair "
+            raise LearnerError(f"image size {w}x{h} (WIDTHxHEIGHT) is not a multiple of {self.factor}: pad the pair "
                                f"(e.g. to a multiple of 32) before calling the model")
 
     def _encode(self, left: torch.Tensor, right: torch.Tensor):

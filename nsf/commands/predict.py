@@ -4,6 +4,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from learner.errors import LearnerError
+from nsf.sizes import format_size
 
 HELP = "predict disparity for a stereo pair (or folders of pairs)"
 
@@ -19,7 +20,9 @@ def add_arguments(parser) -> None:
                         help="disparity PFM (pixels, left view); a folder when LEFT/RIGHT are folders")
     parser.add_argument("--vis", type=Path, help="colorized disparity PNG with a colour bar (folder for folders)")
     parser.add_argument("--png16", type=Path, help="16-bit PNG disparity, value = d * --png16-scale (folder for folders)")
-    parser.add_argument("--png16-scale", type=float, default=256.0, help="16-bit PNG scale (default 256, KITTI)")
+    parser.add_argument("--png16-scale", type=float, default=256.0,
+                        help="16-bit PNG value per pixel of disparity (default 256, KITTI's format; nsf scene "
+                             "render writes 64, the paper's); the PNG itself does not record it")
     parser.add_argument("--ndisp", type=int, default=None, help="SGBM search range in pixels (default: estimated)")
     parser.add_argument("--iters", type=int, default=None, help="GRU iterations (default: the preset's test iterations)")
     parser.add_argument("--device", default=None, help="torch device (default cuda when available, else cpu)")
@@ -66,8 +69,8 @@ def run(args) -> int:
     for left_path, right_path, stem in tqdm(pairs, desc=f"predict {label}", unit="pair", disable=len(pairs) < 2):
         left, right = read_image(left_path), read_image(right_path)
         if left.shape != right.shape:
-            raise LearnerError(f"{left_path} ({left.shape[1]}x{left.shape[0]}) and {right_path} "
-                               f"({right.shape[1]}x{right.shape[0]}) differ in size; pass a rectified pair")
+            raise LearnerError(f"{left_path} ({format_size(left.shape[:2])}) and {right_path} "
+                               f"({format_size(right.shape[:2])}) differ in size; pass a rectified pair")
         disparity = predict(left, right, args.ndisp)
         write_pfm(_target(args.out, folder_mode, stem, ".pfm"), disparity)
         if args.vis is not None:

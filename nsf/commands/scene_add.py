@@ -10,6 +10,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+from nsf.sizes import format_size
+
 HELP = "add a capture (image folder, video, transforms.json, LLFF folder or COLMAP model) as a posed scene"
 
 
@@ -117,5 +119,5 @@ def run(args) -> int:
     sfm = (f", registered {scene.sfm['registered']}/{scene.sfm['total']}, "
            f"reprojection error {scene.sfm['reprojection_error_px']:.2f} px") if scene.sfm else ""
     print(f"scene add: {args.name!r} from {kind} {source}: {len(scene.frames)} images "
-          f"{f0.width}x{f0.height}{sfm}, near {scene.near:.3f}, far {scene.far:.3f} -> {target}")
+          f"{format_size((f0.height, f0.width))}{sfm}, near {scene.near:.3f}, far {scene.far:.3f} -> {target}")
     return 0

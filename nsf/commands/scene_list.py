@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import json
 
+from nsf.sizes import format_size
+
 HELP = "list the scenes of the workspace with their image counts and NeRF status"
 
 COLUMNS = ("scene", "images", "size", "sfm registered", "reproj px", "nerf", "psnr dB")
@@ -42,7 +44,7 @@ def scene_rows(scenes_dir) -> list[dict]:
             continue
         f0 = scene.frames[0] if scene.frames else None
         rows.append({"scene": scene.name, "images": len(scene.frames),
-                     "size": f"{f0.width}x{f0.height}" if f0 else "-", "sfm": scene.sfm,
+                     "size": format_size((f0.height, f0.width)) if f0 else "-", "sfm": scene.sfm,
                      "nerf": (root / "nerf" / "model.pt").is_file(), "psnr": _fit_psnr(root)})
     return rows
 

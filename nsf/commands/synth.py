@@ -1,16 +1,9 @@
 """`nsf synth`: make a procedural scene with exact poses and depth (tests, demo)."""
 from __future__ import annotations
 
+from nsf.sizes import format_size, parse_size
+
 HELP = "make a procedural scene with exact poses and depth (tests, demo)"
-
-
-def _size(text: str) -> tuple[int, int]:
-    import argparse
-    try:
-        w, h = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected WIDTHxHEIGHT, e.g. 320x240") from None
-    return w, h
 
 
 def add_arguments(parser) -> None:
@@ -19,7 +12,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--layout", choices=LAYOUTS, default="room",
                         help="room: arc around objects; objects: 360 degree orbit; forward: LLFF-like (default room)")
     parser.add_argument("--views", type=int, default=None, help="number of views (default 12; 24 for objects)")
-    parser.add_argument("--size", type=_size, default=(320, 240), help="image size WIDTHxHEIGHT (default 320x240)")
+    parser.add_argument("--size", dest="size_hw", type=parse_size, default=(240, 320),
+                        help="image size WIDTHxHEIGHT in pixels (default 320x240)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (same seed, same scene)")
     parser.add_argument("--supersample", type=int, default=2, help="rays per pixel side for anti-aliasing (default 2)")
     parser.add_argument("--texture-size", type=int, default=512,
@@ -29,12 +23,12 @@ def add_arguments(parser) -> None:
 
 def run(args) -> int:
     from factory.synth import make_scene
-    width, height = args.size
+    height, width = args.size_hw
     root = args.workspace / "scenes" / args.name
     scene = make_scene(root, args.name, layout=args.layout, n_views=args.views, width=width,
                        height=height, seed=args.seed, supersample=args.supersample,
                        texture_size=args.texture_size,
                        force=args.force, progress=True)
-    print(f"synth: scene {scene.name!r} ({args.layout}, {len(scene.frames)} views {width}x{height}, "
+    print(f"synth: scene {scene.name!r} ({args.layout}, {len(scene.frames)} views {format_size(args.size_hw)}, "
           f"near {scene.near:.3f}, far {scene.far:.3f}) -> {root}")
     return 0
