@@ -104,7 +104,8 @@ class CoordinatorClient:
             status, *rest = msgpack.unpackb(conn.recv_bytes(), raw=False)
         except (EOFError, OSError) as e:
             self._local.conn = None
-            raise BufferError(f"lost the buffer coordinator at {self.address} ({type(e).__name__})") from None
+            reason = "connection closed" if isinstance(e, EOFError) else (e.strerror or str(e))
+            raise BufferError(f"lost the buffer coordinator at {self.address} ({reason})") from None
         if status == "ok":
             return rest[0]
         kind, message = rest
@@ -128,8 +129,8 @@ class CoordinatorClient:
     def report_reads(self, failed: list[list[int]]) -> None:
         return self._call("report_reads", failed)
 
-    def report_rejected(self, scene: str, count: int = 1) -> None:
-        return self._call("report_rejected", scene, count)
+    def report_rejected(self, scene: str, count: int, reason: str) -> None:
+        return self._call("report_rejected", scene, count, reason)
 
     def is_current(self, slot: int, version: int) -> bool:
         return self._call("is_current", slot, version)

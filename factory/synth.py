@@ -376,7 +376,7 @@ def make_scene(root: str | Path, name: str, layout: str = "room", n_views: int |
     an existing scene is only replaced with ``force``."""
     root = Path(root)
     if (root / "scene.json").exists() and not force:
-        raise FactoryError(f"{root}: scene {name!r} exists; pass --force (force=True) to replace it")
+        raise FactoryError(f"{root}: scene {name!r} exists; pass --force to replace it")
     if width < 8 or height < 8:
         raise FactoryError(f"synth size {width}x{height}: too small (at least 8x8)")
     n_views = int(n_views or (24 if layout == "objects" else 12))

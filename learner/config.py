@@ -2,6 +2,7 @@
 augmentation and a training run. Loaded from YAML by ``nsf.config.load(TrainConfig, path)``.
 
 Units: disparities and offsets in pixels, angles in degrees, scale ranges as log2 exponents.
+A field's ``range`` metadata is the interval of values the config loader accepts (nsf.config).
 """
 from __future__ import annotations
 
@@ -41,13 +42,13 @@ class LossConfig:
     eta: Eta = "ao"
     complement: bool = True
     automask: bool = True
-    gamma_3rho: float = 0.1
-    gamma_disp: float = 1.0
-    ao_threshold: float = 0.5
-    beta: float = 0.85
+    gamma_3rho: float = field(default=0.1, metadata={"range": "[0, inf)"})
+    gamma_disp: float = field(default=1.0, metadata={"range": "[0, inf)"})
+    ao_threshold: float = field(default=0.5, metadata={"range": "[0, 1]"})
+    beta: float = field(default=0.85, metadata={"range": "[0, 1]"})
     ssim_window: int = 7
-    max_disparity: float = 512.0
-    sequence_gamma: float = 0.9
+    max_disparity: float = field(default=512.0, metadata={"range": "(0, inf)"})
+    sequence_gamma: float = field(default=0.9, metadata={"range": "(0, 1]"})
     sequence: Sequence = "raft"
 
     def __post_init__(self) -> None:
@@ -55,8 +56,6 @@ class LossConfig:
             raise ValueError("loss has no term: set photometric to pair/triplet or a proxy")
         if self.ssim_window < 1 or self.ssim_window % 2 == 0:
             raise ValueError(f"ssim_window must be a positive odd number, got {self.ssim_window}")
-        if not 0.0 <= self.beta <= 1.0:
-            raise ValueError(f"beta must be in [0,1], got {self.beta}")
 
 
 # Paper Tab. 1 (RAFT-Stereo). (B') needs the network of Aleotti et al. and is not reproduced.
@@ -88,28 +87,30 @@ class AugmentConfig:
     enabled: bool = True
     scale_min: float = -0.2           # log2 of the smallest scale
     scale_max: float = 0.5            # log2 of the largest scale
-    stretch_prob: float = 0.8
-    max_stretch: float = 0.2          # log2
-    hflip_prob: float = 0.5
-    vflip_prob: float = 0.1
-    y_jitter: float = 2.0             # pixels, right image only (network input)
-    rotate_prob: float = 0.5
-    rotate_deg: float = 0.1           # degrees, right image only (network input)
-    eraser_prob: float = 0.5
-    eraser_size: tuple[int, int] = (50, 100)   # pixels, side range of each erased box
-    eraser_max_count: int = 2
-    brightness: float = 0.4
-    contrast: float = 0.4
-    saturation: tuple[float, float] = (0.6, 1.4)
-    hue: float = 0.5 / 3.141592653589793      # fraction of the hue circle
-    asymmetric_prob: float = 0.2      # colour jitter drawn separately for center and right
-    gray_prob: float = 0.1
+    stretch_prob: float = field(default=0.8, metadata={"range": "[0, 1]"})
+    max_stretch: float = field(default=0.2, metadata={"range": "[0, inf)"})  # log2
+    hflip_prob: float = field(default=0.5, metadata={"range": "[0, 1]"})
+    vflip_prob: float = field(default=0.1, metadata={"range": "[0, 1]"})
+    y_jitter: float = field(default=2.0, metadata={"range": "[0, inf)"})  # pixels, right image only (network input)
+    rotate_prob: float = field(default=0.5, metadata={"range": "[0, 1]"})
+    rotate_deg: float = field(default=0.1, metadata={"range": "[0, inf)"})  # degrees, right image only (network input)
+    eraser_prob: float = field(default=0.5, metadata={"range": "[0, 1]"})
+    # pixels, side range of each erased box
+    eraser_size: tuple[int, int] = field(default=(50, 100), metadata={"range": "[1, inf)"})
+    eraser_max_count: int = field(default=2, metadata={"range": "[0, inf)"})
+    brightness: float = field(default=0.4, metadata={"range": "[0, 1]"})
+    contrast: float = field(default=0.4, metadata={"range": "[0, 1]"})
+    saturation: tuple[float, float] = field(default=(0.6, 1.4), metadata={"range": "[0, inf)"})
+    hue: float = field(default=0.5 / 3.141592653589793, metadata={"range": "[0, 0.5]"})  # fraction of the hue circle
+    # colour jitter drawn separately for center and right
+    asymmetric_prob: float = field(default=0.2, metadata={"range": "[0, 1]"})
+    gray_prob: float = field(default=0.1, metadata={"range": "[0, 1]"})
 
     def __post_init__(self) -> None:
         if self.scale_min > self.scale_max:
             raise ValueError(f"scale_min {self.scale_min} > scale_max {self.scale_max}")
-        if self.eraser_size[0] > self.eraser_size[1] or self.eraser_size[0] < 1:
-            raise ValueError(f"eraser_size must be (min, max) with 1 <= min <= max, got {self.eraser_size}")
+        if self.eraser_size[0] > self.eraser_size[1]:
+            raise ValueError(f"eraser_size must be (min, max) with min <= max, got {list(self.eraser_size)}")
 
 
 @dataclass(frozen=True)
@@ -121,26 +122,28 @@ class TrainConfig:
     """
 
     model: str = "tiny"
-    iters: int = 22                   # recurrent iterations during training
-    batch_size: int = 2
-    crop: tuple[int, int] = (384, 768)  # (height, width) pixels
-    lr: float = 2e-4
-    weight_decay: float = 1e-5
-    pct_start: float = 0.01
-    grad_clip: float = 1.0
-    steps: int = 200_000
-    checkpoint_every: int = 5000
-    keep_checkpoints: int = 3         # newest checkpoints kept in the run folder
-    log_every: int = 100
-    image_every: int = 1000
-    validate_every: int = 0
+    iters: int = field(default=22, metadata={"range": "[1, inf)"})  # recurrent iterations during training
+    batch_size: int = field(default=2, metadata={"range": "[1, inf)"})
+    crop: tuple[int, int] = field(default=(384, 768), metadata={"range": "[16, inf)"})  # (height, width) pixels
+    lr: float = field(default=2e-4, metadata={"range": "(0, inf)"})
+    weight_decay: float = field(default=1e-5, metadata={"range": "[0, inf)"})
+    pct_start: float = field(default=0.01, metadata={"range": "(0, 1)"})
+    grad_clip: float = field(default=1.0, metadata={"range": "(0, inf)"})
+    steps: int = field(default=200_000, metadata={"range": "[1, inf)"})
+    checkpoint_every: int = field(default=5000, metadata={"range": "[1, inf)"})
+    keep_checkpoints: int = field(default=3, metadata={"range": "[1, inf)"})  # newest checkpoints kept in the run folder
+    log_every: int = field(default=100, metadata={"range": "[1, inf)"})
+    image_every: int = field(default=1000, metadata={"range": "[0, inf)"})
+    validate_every: int = field(default=0, metadata={"range": "[0, inf)"})
     validation: Optional[str] = None
-    validation_iters: int = 32
+    validation_iters: int = field(default=32, metadata={"range": "[1, inf)"})
     device: str = "auto"              # "auto" = cuda when available, else cpu
     amp: bool = True                  # mixed precision (CUDA only)
     seed: int = 0
-    batch_timeout: float = 600.0      # seconds to wait for a batch before failing
-    max_consecutive_skips: int = 50   # non-finite steps in a row before the run stops
+    # seconds to wait for a batch before failing
+    batch_timeout: float = field(default=600.0, metadata={"range": "(0, inf)"})
+    # non-finite steps in a row before the run stops
+    max_consecutive_skips: int = field(default=50, metadata={"range": "[1, inf)"})
     loss_row: Optional[str] = None
     loss: LossConfig = field(default_factory=LossConfig)
     augment: AugmentConfig = field(default_factory=AugmentConfig)
@@ -152,11 +155,6 @@ class TrainConfig:
             if self.loss != LossConfig() and self.loss != LOSS_ROWS[self.loss_row]:
                 raise ValueError("set either loss_row or loss, not both")
             object.__setattr__(self, "loss", LOSS_ROWS[self.loss_row])
-        for name in ("iters", "batch_size", "steps", "checkpoint_every", "keep_checkpoints", "log_every"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        if min(self.crop) < 16:
-            raise ValueError(f"crop must be at least 16x16 pixels, got {self.crop}")
         if self.validate_every and not self.validation:
             raise ValueError("validate_every is set but validation (KIND:PATH) is not")
 

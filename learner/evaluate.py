@@ -1,14 +1,15 @@
-"""Evaluation on real stereo sets: predictors, the result dict (issue 6 schema) and tables.
+"""Evaluation on real stereo sets: predictors, the result dict (its JSON schema below) and tables.
 
 A predictor is ``predict_fn(left_u8, right_u8, ndisp) -> float32 [h,w]`` disparity in pixels
 of its own output width (``ndisp``: calibrated search range or None). ``evaluate`` returns
 
-    {"dataset": str, "method": str, "n_images": int, "threshold": float,
+    {"dataset": str, "method": str, "n_images": int, "threshold": float, "scale": float,
      "all": {"epe", "bad1", "bad2", "bad3", "bad4", "bad_tau", "d1"}, "noc": {...} | None,
      "per_image": [{"name", "all": {...}, "noc": {...} | None}], "seconds_per_image": float}
 
 bad values in percent; the means are over images. ``noc`` is None for an image without a
-non-occluded mask, and at the top level when no image has one.
+non-occluded mask, and at the top level when no image has one. ``scale``: the factor the
+predictor's inputs were resized by (:func:`at_scale`); the metrics are always at the GT's size.
 """
 from __future__ import annotations
 
@@ -17,6 +18,7 @@ import time
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
+import cv2
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -26,7 +28,7 @@ from tqdm import tqdm
 
 from learner.datasets import StereoSample
 from learner.errors import LearnerError
-from learner.metrics import image_metrics, mean_metrics
+from learner.metrics import image_metrics, match_size, mean_metrics
 from learner.sgbm import sgbm_disparity
 
 PredictFn = Callable[[np.ndarray, np.ndarray, "int | None"], np.ndarray]
@@ -76,12 +78,32 @@ def model_predictor(model: torch.nn.Module, iters: int = 32, device: str | torch
     return predict
 
 
+def at_scale(predict: PredictFn, scale: float) -> PredictFn:
+    """A predictor that sees both images resized by ``scale`` (area filter, at least 32 px a
+    side; ``ndisp`` scaled alike) and returns its disparity resized back to the input size by
+    the metrics' rule (:func:`learner.metrics.match_size`: values times W / w)."""
+    if not scale > 0:
+        raise LearnerError(f"scale {scale:g}: must be a positive factor (0.5 = half size)")
+
+    def predict_scaled(left: np.ndarray, right: np.ndarray, ndisp: int | None = None) -> np.ndarray:
+        if scale == 1.0:
+            return predict(left, right, ndisp)
+        height, width = left.shape[:2]
+        size = (max(32, round(width * scale)), max(32, round(height * scale)))  # cv2 (width, height)
+        small = [cv2.resize(im, size, interpolation=cv2.INTER_AREA) for im in (left, right)]
+        pred = predict(small[0], small[1], None if ndisp is None else max(16, round(ndisp * size[0] / width)))
+        return match_size(pred, (height, width))
+    return predict_scaled
+
+
 def evaluate(predict_fn: PredictFn, samples: Iterable[StereoSample], threshold: float = 2.0,
-             name: str = "", method: str = "", progress: bool = False) -> dict:
-    """Per-image and mean metrics of ``predict_fn`` on ``samples`` (issue 6 JSON schema)."""
+             name: str = "", method: str = "", progress: bool = False, scale: float = 1.0) -> dict:
+    """Per-image and mean metrics of ``predict_fn`` on ``samples`` (the JSON schema above), its
+    inputs resized by ``scale`` (:func:`at_scale`)."""
     samples = list(samples)
     if not samples:
         raise LearnerError(f"dataset {name or '?'} has no images to evaluate")
+    predict_fn = at_scale(predict_fn, scale)
     per_image, seconds = [], 0.0
     for sample in tqdm(samples, desc=f"eval {method}", unit="img", disable=not progress):
         start = time.perf_counter()
@@ -89,7 +111,7 @@ def evaluate(predict_fn: PredictFn, samples: Iterable[StereoSample], threshold: 
         seconds += time.perf_counter() - start
         per_image.append({"name": sample.name, **image_metrics(pred, sample.gt, sample.noc, threshold)})
     return {"dataset": name, "method": method, "n_images": len(per_image), "threshold": float(threshold),
-            "all": mean_metrics([m["all"] for m in per_image]),
+            "scale": float(scale), "all": mean_metrics([m["all"] for m in per_image]),
             "noc": mean_metrics([m["noc"] for m in per_image]),
             "per_image": per_image, "seconds_per_image": seconds / len(per_image)}
 
@@ -102,11 +124,17 @@ def load_result(path: str | Path) -> dict:
     try:
         result = json.loads(path.read_bytes())
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise LearnerError(f"{path}: not JSON ({type(e).__name__}); pass files written by nsf eval --json") from None
+        where = f"line {e.lineno}: {e.msg}" if isinstance(e, json.JSONDecodeError) else "not text"
+        raise LearnerError(f"{path}: not JSON ({where}); pass files written by nsf eval --json") from None
     missing = [k for k in RESULT_KEYS if not isinstance(result, dict) or k not in result]
     if missing:
         raise LearnerError(f"{path}: not an nsf eval result (missing {', '.join(missing)})")
     return result
+
+
+def _scale_text(scale: float) -> str:
+    """How the evaluated method saw the images."""
+    return "inputs at full size" if scale == 1.0 else f"inputs at {scale:g}x, scored at full size"
 
 
 def _cell(figures: dict | None, key: str) -> str:
@@ -126,8 +154,8 @@ def _columns(tau: float) -> list[tuple[str, str, str]]:
 def result_table(result: dict) -> Table:
     """Per-image rows and a bold mean row for one evaluation result (Noc '-' where unknown)."""
     columns = _columns(result["threshold"])
-    table = Table(title=f"{result['method']} on {result['dataset']} "
-                        f"({result['seconds_per_image']:.2f} s/img; bad in %, EPE in px)", box=box.SIMPLE)
+    table = Table(title=f"{result['method']} on {result['dataset']} ({_scale_text(result['scale'])}; "
+                        f"{result['seconds_per_image']:.2f} s/img; bad in %, EPE in px)", box=box.SIMPLE)
     table.add_column("image", no_wrap=True, max_width=18)
     for _, _, header in columns:
         table.add_column(header.replace(" ", "\n"), justify="right", no_wrap=True)
@@ -151,6 +179,7 @@ def compare_table(results: list[dict], labels: list[str]) -> Table:
     for header, key in (("method", "method"), ("dataset", "dataset"), ("images", "n_images"),
                         ("tau px", "threshold")):
         table.add_row(header, *[f"{r[key]:g}" if isinstance(r[key], float) else str(r[key]) for r in results])
+    table.add_row("input scale", *["-" if r.get("scale") is None else f"{r['scale']:g}" for r in results])
     for region, key, header in _columns(results[0]["threshold"]):
         values = [None if r[region] is None else r[region].get(key) for r in results]
         known = [v for v in values if v is not None]

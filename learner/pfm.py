@@ -1,11 +1,13 @@
-"""Disparity files: PFM (read/write, both byte orders) and 16-bit PNG (KITTI style).
+"""Disparity files: PFM (read/write, both byte orders) and 16-bit PNG (write; every GT reader
+reads through ``learner.datasets.read_gt``, at the scale its dataset declares).
 
 PFM: line 1 ``Pf`` (one channel) or ``PF`` (three), line 2 ``width height``, line 3 a scale
 whose sign is the byte order (negative = little endian, positive = big endian; its magnitude
 carries no meaning here), then float32 rows stored bottom-to-top. ``inf`` marks invalid
 pixels in Middlebury files; arrays in memory use NaN, and ``write_pfm`` stores NaN as ``inf``.
 
-16-bit PNG: ``value = round(d * scale)`` with ``scale = 256`` (KITTI) and 0 = invalid.
+16-bit PNG: ``value = round(d * scale)``, 0 = invalid. The scale belongs to the format: 256 in
+KITTI's (and ``nsf predict --png16``'s default), 64 in ``nsf scene render``'s (the paper's).
 """
 from __future__ import annotations
 
@@ -74,21 +76,10 @@ def write_png16(path: str | Path, disparity: np.ndarray, scale: float = 256.0) -
     disparity = np.asarray(disparity, dtype=np.float64)
     top = 65535.0 / scale
     if np.nanmax(disparity, initial=0.0) > top:
-        raise LearnerError(f"write_png16: disparity above {top:.1f} px does not fit 16 bits at "
+        raise LearnerError(f"{path}: disparity above {top:.1f} px does not fit the PNG's 16 bits at "
                            f"scale {scale:g}; lower --png16-scale")
     valid = np.isfinite(disparity) & (disparity > 0)
     values = np.where(valid, np.rint(np.nan_to_num(disparity) * scale), 0).astype(np.uint16)
     if not cv2.imwrite(str(path), values):
         raise LearnerError(f"{path}: could not write PNG (check the folder exists and the name ends in .png)")
 
-
-def read_png16(path: str | Path, scale: float = 256.0) -> np.ndarray:
-    """Read a 16-bit PNG disparity: float32 ``[H,W]`` pixels = value / scale, 0 -> NaN."""
-    values = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if values is None:
-        raise LearnerError(f"{path}: cannot read disparity PNG (missing or not an image)")
-    if values.ndim != 2 or values.dtype != np.uint16:
-        raise LearnerError(f"{path}: expected a one-channel 16-bit PNG, got {values.dtype} {values.shape}")
-    disparity = values.astype(np.float32) / scale
-    disparity[values == 0] = np.nan
-    return disparity

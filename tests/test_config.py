@@ -73,3 +73,75 @@ def test_invalid_yaml_and_missing_file(tmp_path):
         load(Outer, cfg)
     with pytest.raises(ConfigError, match="not found"):
         load(Outer, tmp_path / "missing.yaml")
+
+
+@dataclass
+class Ranged:
+    prob: float = field(default=0.5, metadata={"range": "[0, 1]"})
+    rate: float = field(default=1.0, metadata={"range": "(0, inf)"})
+    share: float = field(default=0.1, metadata={"range": "[0, 1)"})
+    sizes: tuple[int, int] = field(default=(16, 32), metadata={"range": "[16, inf)"})
+    limit: float | None = field(default=None, metadata={"range": "(0, inf)"})
+
+
+@pytest.mark.parametrize("data,message", [
+    ({"prob": 1.5}, "prob: must be in [0, 1], got 1.5"), ({"prob": -0.1}, "prob: must be in [0, 1], got -0.1"),
+    ({"rate": 0}, "rate: must be > 0, got 0.0"), ({"share": 1}, "share: must be in [0, 1), got 1.0"),
+    ({"sizes": [16, 8]}, "sizes: must be >= 16, got [16, 8]"), ({"limit": 0}, "limit: must be > 0, got 0.0")])
+def test_range_metadata_refuses_values_outside(data, message):
+    with pytest.raises(ConfigError) as e:
+        from_dict(Ranged, data, source="r.yaml")
+    assert str(e.value) == f"r.yaml: {message}"
+
+
+def test_range_metadata_accepts_its_bounds():
+    out = from_dict(Ranged, {"prob": 1, "share": 0, "sizes": [16, 16], "limit": None, "rate": 1e-9})
+    assert (out.prob, out.share, out.sizes, out.limit) == (1.0, 0.0, (16, 16), None)
+
+
+def test_errors_name_the_override_that_gave_the_value(tmp_path):
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("inner:\n  steps: 5\n")
+    with pytest.raises(ConfigError) as e:
+        load(Outer, cfg, ["inner.steps=ten"])
+    assert str(e.value) == "--set inner.steps=ten: expected an integer, got 'ten'"
+    with pytest.raises(ConfigError) as e:                       # a whole section set by one override
+        load(Outer, cfg, ["inner={steps: 1, mode: c}"])
+    assert str(e.value) == "--set inner={steps: 1, mode: c}: inner.mode: expected one of ['a', 'b'], got 'c'"
+    with pytest.raises(ConfigError) as e:                       # a flag's own words
+        load(Outer, cfg, [("--steps 1.5", "inner.steps=1.5")])
+    assert str(e.value) == "--steps 1.5: expected an integer, got 1.5"
+    with pytest.raises(ConfigError) as e:                       # the file's value, an unrelated override
+        cfg.write_text("inner:\n  steps: ten\n")
+        load(Outer, cfg, ["name=z"])
+    assert str(e.value) == f"{cfg}: inner.steps: expected an integer, got 'ten'"
+
+
+def _config_classes():
+    """Every dataclass reachable from the top-level configs loaded from YAML."""
+    import dataclasses
+    import typing
+
+    from factory.nerf.config import NerfConfig
+    from learner.config import TrainConfig
+    from nsf.jobconfig import JobConfig
+    seen, todo = [], [JobConfig, NerfConfig, TrainConfig]
+    while todo:
+        cls = todo.pop()
+        if cls in seen:
+            continue
+        seen.append(cls)
+        todo += [tp for tp in typing.get_type_hints(cls).values() if dataclasses.is_dataclass(tp)]
+    return seen
+
+
+def test_every_declared_range_parses_and_holds_its_default():
+    import dataclasses
+    ranged = 0
+    for cls in _config_classes():
+        if cls.__name__ == "JobConfig":      # needs scenes; its sections are checked one by one
+            continue
+        default = cls()
+        assert from_dict(cls, to_dict(default)) == default, cls.__name__   # the loader checks every range
+        ranged += sum("range" in f.metadata for f in dataclasses.fields(cls))
+    assert ranged > 50

@@ -2,6 +2,7 @@
 
 Units: lengths in normalized scene units (factory/scene.py), steps and counts are plain ints.
 Override any key at the CLI with ``--set section.key=value`` (e.g. ``encoder.kind=hash``).
+A field's ``range`` metadata is the interval of values the config loader accepts (nsf.config).
 """
 from __future__ import annotations
 
@@ -14,73 +15,95 @@ from typing import Literal
 class EncoderConfig:
     kind: Literal["hash", "tensorf"] = "tensorf"
     # multi-resolution hash grid (Instant-NGP)
-    levels: int = 16
-    features_per_level: int = 2
-    log2_table_size: int = 19
-    base_resolution: int = 16
-    finest_resolution: int = 2048
-    # tensorial encoder: VM (planes x lines, TensoRF) or tri-plane (planes only)
-    resolution: int = 128            # grid side (cells across the field's cube)
-    components: int = 16             # feature channels per plane
+    levels: int = _field(default=16, metadata={"range": "[1, inf)"})
+    features_per_level: int = _field(default=2, metadata={"range": "[1, inf)"})
+    log2_table_size: int = _field(default=19, metadata={"range": "[1, 30]"})
+    base_resolution: int = _field(default=16, metadata={"range": "[1, inf)"})
+    finest_resolution: int = _field(default=2048, metadata={"range": "[1, inf)"})
+    # tensorial encoder: VM (planes x lines, TensoRF) or tri-plane (planes only);
+    # resolution: grid side (cells across the field's cube)
+    resolution: int = _field(default=128, metadata={"range": "[1, inf)"})
+    components: int = _field(default=16, metadata={"range": "[1, inf)"})  # feature channels per plane
     vm: bool = True                  # False: tri-plane features
 
 
 @dataclass
 class FieldConfig:
-    hidden: int = 64                 # density MLP width
+    hidden: int = _field(default=64, metadata={"range": "[1, inf)"})  # density MLP width
     geo_features: int = 15           # features passed from the density MLP to the colour MLP
-    color_hidden: int = 64           # colour MLP width
-    dir_frequencies: int = 4         # sin/cos frequencies of the view direction (0: colour ignores the view)
+    color_hidden: int = _field(default=64, metadata={"range": "[1, inf)"})  # colour MLP width
+    # sin/cos frequencies of the view direction (0: colour ignores the view)
+    dir_frequencies: int = _field(default=4, metadata={"range": "[0, inf)"})
     density_bias: float = -1.0       # initial log-density: untrained space starts below the occupancy threshold
 
 
 @dataclass
 class OccupancyConfig:
     enabled: bool = True
-    resolution: int = 64             # cells per side over the field's cube
-    threshold: float = 0.01          # a cell is occupied when its opacity over one render step exceeds this
-    update_every: int = 16           # training steps between updates
-    warmup_steps: int = 64           # first update after this many steps (all samples evaluated before)
-    ema: float = 0.95                # decay of the cell density (max(decayed, new))
-    cells_per_update: float = 0.25   # fraction of the cells re-evaluated per update
+    # cells per side over the field's cube
+    resolution: int = _field(default=64, metadata={"range": "[1, inf)"})
+    # a cell is occupied when its opacity over one render step exceeds this
+    threshold: float = _field(default=0.01, metadata={"range": "[0, 1)"})
+    update_every: int = _field(default=16, metadata={"range": "[1, inf)"})  # training steps between updates
+    # first update after this many steps (all samples evaluated before)
+    warmup_steps: int = _field(default=64, metadata={"range": "[0, inf)"})
+    # decay of the cell density (max(decayed, new))
+    ema: float = _field(default=0.95, metadata={"range": "[0, 1]"})
+    # fraction of the cells re-evaluated per update
+    cells_per_update: float = _field(default=0.25, metadata={"range": "(0, 1]"})
 
 
 @dataclass
 class RenderConfig:
-    bound: float = 1.0               # half side of the cube the field covers (scene units)
-    samples: int = 256               # samples per ray between near and far when fitting (padded layout)
-    render_samples: int = 0          # samples per ray when rendering images (0: same as samples)
+    # half side of the cube the field covers (scene units)
+    bound: float = _field(default=1.0, metadata={"range": "(0, inf)"})
+    # samples per ray between near and far when fitting (padded layout)
+    samples: int = _field(default=256, metadata={"range": "[1, inf)"})
+    # samples per ray when rendering images (0: same as samples)
+    render_samples: int = _field(default=0, metadata={"range": "[0, inf)"})
     contraction: bool = False        # mip-NeRF 360 style (L-inf) contraction of space beyond `bound`
-    unbounded_far: float = 1000.0    # far z-depth when contraction is on (scene units)
+    # far z-depth when contraction is on (scene units)
+    unbounded_far: float = _field(default=1000.0, metadata={"range": "(0, inf)"})
     # what rays see beyond the field: a fixed colour, a learned colour, a learned environment
     # (MLP of the direction), or "random": a random colour per ray while fitting (black when
     # rendering), which forces opaque surfaces in closed or fully observed scenes
     background: Literal["black", "white", "random", "color", "dir"] = "random"
-    chunk: int = 16384               # rays per chunk when rendering images
+    chunk: int = _field(default=16384, metadata={"range": "[1, inf)"})  # rays per chunk when rendering images
 
 
 @dataclass
 class FitConfig:
-    steps: int = 2000
-    max_seconds: float = 0.0         # stop once fitting took this long (0: off); the lr schedule follows
-                                     # whichever of steps and seconds runs out first
-    batch_rays: int = 2048           # rays per step to start with
-    samples_per_batch: int = 131072  # target of evaluated samples per step (adapts the ray count)
-    max_batch_rays: int = 16384
-    lr: float = 0.02                 # encoder learning rate
-    mlp_lr: float = 0.005
-    lr_decay: float = 0.1            # final / initial learning rate (exponential schedule)
+    steps: int = _field(default=2000, metadata={"range": "[1, inf)"})
+    # wall-clock budget of the whole fit (0: none): loading, fitting, the occupancy grid's refresh
+    # and the held-out PSNR; the lr schedule follows whichever of steps and fitting time runs out first
+    max_seconds: float = _field(default=0.0, metadata={"range": "[0, inf)"})
+    # share of max_seconds kept after fitting for the grid refresh and the held-out PSNR, both sized
+    # to fit it (fewer lattice points per cell, a random sample of the held-out pixels)
+    finish_share: float = _field(default=0.1, metadata={"range": "[0, 1)"})
+    batch_rays: int = _field(default=2048, metadata={"range": "[1, inf)"})  # rays per step to start with
+    # target of evaluated samples per step (adapts the ray count)
+    samples_per_batch: int = _field(default=131072, metadata={"range": "[1, inf)"})
+    max_batch_rays: int = _field(default=16384, metadata={"range": "[1, inf)"})
+    lr: float = _field(default=0.02, metadata={"range": "(0, inf)"})  # encoder learning rate
+    mlp_lr: float = _field(default=0.005, metadata={"range": "(0, inf)"})
+    # final / initial learning rate (exponential schedule)
+    lr_decay: float = _field(default=0.1, metadata={"range": "(0, inf)"})
     pixel_jitter: bool = True        # rays through a random point of their pixel (False: the centre)
     loss: Literal["l2", "huber"] = "l2"
-    huber_delta: float = 0.1
-    distortion: float = 0.01         # weight of mip-NeRF 360's distortion loss (0: off)
-    distortion_from: float = 0.0     # fraction of the budget after which the distortion loss applies:
-                                     # on from the start it pulls far surfaces towards the cameras
-                                     # before they form; late, it only sharpens formed surfaces
-    tv: float = 0.0                  # weight of the tensorial encoder's total variation (0: off)
-    heldout_every: int = 8           # every 8th image (0, 8, 16, ...) is held out; 0: none
-    eval_every: int = 0              # steps between held-out PSNR checks during fitting (0: only at the end)
-    log_every: int = 25
+    huber_delta: float = _field(default=0.1, metadata={"range": "(0, inf)"})
+    # weight of mip-NeRF 360's distortion loss (0: off)
+    distortion: float = _field(default=0.01, metadata={"range": "[0, inf)"})
+    # fraction of the budget after which the distortion loss applies:
+    # on from the start it pulls far surfaces towards the cameras
+    # before they form; late, it only sharpens formed surfaces
+    distortion_from: float = _field(default=0.0, metadata={"range": "[0, 1]"})
+    # weight of the tensorial encoder's total variation (0: off)
+    tv: float = _field(default=0.0, metadata={"range": "[0, inf)"})
+    # every 8th image (0, 8, 16, ...) is held out; 0: none
+    heldout_every: int = _field(default=8, metadata={"range": "[0, inf)"})
+    # steps between held-out PSNR checks during fitting (0: only at the end)
+    eval_every: int = _field(default=0, metadata={"range": "[0, inf)"})
+    log_every: int = _field(default=25, metadata={"range": "[1, inf)"})
     seed: int = 0
 
 

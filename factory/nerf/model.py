@@ -13,7 +13,7 @@ from torch import nn
 from factory.errors import FactoryError
 from factory.nerf.config import NerfConfig, config_from_dict
 from factory.nerf.field import RadianceField
-from factory.nerf.occupancy import OccupancyGrid
+from factory.nerf.occupancy import REFRESH_POINTS_PER_SIDE, OccupancyGrid
 
 CHECKPOINT_FORMAT = "nsf-nerf/1"
 
@@ -36,8 +36,8 @@ class NerfModel(nn.Module):
     def update_grid(self, generator=None) -> float:
         return self.grid.update(self.field.density, self.render_step(), generator)
 
-    def refresh_grid(self) -> float:
-        return self.grid.refresh(self.field.density, self.render_step())
+    def refresh_grid(self, points_per_side: int = REFRESH_POINTS_PER_SIDE, stop=None) -> float:
+        return self.grid.refresh(self.field.density, self.render_step(), points_per_side, stop)
 
 
 def checkpoint_path(scene_root: str | Path) -> Path:
@@ -65,7 +65,8 @@ def load_checkpoint(scene_root: str | Path, device: str = "cpu") -> tuple[NerfMo
     try:
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # noqa: BLE001 - any unpickling failure means a bad file
-        raise FactoryError(f"{path}: unreadable NeRF checkpoint ({type(e).__name__}); refit with `nsf scene fit`") from None
+        raise FactoryError(f"{path}: unreadable NeRF checkpoint (damaged, or not written by `nsf scene fit`); "
+                           f"refit with `nsf scene fit`") from None
     if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
         raise FactoryError(f"{path}: not an NS-Factory NeRF checkpoint; refit with `nsf scene fit`")
     try:

@@ -53,7 +53,7 @@ def load_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> tup
     try:
         payload = torch.load(path, map_location=device, weights_only=True)
     except Exception as e:  # noqa: BLE001 - any unreadable file is the same user error
-        raise LearnerError(f"checkpoint {path} is corrupt or not a torch file ({type(e).__name__}): "
+        raise LearnerError(f"checkpoint {path} is damaged or not a PyTorch checkpoint file: "
                            f"use a checkpoint written by nsf train") from e
     if not isinstance(payload, dict) or payload.get("format") != FORMAT or payload.get("arch") not in ARCHS:
         found = (payload.get("format"), payload.get("arch")) if isinstance(payload, dict) else type(payload).__name__

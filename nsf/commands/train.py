@@ -68,7 +68,8 @@ def run(args) -> int:
     if not args.config:
         raise LearnerError("nsf train needs a CONFIG (a train preset such as tiny, or a YAML path)")
     path = resolve_preset(args.config, "train")
-    overrides = list(args.overrides) + ([f"steps={args.steps}"] if args.steps is not None else [])
+    overrides = list(args.overrides) + ([(f"--steps {args.steps}", f"steps={args.steps}")]
+                                        if args.steps is not None else [])
     config = load(TrainConfig, path, overrides)
     url = _buffer_path(args.buffer, args.workspace)
     store = Store.open(url)
