@@ -42,7 +42,7 @@ from learner.config import AugmentConfig, TrainConfig  # noqa: E402
 from learner.evaluate import evaluate, model_predictor  # noqa: E402
 from learner.models import build_model  # noqa: E402
 from learner.train import BufferSource, Learner  # noqa: E402
-from nsf.demo import DemoConfig, at_scale, eval_datasets  # noqa: E402
+from nsf.demo import DemoConfig, eval_datasets  # noqa: E402
 from nsf.sizes import parse_size  # noqa: E402
 
 ROWS = ("A", "C", "F", "I")
@@ -161,10 +161,10 @@ def main() -> None:
         results: dict[str, dict] = {}
         for row in [None] + rows:
             model, seconds = train_row(row, url, work / f"run-{row}", args)
-            predict = at_scale(model_predictor(model, iters=model.config.test_iters), args.eval_scale)
+            predict = model_predictor(model, iters=model.config.test_iters)
             entry = {"train_seconds": round(seconds, 1)}
             for name, samples in datasets.items():
-                figures = evaluate(predict, samples, name=name)["all"]
+                figures = evaluate(predict, samples, name=name, scale=args.eval_scale)["all"]
                 entry[name] = {"bad2": round(figures["bad2"], 2), "epe": round(figures["epe"], 3)}
             results[row or "untrained"] = entry
     out["untrained"] = results.pop("untrained")

@@ -11,8 +11,11 @@ Kinds:
   ``disp0GT.pfm`` or ``disp0.pfm``, optional ``mask0nocc.png`` with 255 = non-occluded,
   optional ``calib.txt`` with ``ndisp``). DIR is a MiddEval3 root holding
   ``trainingF/H/Q`` (``res`` picks one), one split folder of scenes, or one scene folder.
-- ``middlebury-legacy:MANIFEST_OR_DIR`` — the 2001–2006 pairs of ``manifest.json``
-  (``disparity = value / gt_scale``, ``invalid`` value = unknown). Noc: Tsukuba's
+- ``middlebury-legacy:MANIFEST_OR_DIR`` — the pairs of a ``manifest.json`` list
+  (``disparity = value / gt_scale`` in the entry's ``gt_format``, one of :data:`GT_FORMATS`;
+  without ``gt_format`` the 2001–2006 sets' 8-bit grey ``gray8``; ``invalid`` = the stored
+  value meaning unknown, a number or ``"inf"``). A file that does not hold its declared
+  format, or a format not listed, is refused. Noc: Tsukuba's
   ``nonocc.png`` (white); for the scenes with right-view GT (``gt_right``) a pixel is
   non-occluded when the right GT at its match ``x - d`` agrees within
   ``LEGACY_NOC_TOLERANCE`` px (an occluded pixel lands on a nearer surface, so the right GT
@@ -26,10 +29,16 @@ Kinds:
 - ``motorcycle`` — the Middlebury 2014 Motorcycle pair bundled with scikit-image (quarter
   size, 741 x 500; +inf = unknown), offline.
 - ``folder:DIR`` — ``left/``, ``right/``, ``gt/`` with matching file stems; GT as ``.pfm``,
-  16-bit ``.png`` (/256) or ``.npy``; optional ``noc/`` masks (non-zero = non-occluded).
+  ``.npy`` or 16-bit ``.png`` = value / the ``gt_scale`` that ``DIR/gt.json`` declares
+  (``{"gt_scale": 256}``; PNG GT without it is refused); optional ``noc/`` masks (non-zero =
+  non-occluded).
+- ``render:DIR`` — a set written by ``nsf scene render``: each ``index.csv`` row is one pair
+  (center, right) with the center's 16-bit disparity PNG = value / the row's
+  ``disparity_scale``; an index without that column is refused.
 """
 from __future__ import annotations
 
+import csv
 import json
 import re
 from collections.abc import Callable
@@ -40,10 +49,18 @@ import cv2
 import numpy as np
 
 from learner.errors import LearnerError
-from learner.pfm import read_pfm, read_png16
+from learner.pfm import read_pfm
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".ppm", ".pgm", ".bmp", ".tif", ".tiff")
 LEGACY_NOC_TOLERANCE = 1.0  # pixels; the legacy GT is quantised to 1/gt_scale px
+# GT file formats a manifest may declare (``gt_format``); disparity = stored value / gt_scale.
+GT_FORMATS = {"gray8": "8-bit one-channel image", "png16": "16-bit one-channel PNG",
+              "pfm": "one-channel float PFM", "npy": "2-D NumPy array"}
+FLOAT_FORMATS = ("pfm", "npy")          # values already in pixels: gt_scale defaults to 1
+LEGACY_GT_FORMAT = "gray8"              # the 2001–2006 manifests predate gt_format
+SUFFIX_FORMATS = {".pfm": "pfm", ".npy": "npy", ".png": "png16"}
+KITTI_PNG_SCALE = 256.0                 # KITTI devkit: disparity = value / 256, 0 = invalid
+FOLDER_DECLARATION = "gt.json"          # folder:DIR's {"gt_scale": S} for 16-bit PNG GT
 
 
 @dataclass
@@ -72,21 +89,66 @@ def read_image(path: Path) -> np.ndarray:
     return np.ascontiguousarray(image[:, :, 2::-1])  # BGR(A) -> RGB
 
 
-def read_disparity(path: Path, scale: float = 256.0) -> np.ndarray:
-    """GT file to float32 [H,W] pixels, NaN unknown: .pfm, .npy, or 16-bit .png / ``scale``."""
+def _stored_values(path: Path, gt_format: str) -> np.ndarray:
+    """The raw [H,W] array of a GT file, checked to hold ``gt_format`` (never converted)."""
+    if gt_format == "pfm":
+        values = read_pfm(path, invalid_to_nan=False)
+    elif gt_format == "npy":
+        try:
+            values = np.load(path, allow_pickle=False)
+        except (ValueError, OSError):
+            raise LearnerError(f"{path}: not a NumPy .npy array (declared gt_format npy)") from None
+    else:
+        values = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if values is None:
+            raise LearnerError(f"{path}: ground-truth image unreadable")
+        expected = np.uint8 if gt_format == "gray8" else np.uint16
+        if values.dtype != expected:
+            raise LearnerError(f"{path}: gt_format {gt_format} ({GT_FORMATS[gt_format]}) does not match the "
+                               f"file, which holds {values.dtype} values; declare the format the file has")
+    if values.ndim != 2:
+        raise LearnerError(f"{path}: ground truth must be one channel, got shape {values.shape}")
+    return values
+
+
+def read_gt(path: Path, gt_format: str, gt_scale: float | None, invalid: float | str = 0) -> np.ndarray:
+    """A GT file in its declared format -> float32 [H,W] pixels = stored value / ``gt_scale``.
+
+    NaN marks unknown: the stored value ``invalid`` (a number, or ``"inf"``), and in every
+    format values <= 0 and non-finite ones. Refused: a format outside :data:`GT_FORMATS`, a
+    file that does not hold the declared one, and an integer format without a declared
+    ``gt_scale`` (None; the float formats' values are pixels already, scale 1).
+    """
+    if gt_format not in GT_FORMATS:
+        raise LearnerError(f"{path}: unknown gt_format {gt_format!r}; declare one of {', '.join(GT_FORMATS)}")
+    if gt_scale is None and gt_format in FLOAT_FORMATS:
+        gt_scale = 1.0
+    if gt_scale is None:
+        raise LearnerError(f"{path}: {gt_format} ground truth without a declared gt_scale (disparity = value / "
+                           f"gt_scale); declare it in the manifest, or for folder:DIR write {{\"gt_scale\": 256}} "
+                           f"(KITTI) or 64 (nsf scene render) to DIR/{FOLDER_DECLARATION}")
+    if not (isinstance(gt_scale, (int, float)) and 0 < gt_scale < float("inf")):
+        raise LearnerError(f"{path}: gt_scale {gt_scale!r} must be a positive number (disparity = value / gt_scale)")
+    if not (invalid == "inf" or isinstance(invalid, (int, float))):
+        raise LearnerError(f"{path}: invalid {invalid!r} must be a number or \"inf\"")
     if not path.is_file():
         raise LearnerError(f"{path}: ground-truth disparity file not found")
-    suffix = path.suffix.lower()
-    if suffix == ".pfm":
-        disp = read_pfm(path)
-    elif suffix == ".npy":
-        disp = np.load(path, allow_pickle=False).astype(np.float32)
-    else:
-        disp = read_png16(path, scale)
-    if disp.ndim != 2:
-        raise LearnerError(f"{path}: ground truth must be one channel, got shape {disp.shape}")
-    disp[~(disp > 0)] = np.nan  # 0, negative and non-finite all mean unknown
+    values = _stored_values(path, gt_format)
+    disp = values.astype(np.float32) / np.float32(gt_scale)
+    if invalid != "inf":
+        disp[values == invalid] = np.nan
+    with np.errstate(invalid="ignore"):
+        disp[~(np.isfinite(disp) & (disp > 0))] = np.nan  # 0, negative and non-finite all mean unknown
     return disp
+
+
+def read_disparity(path: Path, png_scale: float | None) -> np.ndarray:
+    """GT file in the format its suffix names: .pfm or .npy (pixels), or 16-bit .png =
+    value / ``png_scale``, the scale its dataset declares (None: none declared, refused)."""
+    gt_format = SUFFIX_FORMATS.get(path.suffix.lower())
+    if gt_format is None:
+        raise LearnerError(f"{path}: unknown ground-truth file type; use .pfm, .npy or a 16-bit .png")
+    return read_gt(path, gt_format, png_scale if gt_format == "png16" else None)
 
 
 def read_mask(path: Path, threshold: int = 255) -> np.ndarray:
@@ -125,7 +187,7 @@ def _middlebury_scene(folder: Path, gt_folder: Path | None = None) -> StereoSamp
     mask_path = gt_folder / "mask0nocc.png"
     noc = read_mask(mask_path) if mask_path.is_file() else None
     return make_sample(folder.name, read_image(folder / "im0.png"), read_image(folder / "im1.png"),
-                       read_disparity(gt_path), noc, read_calib_ndisp(folder / "calib.txt"))
+                       read_disparity(gt_path, None), noc, read_calib_ndisp(folder / "calib.txt"))
 
 
 def _scene_folders(root: Path) -> list[Path]:
@@ -166,32 +228,34 @@ def legacy_noc(gt: np.ndarray, gt_right: np.ndarray, tolerance: float = LEGACY_N
         return inside & (np.abs(gt - back) <= tolerance)
 
 
-def _legacy_gt(path: Path, scale: float, invalid: float) -> np.ndarray:
-    if not path.is_file():
-        raise LearnerError(f"{path}: ground-truth disparity file not found")
-    values = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-    if values is None:
-        raise LearnerError(f"{path}: ground-truth image unreadable")
-    disp = values.astype(np.float32) / float(scale)
-    disp[values == invalid] = np.nan
-    return disp
+def _entry_gt(manifest: Path, entry: dict, key: str) -> np.ndarray:
+    """The GT file ``entry[key]`` in the format and scale the manifest entry declares."""
+    return read_gt(manifest.parent / entry[key], entry.get("gt_format", LEGACY_GT_FORMAT),
+                   entry.get("gt_scale"), entry.get("invalid", 0))
 
 
 def read_middlebury_legacy(path: Path) -> list[StereoSample]:
-    """Middlebury 2001–2006 pairs listed in ``manifest.json`` (path to it or its folder)."""
+    """The pairs listed in a ``manifest.json`` (path to it or its folder), e.g. Middlebury 2001–2006."""
     manifest = path / "manifest.json" if path.is_dir() else path
     if not manifest.is_file():
         raise LearnerError(f"{manifest}: manifest not found; pass the middlebury-2001-2006 folder "
                            "or its manifest.json")
     root = manifest.parent
+    try:
+        entries = json.loads(manifest.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        raise LearnerError(f"{manifest}: not JSON; a manifest is a list of scene objects") from None
     samples = []
-    for entry in json.loads(manifest.read_text()):
-        gt = _legacy_gt(root / entry["gt"], entry["gt_scale"], entry.get("invalid", 0))
+    for n, entry in enumerate(entries if isinstance(entries, list) else [None]):
+        missing = [k for k in ("scene", "left", "right", "gt") if not isinstance(entry, dict) or k not in entry]
+        if missing:
+            raise LearnerError(f"{manifest}: entry {n} lacks {', '.join(missing)}; a manifest is a list of "
+                               "objects with scene, left, right, gt (and gt_format, gt_scale)")
+        gt = _entry_gt(manifest, entry, "gt")
         if "masks" in entry and "nonocc" in entry["masks"]:
             noc = read_mask(root / entry["masks"]["nonocc"])
         elif "gt_right" in entry:
-            noc = legacy_noc(gt, _legacy_gt(root / entry["gt_right"], entry["gt_scale"],
-                                            entry.get("invalid", 0)))
+            noc = legacy_noc(gt, _entry_gt(manifest, entry, "gt_right"))
         else:
             noc = None
         samples.append(make_sample(entry["scene"], read_image(root / entry["left"]),
@@ -214,9 +278,9 @@ def read_kitti(root: Path, kind: str) -> list[StereoSample]:
     samples = []
     for left_path in sorted((base / left_dir).glob("*_10.png")):
         name = left_path.name
-        gt = read_disparity(base / occ_dir / name)
+        gt = read_disparity(base / occ_dir / name, KITTI_PNG_SCALE)
         noc_path = base / noc_dir / name
-        noc = np.isfinite(read_disparity(noc_path)) if noc_path.is_file() else None
+        noc = np.isfinite(read_disparity(noc_path, KITTI_PNG_SCALE)) if noc_path.is_file() else None
         samples.append(make_sample(left_path.stem, read_image(left_path),
                                    read_image(base / right_dir / name), gt, noc))
     if not samples:
@@ -236,6 +300,20 @@ def _stems(folder: Path, suffixes: tuple[str, ...]) -> dict[str, Path]:
     return {p.stem: p for p in sorted(folder.iterdir()) if p.suffix.lower() in suffixes}
 
 
+def _folder_png_scale(root: Path) -> float | None:
+    """The ``gt_scale`` that ``DIR/gt.json`` declares for 16-bit PNG GT; None without the file."""
+    path = root / FOLDER_DECLARATION
+    if not path.is_file():
+        return None
+    try:
+        declared = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        declared = None
+    if not isinstance(declared, dict) or "gt_scale" not in declared:
+        raise LearnerError(f"{path}: expected {{\"gt_scale\": S}} (16-bit PNG disparity = value / S)")
+    return declared["gt_scale"]
+
+
 def read_folder(root: Path) -> list[StereoSample]:
     """Generic ``left/``, ``right/``, ``gt/`` (and optional ``noc/``) with matching stems."""
     for sub in ("left", "right", "gt"):
@@ -245,6 +323,7 @@ def read_folder(root: Path) -> list[StereoSample]:
     rights = _stems(root / "right", IMAGE_SUFFIXES)
     gts = _stems(root / "gt", (".pfm", ".png", ".npy"))
     nocs = _stems(root / "noc", IMAGE_SUFFIXES) if (root / "noc").is_dir() else {}
+    png_scale = _folder_png_scale(root)
     if not lefts:
         raise LearnerError(f"{root / 'left'}: no images")
     samples = []
@@ -253,10 +332,40 @@ def read_folder(root: Path) -> list[StereoSample]:
             raise LearnerError(f"{root / 'right'}: no right image named {stem}.* for {left_path.name}")
         if stem not in gts:
             raise LearnerError(f"{root / 'gt'}: ground-truth disparity file not found for {stem} "
-                               "(expected gt/{stem}.pfm, .png or .npy)")
+                               f"(expected gt/{stem}.pfm, .png or .npy)")
         noc = read_mask(nocs[stem], threshold=1) if stem in nocs else None
         samples.append(make_sample(stem, read_image(left_path), read_image(rights[stem]),
-                                   read_disparity(gts[stem]), noc))
+                                   read_disparity(gts[stem], png_scale), noc))
+    return samples
+
+
+RENDER_INDEX = "index.csv"
+
+
+def read_render(root: Path) -> list[StereoSample]:
+    """A set written by ``nsf scene render``: (center, right) pairs with the center's disparity
+    PNG read at the ``disparity_scale`` its index row declares."""
+    index = root / RENDER_INDEX
+    if not index.is_file():
+        raise LearnerError(f"{index}: not found; pass a folder written by nsf scene render --out")
+    with index.open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    columns = set(rows[0]) if rows else set()
+    if not {"center", "right", "disparity", "scene"} <= columns:
+        raise LearnerError(f"{index}: not an index written by nsf scene render, or empty")
+    if "disparity_scale" not in columns:
+        raise LearnerError(f"{index}: declares no disparity_scale (written by an older nsf scene render); "
+                           "render the set again")
+    samples = []
+    for row in rows:
+        try:
+            scale = float(row["disparity_scale"])
+        except (TypeError, ValueError):
+            raise LearnerError(f"{index}: disparity_scale {row['disparity_scale']!r} of {row['center']} "
+                               "is not a number") from None
+        gt = read_gt(root / row["disparity"], "png16", scale)
+        samples.append(make_sample(f"{row['scene']}/{Path(row['center']).stem}", read_image(root / row["center"]),
+                                   read_image(root / row["right"]), gt))
     return samples
 
 
@@ -268,6 +377,7 @@ READERS: dict[str, Callable[[Path, str], list[StereoSample]]] = {
     "eth3d": lambda path, res: read_eth3d(path),
     "motorcycle": lambda path, res: read_motorcycle(),
     "folder": lambda path, res: read_folder(path),
+    "render": lambda path, res: read_render(path),
 }
 PATHLESS = {"motorcycle"}
 

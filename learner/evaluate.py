@@ -82,7 +82,7 @@ def at_scale(predict: PredictFn, scale: float) -> PredictFn:
     """A predictor that sees both images resized by ``scale`` (area filter, at least 32 px a
     side; ``ndisp`` scaled alike) and returns its disparity resized back to the input size by
     the metrics' rule (:func:`learner.metrics.match_size`: values times W / w)."""
-    if not scale > 0:
+    if not 0 < scale < float("inf"):
         raise LearnerError(f"scale {scale:g}: must be a positive factor (0.5 = half size)")
 
     def predict_scaled(left: np.ndarray, right: np.ndarray, ndisp: int | None = None) -> np.ndarray:

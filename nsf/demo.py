@@ -325,6 +325,12 @@ def eval_specs() -> dict[str, str]:
     return specs
 
 
+def eval_datasets(config: DemoConfig) -> dict:
+    """report name -> list of StereoSample: the first middlebury_limit pairs (None: all) of each set."""
+    from learner.datasets import open_dataset
+    return {name: open_dataset(spec)[:config.middlebury_limit] for name, spec in eval_specs().items()}
+
+
 def evaluate_all(config: DemoConfig, checkpoints: dict[str, Path]) -> tuple[dict, dict, dict, dict]:
     """Each checkpoint's network and SGBM, made and scored as `nsf eval` does, at eval_scale.
 
@@ -332,21 +338,19 @@ def evaluate_all(config: DemoConfig, checkpoints: dict[str, Path]) -> tuple[dict
     datasets {dataset: samples}, commands {dataset: {method: the `nsf eval` command line that
     reproduces the row, run in the folder of the checkpoints}}).
     """
-    from learner.datasets import open_dataset
     from learner.evaluate import at_scale, evaluate, make_predictor
     predictors = {label: make_predictor(model_path=path)[0] for label, path in checkpoints.items()}
     predictors["sgbm"] = make_predictor(method="sgbm")[0]
     method_args = {label: ["--model", path.name] for label, path in checkpoints.items()} | {"sgbm": ["--method", "sgbm"]}
-    metrics, datasets, commands = {}, {}, {}
-    for dname, spec in eval_specs().items():
-        available = open_dataset(spec)
-        samples = datasets[dname] = available[:config.middlebury_limit]
-        limit = [] if len(samples) == len(available) else ["--limit", str(len(samples))]
+    datasets, specs = eval_datasets(config), eval_specs()
+    metrics, commands = {}, {}
+    for dname, samples in datasets.items():
+        limit = [] if config.middlebury_limit is None else ["--limit", str(len(samples))]
         metrics[dname], commands[dname] = {}, {}
         for label, predict in predictors.items():
             result = metrics[dname][label] = evaluate(predict, samples, name=dname, method=label, progress=True,
                                                       scale=config.eval_scale)
-            commands[dname][label] = shlex.join(["nsf", "eval", *method_args[label], "--dataset", spec,
+            commands[dname][label] = shlex.join(["nsf", "eval", *method_args[label], "--dataset", specs[dname],
                                                  "--scale", str(config.eval_scale), *limit])
             print(f"nsf demo: {label} on {dname} (inputs at {config.eval_scale:g}x): bad-2 "
                   f"{result['all']['bad2']:.1f} %, EPE {result['all']['epe']:.2f} px", flush=True)

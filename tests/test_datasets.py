@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from conftest import require_data
 
-from learner.datasets import legacy_noc, open_dataset
+from learner.datasets import legacy_noc, open_dataset, read_gt
 from learner.errors import LearnerError
-from learner.pfm import read_pfm, read_png16, write_pfm, write_png16
+from learner.pfm import read_pfm, write_pfm, write_png16
 
 LEGACY = ("stereo", "middlebury-2001-2006")
 TEDDY_H = ("stereo", "middlebury-2014-teddy-H")
@@ -229,7 +229,7 @@ def test_png16_round_trip(tmp_path):
     write_png16(tmp_path / "d.png", disp)
     raw = cv2.imread(str(tmp_path / "d.png"), cv2.IMREAD_UNCHANGED)
     assert raw.dtype == np.uint16 and raw.tolist() == [[128, 25664, 0], [0, 65533, 768]]
-    back = read_png16(tmp_path / "d.png")
+    back = read_gt(tmp_path / "d.png", "png16", 256)
     np.testing.assert_allclose(back, np.where(disp > 0, disp, np.nan), atol=0.5 / 256, equal_nan=True)
     with pytest.raises(LearnerError, match="16 bits"):
         write_png16(tmp_path / "big.png", np.full((2, 2), 300.0))

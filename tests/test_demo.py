@@ -6,6 +6,7 @@ import re
 
 import cv2
 import pytest
+from conftest import require_data
 
 from learner.models import load_checkpoint
 from nsf.cli import main
@@ -66,3 +67,34 @@ def test_demo_names_a_missing_capture(tmp_path, capsys):
     assert main(["demo", "--scenes", str(tmp_path / "nowhere"), "--out", str(tmp_path / "c")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "nowhere" in err[0]
+
+
+def test_report_commands_reproduce_its_metrics_table(tmp_path, monkeypatch, capsys):
+    import shlex
+
+    import torch
+
+    from learner.models import build_model, save_checkpoint
+    from nsf.demo import demo_config, evaluate_all, untrained_checkpoint
+    from nsf.report import metric_rows, reproduce_block
+    require_data("stereo", "middlebury-2001-2006")            # the table's Middlebury rows
+    config = demo_config(fast=True)                           # inputs at 0.2x, 2 Middlebury pairs
+    torch.manual_seed(1)
+    model = save_checkpoint(tmp_path / "model.pt", build_model("tiny"), {"step": 1})
+    checkpoints = {"trained": model, "untrained": untrained_checkpoint(config, model, tmp_path / "untrained.pt")}
+    metrics, _, _, commands = evaluate_all(config, checkpoints)
+    _, table = metric_rows(metrics)
+    lines = reproduce_block(commands).split("```")[1].strip().splitlines()
+    assert len(lines) == len(table) == 6
+    capsys.readouterr()
+    monkeypatch.chdir(tmp_path)                               # the report says: run in its folder
+    for n, (line, row) in enumerate(zip(lines, table)):
+        argv = shlex.split(line)
+        assert argv[:2] == ["nsf", "eval"] and "--scale" in argv
+        assert main(argv[1:] + ["--json", f"row{n}.json"]) == 0
+        result = json.loads((tmp_path / f"row{n}.json").read_text())
+        _, (again,) = metric_rows({row[0]: {row[1]: result}})
+        assert again == row, line
+        assert result["all"] == pytest.approx(metrics[row[0]][row[1]]["all"], rel=1e-6)
+        assert result["scale"] == config.eval_scale
+    assert "inputs at 0.2x" in capsys.readouterr().out

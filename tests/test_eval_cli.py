@@ -9,12 +9,12 @@ import pytest
 import torch
 from conftest import require_data
 
-from learner.datasets import StereoSample, open_dataset
+from learner.datasets import StereoSample, open_dataset, read_gt
 from learner.metrics import image_metrics
-from learner.pfm import read_pfm, read_png16, write_pfm
+from learner.pfm import read_pfm, write_pfm
 from nsf.cli import main
 
-SCHEMA = {"dataset", "method", "n_images", "threshold", "all", "noc", "per_image", "seconds_per_image"}
+SCHEMA = {"dataset", "method", "n_images", "threshold", "scale", "all", "noc", "per_image", "seconds_per_image"}
 REGION_KEYS = {"epe", "bad1", "bad2", "bad3", "d1"}
 
 
@@ -73,7 +73,7 @@ def test_eval_json_schema_and_predict_agree_for_sgbm(tmp_path, legacy, capsys):
     # The extra outputs: a colour picture wider than the map (colour bar) and d * 256 PNG.
     vis = cv2.imread(str(tmp_path / "vis.png"))
     assert vis.shape[0] == disparity.shape[0] and vis.shape[1] > disparity.shape[1]
-    np.testing.assert_allclose(read_png16(tmp_path / "d16.png"), disparity, atol=0.5 / 256)
+    np.testing.assert_allclose(read_gt(tmp_path / "d16.png", "png16", 256), disparity, atol=0.5 / 256)
 
 
 def test_eval_and_predict_agree_for_an_untrained_tiny_checkpoint(tmp_path, legacy):
@@ -154,3 +154,71 @@ def test_bad_input_gives_one_line_errors(tmp_path, legacy, capsys):
                     "not an NS-Factory stereo checkpoint")
     _one_line_error(capsys, main(["eval", "--dataset", "motorcycle"]), "--model CKPT or --method")
     _one_line_error(capsys, main(["eval", "--compare", str(other)]), "not JSON")
+
+
+def test_one_scene_scores_the_same_through_every_reader_that_opens_it(tmp_path):
+    """Teddy-H (half-pixel GT, 30..106 px) stored in each declared format gets identical metrics
+    from every reader; before, middlebury-legacy read its PFM as an 8-bit image (EPE 201 px)."""
+    teddy = require_data("stereo", "middlebury-2014-teddy-H")
+    (s,) = open_dataset(f"middlebury:{teddy}")
+
+    def layout(root, files):                       # {relative path: array or source file}
+        for rel, what in files.items():
+            (root / rel).parent.mkdir(parents=True, exist_ok=True)
+            if isinstance(what, np.ndarray):
+                assert cv2.imwrite(str(root / rel), what)
+            else:
+                (root / rel).symlink_to(what)
+        return root
+
+    images = {"left": teddy / "im0.png", "right": teddy / "im1.png"}
+    gt = np.nan_to_num(s.gt)                       # 0 = unknown in the integer formats
+    legacy_png16 = layout(tmp_path / "legacy16", {"l.png": images["left"], "r.png": images["right"],
+                                                 "gt.png": np.rint(gt * 64).astype(np.uint16)})
+    (legacy_png16 / "manifest.json").write_text(json.dumps([{"scene": "Teddy", "left": "l.png", "right": "r.png",
+                                                            "gt": "gt.png", "gt_format": "png16", "gt_scale": 64}]))
+    legacy_gray8 = layout(tmp_path / "legacy8", {"l.png": images["left"], "r.png": images["right"],
+                                                "gt.pgm": np.rint(gt * 2).astype(np.uint8)})
+    (legacy_gray8 / "manifest.json").write_text(json.dumps([{"scene": "Teddy", "left": "l.png", "right": "r.png",
+                                                            "gt": "gt.pgm", "gt_scale": 2, "invalid": 0}]))
+    folder_pfm = layout(tmp_path / "folder", {"left/t.png": images["left"], "right/t.png": images["right"],
+                                              "gt/t.pfm": teddy / "disp0GT.pfm"})
+    folder_png = layout(tmp_path / "folder16", {"left/t.png": images["left"], "right/t.png": images["right"],
+                                                "gt/t.png": np.rint(gt * 256).astype(np.uint16)})
+    (folder_png / "gt.json").write_text('{"gt_scale": 256}')
+    kitti = layout(tmp_path / "kitti", {"training/image_2/000000_10.png": images["left"],
+                                        "training/image_3/000000_10.png": images["right"],
+                                        "training/disp_occ_0/000000_10.png": np.rint(gt * 256).astype(np.uint16)})
+    specs = [f"middlebury:{teddy}", f"eth3d:{teddy}", f"middlebury-legacy:{teddy / 'manifest.json'}",
+             f"middlebury-legacy:{legacy_png16}", f"middlebury-legacy:{legacy_gray8}", f"folder:{folder_pfm}",
+             f"folder:{folder_png}", f"kitti2015:{kitti}"]
+    results = []
+    for n, spec in enumerate(specs):
+        out = tmp_path / f"{n}.json"
+        assert main(["eval", "--method", "sgbm", "--dataset", spec, "--scale", "0.5", "--threshold", "2",
+                     "--json", str(out)]) == 0, spec
+        results.append(json.loads(out.read_text()))
+    for spec, result in zip(specs, results):
+        assert result["all"] == results[0]["all"] and result["noc"] is None, spec
+    assert results[0]["all"]["bad2"] < 25.0               # SGBM on Teddy-H: 12.4 % at full size
+
+
+def test_undeclared_or_unknown_gt_formats_are_refused(tmp_path, capsys):
+    teddy = require_data("stereo", "middlebury-2014-teddy-H")
+    entry = {"scene": "Teddy", "left": str(teddy / "im0.png"), "right": str(teddy / "im1.png"),
+             "gt": str(teddy / "disp0GT.pfm")}
+    manifest = tmp_path / "manifest.json"
+    for declared, needle in (({"gt_scale": 1}, "gt_format gray8 (8-bit"),      # a PFM read as 8-bit: refused
+                             ({"gt_format": "exr"}, "unknown gt_format 'exr'"),
+                             ({"gt_format": "png16"}, "without a declared gt_scale")):
+        manifest.write_text(json.dumps([{**entry, **declared}]))
+        _one_line_error(capsys, main(["eval", "--method", "zero", "--dataset", f"middlebury-legacy:{manifest}"]),
+                        needle)
+    # A folder:DIR with 16-bit PNG GT and no gt.json: its scale (KITTI 256? render 64?) is not guessed.
+    for sub, source in (("left", "im0.png"), ("right", "im1.png")):
+        (tmp_path / "folder" / sub).mkdir(parents=True)
+        (tmp_path / "folder" / sub / "t.png").symlink_to(teddy / source)
+    (tmp_path / "folder" / "gt").mkdir()
+    cv2.imwrite(str(tmp_path / "folder" / "gt" / "t.png"), np.full((750, 900), 64 * 40, np.uint16))
+    _one_line_error(capsys, main(["eval", "--method", "zero", "--dataset", f"folder:{tmp_path / 'folder'}"]),
+                    "gt.json")

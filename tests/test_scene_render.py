@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from factory.synth import load_depth, make_scene
+from learner.datasets import open_dataset
 from learner.pfm import read_pfm
 from nsf.cli import main
 
@@ -34,7 +35,7 @@ def test_paper_mode_writes_the_layout_and_exact_disparities(workspace, tmp_path)
     assert main(argv) == 0
     rows = read_index(out)
     assert len(rows) == 4 and list(rows[0]) == ["left", "center", "right", "disparity", "ao",
-                                                  "baseline", "fx", "scene"]
+                                                  "baseline", "fx", "scene", "disparity_scale"]
     depths = [load_depth(workspace / "scenes" / "box", i) for i in range(4)]
     for n, row in enumerate(rows):
         b = float(row["baseline"])
@@ -46,6 +47,7 @@ def test_paper_mode_writes_the_layout_and_exact_disparities(workspace, tmp_path)
         png = cv2.imread(str(out / row["disparity"]), cv2.IMREAD_UNCHANGED)
         assert png.dtype == np.uint16 and png.shape == (32, 40)
         pfm = read_pfm(out / row["disparity"].replace(".png", ".pfm"))
+        assert row["disparity_scale"] == "64"                          # the paper's format, declared
         np.testing.assert_allclose(png / 64.0, pfm, atol=0.5 / 64 + 1e-6)
         # Training viewpoint without scale or crop: d = b fx / z of one frame's exact depth.
         errors = [np.abs(pfm - b * float(row["fx"]) / z).max() for z in depths]
@@ -82,3 +84,29 @@ def test_bad_input_exits_non_zero_with_one_line(workspace, tmp_path, capsys):
     assert main(base + ["box", "--out", str(out), "--count", "1", "--renderer", "exact"]) == 2
     assert "not an index written by" in capsys.readouterr().err
     assert (out / "index.csv").read_text() == "a,b\n1,2\n"
+
+
+def test_rendered_set_reads_back_at_its_declared_scale_and_undeclared_is_refused(workspace, tmp_path, capsys):
+    out = tmp_path / "data"
+    argv = ["--workspace", str(workspace), "scene", "render", "box", "--out", str(out), "--count", "2",
+            "--renderer", "exact", "--set", "height=16", "--set", "width=20", "--set", "disparity_range=[1,5]"]
+    assert main(argv) == 0
+    rows = read_index(out)
+    samples = open_dataset(f"render:{out}")
+    assert [s.name for s in samples] == [f"box/{n:06d}" for n in range(2)]
+    for sample, row in zip(samples, rows):
+        written = read_pfm(out / row["disparity"].replace(".png", ".pfm"))      # the float disparity written
+        np.testing.assert_allclose(sample.gt, written, atol=0.5 / 64 + 1e-6)   # x64 PNG, read at x64
+        center = cv2.imread(str(out / row["center"]))[:, :, ::-1]
+        assert np.array_equal(sample.left, center) and sample.noc is None
+    # An index that does not declare the scale (a set from before the column) is refused, not guessed.
+    with (out / "index.csv").open("w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(list(rows[0])[:-1])
+        writer.writerows([list(r.values())[:-1] for r in rows])
+    capsys.readouterr()
+    assert main(["eval", "--method", "zero", "--dataset", f"render:{out}"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "declares no disparity_scale" in err[0]
+    assert main(argv) == 2                                     # and appending to it is refused too
+    assert "older nsf scene render" in capsys.readouterr().err

@@ -20,14 +20,21 @@ def add_arguments(parser) -> None:
     what.add_argument("--compare", type=Path, nargs="+", metavar="JSON",
                       help="print earlier --json results side by side instead of evaluating")
     parser.add_argument("--dataset", metavar="KIND:PATH",
-                        help="middlebury:DIR, middlebury-legacy:MANIFEST, kitti2012:DIR, kitti2015:DIR, "
-                             "eth3d:DIR, motorcycle, folder:DIR")
+                        help="middlebury:DIR, middlebury-legacy:MANIFEST (GT in its declared gt_format and "
+                             "gt_scale), kitti2012:DIR, kitti2015:DIR, eth3d:DIR, motorcycle, folder:DIR (16-bit "
+                             "PNG GT needs DIR/gt.json {\"gt_scale\": S}), render:DIR (nsf scene render's "
+                             "(center, right) pairs, disparity PNGs at index.csv's disparity_scale)")
     parser.add_argument("--res", choices=["F", "H", "Q"], default="H",
                         help="Middlebury split under a MiddEval3 root (default H)")
     parser.add_argument("--iters", type=int, default=None,
                         help="GRU iterations (default: the checkpoint preset's test iterations, 32 for raft-stereo)")
     parser.add_argument("--threshold", type=float, default=None,
                         help="bad-tau threshold in pixels (default 3 KITTI, 1 ETH3D, 2 otherwise)")
+    parser.add_argument("--scale", type=float, default=1.0, metavar="S",
+                        help="resize both inputs by S before predicting (0.5 = half size; the prediction "
+                             "is resized back, its values times full / reduced width, and scored at the GT's "
+                             "size; default 1 = full size)")
+    parser.add_argument("--limit", type=int, default=None, metavar="N", help="evaluate only the first N pairs")
     parser.add_argument("--json", type=Path, metavar="OUT", help="write the result JSON here")
     parser.add_argument("--device", default=None, help="torch device (default cuda when available, else cpu)")
 
@@ -49,11 +56,16 @@ def run(args) -> int:
         raise LearnerError("nsf eval needs --model CKPT or --method sgbm|zero")
     from learner.datasets import open_dataset
 
-    samples = open_dataset(args.dataset, res=args.res)
+    if not 0 < args.scale < float("inf"):
+        raise LearnerError(f"--scale {args.scale:g}: give a positive factor (0.5 = half size)")
+    if args.limit is not None and args.limit < 1:
+        raise LearnerError(f"--limit {args.limit}: give at least 1 pair")
+    samples = open_dataset(args.dataset, res=args.res)[:args.limit]
     predict, label = make_predictor(args.model, args.method, args.iters, args.device)
     kind = args.dataset.partition(":")[0]
     threshold = args.threshold if args.threshold is not None else DEFAULT_THRESHOLDS.get(kind, 2.0)
-    result = evaluate(predict, samples, threshold=threshold, name=args.dataset, method=label, progress=True)
+    result = evaluate(predict, samples, threshold=threshold, name=args.dataset, method=label, progress=True,
+                      scale=args.scale)
     console.print(result_table(result))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)

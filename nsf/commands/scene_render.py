@@ -3,15 +3,18 @@
 Layout under DIR (NNNNNN numbers the triplets of DIR, across scenes and runs)::
 
     DIR/<scene>/<baseline>/{left,center,right}/NNNNNN.png   uint8 RGB
-    DIR/<scene>/<baseline>/disparity/NNNNNN.png             16-bit, value = round(d * 64)
+    DIR/<scene>/<baseline>/disparity/NNNNNN.png             16-bit, value = round(d * 64), the paper's format
     DIR/<scene>/<baseline>/disparity/NNNNNN.pfm             float32 d (pixels)
     DIR/<scene>/<baseline>/ao/NNNNNN.png                    16-bit, value = round(AO * 65535)
-    DIR/index.csv   left,center,right,disparity,ao,baseline,fx,scene (paths relative to DIR;
-                    disparity = the 16-bit PNG, its .pfm sits beside it)
+    DIR/index.csv   left,center,right,disparity,ao,baseline,fx,scene,disparity_scale (paths
+                    relative to DIR; disparity = the 16-bit PNG, its .pfm sits beside it;
+                    disparity_scale = 64, the PNG's value per pixel of disparity)
 
 <baseline> is the baseline in scene units (``0.5``) in paper mode; in disparity-targeted mode
 every triplet has its own baseline, so the folder is named after the target range
 (``d2-60``) and index.csv holds each baseline. A second run into the same DIR appends.
+``nsf eval --dataset render:DIR`` reads the set back as (center, right) pairs at the scale
+index.csv declares (``nsf predict --png16`` writes KITTI's 256 by default instead).
 """
 from __future__ import annotations
 
@@ -25,14 +28,16 @@ from factory.errors import FactoryError
 from factory.pfm import write_pfm
 
 HELP = "render a fixed dataset of stereo triplets to files (the paper's offline mode)"
-INDEX_COLUMNS = ["left", "center", "right", "disparity", "ao", "baseline", "fx", "scene"]
+INDEX_COLUMNS = ["left", "center", "right", "disparity", "ao", "baseline", "fx", "scene", "disparity_scale"]
 DISPARITY_PNG_SCALE = 64.0
 AO_PNG_SCALE = 65535.0
 
 
 def add_arguments(parser) -> None:
     parser.add_argument("name", help="scene name (WORKSPACE/scenes/NAME)")
-    parser.add_argument("--out", type=Path, required=True, help="output folder DIR")
+    parser.add_argument("--out", type=Path, required=True,
+                        help="output folder DIR: PNG views, disparity as 16-bit PNG = d x 64 (the paper's "
+                             "format; index.csv's disparity_scale column says so) and PFM, AO x 65535")
     parser.add_argument("--count", type=int, required=True, help="number of triplets to render")
     parser.add_argument("--config", default="default",
                         help="triplet config preset or YAML path (default: configs/triplets-default.yaml)")
@@ -73,7 +78,8 @@ def write_triplet(out: Path, number: int, record: dict, config) -> list:
     ao = record["ao"].astype(np.float32)
     _write_png(out / rel["ao"], np.clip(np.round(ao * AO_PNG_SCALE), 0, 65535).astype(np.uint16))
     return [rel[k].as_posix() for k in ("left", "center", "right", "disparity", "ao")] + [
-        f"{record['meta']['baseline']:.6g}", f"{record['meta']['K'][0][0]:.6g}", record["meta"]["scene"]]
+        f"{record['meta']['baseline']:.6g}", f"{record['meta']['K'][0][0]:.6g}", record["meta"]["scene"],
+        f"{DISPARITY_PNG_SCALE:g}"]
 
 
 def _existing_rows(index: Path) -> int:
@@ -82,6 +88,9 @@ def _existing_rows(index: Path) -> int:
         return 0
     with index.open(newline="") as f:
         rows = list(csv.reader(f))
+    if rows and rows[0] == INDEX_COLUMNS[:-1]:
+        raise FactoryError(f"{index}: written by an older nsf scene render (no disparity_scale column); "
+                           "choose another --out")
     if not rows or rows[0] != INDEX_COLUMNS:
         raise FactoryError(f"{index}: not an index written by `nsf scene render` (header "
                            f"{rows[0] if rows else 'empty'}); choose another --out")
