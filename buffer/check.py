@@ -2,7 +2,7 @@
 temporary buffer at a location; every served sample is checked against what was written.
 
 Each record's arrays are generated from a random token kept in its meta row, and the first
-element of every array holds ``token % 251``. A served sample whose arrays carry different
+element of every array holds ``token % 251`` (AO, which must stay in [0, 1]: that over 256). A served sample whose arrays carry different
 tags mixes versions; one whose arrays differ from what its meta token regenerates is torn.
 At the end every slot the coordinator lists as ready must read back valid and be listed by an
 index rebuilt from the store (else lost_committed). The rebuilt index may list more: samples
@@ -22,9 +22,11 @@ from typing import Callable
 
 import fsspec
 import numpy as np
+from fsspec.implementations.local import LocalFileSystem
 
 from buffer.config import BufferConfig
 from buffer.coordinator import Coordinator
+from buffer.errors import BufferError
 from buffer.reader import Reader, read_valid
 from buffer.service import CoordinatorClient, CoordinatorServer
 from buffer.stats import rebuild
@@ -32,6 +34,7 @@ from buffer.store import ARRAYS, Store
 from buffer.writer import Writer
 
 _TAG = 251
+_AO_TAG_SCALE = 256.0  # k / 256 is exact in float16 for k < 2048
 
 
 def token_record(token: int, scene: str, height: int, width: int) -> dict:
@@ -42,7 +45,7 @@ def token_record(token: int, scene: str, height: int, width: int) -> dict:
     record["disparity"] = (rng.random((height, width), dtype=np.float32) * 64).astype(np.float32)
     record["ao"] = rng.random((height, width)).astype(np.float16)
     for name in ARRAYS:
-        record[name].reshape(-1)[0] = tag
+        record[name].reshape(-1)[0] = tag / _AO_TAG_SCALE if name == "ao" else tag
     record["meta"] = {"scene": scene, "baseline": 0.1, "K": np.eye(3).tolist(), "pose": np.eye(3, 4).tolist(),
                       "nerf_version": "check", "render_seconds": 0.0, "token": int(token)}
     return record
@@ -50,7 +53,7 @@ def token_record(token: int, scene: str, height: int, width: int) -> dict:
 
 def classify(arrays: dict, meta: dict) -> str:
     """'ok', 'mixed' (arrays from different writes) or 'torn' (arrays not what meta names)."""
-    tags = {int(np.asarray(arrays[name]).reshape(-1)[0]) for name in ARRAYS}
+    tags = {int(np.asarray(arrays[name]).reshape(-1)[0] * (_AO_TAG_SCALE if name == "ao" else 1)) for name in ARRAYS}
     if len(tags) > 1:
         return "mixed"
     expected = token_record(int(meta["token"]), meta["scene"], *np.asarray(arrays["disparity"]).shape)
@@ -165,11 +168,20 @@ def _audit(coordinator: Coordinator, url: str, storage_options: dict | None) -> 
             "uncommitted_invalid": sum(read_valid(coordinator.store, slot, version) is None for slot, version in extra)}
 
 
+def passed(result: dict) -> bool:
+    """The verdict on a `run_check` result: something was read, nothing torn, mixed or lost."""
+    return result["reads"] > 0 and not (result["torn"] or result["mixed_versions"] or result["lost_committed"])
+
+
 def run_check(location: str, writers: int = 2, seconds: float = 10.0, height: int = 32, width: int = 48,
               capacity: int = 32, batch_size: int = 4, min_reads: int = 0, storage_options: dict | None = None) -> dict:
     """Hammer a temporary buffer under `location` (path or fsspec URL, opened with the fsspec
     `storage_options`) for `seconds` (longer, up to 10x, until `min_reads` samples were read),
-    audit it, remove it; returns the counts."""
+    audit it, remove it; returns the counts. A local folder must exist (it is not created)."""
+    base_fs, base = fsspec.core.url_to_fs(location, **(storage_options or {}))
+    if isinstance(base_fs, LocalFileSystem) and not base_fs.isdir(base):
+        raise BufferError(f"{location}: no such folder; give an existing folder of the store to test "
+                          "(the check creates only its temporary buffer inside it)")
     url = location.rstrip("/") + f"/nsf-check-{uuid.uuid4().hex[:8]}"
     fs, fs_path = fsspec.core.url_to_fs(url, **(storage_options or {}))
     in_process = url.startswith("memory://")

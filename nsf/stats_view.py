@@ -63,7 +63,21 @@ def scenes_table(stats: dict) -> Table:
         table.add_column(column, justify="left" if column == "scene" else "right")
     for name, s in sorted(stats["scenes"].items()):
         table.add_row(name, str(s["count"]), f"{s['share']:.1%}", str(s["inserts"]), str(s["samples"]),
-                      _rejected(s["rejected"], s.get("rejected_reasons")), f"{s['mean_disparity']:.1f}")
+                      str(s["rejected"]), f"{s['mean_disparity']:.1f}")
+    return table
+
+
+def rejections_table(stats: dict) -> Table | None:
+    """One row per scene and reason of the records writers refused; None when there are none."""
+    rows = [(name, reason, n) for name, s in sorted(stats["scenes"].items())
+            for reason, n in sorted((s.get("rejected_reasons") or {}).items())]
+    if not rows:
+        return None
+    table = Table(title="rejected records")
+    for column in ("scene", "reason", "records"):
+        table.add_column(column, justify="right" if column == "records" else "left")
+    for name, reason, n in rows:
+        table.add_row(name, reason, str(n))
     return table
 
 
@@ -71,10 +85,15 @@ def print_tables(stats: dict, console: Console | None = None) -> None:
     console = console or Console()
     console.print(overview_table(stats))
     console.print(scenes_table(stats))
+    rejections = rejections_table(stats)
+    if rejections is not None:
+        console.print(rejections)
 
 
-def plot(stats: dict, path: Path) -> Path:
-    """Per-scene disparity distributions (the paper's Fig. 5) and the fill / rate history."""
+def figure(stats: dict):
+    """Per-scene disparity distributions (the paper's Fig. 5) and the fill / rate history, as a
+    matplotlib figure: the disparity axis spans the histogram bins that hold data, every line
+    is in a legend."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -82,35 +101,49 @@ def plot(stats: dict, path: Path) -> Path:
 
     fig, (ax_disp, ax_hist) = plt.subplots(1, 2, figsize=(12, 4.5))
     edges = np.asarray(stats["histogram_edges"]["disparity"])
-    centers = (edges[:-1] + edges[1:]) / 2
+    used = np.zeros(len(edges) - 1, bool)                    # bins holding any scene's pixels
     for name, s in sorted(stats["scenes"].items()):
         counts = np.asarray(s["disparity_hist"], np.float64)
         if counts.sum():
-            ax_disp.plot(centers, counts / counts.sum(), label=f"{name} ({s['count']})")
-    ax_disp.set_xlabel("disparity (pixels)")
+            ax_disp.stairs(counts / counts.sum(), edges, label=f"{name} ({s['count']} samples)")
+            used |= counts > 0
+    if used.any():
+        first, last = np.flatnonzero(used)[[0, -1]]
+        ax_disp.set_xlim(edges[first], edges[last + 1])
+        ax_disp.legend(fontsize="small")
+    ax_disp.set_xlabel(f"disparity (px; bins of {edges[1] - edges[0]:g} px)")
     ax_disp.set_ylabel("fraction of pixels")
     ax_disp.set_title("disparity distribution per scene")
-    if stats["scenes"]:
-        ax_disp.legend(fontsize="small")
 
     history = np.asarray(stats.get("history") or [], np.float64).reshape(-1, 4)  # [T, (t, ready, inserts, samples)]
     if len(history):
         t = history[:, 0] - history[0, 0]
-        ax_hist.plot(t, history[:, 1] / stats["capacity"], color="black", label="fill")
+        ax_hist.plot(t, history[:, 1] / stats["capacity"], color="black", label="fill (ready / capacity)")
         ax_hist.set_ylim(0, 1.05)
         ax_hist.set_ylabel("fill")
+        handles, labels = ax_hist.get_legend_handles_labels()
         if len(history) > 1:
             rates = ax_hist.twinx()
             dt = np.maximum(np.diff(t), 1e-9)
             rates.step(t[1:], np.diff(history[:, 2]) / dt, where="pre", label="inserts/s")
             rates.step(t[1:], np.diff(history[:, 3]) / dt, where="pre", label="samples/s")
             rates.set_ylabel("per second")
-            rates.legend(loc="lower right", fontsize="small")
+            more, more_labels = rates.get_legend_handles_labels()
+            handles, labels = handles + more, labels + more_labels
+        ax_hist.legend(handles, labels, loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=3,
+                       fontsize="small")                   # below the axes: no line hidden
     ax_hist.set_xlabel("time (s)")
     ax_hist.set_title("fill and rates")
     fig.tight_layout()
+    return fig
+
+
+def plot(stats: dict, path: Path) -> Path:
+    """`figure(stats)` written as a PNG to path."""
+    fig = figure(stats)
+    import matplotlib.pyplot as plt
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100)
+    fig.savefig(path, dpi=100, bbox_inches="tight")
     plt.close(fig)
     return path

@@ -71,7 +71,7 @@ def test_store_round_trip_and_reopen(s3):
 def test_buffer_check_and_stats_on_s3(s3, capsys):
     root, options = s3
     flags = [arg for key, value in options.items() for arg in ("--storage-option", f"{key}={value}")]
-    code = main(["buffer", "check", f"{root}/checks", "--writers", "2", "--seconds", "3", *flags])
+    code = main(["buffer", "check", f"{root}/checks", "--writers", "2", "--seconds", "3", "--json", *flags])
     result = json.loads(capsys.readouterr().out)
     assert code == 0, result
     assert result["reads"] > 0 and result["writes"] > 0
