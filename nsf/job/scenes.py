@@ -48,27 +48,38 @@ def _make(entry: SceneEntry, root: Path, workspace: Path, config: JobConfig) -> 
         s = config.synth
         make_scene(root, entry.name, layout=entry.layout, n_views=s.views, width=s.width, height=s.height,
                    seed=s.seed, supersample=s.supersample, progress=True)
-    elif entry.kind == "capture":
+    else:
         from nsf.cli import build_parser
         args = build_parser().parse_args(["--workspace", str(workspace), "scene", "add", entry.source,
                                           "--name", entry.name])
         args._run(args)
-    else:
-        raise JobError(f"scene {entry.name!r} not found in {workspace / 'scenes'}; add it (nsf scene add / "
+
+
+def check_scene(entry: SceneEntry, workspace: str | Path, config: JobConfig) -> None:
+    """JobError unless `prepare_scene` can make the scene ready: a workspace scene exists, a
+    capture's source exists, and the exact renderer gets a procedural scene. Touches nothing."""
+    root = scene_root(workspace, entry.name)
+    exists = (root / "scene.json").is_file()
+    if not exists and entry.kind == "workspace":
+        raise JobError(f"scene {entry.name!r} not found in {Path(workspace) / 'scenes'}; add it (nsf scene add / "
                        f"nsf synth) or list it as synth:{entry.name} or NAME=CAPTURE_PATH")
+    if not exists and entry.kind == "capture" and not Path(entry.source).expanduser().exists():
+        raise JobError(f"scene {entry.name!r}: capture {entry.source} does not exist; check the path")
+    procedural = (root / "synth.json").is_file() if exists else entry.kind == "synth"
+    if config.workers.renderer == "exact" and not procedural:
+        raise JobError(f"scene {entry.name!r}: workers.renderer is exact but it is not a procedural "
+                       f"scene; use renderer nerf")
 
 
 def prepare_scene(entry: SceneEntry, workspace: str | Path, config: JobConfig, device: str = "auto") -> Path:
     """Make or add the scene if missing, fit its NeRF if missing -> the scene root (absolute)."""
     from factory.nerf.model import checkpoint_path
+    check_scene(entry, workspace, config)
     workspace = Path(workspace)
     root = scene_root(workspace, entry.name)
     if not (root / "scene.json").is_file():
         _make(entry, root, workspace, config)
     if config.workers.renderer == "exact":
-        if not (root / "synth.json").is_file():
-            raise JobError(f"scene {entry.name!r}: workers.renderer is exact but it is not a procedural "
-                           f"scene; use renderer nerf")
         return root
     if not checkpoint_path(root).is_file():
         import torch
@@ -76,6 +87,10 @@ def prepare_scene(entry: SceneEntry, workspace: str | Path, config: JobConfig, d
         from factory.nerf import fit_scene
         if device == "auto":
             device = "cuda" if torch.cuda.is_available() else "cpu"
+        fit = config.nerf.fit  # the budget: whichever of steps and seconds runs out first
+        budget = f"{fit.steps} steps" + (f" / {fit.max_seconds:g} s" if fit.max_seconds > 0 else "")
+        print(f"nsf: scene {entry.name!r} has no NeRF: fitting it now (preset {config.nerf.preset}, {budget})",
+              flush=True)
         report = fit_scene(root, config.nerf, progress=True, device=device)
         print(f"nsf: fitted scene {entry.name!r} ({config.nerf.preset}, {report['steps']} steps, "
               f"{report['seconds']:.1f} s, held-out PSNR {report['heldout_psnr']})")
@@ -83,11 +98,20 @@ def prepare_scene(entry: SceneEntry, workspace: str | Path, config: JobConfig, d
 
 
 def prepare_scenes(config: JobConfig, workspace: str | Path, entries: list[str] | None = None) -> dict[str, Path]:
-    """Every scene entry of the job (or `entries`) ready to render -> {scene name: root}."""
-    out: dict[str, Path] = {}
-    for text in entries if entries is not None else config.scenes:
+    """Every scene entry of the job (or `entries`) ready to render -> {scene name: root}. All of
+    them are checked (`check_scene`) before the first is made or fitted."""
+    parsed = parse_entries(entries if entries is not None else config.scenes)
+    for entry in parsed:
+        check_scene(entry, workspace, config)
+    return {entry.name: prepare_scene(entry, workspace, config) for entry in parsed}
+
+
+def parse_entries(texts: list[str]) -> list[SceneEntry]:
+    """Scene entries parsed; JobError for a malformed one or a scene listed twice."""
+    out: list[SceneEntry] = []
+    for text in texts:
         entry = parse_entry(text)
-        if entry.name in out:
+        if any(e.name == entry.name for e in out):
             raise JobError(f"scene {entry.name!r} is listed twice in the job")
-        out[entry.name] = prepare_scene(entry, workspace, config)
+        out.append(entry)
     return out
