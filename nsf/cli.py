@@ -1,8 +1,9 @@
 """The `nsf` command line: one verb per module in `nsf/commands/`.
 
 Every command module defines ``HELP`` (one line), ``add_arguments(parser)`` and
-``run(args) -> int``. Errors reach the user as one line and a non-zero exit; ``--debug`` shows
-the traceback.
+``run(args) -> int``; ``args._started`` is time.monotonic() when `main` began (budgets that
+bound a whole command count from it). Errors reach the user as one line and a non-zero exit;
+``--debug`` shows the traceback.
 """
 from __future__ import annotations
 
@@ -10,7 +11,10 @@ import argparse
 import importlib
 import os
 import sys
+import time
 from pathlib import Path
+
+from nsf.threads import add_threads_argument, apply_threads
 
 # (verb path, module): nested verbs such as "scene add" become sub-sub-commands.
 COMMANDS: list[tuple[str, str]] = [
@@ -30,6 +34,9 @@ COMMANDS: list[tuple[str, str]] = [
     ("export", "nsf.commands.export"),
     ("demo", "nsf.commands.demo"),
 ]
+
+# Verbs that compute with torch/OpenCV in this process: they take --threads N (nsf/threads.py).
+THREADED = {"scene fit", "scene render", "run", "attach", "train", "eval", "predict", "export", "demo"}
 
 GROUP_HELP = {
     "scene": "posed scenes: add captures, fit their NeRFs, render fixed triplet datasets",
@@ -87,15 +94,21 @@ def build_parser() -> argparse.ArgumentParser:
                 groups[group] = gp.add_subparsers(dest=f"{group}_verb", metavar="VERB", required=True)
             sub = groups[group].add_parser(leaf, help=module.HELP, description=module.HELP, parents=[common])
         module.add_arguments(sub)
+        if verb in THREADED:
+            add_threads_argument(sub)
         sub.set_defaults(_run=module.run)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
+    started = time.monotonic()
     parser = build_parser()
     args = parser.parse_args(argv)
+    args._started = started
     user_errors = _user_error_types()
     try:
+        if hasattr(args, "threads"):
+            apply_threads(args.threads)
         code = args._run(args)
     except KeyboardInterrupt:
         print("nsf: interrupted", file=sys.stderr)

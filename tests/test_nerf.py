@@ -237,7 +237,7 @@ def test_cli_fit_writes_checkpoint_and_report(tmp_path, capsys):
                  *small]) == 0                                       # the time budget ends the fit
     report = json.loads((tmp_path / "scenes" / "s" / "fit.json").read_text())
     assert 0 < report["steps"] < 100000 and report["psnr_curve"][-1]["step"] == report["steps"]
-    assert report["seconds"] >= 0.5 and torch.load(checkpoint_path(tmp_path / "scenes" / "s"), weights_only=True)["steps"] == report["steps"]
+    assert report["budget"]["max_seconds"] == 0.5 and torch.load(checkpoint_path(tmp_path / "scenes" / "s"), weights_only=True)["steps"] == report["steps"]
     assert main(["--workspace", ws, "scene", "fit", "nope", "--preset", "tiny"]) == 2
     assert "not found" in capsys.readouterr().err
     assert main(["--workspace", ws, "scene", "fit", "s", "--preset", "huge"]) == 2

@@ -2,11 +2,27 @@
 
 Every `heldout_every`-th image (index 0, k, 2k, ...) is held out and only used for PSNR. The
 number of rays per step adapts so that about `samples_per_batch` samples are evaluated (few
-rays while the occupancy grid is still full, more once empty space is skipped). Writes
-``SCENE/nerf/model.pt`` and ``SCENE/fit.json`` (preset, steps done (fewer than fit.steps when
-fit.max_seconds ran out first), seconds, psnr_curve rows
-{step, seconds, train_psnr, heldout_psnr|null}, heldout_psnr, ...). `seconds` counts fitting
-only, not the held-out evaluations.
+rays while the occupancy grid is still full, more once empty space is skipped).
+
+`fit.max_seconds`, when set, bounds the whole call (wall clock, from `started`): fitting stops
+when one more step (at the mean step time so far) would overrun the budget less its
+`finish_share`; the rest goes to the occupancy grid's refresh
+(as many lattice points per cell as fit in half of the time left) and the held-out PSNR
+(factory/nerf/heldout.py: a random sample of the held-out pixels when all do not fit).
+
+Writes ``SCENE/nerf/model.pt`` and ``SCENE/fit.json`` once fitting ends, then fit.json again
+with the held-out result. fit.json: {status ("evaluating" | "done" | "interrupted"),
+interrupted_during (null | "fitting" | "grid refresh" | "held-out evaluation"), preset, steps
+(done), target_steps, seconds (the fitting steps only), wall_seconds (the call so far), budget
+(null | {max_seconds, fit_seconds, finish_seconds}), grid_refresh_points (lattice points per
+cell side of the final refresh; 0: the grid of the last training update kept), psnr_curve rows
+{step, seconds, train_psnr, heldout_psnr|null, heldout_pixels|null}, heldout_psnr (dB | null),
+heldout (the held-out result, see heldout.py | null), heldout_views, train_views,
+occupied_fraction, device, config}.
+
+A set `stop` (an Event: a signal handler's) ends the call early and keeps what was done: during
+fitting, the model of the steps done so far is saved (no grid refresh, no held-out PSNR) and
+fit.json marks it interrupted; before the first step nothing is written.
 """
 from __future__ import annotations
 
@@ -16,81 +32,39 @@ import math
 import time
 from pathlib import Path
 
-import numpy as np
 import torch
 import torch.nn.functional as F
 
 from factory.errors import FactoryError
 from factory.nerf.config import NerfConfig
+from factory.nerf.heldout import heldout_psnr, psnr
 from factory.nerf.model import NerfModel, save_checkpoint
-from factory.nerf.render import distortion_loss, pixel_rays, render_image, render_rays
+from factory.nerf.occupancy import REFRESH_POINTS_PER_SIDE
+from factory.nerf.render import distortion_loss, render_rays
+from factory.nerf.views import RayBatches, split_views
 from factory.scene import Scene
 
 
-def split_views(n: int, every: int) -> tuple[list[int], list[int]]:
-    """(train, held-out) indices: every `every`-th image from 0 is held out (none if every=0)."""
-    held = [i for i in range(n) if every and i % every == 0] if n > 2 else []
-    return [i for i in range(n) if i not in held], held
+def _is_set(stop) -> bool:
+    return stop is not None and stop.is_set()
 
 
-def psnr(mse: float) -> float:
-    return -10 * math.log10(max(mse, 1e-12))
+def _write_report(scene_root: Path, report: dict) -> None:
+    """fit.json, atomically (a kill mid-write leaves the previous one)."""
+    path = scene_root / "fit.json"
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(report, indent=1))
+    tmp.replace(path)
 
 
-class RayBatches:
-    """Training images as one padded uint8 tensor; draws random pixels across them."""
-
-    def __init__(self, scene: Scene, ids: list[int], device):
-        imgs = [scene.load_image(i) for i in ids]
-        hm, wm = max(im.shape[0] for im in imgs), max(im.shape[1] for im in imgs)
-        pix = np.zeros((len(imgs), hm, wm, 3), np.uint8)
-        for k, im in enumerate(imgs):
-            pix[k, :im.shape[0], :im.shape[1]] = im
-        self.pixels = torch.from_numpy(pix).to(device)                       # [N,Hm,Wm,3]
-        self.size = torch.tensor([im.shape[:2] for im in imgs], device=device)  # [N,2] (H, W)
-        self.K = torch.tensor(np.stack([scene.frames[i].K for i in ids]), dtype=torch.float32, device=device)
-        self.pose = torch.tensor(np.stack([scene.frames[i].cam_from_world for i in ids]),
-                                 dtype=torch.float32, device=device)
-
-    def sample(self, n: int, generator: torch.Generator, jitter: bool = True):
-        """n random training pixels -> (origins [n,3], dirs [n,3], rgb [n,3] in [0,1]). With
-        `jitter` each ray passes through a uniform random point of its pixel instead of its
-        centre, so the field is fitted to the pixel's footprint (what a camera pixel, and the
-        synthetic box filter, integrate) rather than to one point of it."""
-        dev = self.pixels.device
-        img = torch.randint(len(self.pixels), (n,), device=dev, generator=generator)
-        hw = self.size[img]
-        v = (torch.rand(n, device=dev, generator=generator) * hw[:, 0]).long().clamp_max(hw[:, 0] - 1)
-        u = (torch.rand(n, device=dev, generator=generator) * hw[:, 1]).long().clamp_max(hw[:, 1] - 1)
-        du, dv = (torch.rand(2, n, device=dev, generator=generator) if jitter
-                  else torch.full((2, n), 0.5, device=dev))
-        o, d = pixel_rays(self.K[img], self.pose[img], u.float() + du, v.float() + dv)
-        return o, d, self.pixels[img, v, u].float() / 255
-
-
-def heldout_psnr(model: NerfModel, scene: Scene, ids: list[int]) -> float | None:
-    """Mean-squared error over all pixels of the held-out views, as PSNR (dB)."""
-    if not ids:
-        return None
-    dev = next(model.parameters()).device
-    err, count = 0.0, 0
-    model.eval()
-    for i in ids:
-        f = scene.frames[i]
-        out = render_image(model, torch.tensor(f.K, dtype=torch.float32, device=dev),
-                           torch.tensor(f.cam_from_world, dtype=torch.float32, device=dev),
-                           f.height, f.width, scene.near, scene.far)
-        gt = torch.from_numpy(scene.load_image(i)).to(dev).float() / 255
-        err += float(((out["rgb"] - gt) ** 2).sum())
-        count += gt.numel()
-    model.train()
-    return psnr(err / count)
-
-
-def fit_scene(scene_root: str | Path, config: NerfConfig, progress: bool = True, device: str = "cpu") -> dict:
+def fit_scene(scene_root: str | Path, config: NerfConfig, progress: bool = True, device: str = "cpu",
+              stop=None, started: float | None = None) -> dict:
     """Fit the NeRF of the scene at `scene_root`; writes the checkpoint and fit.json -> the
-    fit.json content."""
+    fit.json content (status "interrupted" and steps 0, written nowhere, when `stop` was set
+    before the first step). `started`: time.monotonic() when fit.max_seconds began to count
+    (default: now)."""
     from tqdm import tqdm
+    started = time.monotonic() if started is None else started
     scene = Scene.load(scene_root)
     fc = config.fit
     train_ids, held_ids = split_views(len(scene.frames), fc.heldout_every)
@@ -98,19 +72,31 @@ def fit_scene(scene_root: str | Path, config: NerfConfig, progress: bool = True,
         raise FactoryError(f"fit.tv={fc.tv}: total variation is defined for encoder.kind=tensorf only; set fit.tv=0")
     if len(train_ids) < 2:
         raise FactoryError(f"{scene_root}: {len(scene.frames)} images; a NeRF needs at least 3")
+    if fc.steps < 1:
+        raise FactoryError(f"fit.steps={fc.steps}: a fit needs at least 1 step")
+    budget, fit_end, deadline = None, math.inf, math.inf
+    if fc.max_seconds > 0:
+        finish = fc.max_seconds * fc.finish_share
+        budget = {"max_seconds": fc.max_seconds, "fit_seconds": round(fc.max_seconds - finish, 3),
+                  "finish_seconds": round(finish, 3)}
+        fit_end, deadline = started + fc.max_seconds - finish, started + fc.max_seconds
     torch.manual_seed(fc.seed)
     gen = torch.Generator(device=device).manual_seed(fc.seed)
     model = NerfModel(config, scene.near, scene.far).to(device)
     data = RayBatches(scene, train_ids, device)
+    held = RayBatches(scene, held_ids, device) if held_ids else None
     opt = torch.optim.Adam([{"params": model.field.encoder.parameters(), "lr": fc.lr},
                             {"params": model.field.mlp_parameters(), "lr": fc.mlp_lr}], betas=(0.9, 0.99), eps=1e-15)
     base_lrs = [g["lr"] for g in opt.param_groups]
     rays = fc.batch_rays
-    curve, seconds, occupied = [], 0.0, 1.0
-    bar = tqdm(range(1, fc.steps + 1), desc=f"fit {scene.name}", unit="step", disable=not progress)
-    for step in bar:
+    curve, seconds, occupied, step = [], 0.0, 1.0, 0
+    loop_start = time.monotonic()
+    bar = tqdm(total=fc.steps, desc=f"fit {scene.name}", unit="step", disable=not progress)
+    while step < fc.steps and not _is_set(stop):
+        step += 1
         t0 = time.perf_counter()
-        spent = max(step / fc.steps, seconds / fc.max_seconds if fc.max_seconds > 0 else 0.0)  # budget used
+        # share of the budget used: of the steps, or of the fitting time
+        spent = max(step / fc.steps, (time.monotonic() - loop_start) / max(fit_end - loop_start, 1e-9))
         decay = fc.lr_decay ** min(spent, 1.0)
         for g, lr in zip(opt.param_groups, base_lrs):
             g["lr"] = lr * decay
@@ -131,22 +117,45 @@ def fit_scene(scene_root: str | Path, config: NerfConfig, progress: bool = True,
         rays = int(min(fc.max_batch_rays, max(256, rays * fc.samples_per_batch / max(out["evaluated"], 1))))
         seconds += time.perf_counter() - t0
         train_psnr = psnr(mse.item())
-        done = step == fc.steps or 0 < fc.max_seconds <= seconds
-        if step % fc.log_every == 0 or done:
-            held = heldout_psnr(model, scene, held_ids) if fc.eval_every and step % fc.eval_every == 0 else None
+        now = time.monotonic()                                         # stop before a step would overrun
+        last = step == fc.steps or now + (now - loop_start) / step >= fit_end or _is_set(stop)
+        if step % fc.log_every == 0 or last:
+            check = None
+            if held is not None and fc.eval_every and step % fc.eval_every == 0 and not _is_set(stop):
+                # a check during fitting gets at most the final evaluation's share of the budget
+                check = heldout_psnr(model, held, held_ids, None if budget is None else
+                                     max(0.0, min(budget["finish_seconds"], fit_end - time.monotonic())), stop=stop)
             curve.append({"step": step, "seconds": round(seconds, 3), "train_psnr": round(train_psnr, 3),
-                          "heldout_psnr": None if held is None else round(held, 3)})
+                          "heldout_psnr": check and check["psnr"], "heldout_pixels": check and check["pixels_evaluated"]})
+        bar.update(1)
         bar.set_postfix(loss=f"{loss.item():.4f}", psnr=f"{train_psnr:.2f}", rays=rays, occ=f"{occupied:.2f}")
-        if done:
+        if last:
             break
     bar.close()
-    if config.occupancy.enabled:
-        occupied = model.refresh_grid()
-    final = heldout_psnr(model, scene, held_ids)
+    interrupted = "fitting" if _is_set(stop) else None
+    if step == 0:
+        return {"status": "interrupted", "interrupted_during": interrupted, "steps": 0, "target_steps": fc.steps}
+    points = 0
+    if config.occupancy.enabled and not interrupted:
+        points = (REFRESH_POINTS_PER_SIDE if budget is None
+                  else model.grid.refresh_points((deadline - time.monotonic()) / 2))
+        if points:
+            occupied = model.refresh_grid(points, stop)
+            if _is_set(stop):
+                interrupted, points = "grid refresh", 0
     save_checkpoint(model, scene.root, step)
-    report = {"preset": config.preset, "steps": step, "seconds": round(seconds, 3),
-              "psnr_curve": curve, "heldout_psnr": None if final is None else round(final, 3),
+    report = {"status": "interrupted" if interrupted else "evaluating" if held is not None else "done",
+              "interrupted_during": interrupted, "preset": config.preset, "steps": step, "target_steps": fc.steps,
+              "seconds": round(seconds, 3), "wall_seconds": round(time.monotonic() - started, 3), "budget": budget,
+              "grid_refresh_points": points, "psnr_curve": curve, "heldout_psnr": None, "heldout": None,
               "heldout_views": held_ids, "train_views": len(train_ids), "occupied_fraction": round(occupied, 4),
               "device": str(device), "config": dataclasses.asdict(config)}
-    (scene.root / "fit.json").write_text(json.dumps(report, indent=1))
+    _write_report(scene.root, report)
+    if report["status"] == "evaluating":
+        result = heldout_psnr(model, held, held_ids, None if budget is None else max(0.0, deadline - time.monotonic()),
+                              progress=progress, stop=stop)
+        interrupted = "held-out evaluation" if result["stopped"] == "interrupted" else None
+        report.update(status="interrupted" if interrupted else "done", interrupted_during=interrupted,
+                      heldout_psnr=result["psnr"], heldout=result, wall_seconds=round(time.monotonic() - started, 3))
+        _write_report(scene.root, report)
     return report

@@ -5,7 +5,8 @@ Each update decays every cell by `ema` (as Instant-NGP does) and takes the max w
 density at a jittered point of a random subset of cells, so early densities fade once the
 field has carved out empty space. `refresh` (at the end of fitting) replaces the EMA by the
 field's current maximum density over a lattice of points in every cell, the grid the renders
-of a finished NeRF use.
+of a finished NeRF use; `refresh_points` sizes that lattice to a time budget from the rate the
+updates measured.
 
 A cell is occupied when its density would make one render step opaque beyond `threshold`:
 sigma > -ln(1 - threshold) / step (step: the typical distance between samples, scene units),
@@ -15,11 +16,14 @@ never empties itself. Before the first update every cell is occupied.
 from __future__ import annotations
 
 import math
+import time
 
 import torch
 from torch import nn
 
 from factory.nerf.config import OccupancyConfig
+
+REFRESH_POINTS_PER_SIDE = 3      # lattice points per cell side of a full refresh
 
 
 class OccupancyGrid(nn.Module):
@@ -29,6 +33,7 @@ class OccupancyGrid(nn.Module):
         r = cfg.resolution
         self.register_buffer("density", torch.full((r, r, r), float("inf")))   # [X,Y,Z] EMA sigma
         self.register_buffer("sigma_threshold", torch.tensor(0.0))
+        self.cells_per_second: float | None = None                     # measured by the last update
 
     def cell_index(self, g: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Grid coords [...,3] -> (flat cell index [...], inside-the-cube mask [...])."""
@@ -47,6 +52,7 @@ class OccupancyGrid(nn.Module):
     def update(self, density_fn, step_length: float, generator: torch.Generator | None = None) -> float:
         """Decay all cells, re-evaluate a random fraction of them at a jittered point each;
         returns the occupied fraction. density_fn: grid coords [P,3] -> sigma [P]."""
+        start = time.perf_counter()
         r = self.cfg.resolution
         dev = self.density.device
         flat = self.density.view(-1)
@@ -59,12 +65,26 @@ class OccupancyGrid(nn.Module):
             flat.zero_()
         flat.mul_(self.cfg.ema)
         flat[cells] = torch.maximum(flat[cells], sigma)
-        return self._set_threshold(step_length)
+        fraction = self._set_threshold(step_length)                    # (reads the grid: waits for the device)
+        self.cells_per_second = n / max(time.perf_counter() - start, 1e-9)
+        return fraction
+
+    def refresh_points(self, seconds: float) -> int:
+        """The most lattice points per cell side (up to a full refresh's) whose refresh takes
+        at most `seconds` at the rate the last update measured; 0 when none does or no update
+        ran yet."""
+        if not self.cells_per_second:
+            return 0
+        cells = self.cfg.resolution ** 3
+        return next((k for k in range(REFRESH_POINTS_PER_SIDE, 0, -1)
+                     if k ** 3 * cells / self.cells_per_second <= seconds), 0)
 
     @torch.no_grad()
-    def refresh(self, density_fn, step_length: float, points_per_side: int = 3) -> float:
+    def refresh(self, density_fn, step_length: float, points_per_side: int = REFRESH_POINTS_PER_SIDE,
+                stop=None) -> float:
         """Set every cell to the max density over a points_per_side^3 lattice of points in
-        it (no EMA); returns the occupied fraction."""
+        it (no EMA); returns the occupied fraction. When `stop` (an Event) is set between two
+        lattice points the grid is left as it was."""
         r, k = self.cfg.resolution, points_per_side
         dev = self.density.device
         cells = torch.arange(r ** 3, device=dev)
@@ -72,6 +92,8 @@ class OccupancyGrid(nn.Module):
                    .view(-1, 3).float() + 0.5) / k                       # [k^3,3] in the unit cell
         best = torch.zeros(r ** 3, device=dev)
         for off in offsets:
+            if stop is not None and stop.is_set():
+                return float((self.density.view(-1) > self.sigma_threshold).float().mean())
             best = torch.maximum(best, self._density_at(density_fn, cells, off.expand(r ** 3, 3)))
         self.density.view(-1).copy_(best)
         return self._set_threshold(step_length)

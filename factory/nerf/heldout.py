@@ -1,0 +1,104 @@
+"""Held-out PSNR of a NeRF, within a time budget when given one.
+
+Without a budget every pixel of the held-out views is rendered in order (pixel-centre rays,
+as images are rendered). With one, a probe of `PROBE_RAYS` random pixels measures the render
+rate: when all pixels fit in `SAFETY` of the time left they are all rendered in a random order,
+otherwise a uniform random sample of pixels (with replacement, fixed seed; the probe's pixels
+count in it) of the size that fits. So a pass the budget or a stop cuts short is still a
+uniform sample. The PSNR is over the pixels evaluated (null when an in-order pass was cut
+short, which would not be representative); the result says which and how many:
+
+    {"views": [int], "pixels_total": int, "pixels_planned": int, "pixels_evaluated": int,
+     "sampled": bool (planned < total), "random": bool (pixels in random order),
+     "seconds_available": float|null, "seconds_planned": float|null, "seconds": float,
+     "psnr": float|null (dB), "stopped": null|"interrupted"|"out of time"}
+"""
+from __future__ import annotations
+
+import math
+import time
+
+import torch
+
+from factory.nerf.render import march_rays
+from factory.nerf.views import RayBatches
+
+PROBE_RAYS = 256    # small: with a slow renderer the probe alone must not use up the budget
+SAFETY = 0.8        # share of the time left that the planned pixels may take at the probe's rate
+
+
+def psnr(mse: float) -> float:
+    return -10 * math.log10(max(mse, 1e-12))
+
+
+@torch.no_grad()
+def heldout_psnr(model, views: RayBatches, ids: list[int], seconds: float | None = None,
+                 progress: bool = False, stop=None, seed: int = 0) -> dict:
+    """PSNR of `model` on the held-out `views` (the images of scene frames `ids`) in at most
+    about `seconds` (None: all pixels, however long). `stop` (an Event, optional) ends it
+    early between chunks of rays."""
+    from tqdm import tqdm
+    start = time.monotonic()
+    dev = views.pixels.device
+    gen = torch.Generator(device=dev).manual_seed(seed)
+    chunk = model.config.render.chunk
+    was_training = model.training
+    model.eval()
+
+    def squared_error(index: torch.Tensor) -> float:
+        o, d, rgb = views.at(index)
+        return float(((march_rays(model, o, d, model.near, model.far)["rgb"] - rgb) ** 2).sum())
+
+    def random_pixels(n: int) -> torch.Tensor:
+        return torch.randint(views.total, (n,), device=dev, generator=gen)
+
+    planned, sampled, seconds_planned = views.total, False, None
+    order = torch.arange(views.total, device=dev)                     # pixels by index; None: drawn
+    err, count = 0.0, 0
+    if seconds is not None:
+        probe = random_pixels(min(PROBE_RAYS, views.total))
+        probe_err = squared_error(probe)
+        took = time.monotonic() - start
+        rate = len(probe) / max(took, 1e-6)                           # pixels per second
+        fitting = int(rate * max(seconds - took, 0.0) * SAFETY)
+        if fitting < views.total:                                      # keep the probe as part of a sample
+            sampled, planned, err, count, order = True, len(probe) + fitting, probe_err, len(probe), None
+        else:
+            order = torch.randperm(views.total, device=dev, generator=gen)
+        seconds_planned = round(took + (planned - count) / rate, 3)
+    bar = tqdm(total=planned, initial=count, desc="held-out PSNR", unit="px", unit_scale=True, disable=not progress)
+    stopped = None
+    while count < planned:
+        if stop is not None and stop.is_set():
+            stopped = "interrupted"
+            break
+        if seconds is not None and time.monotonic() - start >= seconds:
+            stopped = "out of time"
+            break
+        n = min(chunk, planned - count)
+        err += squared_error(random_pixels(n) if order is None else order[count:count + n])
+        count += n
+        bar.update(n)
+    bar.close()
+    model.train(was_training)
+    representative = count and (seconds is not None or count == views.total)
+    return {"views": list(ids), "pixels_total": views.total, "pixels_planned": planned, "pixels_evaluated": count,
+            "sampled": sampled, "random": seconds is not None,
+            "seconds_available": None if seconds is None else round(seconds, 3),
+            "seconds_planned": seconds_planned, "seconds": round(time.monotonic() - start, 3),
+            "psnr": round(psnr(err / (3 * count)), 3) if representative else None, "stopped": stopped}
+
+
+def describe(result: dict) -> str:
+    """'on 3 views (all 571,536 pixels)' or the sample's size and why, for the printed line."""
+    views = f"{len(result['views'])} view{'s' if len(result['views']) != 1 else ''}"
+    total, done = result["pixels_total"], result["pixels_evaluated"]
+    if done == total:
+        what = f"all {total:,} pixels"
+    elif result["random"]:
+        what = f"a random {done:,} of their {total:,} pixels" + (", to fit the time budget" if result["sampled"] else "")
+    else:
+        what = f"the first {done:,} of their {total:,} pixels"
+    if result["stopped"]:
+        what += f"; {result['stopped']} before the {result['pixels_planned']:,} planned"
+    return f"on {views} ({what})"
