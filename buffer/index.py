@@ -7,11 +7,22 @@ Leases in flight are kept apart from the slots (a map slot -> version and a heap
 (deadline, slot, version)), so expiry and the next deadline cost O(log leases) per lease
 that ends, not a scan of every slot; a heap entry of a lease that was committed or aborted
 is dropped when it reaches the top.
+
+Every state change goes through `_set`, which also keeps what leases, samplers and stats ask
+for without a scan of the slots: a heap of free slots (the lowest free one first), per scene
+the ready and writing counts, its ready slots in insert order (the oldest first, for
+eviction) and the sums of their summaries' histograms, and numpy arrays of each slot's scene
+code (-1 unless ready) and insert order, which samplers filter in C. Heap and queue entries
+of slots that changed state since are dropped when they reach the front. A lease then costs
+O(scenes + log capacity), a sample O(capacity) in numpy, `stats` O(scenes).
 """
 from __future__ import annotations
 
 import heapq
+from collections import deque
 from dataclasses import dataclass, field
+
+import numpy as np
 
 FREE, WRITING, READY = "free", "writing", "ready"
 
@@ -36,22 +47,110 @@ class Index:
         self.next_order = 0
         self.leased: dict[int, int] = {}  # slot -> version of every WRITING slot
         self._deadlines: list[tuple[float, int, int]] = []  # heap of (deadline, slot, version)
+        self.quarantined: dict[int, int] = {}  # slot -> version of its damaged sample, until a commit rewrites it
+        self._free = list(range(capacity))  # heap of slots that were FREE when pushed
+        self._counts: dict[str, dict[str, int]] = {READY: {}, WRITING: {}}  # state -> scene -> slots (> 0)
+        self._oldest: dict[str, deque[tuple[int, int]]] = {}  # scene -> (order, slot) of its ready slots, oldest first
+        self._hists: dict[str, list[np.ndarray]] = {}  # scene -> [disparity, ao] sums over its ready summaries
+        self._codes: dict[str, int] = {}  # scene -> code in `_ready_scene`
+        self._ready_scene = np.full(capacity, -1, np.int32)  # [N] scene code of a ready slot, else -1
+        self._order = np.zeros(capacity, np.int64)  # [N] insert order of a ready slot
+        self._ready = 0
+
+    # -- bookkeeping -----------------------------------------------------------------------
+    def _tally(self, state: str, scene: str, step: int) -> None:
+        counts = self._counts[state]
+        n = counts.get(scene, 0) + step
+        if n:
+            counts[scene] = n
+        else:
+            del counts[scene]
+
+    def _set(self, slot: int, new: Slot) -> None:
+        """Put `new` in `slot`, keeping the derived state. A ready `new` whose summary histograms
+        do not match the lengths of its scene's sums raises ValueError before anything changes."""
+        add = None
+        if new.state == READY and new.summary.get("disparity_hist"):
+            add = [np.asarray(new.summary["disparity_hist"], np.int64), np.asarray(new.summary["ao_hist"], np.int64)]
+            sums = self._hists.get(new.scene)
+            if sums is not None and [a.shape for a in add] != [a.shape for a in sums]:
+                raise ValueError(f"summary histograms of {[len(a) for a in add]} bins, the buffer's have "
+                                 f"{[len(a) for a in sums]}")
+        old = self.slots[slot]
+        if old.state == READY:
+            self._ready -= 1
+            self._tally(READY, old.scene, -1)
+            self._ready_scene[slot] = -1
+            hist = old.summary.get("disparity_hist")
+            if hist:
+                sums = self._hists[old.scene]
+                sums[0] -= np.asarray(hist, np.int64)
+                sums[1] -= np.asarray(old.summary["ao_hist"], np.int64)
+        elif old.state == WRITING:
+            self._tally(WRITING, old.scene, -1)
+        self.slots[slot] = new
+        if new.state == FREE:
+            heapq.heappush(self._free, slot)
+        elif new.state == WRITING:
+            self._tally(WRITING, new.scene, 1)
+        else:
+            self._ready += 1
+            self._tally(READY, new.scene, 1)
+            self._ready_scene[slot] = self._codes.setdefault(new.scene, len(self._codes))
+            self._order[slot] = new.order
+            self._oldest.setdefault(new.scene, deque()).append((new.order, slot))
+            if add is not None:
+                sums = self._hists.setdefault(new.scene, [np.zeros_like(a) for a in add])
+                sums[0] += add[0]
+                sums[1] += add[1]
+
+    def _oldest_ready(self, scene: str) -> int | None:
+        """The ready slot of `scene` inserted first (stale queue entries dropped), or None."""
+        queue = self._oldest.get(scene)
+        while queue:
+            order, slot = queue[0]
+            s = self.slots[slot]
+            if s.state == READY and s.order == order and s.scene == scene:
+                return slot
+            queue.popleft()
+        return None
 
     # -- queries ---------------------------------------------------------------------------
     def ready(self) -> list[int]:
-        return [i for i, s in enumerate(self.slots) if s.state == READY]
+        return self.ready_array().tolist()
+
+    def ready_array(self) -> np.ndarray:
+        """Ready slots in slot order (int64 [ready])."""
+        return np.flatnonzero(self._ready_scene >= 0)
+
+    def ready_of(self, scene: str) -> np.ndarray:
+        """Ready slots of `scene` in slot order (int64 [ready of scene])."""
+        code = self._codes.get(scene)
+        return np.flatnonzero(self._ready_scene == code) if code is not None else np.zeros(0, np.int64)
+
+    def orders(self, slots: np.ndarray) -> np.ndarray:
+        """Insert order numbers of ready `slots` (int64, same shape)."""
+        return self._order[slots]
 
     def count(self, state: str) -> int:
         if state == WRITING:
             return len(self.leased)
-        return sum(s.state == state for s in self.slots)
+        if state == READY:
+            return self._ready
+        return len(self.slots) - self._ready - len(self.leased)
 
     def scene_counts(self, states: tuple[str, ...] = (READY,)) -> dict[str, int]:
         counts: dict[str, int] = {}
-        for s in self.slots:
-            if s.state in states:
-                counts[s.scene] = counts.get(s.scene, 0) + 1
+        for state in states:
+            for scene, n in self._counts[state].items():
+                counts[scene] = counts.get(scene, 0) + n
         return counts
+
+    def ready_hists(self, scene: str) -> tuple[np.ndarray, np.ndarray] | None:
+        """(disparity, ao) histogram sums (int64) over the ready slots of `scene` whose summary
+        has a disparity histogram; None when none has."""
+        sums = self._hists.get(scene)
+        return None if sums is None else (sums[0].copy(), sums[1].copy())
 
     def is_current(self, slot: int, version: int) -> bool:
         s = self.slots[slot]
@@ -75,22 +174,20 @@ class Index:
         """The slot a lease for `scene` gets: the lowest free slot, else the oldest ready slot of
         the most represented scene (counting slots being written; ties prefer `scene` itself,
         then the scene whose oldest sample is oldest). None when every slot is being written."""
-        for i, s in enumerate(self.slots):
-            if s.state == FREE:
-                return i
-        ready = [i for i, s in enumerate(self.slots) if s.state == READY]
-        if not ready:
+        while self._free:
+            if self.slots[self._free[0]].state == FREE:
+                return self._free[0]
+            heapq.heappop(self._free)
+        if not self._ready:
             return None
-        counts = self.scene_counts((READY, WRITING))
-        counts.setdefault(scene, 0)
-        oldest: dict[str, int] = {}
-        for i in ready:
-            name = self.slots[i].scene
-            if name not in oldest or self.slots[i].order < self.slots[oldest[name]].order:
-                oldest[name] = i
-        # only scenes with a ready slot can give one up
-        best = max(oldest, key=lambda name: (counts[name], name == scene, -self.slots[oldest[name]].order))
-        return oldest[best]
+        ready, writing = self._counts[READY], self._counts[WRITING]
+        best, best_key = None, None
+        for name in ready:  # only scenes with a ready slot can give one up
+            slot = self._oldest_ready(name)
+            key = (ready[name] + writing.get(name, 0), name == scene, -self.slots[slot].order)
+            if best_key is None or key > best_key:
+                best, best_key = slot, key
+        return best
 
     def acquire(self, scene: str, now: float, lease_seconds: float) -> tuple[int, int, Slot | None] | None:
         """Lease a slot for `scene`: (slot, version, evicted ready Slot or None), or None."""
@@ -101,7 +198,7 @@ class Index:
         evicted = old if old.state == READY else None
         version = self.next_version
         self.next_version += 1
-        self.slots[slot] = Slot(state=WRITING, version=version, scene=scene)
+        self._set(slot, Slot(state=WRITING, version=version, scene=scene))
         self.leased[slot] = version
         heapq.heappush(self._deadlines, (now + lease_seconds, slot, version))
         return slot, version, evicted
@@ -110,24 +207,28 @@ class Index:
         s = self.slots[slot]
         if s.state != WRITING or s.version != version:
             return False
-        s.state, s.inserted, s.order, s.summary = READY, now, self.next_order, summary
+        self._set(slot, Slot(state=READY, version=version, scene=s.scene, inserted=now, order=self.next_order,
+                             summary=summary))
         self.next_order += 1
         del self.leased[slot]
+        self.quarantined.pop(slot, None)
         return True
 
     def abort(self, slot: int, version: int) -> bool:
         s = self.slots[slot]
         if s.state != WRITING or s.version != version:
             return False
-        self.slots[slot] = Slot(version=version)
+        self._set(slot, Slot(version=version))
         del self.leased[slot]
         return True
 
     def drop(self, slot: int, version: int) -> bool:
-        """Free a ready slot found corrupt by a reader."""
+        """Quarantine a ready slot found damaged by a reader: it is freed (never sampled again)
+        and listed in `quarantined` until a commit rewrites it."""
         if not self.is_current(slot, version):
             return False
-        self.slots[slot] = Slot(version=version)
+        self._set(slot, Slot(version=version))
+        self.quarantined[slot] = version
         return True
 
     def expire(self, now: float) -> list[int]:
@@ -136,7 +237,7 @@ class Index:
         while (top := self._live_top()) is not None and top[0] <= now:
             _, slot, version = heapq.heappop(self._deadlines)
             del self.leased[slot]
-            self.slots[slot] = Slot(version=version)
+            self._set(slot, Slot(version=version))
             expired.append(slot)
         return expired
 
@@ -144,16 +245,19 @@ class Index:
     def restore(self, slot: int, record: dict) -> None:
         """Mark `slot` ready from its meta row record (used when rebuilding on open)."""
         version = int(record["version"])
-        self.slots[slot] = Slot(state=READY, version=version, scene=str(record.get("scene", "")),
-                                inserted=float(record.get("inserted", 0.0)),
-                                summary=dict(record.get("summary") or {}))
+        self._set(slot, Slot(state=READY, version=version, scene=str(record.get("scene", "")),
+                             inserted=float(record.get("inserted", 0.0)), summary=dict(record.get("summary") or {})))
         self.next_version = max(self.next_version, version + 1)
 
     def renumber(self) -> None:
         """Give ready slots insert order numbers by insert time (after restoring them)."""
         ready = sorted(self.ready(), key=lambda i: (self.slots[i].inserted, self.slots[i].version))
+        self._oldest = {}
         for order, i in enumerate(ready):
-            self.slots[i].order = order
+            s = self.slots[i]
+            s.order = order
+            self._order[i] = order
+            self._oldest.setdefault(s.scene, deque()).append((order, i))
         self.next_order = len(ready)
 
     def table(self) -> list[list]:

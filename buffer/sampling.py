@@ -14,28 +14,26 @@ from buffer.index import Index
 Sampler = Callable[[Index, int, np.random.Generator], list[int]]
 
 
-def _draw(candidates: list[int], n: int, rng: np.random.Generator, weights: np.ndarray | None = None) -> list[int]:
+def _draw(candidates: np.ndarray, n: int, rng: np.random.Generator, weights: np.ndarray | None = None) -> list[int]:
+    """`n` of the slots in `candidates` (int [k], in slot order)."""
     p = None if weights is None else weights / weights.sum()
     picks = rng.choice(len(candidates), size=n, replace=n > len(candidates), p=p)
-    return [candidates[int(i)] for i in picks]
+    return [int(candidates[int(i)]) for i in picks]
 
 
 def uniform(index: Index, n: int, rng: np.random.Generator) -> list[int]:
     """Every ready slot equally likely."""
-    return _draw(index.ready(), n, rng)
+    return _draw(index.ready_array(), n, rng)
 
 
 def scene_balanced(index: Index, n: int, rng: np.random.Generator) -> list[int]:
     """A scene uniformly at random for each item, then a slot of that scene uniformly."""
-    by_scene: dict[str, list[int]] = {}
-    for i in index.ready():
-        by_scene.setdefault(index.slots[i].scene, []).append(i)
-    scenes = sorted(by_scene)
+    scenes = sorted(index.scene_counts())
     per_scene = np.bincount(rng.integers(len(scenes), size=n), minlength=len(scenes))
     out: list[int] = []
     for name, k in zip(scenes, per_scene):
         if k:
-            out += _draw(by_scene[name], int(k), rng)
+            out += _draw(index.ready_of(name), int(k), rng)
     rng.shuffle(out)
     return out
 
@@ -43,8 +41,8 @@ def scene_balanced(index: Index, n: int, rng: np.random.Generator) -> list[int]:
 def recency(half_life: float) -> Sampler:
     """Weight 2^(-age / half_life), age = number of inserts after the slot's own."""
     def sample(index: Index, n: int, rng: np.random.Generator) -> list[int]:
-        ready = index.ready()
-        ages = np.array([index.next_order - 1 - index.slots[i].order for i in ready], np.float64)
+        ready = index.ready_array()
+        ages = (index.next_order - 1 - index.orders(ready)).astype(np.float64)
         return _draw(ready, n, rng, np.exp2(-ages / half_life))
     return sample
 

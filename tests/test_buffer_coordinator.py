@@ -1,15 +1,19 @@
 """Coordinator: eviction balance, leases, samplers and the rate limiter, on a real store."""
 from __future__ import annotations
 
+import random
 import threading
 import time
 from collections import Counter
 
+import numpy as np
 import pytest
 
 from buffer import BufferConfig, BufferError, Coordinator, Writer
 from buffer.check import token_record
-from buffer.index import READY, WRITING, Index
+from buffer.index import FREE, READY, WRITING, Index
+from buffer.sampling import uniform
+from buffer.stats import Counters, summarize
 
 H, W = 16, 24
 SUMMARY = {"bytes": 10}
@@ -178,3 +182,96 @@ def test_reopen_rebuilds_the_index_and_counters(url):
     slot, version = again.lease("a")
     assert version > max(row[2] for row in table)  # versions never go back
     again.close()
+
+
+def _scan_victim(index, scene):
+    """The eviction rule by a scan of every slot: the lowest free slot, else the oldest ready
+    slot of the scene holding most slots (ready or being written; ties: `scene`, then the
+    scene whose oldest sample is oldest)."""
+    free = [i for i, s in enumerate(index.slots) if s.state == FREE]
+    if free:
+        return free[0]
+    held = Counter(s.scene for s in index.slots if s.state in (READY, WRITING))
+    oldest = {}
+    for i, s in enumerate(index.slots):
+        if s.state == READY and (s.scene not in oldest or s.order < index.slots[oldest[s.scene]].order):
+            oldest[s.scene] = i
+    if not oldest:
+        return None
+    return oldest[max(oldest, key=lambda n: (held[n], n == scene, -index.slots[oldest[n]].order))]
+
+
+def test_index_bookkeeping_matches_a_scan_of_the_slots():
+    """Random leases, commits, aborts, drops and expiries: the index's kept counts, ready lists,
+    histogram sums and eviction choice equal the ones a scan of every slot gives."""
+    r = random.Random(0)
+    index, now = Index(23), 0.0
+    for step in range(3000):
+        now += r.random()
+        op = r.random()
+        if op < 0.45:
+            scene = r.choice("abcde")
+            assert index.victim(scene) == _scan_victim(index, scene), step
+            index.acquire(scene, now, r.choice([1.0, 5.0, 50.0]))
+        elif op < 0.8 and index.leased:
+            slot = r.choice(sorted(index.leased))
+            hist = {"disparity_hist": [r.randrange(4) for _ in range(64)], "ao_hist": [r.randrange(4) for _ in range(20)]}
+            index.commit(slot, index.leased[slot], now, hist if r.random() < 0.8 else {})
+        elif op < 0.85 and index.leased:
+            slot = r.choice(sorted(index.leased))
+            index.abort(slot, index.leased[slot])
+        elif op < 0.9 and index.count(READY):
+            slot = r.choice(index.ready())
+            index.drop(slot, index.slots[slot].version)
+        else:
+            index.expire(now)
+        ready = [i for i, s in enumerate(index.slots) if s.state == READY]
+        assert index.ready() == ready and index.ready_array().tolist() == ready
+        assert [index.count(state) for state in (FREE, WRITING, READY)] == \
+            [sum(s.state == state for s in index.slots) for state in (FREE, WRITING, READY)]
+        assert index.scene_counts((READY, WRITING)) == Counter(s.scene for s in index.slots if s.state != FREE)
+        for scene in "abcde":
+            assert index.ready_of(scene).tolist() == [i for i in ready if index.slots[i].scene == scene]
+            mine = [i for i in ready if index.slots[i].scene == scene and index.slots[i].summary]
+            sums = index.ready_hists(scene)
+            want = [sum(np.asarray(index.slots[i].summary[k], np.int64) for i in mine) for k in ("disparity_hist", "ao_hist")]
+            if sums is None:
+                assert not mine
+            else:
+                assert all(np.array_equal(got, w + np.zeros_like(got)) for got, w in zip(sums, want))
+        assert index.orders(index.ready_array()).tolist() == [index.slots[i].order for i in ready]
+
+
+def _cpu_per_call(fn, calls: int) -> float:
+    best = float("inf")
+    for _ in range(3):  # the best of three rounds: other processes share these CPUs
+        t0 = time.process_time()
+        for i in range(calls):
+            fn(i)
+        best = min(best, (time.process_time() - t0) / calls)
+    return best
+
+
+def test_lease_sample_and_stats_cost_hardly_grows_with_capacity():
+    """On a full buffer, a lease + commit, a sample of 8 and stats() cost about the same with
+    40,000 slots as with 400 (a scan of every slot made them ~100x dearer)."""
+    costs = []
+    for capacity in (400, 40_000):
+        index = Index(capacity)
+        hist = {"disparity_hist": [1] * 64, "ao_hist": [1] * 20}
+        for slot in range(capacity):  # a reopened full buffer, 30 scenes
+            index.restore(slot, {"version": slot + 1, "scene": f"s{slot % 30}", "inserted": float(slot), "summary": hist})
+        index.renumber()
+        rng, counters = np.random.default_rng(0), Counters()
+
+        def lease_commit(i):
+            slot, version, _ = index.acquire(f"s{i % 30}", 0.0, 60.0)
+            index.commit(slot, version, 1.0, hist)
+
+        info = {"capacity": capacity}
+        costs.append([_cpu_per_call(lease_commit, 300), _cpu_per_call(lambda i: uniform(index, 8, rng), 100),
+                      _cpu_per_call(lambda i: summarize(index, counters, info, 0.0, 1.0), 5)])
+    small, large = costs
+    assert large[0] < 5 * small[0] + 20e-6, costs
+    assert large[1] < 10 * small[1] + 50e-6, costs
+    assert large[2] < 5 * small[2] + 1e-3, costs
