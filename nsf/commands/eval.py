@@ -5,6 +5,7 @@ import json
 from pathlib import Path
 
 from learner.errors import LearnerError
+from nsf.modelref import MODEL_HELP, resolve_model
 
 HELP = "evaluate a checkpoint or SGBM on a real stereo set (bad-tau, EPE, D1)"
 
@@ -14,7 +15,7 @@ DEFAULT_THRESHOLDS = {"kitti2012": 3.0, "kitti2015": 3.0, "eth3d": 1.0}
 
 def add_arguments(parser) -> None:
     what = parser.add_mutually_exclusive_group()
-    what.add_argument("--model", type=Path, metavar="CKPT", help="checkpoint written by nsf train")
+    what.add_argument("--model", type=Path, metavar="CKPT", help=MODEL_HELP)
     what.add_argument("--method", choices=["sgbm", "zero"],
                       help="classical baseline instead of a network (zero = disparity 0)")
     what.add_argument("--compare", type=Path, nargs="+", metavar="JSON",
@@ -56,12 +57,13 @@ def run(args) -> int:
         raise LearnerError("nsf eval needs --model CKPT or --method sgbm|zero")
     from learner.datasets import open_dataset
 
+    model = resolve_model(args.model, args.workspace) if args.model is not None else None
     if not 0 < args.scale < float("inf"):
         raise LearnerError(f"--scale {args.scale:g}: give a positive factor (0.5 = half size)")
     if args.limit is not None and args.limit < 1:
         raise LearnerError(f"--limit {args.limit}: give at least 1 pair")
     samples = open_dataset(args.dataset, res=args.res)[:args.limit]
-    predict, label = make_predictor(args.model, args.method, args.iters, args.device)
+    predict, label = make_predictor(model, args.method, args.iters, args.device)
     kind = args.dataset.partition(":")[0]
     threshold = args.threshold if args.threshold is not None else DEFAULT_THRESHOLDS.get(kind, 2.0)
     result = evaluate(predict, samples, threshold=threshold, name=args.dataset, method=label, progress=True,

@@ -1,6 +1,7 @@
 """`nsf export`: export a checkpoint to ONNX or TorchScript and check it against PyTorch."""
 from __future__ import annotations
 
+from nsf.modelref import MODEL_HELP, resolve_model
 from nsf.sizes import format_size, parse_size
 
 HELP = "export a checkpoint to ONNX or TorchScript (fixed input size), verified against PyTorch"
@@ -8,7 +9,7 @@ HELP = "export a checkpoint to ONNX or TorchScript (fixed input size), verified 
 
 def add_arguments(parser) -> None:
     from learner.export import FORMATS
-    parser.add_argument("--model", required=True, help="checkpoint (.pt) written by nsf train")
+    parser.add_argument("--model", required=True, metavar="CKPT", help=MODEL_HELP)
     parser.add_argument("--format", choices=FORMATS, required=True, help="onnx or torchscript")
     parser.add_argument("--out", required=True, help="file to write (.onnx / .pt)")
     parser.add_argument("--size", dest="size_hw", type=parse_size, default=(480, 640),
@@ -21,10 +22,11 @@ def add_arguments(parser) -> None:
 def run(args) -> int:
     from learner.export import TOLERANCE_PX, export_model
     from learner.models import load_checkpoint
-    model, _ = load_checkpoint(args.model)
+    checkpoint = resolve_model(args.model, args.workspace)
+    model, _ = load_checkpoint(checkpoint)
     height, width = args.size_hw
     report = export_model(model, args.format, args.out, height, width, args.iters)
-    print(f"export: {args.model} -> {report.path} ({report.format}, input {format_size(args.size_hw)}: "
+    print(f"export: {checkpoint} -> {report.path} ({report.format}, input {format_size(args.size_hw)}: "
           f"[1,3,{height},{width}] 0..255, "
           f"{report.iters} iters, output disparity [1,1,{height},{width}])")
     print(f"export: max abs difference vs PyTorch on a random pair: {report.max_abs_diff:.3g} px "

@@ -4,6 +4,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from learner.errors import LearnerError
+from nsf.modelref import MODEL_HELP, resolve_model
 from nsf.sizes import format_size
 
 HELP = "predict disparity for a stereo pair (or folders of pairs)"
@@ -11,7 +12,7 @@ HELP = "predict disparity for a stereo pair (or folders of pairs)"
 
 def add_arguments(parser) -> None:
     what = parser.add_mutually_exclusive_group(required=True)
-    what.add_argument("--model", type=Path, metavar="CKPT", help="checkpoint written by nsf train")
+    what.add_argument("--model", type=Path, metavar="CKPT", help=MODEL_HELP)
     what.add_argument("--method", choices=["sgbm"], help="classical SGBM (left-right check, holes filled)")
     parser.add_argument("left", type=Path, metavar="LEFT", help="left image, or a folder of left images")
     parser.add_argument("right", type=Path, metavar="RIGHT",
@@ -65,7 +66,8 @@ def run(args) -> int:
 
     folder_mode = args.left.is_dir()
     pairs = _pairs(args)
-    predict, label = make_predictor(args.model, args.method, args.iters, args.device)
+    model = resolve_model(args.model, args.workspace) if args.model is not None else None
+    predict, label = make_predictor(model, args.method, args.iters, args.device)
     for left_path, right_path, stem in tqdm(pairs, desc=f"predict {label}", unit="pair", disable=len(pairs) < 2):
         left, right = read_image(left_path), read_image(right_path)
         if left.shape != right.shape:

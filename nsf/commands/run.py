@@ -15,7 +15,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--address", help="Ray cluster address (HOST:PORT, auto, ray://...); default: the "
                                           "config's runtime.address, else $RAY_ADDRESS, else start Ray here")
     parser.add_argument("--resume", action="store_true",
-                        help="continue the learner from its newest checkpoint, with the existing buffer")
+                        help="continue the learner from its newest intact checkpoint, with the existing buffer")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                         help="override a job key, e.g. --set learner.steps=50 --set buffer.capacity=128")
 

@@ -18,7 +18,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--buffer", help="replay buffer: a store path, or a name under WORKSPACE/buffers/")
     parser.add_argument("--run", help="run name under WORKSPACE/runs/ (default: the config's name)")
     parser.add_argument("--steps", type=int, help="total training steps (overrides the config)")
-    parser.add_argument("--resume", action="store_true", help="continue the run from its newest checkpoint")
+    parser.add_argument("--resume", action="store_true", help="continue the run from its newest intact checkpoint")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                         help="override a config key, e.g. --set loss_row=C --set augment.hflip_prob=0")
     parser.add_argument("--describe", action="store_true", help="print the model presets' parameter counts and exit")
