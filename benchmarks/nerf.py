@@ -103,14 +103,14 @@ def real_scene(kind: str, work: Path, steps: int, device: str) -> dict:
                             for pair in training_view_ratios(load_nerf(root, device), Scene.load(root))]}
 
 
-def triplets_per_second(renderer, scene: Scene, sizes, count: int) -> dict:
+def triplets_per_second(renderer, scene: Scene, sizes_hw, count: int) -> dict:
     try:
         from factory.triplets import TripletConfig, sample_triplet
     except ImportError as e:
         return {"missing": f"factory.triplets not importable ({e})"}
     out = {}
     rng = np.random.default_rng(0)
-    for h, w in sizes:
+    for h, w in sizes_hw:
         cfg = TripletConfig(height=h, width=w)
         start, made = time.perf_counter(), 0
         for _ in range(count):
