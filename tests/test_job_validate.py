@@ -36,17 +36,21 @@ def sets(items: list[str]) -> list[str]:
     return [arg for item in items for arg in ("--set", item)]
 
 
-def test_a_file_as_buffer_fails_before_any_scene_is_made_or_fitted(tmp_path, capsys):
+@pytest.mark.parametrize("runtime", [["--local"], []], ids=["local", "ray"])
+def test_a_file_as_buffer_fails_before_any_scene_is_made_or_fitted(tmp_path, capsys, runtime):
     ws = tmp_path / "ws"
     text = tmp_path / "notes.txt"
     text.write_text("abc")
-    assert main(["run", str(TINY), "--local", "--workspace", str(ws), "--set", f"buffer.url={text}"]) == 2
+    assert main(["run", str(TINY), *runtime, "--workspace", str(ws), "--set", f"buffer.url={text}"]) == 2
     out, err = capsys.readouterr()
     assert err.strip() == (f"nsf: error: buffer.url: {text} is a file, not a buffer: point the buffer at a "
                            f"new folder or an existing buffer")
     assert "fitting" not in out
     assert not (ws / "scenes").exists()          # nothing made, nothing fitted
     assert text.read_text() == "abc"             # the file is left as it was
+    if not runtime:
+        import ray
+        assert not ray.is_initialized()          # refused before Ray was started or joined
 
 
 @pytest.mark.parametrize("overrides, message", [
