@@ -29,7 +29,10 @@ def shared_data() -> Path:
 def _threads():
     import torch
     # NSF_TORCH_THREADS=1 helps when other jobs share the cores (oversubscription is slow).
-    torch.set_num_threads(int(os.environ.get("NSF_TORCH_THREADS", max(1, min(2, os.cpu_count() or 1)))))
+    threads = int(os.environ.get("NSF_TORCH_THREADS", max(1, min(2, os.cpu_count() or 1))))
+    torch.set_num_threads(threads)
+    # The CLI verbs called in-process (nsf/threads.py) and the tests' subprocesses default to it too.
+    os.environ.setdefault("OMP_NUM_THREADS", str(threads))
     yield
 
 
