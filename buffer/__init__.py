@@ -2,7 +2,7 @@
 writer / reader that move samples in and out (docs/interfaces.md "Buffer")."""
 from buffer.config import BufferConfig
 from buffer.coordinator import Coordinator
-from buffer.errors import BufferError
+from buffer.errors import BufferError, RecordRejected
 from buffer.reader import Reader
 from buffer.service import CoordinatorClient, CoordinatorServer
 from buffer.stats import offline_stats
@@ -10,4 +10,4 @@ from buffer.store import Store
 from buffer.writer import Writer
 
 __all__ = ["BufferConfig", "BufferError", "Coordinator", "CoordinatorClient", "CoordinatorServer", "Reader",
-           "Store", "Writer", "offline_stats"]
+           "RecordRejected", "Store", "Writer", "offline_stats"]

@@ -3,3 +3,12 @@
 
 class BufferError(RuntimeError):  # noqa: A001 - our own, distinct from the builtin
     """Bad store path, schema mismatch, corrupt row, full disk...; shown without a traceback."""
+
+
+class RecordRejected(BufferError):
+    """A record the writer refused (bad dtype, shape or values): nothing of it was stored and
+    the coordinator counted it under its scene and `reason` (a `buffer.validate` reason)."""
+
+    def __init__(self, message: str, reason: str) -> None:
+        super().__init__(message)
+        self.reason = reason

@@ -4,7 +4,9 @@ Protocol per record: summary first (outside the lease), then lease (slot, versio
 coordinator, clear the slot's meta row, hash (XXH3-64) and write each array in turn, write
 the meta row (the record's meta + version, insert time, summary, the hashes), then commit.
 A writer that dies part way leaves a cleared meta row, so a rebuilt index never lists its
-slot; its lease expires and the slot returns to the pool.
+slot; its lease expires and the slot returns to the pool. A record with a bad array (dtype,
+shape, NaN / negative disparity, AO outside [0, 1], a flat image: `buffer.validate`) is
+refused before the lease: `RecordRejected`, counted per scene and reason by the coordinator.
 
 lease_ahead=True (for a writer that writes sample after sample, such as a scene worker with
 a served coordinator): each commit also takes the lease for the next sample of the same
@@ -18,9 +20,10 @@ from __future__ import annotations
 
 import time
 
-from buffer.errors import BufferError
+from buffer.errors import BufferError, RecordRejected
 from buffer.stats import sample_summary
 from buffer.store import ARRAYS, Store
+from buffer.validate import content_problem, layout_problem
 
 
 class Writer:
@@ -53,13 +56,25 @@ class Writer:
             self._held = (int(following[0]), int(following[1]), scene, sent + float(lease_seconds) / 2)
         return bool(committed)
 
+    def _check(self, scene: str, arrays: dict) -> None:
+        """RecordRejected (counted by the coordinator under `scene` and the reason) unless the
+        arrays fit the store and hold valid values (`buffer.validate`)."""
+        problem = (layout_problem(arrays, ARRAYS, (self.store.height, self.store.width))
+                   or content_problem(arrays))
+        if problem is not None:
+            reason, detail = problem
+            self.coordinator.report_rejected(scene, 1, reason)
+            raise RecordRejected(f"{self.store.url}: rejected a record of scene {scene!r} ({reason}): {detail}; "
+                                 f"nothing of it was stored", reason)
+
     def write(self, record: dict, timeout: float | None = None) -> int | None:
-        """Store one record; returns its slot, or None when no lease came within `timeout` s."""
+        """Store one record; returns its slot, or None when no lease came within `timeout` s.
+        RecordRejected for a record with a bad array (`buffer.validate`): nothing is stored."""
         meta = record.get("meta")
         if not isinstance(meta, dict) or not isinstance(meta.get("scene"), str) or not meta["scene"]:
             raise BufferError(f"{self.store.url}: record meta must be a dict with a non-empty 'scene' string")
         arrays = {name: record.get(name) for name in ARRAYS}
-        self.store.check_arrays(arrays)
+        self._check(meta["scene"], arrays)
         nbytes = sum(arrays[name].nbytes for name in ARRAYS)
         summary = sample_summary(arrays, nbytes, float(meta.get("render_seconds", 0.0)))
         pair = self._lease(meta["scene"], timeout)

@@ -1,8 +1,8 @@
 """Live statistics of a running job: `nsf stats --address ADDR [--json | --watch]`, and
 `nsf stats PATH --watch` (the store on disk, re-read every interval).
 
-The dict is JobHub.job_stats(): the buffer's stats() plus "workers" (alive, restarts, failed,
-per_worker, per_scene) and "learner" (steps, loss, steps/s, data-wait fraction, checkpoint).
+The dict is JobHub.job_stats(): the buffer's stats() plus "workers" (alive, pending, restarts,
+failed, per_worker (a pending worker with "waiting": what it waits for), per_scene) and "learner" (steps, loss, steps/s, data-wait fraction, checkpoint).
 """
 from __future__ import annotations
 
@@ -18,13 +18,13 @@ from nsf import stats_view
 
 def workers_table(stats: dict) -> Table:
     table = Table(title="workers")
-    for column in ("worker", "state", "alive", "restarts", "rendered", "s/triplet", "node", "error"):
-        table.add_column(column, justify="left" if column in ("worker", "state", "node", "error") else "right")
+    for column in ("worker", "state", "alive", "restarts", "rendered", "s/triplet", "node", "error / waits for"):
+        table.add_column(column, justify="right" if column in ("alive", "restarts", "rendered", "s/triplet") else "left")
     for worker_id, w in sorted(stats["workers"]["per_worker"].items()):
         spt = w.get("seconds_per_triplet")
         table.add_row(worker_id, w["state"], "yes" if w["alive"] else "no", str(w["restarts"]),
                       str(w.get("rendered", 0)), f"{spt:.2f}" if spt else "-", str(w.get("ip") or w.get("node", "")),
-                      w.get("error") or "")
+                      w.get("error") or w.get("waiting") or "")
     return table
 
 
@@ -52,6 +52,7 @@ def learner_table(stats: dict) -> Table:
 def view(stats: dict) -> Group:
     """Every table of a stats dict; the job tables only when it comes from a running job."""
     parts = [stats_view.overview_table(stats), stats_view.scenes_table(stats)]
+    parts += [table for table in [stats_view.rejections_table(stats)] if table is not None]
     if "workers" in stats:
         parts += [workers_table(stats), learner_table(stats)]
     return Group(*parts)

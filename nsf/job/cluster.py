@@ -14,6 +14,7 @@ Every argument crossing Ray is a plain value (configs as dicts), never a pickled
 from __future__ import annotations
 
 import os
+import sys
 import threading
 import time
 from pathlib import Path
@@ -21,7 +22,7 @@ from pathlib import Path
 import ray
 from ray.exceptions import RayActorError, RayTaskError
 
-from buffer import BufferConfig, BufferError, Reader, Store, Writer
+from buffer import BufferConfig, BufferError, Reader, RecordRejected, Store, Writer
 from factory.errors import FactoryError
 from learner.errors import LearnerError
 from nsf.config import ConfigError, from_dict, to_dict
@@ -151,8 +152,11 @@ class WorkerActor:
             keep = hub.heartbeat(self.worker_id, worker.stats())
             while keep:
                 record = worker.next_triplet()
-                while keep and writer.write(record, timeout=w.write_timeout) is None:
-                    keep = hub.heartbeat(self.worker_id, worker.stats())
+                try:
+                    while keep and writer.write(record, timeout=w.write_timeout) is None:
+                        keep = hub.heartbeat(self.worker_id, worker.stats())
+                except RecordRejected as e:  # counted by the hub per scene and reason; the next one
+                    print(f"nsf worker {self.worker_id}: {e}", file=sys.stderr, flush=True)
                 keep = keep and hub.heartbeat(self.worker_id, worker.stats())
             hub.worker_exited(self.worker_id)
         except Exception as e:  # noqa: BLE001 - reported to the hub, shown by nsf stats

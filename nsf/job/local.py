@@ -8,10 +8,11 @@ from __future__ import annotations
 
 import itertools
 import os
+import sys
 import time
 from pathlib import Path
 
-from buffer import Reader, Writer
+from buffer import Reader, RecordRejected, Writer
 from factory.worker import SceneWorker
 from learner.train import BufferSource, Learner
 from nsf.config import to_dict
@@ -19,6 +20,7 @@ from nsf.job.common import Ticker, run_dir, status_line, stop_on_signals
 from nsf.job.hub import JobHub
 from nsf.job.learning import CheckedSource, LearnerMeter, latest_checkpoint
 from nsf.job.scenes import prepare_scenes
+from nsf.job.validate import check_job
 from nsf.jobconfig import JobConfig
 
 _POLL = 0.05   # seconds one sample attempt waits before the source renders another triplet
@@ -30,7 +32,8 @@ def renderer_device(device: str, has_gpu: bool) -> str:
 
 class Producer:
     """Round-robin over in-process SceneWorkers, writing into the buffer. A rendered triplet
-    that cannot be leased right now (rate limiter) is kept and written first next time."""
+    that cannot be leased right now (rate limiter) is kept and written first next time; one
+    the writer rejects (bad values: counted per scene and reason) is dropped with one line."""
 
     def __init__(self, hub: JobHub, workers: dict[str, SceneWorker]) -> None:
         self.hub = hub
@@ -47,10 +50,13 @@ class Producer:
                 worker_id, worker = next(self.order)
                 self.pending = worker.next_triplet()
                 self.hub.heartbeat(worker_id, worker.stats())
-            if self.writer.write(self.pending, timeout=0) is None:
-                return written
+            try:
+                if self.writer.write(self.pending, timeout=0) is None:
+                    return written
+                written += 1
+            except RecordRejected as e:
+                print(f"nsf run: {e}", file=sys.stderr, flush=True)
             self.pending = None
-            written += 1
         return written
 
 
@@ -80,6 +86,7 @@ def run_local(config: JobConfig, workspace: str | Path, resume: bool = False) ->
     {steps, target_steps, checkpoint, buffer, ready, scenes, stopped, run_dir, learner (figures),
     workers, inserts, seconds (after scene preparation), first_step_seconds}."""
     import torch
+    check_job(config, workspace, resume)
     roots = prepare_scenes(config, workspace)
     hub = JobHub(config.buffer, to_dict(config))
     device = renderer_device(config.workers.device, torch.cuda.is_available())
