@@ -345,7 +345,8 @@ def evaluate_all(config: DemoConfig, checkpoints: dict[str, Path]) -> tuple[dict
     datasets, specs = eval_datasets(config), eval_specs()
     metrics, commands = {}, {}
     for dname, samples in datasets.items():
-        limit = [] if config.middlebury_limit is None else ["--limit", str(len(samples))]
+        cut = config.middlebury_limit is not None and len(samples) == config.middlebury_limit
+        limit = ["--limit", str(len(samples))] if cut else []
         metrics[dname], commands[dname] = {}, {}
         for label, predict in predictors.items():
             result = metrics[dname][label] = evaluate(predict, samples, name=dname, method=label, progress=True,
