@@ -110,3 +110,18 @@ def test_rendered_set_reads_back_at_its_declared_scale_and_undeclared_is_refused
     assert len(err) == 1 and "declares no disparity_scale" in err[0]
     assert main(argv) == 2                                     # and appending to it is refused too
     assert "older nsf scene render" in capsys.readouterr().err
+
+
+def test_disparity_beyond_the_png_range_reads_back_unknown_not_clipped(tmp_path):
+    from factory.triplets import TripletConfig
+    from nsf.commands.scene_render import INDEX_COLUMNS, write_triplet
+    disparity = np.array([[2.5, 1023.0], [1100.0, 40.25]], dtype=np.float32)   # 1100 px > 65535 / 64
+    image = np.zeros((2, 2, 3), np.uint8)
+    record = {"left": image, "center": image, "right": image, "disparity": disparity,
+              "ao": np.ones((2, 2), np.float16),
+              "meta": {"scene": "s", "baseline": 0.1, "K": [[100.0, 0, 1], [0, 100.0, 1], [0, 0, 1]]}}
+    row = write_triplet(tmp_path, 0, record, TripletConfig(baseline_mode="paper"))
+    with (tmp_path / "index.csv").open("w", newline="") as f:
+        csv.writer(f).writerows([INDEX_COLUMNS, row])
+    (sample,) = open_dataset(f"render:{tmp_path}")
+    np.testing.assert_array_equal(sample.gt, [[2.5, 1023.0], [np.nan, 40.25]])

@@ -4,6 +4,7 @@ Layout under DIR (NNNNNN numbers the triplets of DIR, across scenes and runs)::
 
     DIR/<scene>/<baseline>/{left,center,right}/NNNNNN.png   uint8 RGB
     DIR/<scene>/<baseline>/disparity/NNNNNN.png             16-bit, value = round(d * 64), the paper's format
+                                                            (0 = unknown, also for d > 1023.98 px)
     DIR/<scene>/<baseline>/disparity/NNNNNN.pfm             float32 d (pixels)
     DIR/<scene>/<baseline>/ao/NNNNNN.png                    16-bit, value = round(AO * 65535)
     DIR/index.csv   left,center,right,disparity,ao,baseline,fx,scene,disparity_scale (paths
@@ -72,8 +73,9 @@ def write_triplet(out: Path, number: int, record: dict, config) -> list:
     for key in ("left", "center", "right"):
         _write_png(out / rel[key], record[key])
     disparity = record["disparity"]
-    _write_png(out / rel["disparity"],
-               np.clip(np.round(disparity * DISPARITY_PNG_SCALE), 0, 65535).astype(np.uint16))
+    values = np.round(np.nan_to_num(disparity) * DISPARITY_PNG_SCALE)
+    # Disparities the 16 bits cannot hold (> 65535 / 64 px) are stored as 0 = unknown, not clipped.
+    _write_png(out / rel["disparity"], np.where((values > 0) & (values <= 65535), values, 0).astype(np.uint16))
     write_pfm(out / rel["disparity"].with_suffix(".pfm"), disparity)
     ao = record["ao"].astype(np.float32)
     _write_png(out / rel["ao"], np.clip(np.round(ao * AO_PNG_SCALE), 0, 65535).astype(np.uint16))
