@@ -69,7 +69,8 @@ def test_eval_json_schema_and_predict_agree_for_sgbm(tmp_path, legacy, capsys):
             assert scored[region][key] == pytest.approx(row[region][key], abs=1e-9)
             assert result[region][key] == pytest.approx(row[region][key])
     assert result["all"]["bad2"] < 10.0  # SGBM on Venus: measured ~2 %
-    assert "Venus" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "Venus" in out and "inputs at full size" in out and "value = d x 256" in out
     # The extra outputs: a colour picture wider than the map (colour bar) and d * 256 PNG.
     vis = cv2.imread(str(tmp_path / "vis.png"))
     assert vis.shape[0] == disparity.shape[0] and vis.shape[1] > disparity.shape[1]
@@ -147,6 +148,9 @@ def test_bad_input_gives_one_line_errors(tmp_path, legacy, capsys):
     _one_line_error(capsys, main(["predict", "--method", "sgbm", str(data / "left" / "Tsukuba.png"),
                                   str(data / "right" / "Tsukuba.png"), "--out", str(tmp_path / "d.pfm")]),
                     "differ in size")
+    _one_line_error(capsys, main(["predict", "--method", "sgbm", str(data / "left" / "Tsukuba.png"),
+                                  str(data / "right" / "Tsukuba.png"), "--out", str(tmp_path / "d.pfm"),
+                                  "--png16", str(tmp_path / "d.png"), "--png16-scale", "0"]), "--png16-scale 0")
     # A checkpoint of another model.
     other = tmp_path / "other.pt"
     torch.save(torch.nn.Linear(3, 2).state_dict(), other)

@@ -64,6 +64,8 @@ def run(args) -> int:
     from learner.pfm import write_pfm, write_png16
     from learner.visualize import disparity_picture, save_rgb
 
+    if not 0 < args.png16_scale < float("inf"):
+        raise LearnerError(f"--png16-scale {args.png16_scale:g}: give a positive value per pixel (256 KITTI, 64 paper)")
     folder_mode = args.left.is_dir()
     pairs = _pairs(args)
     model = resolve_model(args.model, args.workspace) if args.model is not None else None
@@ -80,5 +82,6 @@ def run(args) -> int:
         if args.png16 is not None:
             write_png16(_target(args.png16, folder_mode, stem, ".png"), disparity, args.png16_scale)
     where = args.out if folder_mode else args.out.parent
-    print(f"wrote {len(pairs)} disparity map(s) to {where}")
+    png16 = "" if args.png16 is None else f"; 16-bit PNGs in {args.png16}, value = d x {args.png16_scale:g}"
+    print(f"wrote {len(pairs)} disparity map(s) to {where}{png16}")
     return 0
