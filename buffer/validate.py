@@ -33,6 +33,10 @@ def layout_problem(arrays: dict, layout: dict[str, tuple[tuple[int, ...], str]],
     return None
 
 
+def _pixels(count: int, what: str) -> str:
+    return f"{count} {what} pixel{'' if count == 1 else 's'}"
+
+
 def _flat(image: np.ndarray) -> bool:
     """Every pixel of `image` (uint8 [H,W,3]) the same colour; the first row decides most."""
     if not (image[0] == image[0, 0]).all():
@@ -46,17 +50,17 @@ def content_problem(arrays: dict) -> tuple[str, str] | None:
     disparity = arrays["disparity"]
     low, high = float(disparity.min()), float(disparity.max())  # NaN propagates through both
     if np.isnan(low) or np.isnan(high):
-        return "nan_disparity", f"disparity has {np.count_nonzero(np.isnan(disparity))} NaN pixels"
+        return "nan_disparity", f"disparity has {_pixels(np.count_nonzero(np.isnan(disparity)), 'NaN')}"
     if low < 0:
-        return "negative_disparity", (f"disparity has {np.count_nonzero(disparity < 0)} negative pixels "
+        return "negative_disparity", (f"disparity has {_pixels(np.count_nonzero(disparity < 0), 'negative')} "
                                       f"(min {low:g} px); disparity must be >= 0")
     if np.isinf(high):
-        return "infinite_disparity", f"disparity has {np.count_nonzero(np.isinf(disparity))} infinite pixels"
+        return "infinite_disparity", f"disparity has {_pixels(np.count_nonzero(np.isinf(disparity)), 'infinite')}"
     bits = arrays["ao"].view(np.uint16)
     if bits.max() > _AO_ONE:  # above 1, negative, NaN or inf; or only -0.0, which is fine
         bad = (bits > _AO_ONE) & (bits != _AO_NEGATIVE_ZERO)
         if bad.any():
-            return "ao_out_of_range", f"ao has {np.count_nonzero(bad)} pixels outside [0, 1] (NaN included)"
+            return "ao_out_of_range", f"ao has {_pixels(np.count_nonzero(bad), 'out-of-range')} (outside [0, 1], or NaN)"
     for name in ("left", "center", "right"):
         if _flat(arrays[name]):
             return "flat_image", f"image '{name}' is all one colour {arrays[name][0, 0].tolist()}"
