@@ -52,7 +52,7 @@ def test_heldout_psnr_is_exact_without_a_budget_and_a_random_sample_within_one(t
     none_left = heldout_psnr(model, views, ids, seconds=0.0)           # no time: the probe is the sample
     assert none_left["sampled"] and none_left["pixels_evaluated"] == none_left["pixels_planned"] == PROBE_RAYS
     assert abs(none_left["psnr"] - full["psnr"]) < 1.5                 # an estimate of the same error
-    assert describe(none_left) == f"on 2 views (a random {PROBE_RAYS} of their 3,072 pixels, to fit the time budget)"
+    assert describe(none_left) == f"on 2 views (a random sample of {PROBE_RAYS} of their 3,072 pixels, to fit the time budget)"
 
     stop = threading.Event()
     stop.set()
@@ -68,20 +68,21 @@ def test_budget_covers_the_heldout_evaluation_and_fit_json_records_it(tmp_path, 
     torch.optim.Adam([torch.zeros(1, requires_grad=True)])
     # 1024 samples per rendered ray: all held-out pixels take far longer than the finishing share
     assert main(["--workspace", str(tmp_path), "scene", "fit", "s", "--preset", "tiny", "--steps", "100000",
-                 "--seconds", "8", *SMALL, "--set", "fit.finish_share=0.4", "--set", "fit.heldout_every=2",
+                 "--seconds", "8", *SMALL, "--set", "fit.finish_share=0.5", "--set", "fit.heldout_every=2",
                  "--set", "render.render_samples=1024", "--device", "cpu"]) == 0
     assert {sig: signal.getsignal(sig) for sig in handlers} == handlers    # the command's handlers are gone
     out = capsys.readouterr().out
     report = json.loads((tmp_path / "scenes" / "s" / "fit.json").read_text())
     assert report["status"] == "done" and 0 < report["steps"] < 100000
-    assert report["budget"] == {"max_seconds": 8.0, "fit_seconds": 4.8, "finish_seconds": 3.2}
+    assert report["budget"] == {"max_seconds": 8.0, "fit_seconds": 4.0, "finish_seconds": 4.0}
     held = report["heldout"]
     assert held["views"] == [0, 2] and held["pixels_total"] == 2 * 160 * 120
     assert held["sampled"] and PROBE_RAYS <= held["pixels_planned"] < held["pixels_total"]
     assert held["pixels_evaluated"] == held["pixels_planned"] and held["stopped"] is None
-    assert held["seconds_planned"] <= held["seconds_available"]       # planned to fit what the budget left
+    # planned to fit what the budget left it (only the probe when nothing was left)
+    assert held["seconds_planned"] <= held["seconds_available"] or held["pixels_planned"] == PROBE_RAYS
     assert report["heldout_psnr"] == held["psnr"] is not None
-    assert (f"held-out PSNR {held['psnr']:.2f} dB on 2 views (a random {held['pixels_evaluated']:,} of their "
+    assert (f"held-out PSNR {held['psnr']:.2f} dB on 2 views (a random sample of {held['pixels_evaluated']:,} of their "
             f"{held['pixels_total']:,} pixels, to fit the time budget)") in out
     assert f"{report['steps']} steps" in out and "budget 8 s" in out
     ckpt = torch.load(checkpoint_path(tmp_path / "scenes" / "s"), weights_only=True)

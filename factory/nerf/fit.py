@@ -6,19 +6,19 @@ rays while the occupancy grid is still full, more once empty space is skipped).
 
 `fit.max_seconds`, when set, bounds the whole call (wall clock, from `started`): fitting stops
 when one more step (at the mean step time so far) would overrun the budget less its
-`finish_share`; the rest goes to the occupancy grid's refresh
-(as many lattice points per cell as fit in half of the time left) and the held-out PSNR
+`finish_share`; the rest goes to the occupancy grid's refresh (as many lattice points per cell
+as fit in half of the time left, cut short at that half) and the held-out PSNR
 (factory/nerf/heldout.py: a random sample of the held-out pixels when all do not fit).
 
 Writes ``SCENE/nerf/model.pt`` and ``SCENE/fit.json`` once fitting ends, then fit.json again
 with the held-out result. fit.json: {status ("evaluating" | "done" | "interrupted"),
 interrupted_during (null | "fitting" | "grid refresh" | "held-out evaluation"), preset, steps
 (done), target_steps, seconds (the fitting steps only), wall_seconds (the call so far), budget
-(null | {max_seconds, fit_seconds, finish_seconds}), grid_refresh_points (lattice points per
-cell side of the final refresh; 0: the grid of the last training update kept), psnr_curve rows
-{step, seconds, train_psnr, heldout_psnr|null, heldout_pixels|null}, heldout_psnr (dB | null),
-heldout (the held-out result, see heldout.py | null), heldout_views, train_views,
-occupied_fraction, device, config}.
+(null | {max_seconds, fit_seconds, finish_seconds}), grid_refresh {points_per_side, points
+(lattice points done of points_per_side^3; 0: the grid of the last training update kept),
+seconds}, psnr_curve rows {step, seconds, train_psnr, heldout_psnr|null,
+heldout_pixels|null}, heldout_psnr (dB | null), heldout (the held-out result, see heldout.py |
+null), heldout_views, train_views, occupied_fraction, device, config}.
 
 A set `stop` (an Event: a signal handler's) ends the call early and keeps what was done: during
 fitting, the model of the steps done so far is saved (no grid refresh, no held-out PSNR) and
@@ -135,19 +135,21 @@ def fit_scene(scene_root: str | Path, config: NerfConfig, progress: bool = True,
     interrupted = "fitting" if _is_set(stop) else None
     if step == 0:
         return {"status": "interrupted", "interrupted_during": interrupted, "steps": 0, "target_steps": fc.steps}
-    points = 0
+    refresh = {"points_per_side": 0, "points": 0, "seconds": 0.0}
     if config.occupancy.enabled and not interrupted:
-        points = (REFRESH_POINTS_PER_SIDE if budget is None
-                  else model.grid.refresh_points((deadline - time.monotonic()) / 2))
-        if points:
-            occupied = model.refresh_grid(points, stop)
+        began = time.monotonic()
+        until = None if budget is None else began + (deadline - began) / 2
+        side = REFRESH_POINTS_PER_SIDE if budget is None else model.grid.refresh_points(until - began)
+        if side:
+            occupied, points = model.refresh_grid(side, stop, until)
+            refresh = {"points_per_side": side, "points": points, "seconds": round(time.monotonic() - began, 3)}
             if _is_set(stop):
-                interrupted, points = "grid refresh", 0
+                interrupted = "grid refresh"
     save_checkpoint(model, scene.root, step)
     report = {"status": "interrupted" if interrupted else "evaluating" if held is not None else "done",
               "interrupted_during": interrupted, "preset": config.preset, "steps": step, "target_steps": fc.steps,
               "seconds": round(seconds, 3), "wall_seconds": round(time.monotonic() - started, 3), "budget": budget,
-              "grid_refresh_points": points, "psnr_curve": curve, "heldout_psnr": None, "heldout": None,
+              "grid_refresh": refresh, "psnr_curve": curve, "heldout_psnr": None, "heldout": None,
               "heldout_views": held_ids, "train_views": len(train_ids), "occupied_fraction": round(occupied, 4),
               "device": str(device), "config": dataclasses.asdict(config)}
     _write_report(scene.root, report)

@@ -4,13 +4,15 @@ Without a budget every pixel of the held-out views is rendered in order (pixel-c
 as images are rendered). With one, a probe of `PROBE_RAYS` random pixels measures the render
 rate: when all pixels fit in `SAFETY` of the time left they are all rendered in a random order,
 otherwise a uniform random sample of pixels (with replacement, fixed seed; the probe's pixels
-count in it) of the size that fits. So a pass the budget or a stop cuts short is still a
+count in it) of the size that fits, drawn in chunks that double from the probe's size, each
+chunk's rate re-planning the size. So a pass the budget or a stop cuts short is still a
 uniform sample. The PSNR is over the pixels evaluated (null when an in-order pass was cut
 short, which would not be representative); the result says which and how many:
 
     {"views": [int], "pixels_total": int, "pixels_planned": int, "pixels_evaluated": int,
      "sampled": bool (planned < total), "random": bool (pixels in random order),
-     "seconds_available": float|null, "seconds_planned": float|null, "seconds": float,
+     "seconds_available": float|null, "seconds_planned": float|null (when the last plan expected
+     to end), "seconds": float,
      "psnr": float|null (dB), "stopped": null|"interrupted"|"out of time"}
 """
 from __future__ import annotations
@@ -23,8 +25,8 @@ import torch
 from factory.nerf.render import march_rays
 from factory.nerf.views import RayBatches
 
-PROBE_RAYS = 256    # small: with a slow renderer the probe alone must not use up the budget
-SAFETY = 0.8        # share of the time left that the planned pixels may take at the probe's rate
+PROBE_RAYS = 64     # small: with a slow renderer the probe alone must not use up the budget
+SAFETY = 0.8        # share of the time left that the planned pixels may take at the measured rate
 
 
 def psnr(mse: float) -> float:
@@ -54,7 +56,7 @@ def heldout_psnr(model, views: RayBatches, ids: list[int], seconds: float | None
 
     planned, sampled, seconds_planned = views.total, False, None
     order = torch.arange(views.total, device=dev)                     # pixels by index; None: drawn
-    err, count = 0.0, 0
+    err, count, size = 0.0, 0, chunk
     if seconds is not None:
         probe = random_pixels(min(PROBE_RAYS, views.total))
         probe_err = squared_error(probe)
@@ -62,7 +64,8 @@ def heldout_psnr(model, views: RayBatches, ids: list[int], seconds: float | None
         rate = len(probe) / max(took, 1e-6)                           # pixels per second
         fitting = int(rate * max(seconds - took, 0.0) * SAFETY)
         if fitting < views.total:                                      # keep the probe as part of a sample
-            sampled, planned, err, count, order = True, len(probe) + fitting, probe_err, len(probe), None
+            sampled, planned, order = True, len(probe) + fitting, None
+            err, count, size = probe_err, len(probe), len(probe)
         else:
             order = torch.randperm(views.total, device=dev, generator=gen)
         seconds_planned = round(took + (planned - count) / rate, 3)
@@ -75,9 +78,18 @@ def heldout_psnr(model, views: RayBatches, ids: list[int], seconds: float | None
         if seconds is not None and time.monotonic() - start >= seconds:
             stopped = "out of time"
             break
-        n = min(chunk, planned - count)
+        size = min(chunk, 2 * size) if sampled else size
+        n = min(size, planned - count)
+        began = time.monotonic()
         err += squared_error(random_pixels(n) if order is None else order[count:count + n])
         count += n
+        if sampled:                                                    # re-plan at this chunk's rate
+            now = time.monotonic()
+            fitting = int(n / max(now - began, 1e-6) * max(seconds - (now - start), 0.0) * SAFETY)
+            planned = min(views.total, count + fitting)
+            if planned > count:                                        # the plan: within the time given
+                seconds_planned = round(now - start + (planned - count) * (now - began) / n, 3)
+            bar.total = planned
         bar.update(n)
     bar.close()
     model.train(was_training)
@@ -93,10 +105,12 @@ def describe(result: dict) -> str:
     """'on 3 views (all 571,536 pixels)' or the sample's size and why, for the printed line."""
     views = f"{len(result['views'])} view{'s' if len(result['views']) != 1 else ''}"
     total, done = result["pixels_total"], result["pixels_evaluated"]
-    if done == total:
+    if done == total and not result["sampled"]:
         what = f"all {total:,} pixels"
+    elif result["sampled"]:
+        what = f"a random sample of {done:,} of their {total:,} pixels, to fit the time budget"
     elif result["random"]:
-        what = f"a random {done:,} of their {total:,} pixels" + (", to fit the time budget" if result["sampled"] else "")
+        what = f"a random {done:,} of their {total:,} pixels"
     else:
         what = f"the first {done:,} of their {total:,} pixels"
     if result["stopped"]:

@@ -36,8 +36,9 @@ class NerfModel(nn.Module):
     def update_grid(self, generator=None) -> float:
         return self.grid.update(self.field.density, self.render_step(), generator)
 
-    def refresh_grid(self, points_per_side: int = REFRESH_POINTS_PER_SIDE, stop=None) -> float:
-        return self.grid.refresh(self.field.density, self.render_step(), points_per_side, stop)
+    def refresh_grid(self, points_per_side: int = REFRESH_POINTS_PER_SIDE, stop=None,
+                     deadline: float | None = None) -> tuple[float, int]:
+        return self.grid.refresh(self.field.density, self.render_step(), points_per_side, stop, deadline)
 
 
 def checkpoint_path(scene_root: str | Path) -> Path:

@@ -81,22 +81,29 @@ class OccupancyGrid(nn.Module):
 
     @torch.no_grad()
     def refresh(self, density_fn, step_length: float, points_per_side: int = REFRESH_POINTS_PER_SIDE,
-                stop=None) -> float:
+                stop=None, deadline: float | None = None) -> tuple[float, int]:
         """Set every cell to the max density over a points_per_side^3 lattice of points in
-        it (no EMA); returns the occupied fraction. When `stop` (an Event) is set between two
-        lattice points the grid is left as it was."""
+        it (no EMA), the points nearest the cell centre first -> (occupied fraction, lattice
+        points done). Past `deadline` (time.monotonic()) the points done so far, at least one,
+        set the grid; when `stop` (an Event) is set between two points the grid is left as it
+        was (0 points done)."""
         r, k = self.cfg.resolution, points_per_side
         dev = self.density.device
         cells = torch.arange(r ** 3, device=dev)
         offsets = (torch.stack(torch.meshgrid(*[torch.arange(k, device=dev)] * 3, indexing="ij"), -1)
                    .view(-1, 3).float() + 0.5) / k                       # [k^3,3] in the unit cell
+        offsets = offsets[(offsets - 0.5).norm(dim=1).argsort(stable=True)]
         best = torch.zeros(r ** 3, device=dev)
+        done = 0
         for off in offsets:
             if stop is not None and stop.is_set():
-                return float((self.density.view(-1) > self.sigma_threshold).float().mean())
+                return float((self.density.view(-1) > self.sigma_threshold).float().mean()), 0
+            if done and deadline is not None and time.monotonic() >= deadline:
+                break
             best = torch.maximum(best, self._density_at(density_fn, cells, off.expand(r ** 3, 3)))
+            done += 1
         self.density.view(-1).copy_(best)
-        return self._set_threshold(step_length)
+        return self._set_threshold(step_length), done
 
     def _density_at(self, density_fn, cells: torch.Tensor, offset: torch.Tensor) -> torch.Tensor:
         """sigma [n] at cell-local offsets [n,3] in [0,1) of flat cell indices [n]."""
