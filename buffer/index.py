@@ -11,10 +11,11 @@ is dropped when it reaches the top.
 Every state change goes through `_set`, which also keeps what leases, samplers and stats ask
 for without a scan of the slots: a heap of free slots (the lowest free one first), per scene
 the ready and writing counts, its ready slots in insert order (the oldest first, for
-eviction) and the sums of their summaries' histograms, and numpy arrays of each slot's scene
-code (-1 unless ready) and insert order, which samplers filter in C. Heap and queue entries
-of slots that changed state since are dropped when they reach the front. A lease then costs
-O(scenes + log capacity), a sample O(capacity) in numpy, `stats` O(scenes).
+eviction) and the sums of their summaries' histograms, a heap of scenes by (slots held, oldest
+ready sample) for the eviction choice, and numpy arrays of each slot's scene code (-1 unless
+ready) and insert order, which samplers filter in C. Heap and queue entries that no longer
+hold are dropped when they reach the front. A lease then costs O(log capacity + log scenes),
+a sample O(capacity) in numpy, `stats` O(scenes).
 """
 from __future__ import annotations
 
@@ -27,7 +28,7 @@ import numpy as np
 FREE, WRITING, READY = "free", "writing", "ready"
 
 
-@dataclass
+@dataclass(slots=True)
 class Slot:
     state: str = FREE
     version: int = 0
@@ -35,7 +36,14 @@ class Slot:
     inserted: float = 0.0       # commit time (unix seconds)
     order: int = 0              # insert sequence number (for oldest-first and recency)
     sampled: int = 0            # times handed to a reader since commit
-    summary: dict = field(default_factory=dict)
+    summary: dict = field(default_factory=dict)  # the writer's, lists frozen to tuples (see `_frozen`)
+
+
+def _frozen(summary: dict) -> dict:
+    """`summary` with its lists as tuples: the garbage collector stops tracking a tuple (and then
+    a dict) of plain numbers, so a full buffer's summaries add nothing to a full collection
+    (with lists, 100,000 slots made one take about 0.9 s here, stalling every call)."""
+    return {k: tuple(v) if isinstance(v, list) else v for k, v in summary.items()}
 
 
 class Index:
@@ -52,6 +60,7 @@ class Index:
         self._counts: dict[str, dict[str, int]] = {READY: {}, WRITING: {}}  # state -> scene -> slots (> 0)
         self._oldest: dict[str, deque[tuple[int, int]]] = {}  # scene -> (order, slot) of its ready slots, oldest first
         self._hists: dict[str, list[np.ndarray]] = {}  # scene -> [disparity, ao] sums over its ready summaries
+        self._donors: list[tuple[int, int, str]] = []  # heap of (-slots held, oldest ready order, scene)
         self._codes: dict[str, int] = {}  # scene -> code in `_ready_scene`
         self._ready_scene = np.full(capacity, -1, np.int32)  # [N] scene code of a ready slot, else -1
         self._order = np.zeros(capacity, np.int64)  # [N] insert order of a ready slot
@@ -103,6 +112,33 @@ class Index:
                 sums = self._hists.setdefault(new.scene, [np.zeros_like(a) for a in add])
                 sums[0] += add[0]
                 sums[1] += add[1]
+        for scene in {old.scene, new.scene}:
+            self._push_donor(scene)
+
+    def _held(self, scene: str) -> int:
+        return self._counts[READY].get(scene, 0) + self._counts[WRITING].get(scene, 0)
+
+    def _push_donor(self, scene: str) -> None:
+        """Enter `scene`'s current (slots held, oldest ready order) in the donor heap, if it has a
+        ready slot; rebuild the heap once stale entries outnumber the live ones."""
+        slot = self._oldest_ready(scene)
+        if slot is not None:
+            heapq.heappush(self._donors, (-self._held(scene), self.slots[slot].order, scene))
+        if len(self._donors) > 4 * len(self._counts[READY]) + 64:
+            self._donors = [(-self._held(name), self.slots[self._oldest_ready(name)].order, name)
+                            for name in self._counts[READY]]
+            heapq.heapify(self._donors)
+
+    def _top_donor(self) -> tuple[int, str] | None:
+        """(slots held, scene) of the scene holding most slots with a ready one (ties: the one
+        whose oldest ready sample is oldest); stale heap entries popped."""
+        while self._donors:
+            held, order, scene = self._donors[0]
+            slot = self._oldest_ready(scene)
+            if slot is not None and -held == self._held(scene) and self.slots[slot].order == order:
+                return -held, scene
+            heapq.heappop(self._donors)
+        return None
 
     def _oldest_ready(self, scene: str) -> int | None:
         """The ready slot of `scene` inserted first (stale queue entries dropped), or None."""
@@ -178,16 +214,13 @@ class Index:
             if self.slots[self._free[0]].state == FREE:
                 return self._free[0]
             heapq.heappop(self._free)
-        if not self._ready:
+        top = self._top_donor()  # only scenes with a ready slot can give one up
+        if top is None:
             return None
-        ready, writing = self._counts[READY], self._counts[WRITING]
-        best, best_key = None, None
-        for name in ready:  # only scenes with a ready slot can give one up
-            slot = self._oldest_ready(name)
-            key = (ready[name] + writing.get(name, 0), name == scene, -self.slots[slot].order)
-            if best_key is None or key > best_key:
-                best, best_key = slot, key
-        return best
+        held, donor = top
+        if scene in self._counts[READY] and self._held(scene) == held:
+            donor = scene
+        return self._oldest_ready(donor)
 
     def acquire(self, scene: str, now: float, lease_seconds: float) -> tuple[int, int, Slot | None] | None:
         """Lease a slot for `scene`: (slot, version, evicted ready Slot or None), or None."""
@@ -208,7 +241,7 @@ class Index:
         if s.state != WRITING or s.version != version:
             return False
         self._set(slot, Slot(state=READY, version=version, scene=s.scene, inserted=now, order=self.next_order,
-                             summary=summary))
+                             summary=_frozen(summary)))
         self.next_order += 1
         del self.leased[slot]
         self.quarantined.pop(slot, None)
@@ -246,7 +279,7 @@ class Index:
         """Mark `slot` ready from its meta row record (used when rebuilding on open)."""
         version = int(record["version"])
         self._set(slot, Slot(state=READY, version=version, scene=str(record.get("scene", "")),
-                             inserted=float(record.get("inserted", 0.0)), summary=dict(record.get("summary") or {})))
+                             inserted=float(record.get("inserted", 0.0)), summary=_frozen(record.get("summary") or {})))
         self.next_version = max(self.next_version, version + 1)
 
     def renumber(self) -> None:
@@ -259,6 +292,9 @@ class Index:
             self._order[i] = order
             self._oldest.setdefault(s.scene, deque()).append((order, i))
         self.next_order = len(ready)
+        self._donors = []
+        for scene in self._counts[READY]:
+            self._push_donor(scene)
 
     def table(self) -> list[list]:
         """[[slot, state, version, scene]] of every slot (to compare indexes; 0 and "" when free)."""
