@@ -31,6 +31,7 @@ from nsf.job.common import Ticker, run_dir, status_line, stop_on_signals
 from nsf.job.hub import JobHub
 from nsf.job.learning import CheckedSource, LearnerMeter, latest_checkpoint
 from nsf.job.scenes import parse_entry, prepare_scene, prepare_scenes
+from nsf.job.validate import check_job
 from nsf.jobconfig import JobConfig
 
 HUB_NAME = "coordinator"
@@ -274,6 +275,7 @@ def run_ray(config: JobConfig, workspace: str | Path, resume: bool = False) -> d
     workers, write the buffer's last snapshot and remove the job's actors -> summary (as run_local;
     seconds count from after connecting to Ray)."""
     rt = config.runtime
+    check_job(config, workspace, resume)
     roots = prepare_scenes(config, workspace)
     start = {"num_cpus": rt.num_cpus, "include_dashboard": rt.dashboard, "dashboard_host": rt.dashboard_host}
     connect(rt.address, rt.namespace, start=start)
