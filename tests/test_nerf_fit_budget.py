@@ -18,7 +18,9 @@ import torch
 
 from factory.nerf import NerfConfig, load_nerf
 from factory.nerf.heldout import PROBE_RAYS, describe, heldout_psnr, psnr
+from factory.nerf.config import OccupancyConfig
 from factory.nerf.model import NerfModel, checkpoint_path
+from factory.nerf.occupancy import REFRESH_POINTS_PER_SIDE, OccupancyGrid
 from factory.nerf.render import render_image
 from factory.nerf.views import RayBatches
 from factory.scene import Scene
@@ -141,3 +143,21 @@ def test_a_signal_mid_fit_keeps_a_usable_checkpoint(tmp_path, sig):
     rgb = load_nerf(root).render_views(torch.tensor(f.K[None], dtype=torch.float32),
                                        torch.tensor(f.cam_from_world[None], dtype=torch.float32), f.height, f.width)["rgb"]
     assert rgb.shape == (1, 32, 48, 3) and torch.isfinite(rgb).all() and 0 <= rgb.min() and rgb.max() <= 1
+
+
+def test_a_cut_short_or_coarse_grid_refresh_only_adds_to_the_training_grid():
+    grid = OccupancyGrid(OccupancyConfig(resolution=8, threshold=0.01, ema=0.5, cells_per_update=0.25))
+    full = lambda g: torch.full((len(g),), 100.0)                     # noqa: E731
+    ball = lambda g: torch.where(g.norm(dim=-1) < 0.5, 100.0, 0.0)     # noqa: E731
+    grid.update(full, 0.01)                                            # training saw density everywhere
+    assert grid.cells_per_second > 0 and grid.refresh_points(1e9) == REFRESH_POINTS_PER_SIDE
+    assert grid.refresh_points(0.0) == 0
+    corner = torch.tensor([[0.9, 0.9, 0.9]])
+    fraction, done = grid.refresh(ball, 0.01, deadline=time.monotonic() - 1)   # past its deadline: one point
+    assert done == 1 and fraction == 1.0 and grid.occupied(corner).all()
+    fraction, done = grid.refresh(ball, 0.01)                          # the full lattice replaces the grid
+    assert done == REFRESH_POINTS_PER_SIDE ** 3 and fraction < 0.2 and not grid.occupied(corner).any()
+    stop = threading.Event()
+    stop.set()
+    before = grid.density.clone()
+    assert grid.refresh(full, 0.01, stop=stop)[1] == 0 and torch.equal(grid.density, before)

@@ -85,8 +85,9 @@ class OccupancyGrid(nn.Module):
         """Set every cell to the max density over a points_per_side^3 lattice of points in
         it (no EMA), the points nearest the cell centre first -> (occupied fraction, lattice
         points done). Past `deadline` (time.monotonic()) the points done so far, at least one,
-        set the grid; when `stop` (an Event) is set between two points the grid is left as it
-        was (0 points done)."""
+        set the grid. Fewer points than a full refresh's only add density to the grid (max with
+        it), so a refresh cut short or coarse never empties a cell training found occupied.
+        When `stop` (an Event) is set between two points the grid is left as it was (0 done)."""
         r, k = self.cfg.resolution, points_per_side
         dev = self.density.device
         cells = torch.arange(r ** 3, device=dev)
@@ -102,6 +103,8 @@ class OccupancyGrid(nn.Module):
                 break
             best = torch.maximum(best, self._density_at(density_fn, cells, off.expand(r ** 3, 3)))
             done += 1
+        if done < REFRESH_POINTS_PER_SIDE ** 3:
+            best = torch.maximum(best, self.density.view(-1))
         self.density.view(-1).copy_(best)
         return self._set_threshold(step_length), done
 

@@ -35,7 +35,7 @@ def run(args) -> int:
 
     overrides = list(args.overrides) \
         + ([(f"--steps {args.steps}", f"fit.steps={args.steps}")] if args.steps is not None else []) \
-        + ([(f"--seconds {args.seconds}", f"fit.max_seconds={args.seconds}")] if args.seconds is not None else [])
+        + ([(f"--seconds {args.seconds:g}", f"fit.max_seconds={args.seconds}")] if args.seconds is not None else [])
     config = load(NerfConfig, resolve_preset(args.preset, "nerf"), overrides)
     root = args.workspace / "scenes" / args.name
     if not (root / "scene.json").is_file():
