@@ -23,7 +23,7 @@ import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-ORDER = ("sfm", "nerf", "buffer", "models", "learner", "eval", "job", "ablation")
+ORDER = ("sfm", "nerf", "buffer", "coordinator", "models", "learner", "eval", "job", "ablation")
 QUICK_ARGS = {"buffer": ["--samples", "4", "--repeats", "1"], "models": ["--repeats", "1"],
               "learner": ["--steps", "2", "--blocks", "1"], "job": ["--steps", "5"],
               "threads": ["--seconds", "5", "--repeats", "1"]}
