@@ -41,8 +41,8 @@ class Slot:
 
 def _frozen(summary: dict) -> dict:
     """`summary` with its lists as tuples: the garbage collector stops tracking a tuple (and then
-    a dict) of plain numbers, so a full buffer's summaries add nothing to a full collection
-    (with lists, 100,000 slots made one take about 0.9 s here, stalling every call)."""
+    a dict) of plain numbers, so a full buffer's summaries add nothing to a full collection,
+    which stalls every call (100,000 slots: 235 ms of CPU with lists, 135-160 ms frozen here)."""
     return {k: tuple(v) if isinstance(v, list) else v for k, v in summary.items()}
 
 
