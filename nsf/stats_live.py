@@ -2,7 +2,8 @@
 `nsf stats PATH --watch` (the store on disk, re-read every interval).
 
 The dict is JobHub.job_stats(): the buffer's stats() plus "workers" (alive, pending, restarts,
-failed, per_worker (a pending worker with "waiting": what it waits for), per_scene) and "learner" (steps, loss, steps/s, data-wait fraction, checkpoint).
+failed, per_worker (a pending worker with "waiting": what it waits for), per_scene) and "learner"
+(steps, loss, steps/s, data-wait fraction, checkpoint).
 """
 from __future__ import annotations
 

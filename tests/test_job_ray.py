@@ -5,7 +5,11 @@ Workers render with the exact ray caster of procedural scenes (NeRF fitting is c
 local-mode test), so the Ray wiring is what these tests exercise: workers, coordinator and
 learner as actors, a scene attached at runtime growing to its balanced share, a worker killed
 with SIGKILL restarted by Ray, checksummed batches throughout, live stats and Ray metrics,
-workers on both nodes writing to one store, and `ray job submit`.
+workers on both nodes writing to one store, a worker Ray cannot place reported as pending, and
+`ray job submit`. Each test runs its job in a namespace of its own, and finalizers stop its driver
+and remove the namespace's actors even when the test fails; waits last as long as the job makes
+progress (learner steps, inserts, rendered triplets, driver output), so a busy machine only slows
+them down.
 """
 from __future__ import annotations
 
@@ -49,13 +53,23 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def wait_for(predicate, timeout: float, what: str, interval: float = 0.5):
-    deadline = time.monotonic() + timeout
+def wait_for(predicate, timeout: float, what: str, interval: float = 0.5, progress=None, stall: float = 300.0):
+    """predicate()'s first true value. Without `progress`: fail after `timeout` s. With it (a
+    function returning anything comparable): fail when its value stays the same for `stall` s,
+    or after `timeout` s in all."""
+    began = last_change = time.monotonic()
+    last = progress() if progress else None
     while True:
         value = predicate()
         if value:
             return value
-        assert time.monotonic() < deadline, f"timed out after {timeout} s waiting for {what}"
+        now = time.monotonic()
+        if progress:
+            current = progress()
+            if current != last:
+                last, last_change = current, now
+            assert now - last_change < stall, f"no progress for {stall} s while waiting for {what} (at {last})"
+        assert now - began < timeout, f"timed out after {timeout} s waiting for {what}"
         time.sleep(interval)
 
 
@@ -75,12 +89,12 @@ def cluster(tmp_path_factory):
     try:
         import ray
         wait_for(lambda: subprocess.run([str(RAY), "status", f"--address={address}"], capture_output=True).returncode == 0,
-                 90, "the head node")
+                 300, "the head node")
         nodes.append(subprocess.Popen([str(RAY), "start", f"--address={address}", "--num-cpus=1",
                                        '--resources={"node2": 10}', f"--metrics-export-port={metrics[1]}", *common],
                                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         ray.init(address=address, namespace="nsf", log_to_driver=False)
-        wait_for(lambda: len([n for n in ray.nodes() if n["Alive"]]) == 2, 90, "the second node")
+        wait_for(lambda: len([n for n in ray.nodes() if n["Alive"]]) == 2, 300, "the second node")
         yield {"address": address, "dashboard": f"http://127.0.0.1:{dashboard}", "metrics": metrics}
     finally:
         import ray
@@ -98,9 +112,49 @@ def cluster(tmp_path_factory):
             os.environ["RAY_AUTH_TOKEN"] = saved
 
 
-def _stats(cluster) -> dict:
+@pytest.fixture
+def namespace(cluster):
+    """A fresh Ray namespace for the test's job; its named actors (coordinator, workers) are
+    killed afterwards, also when the test failed with the job still running."""
+    import ray
+    name = f"test-{secrets.token_hex(4)}"
+    yield name
+    for actor in ray.util.list_named_actors(all_namespaces=True):
+        if actor["namespace"] == name:
+            try:
+                ray.kill(ray.get_actor(actor["name"], namespace=name))
+            except ValueError:
+                pass
+
+
+@pytest.fixture
+def drivers():
+    """Popen objects of `nsf run` drivers: stopped (SIGTERM, then SIGKILL) at the end of the test."""
+    started: list[subprocess.Popen] = []
+    yield started
+    for driver in started:
+        if driver.poll() is None:
+            driver.send_signal(signal.SIGTERM)
+            try:
+                driver.wait(timeout=120)
+            except subprocess.TimeoutExpired:
+                driver.kill()
+                driver.wait()
+
+
+def _stats(cluster, namespace: str) -> dict:
     from nsf.job.cluster import live_stats
-    return live_stats(cluster["address"], "nsf")
+    return live_stats(cluster["address"], namespace)
+
+
+def _progress(cluster, namespace: str, log: Path):
+    """What grows while the job gets anywhere: learner steps, inserts and rendered triplets once
+    its coordinator is up, the driver's output (scene preparation) before."""
+    try:
+        s = _stats(cluster, namespace)
+    except Exception:  # noqa: BLE001 - the job's coordinator is not up yet
+        return log.stat().st_size
+    return (s["learner"].get("steps", 0), s["inserts"], sum(w.get("rendered", 0) for w in s["workers"]["per_worker"].values()))
 
 
 def _metrics_text(cluster) -> str:
@@ -116,81 +170,107 @@ def _metrics_text(cluster) -> str:
     return text
 
 
-def test_streaming_job_attach_kill_restart_stats_two_nodes(cluster, tmp_path, capsys):
+@pytest.mark.timeout(3600)   # its waits end as soon as the job gets there; a loaded machine needs long
+def test_streaming_job_attach_kill_restart_stats_two_nodes(cluster, namespace, drivers, tmp_path, capsys, monkeypatch):
     import ray
-    ws = tmp_path / "ws"
+    ws, log = tmp_path / "ws", tmp_path / "driver.log"
+    address = ["--address", cluster["address"], "--namespace", namespace]
     env = dict(os.environ, OMP_NUM_THREADS="1")
-    driver = subprocess.Popen([sys.executable, "-m", "nsf", "run", str(TINY), "--address", cluster["address"],
-                               "--workspace", str(ws), *sets(SMALL)],
-                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env, cwd=ROOT)
-    try:
-        def training():
-            assert driver.poll() is None, driver.stdout.read()[-3000:]
-            try:
-                s = _stats(cluster)
-            except Exception:  # noqa: BLE001 - the job's coordinator is not up yet
-                return None
-            both = {"tiny-room", "tiny-forward"} <= {n for n, v in s["scenes"].items() if v["count"] > 0}
-            return s if both and s["learner"].get("steps", 0) >= 2 else None
-        stats = wait_for(training, 480, "both scenes in the buffer and learner steps")
-        assert stats["workers"]["alive"] == 2 and stats["workers"]["restarts"] == 0
+    with log.open("w") as out:
+        driver = subprocess.Popen([sys.executable, "-m", "nsf", "run", str(TINY), "--address", cluster["address"],
+                                   "--workspace", str(ws), *sets(SMALL), "--set", f"runtime.namespace={namespace}"],
+                                  stdout=out, stderr=subprocess.STDOUT, text=True, env=env, cwd=ROOT)
+    drivers.append(driver)
+    progress = lambda: _progress(cluster, namespace, log)  # noqa: E731
+    stats_now = lambda: _stats(cluster, namespace)  # noqa: E731
 
-        # a third scene attached at runtime, on the second node, grows to its balanced share
-        assert main(["attach", "synth:third:objects", "--address", cluster["address"], "--workspace", str(ws),
-                     "--resources", "node2=1"]) == 0
-        assert "started third#0" in capsys.readouterr().out
+    def training():
+        assert driver.poll() is None, log.read_text()[-3000:]
+        try:
+            s = stats_now()
+        except Exception:  # noqa: BLE001 - the job's coordinator is not up yet
+            return None
+        both = {"tiny-room", "tiny-forward"} <= {n for n, v in s["scenes"].items() if v["count"] > 0}
+        return s if both and s["learner"].get("steps", 0) >= 2 else None
+    stats = wait_for(training, 1800, "both scenes in the buffer and learner steps", progress=progress)
+    assert stats["workers"]["alive"] == 2 and stats["workers"]["restarts"] == 0 and stats["workers"]["pending"] == 0
 
-        # SIGKILL a worker process: Ray restarts the actor and it produces again
-        victim = stats["workers"]["per_worker"]["tiny-room#0"]
-        os.kill(victim["pid"], signal.SIGKILL)
+    # a worker Ray cannot place (more of node2 than the cluster has) is reported as pending, with
+    # what it waits for, by `nsf attach` (exit 1), `nsf stats`, and withdrawn by `nsf detach`
+    assert main(["attach", "synth:waiting:objects", *address, "--workspace", str(ws), "--resources", "node2=100",
+                 "--wait", "5"]) == 1
+    out = capsys.readouterr().out
+    assert "started" not in out
+    assert "nsf attach: waiting#0 pending after 5 s: needs 100 node2, 10 free on the cluster" in out, out
+    pending = stats_now()["workers"]
+    assert pending["pending"] == 1 and pending["alive"] == 2
+    assert pending["per_worker"]["waiting#0"]["state"] == "pending"
+    assert pending["per_worker"]["waiting#0"]["waiting"] == "needs 100 node2, 10 free on the cluster"
+    monkeypatch.setenv("COLUMNS", "250")            # the tables' width: no cell cut short
+    assert main(["stats", *address]) == 0
+    row = [line for line in capsys.readouterr().out.splitlines() if "waiting#0" in line]
+    assert row and "pending" in row[0] and "needs 100 node2, 10 free on the cluster" in row[0], row
+    assert main(["detach", "waiting", *address]) == 0
+    assert stats_now()["workers"]["per_worker"]["waiting#0"]["state"] == "withdrawn"
+    names = lambda: {a["name"] for a in ray.util.list_named_actors(all_namespaces=True) if a["namespace"] == namespace}  # noqa: E731
+    wait_for(lambda: "worker:waiting#0" not in names(), 120, "the withdrawn worker's actor to go")
 
-        def restarted():
-            w = _stats(cluster)["workers"]["per_worker"]["tiny-room#0"]
-            return w if w["restarts"] == 1 and w["pid"] != victim["pid"] and w["rendered"] >= 2 else None
-        wait_for(restarted, 300, "the killed worker to be restarted and render again")
-        share = wait_for(lambda: _stats(cluster)["scenes"].get("third", {}).get("count", 0) >= CAPACITY // 3,
-                         300, "the attached scene's balanced share")
-        assert share
+    # a third scene attached at runtime, on the second node, grows to its balanced share
+    assert main(["attach", "synth:third:objects", *address, "--workspace", str(ws), "--resources", "node2=1",
+                 "--wait", "900"]) == 0      # returns once the worker started (a busy machine: minutes)
+    assert "started third#0" in capsys.readouterr().out
 
-        capsys.readouterr()
-        assert main(["stats", "--json", "--address", cluster["address"]]) == 0
-        stats = json.loads(capsys.readouterr().out)
-        assert set(stats["scenes"]) == {"tiny-room", "tiny-forward", "third"}
-        assert all(s["count"] > 0 for s in stats["scenes"].values())
-        assert stats["workers"]["restarts"] == 1 and stats["workers"]["alive"] == 3
-        assert stats["workers"]["per_scene"]["third"]["alive"] == 1
-        nodes = {w["scene"]: w["node"] for w in stats["workers"]["per_worker"].values()}
-        assert nodes["third"] != nodes["tiny-room"] == nodes["tiny-forward"]     # both nodes, one store
-        head = {n["NodeID"] for n in ray.nodes() if n["Resources"].get("head")}
-        assert nodes["tiny-room"] in head and nodes["third"] not in head
-        lr = stats["learner"]
-        assert lr["verified_samples"] >= 2 * lr["steps"] > 0 and lr["torn_samples"] == 0
-        assert stats["failed_validation"] == 0 and stats["corrupt_rows"] == 0
+    # SIGKILL a worker process: Ray restarts the actor and it produces again
+    victim = stats["workers"]["per_worker"]["tiny-room#0"]
+    os.kill(victim["pid"], signal.SIGKILL)
 
-        def exported():
-            lines = [line for line in _metrics_text(cluster).splitlines() if line.startswith("ray_nsf_")]
-            share = any(line.startswith("ray_nsf_scene_share{") and 'scene="third"' in line for line in lines)
-            fill = any(line.startswith("ray_nsf_buffer_fill{") for line in lines)
-            steps = any(line.startswith("ray_nsf_learner_steps{") and not line.endswith(" 0.0") for line in lines)
-            return share and fill and steps
-        wait_for(exported, 180, "the job's Ray metrics (fill, the attached scene's share, learner steps)")
+    def restarted():
+        w = stats_now()["workers"]["per_worker"]["tiny-room#0"]
+        return w if w["restarts"] == 1 and w["pid"] != victim["pid"] and w["rendered"] >= 2 else None
+    wait_for(restarted, 1800, "the killed worker to be restarted and render again", progress=progress)
+    share = wait_for(lambda: stats_now()["scenes"].get("third", {}).get("count", 0) >= CAPACITY // 3,
+                     1800, "the attached scene's balanced share", progress=progress)
+    assert share
 
-        assert main(["detach", "third", "--address", cluster["address"]]) == 0
-        after = _stats(cluster)["workers"]["per_worker"]["third#0"]
-        assert after["state"] == "exited" and not after["alive"]
+    capsys.readouterr()
+    assert main(["stats", "--json", *address]) == 0
+    stats = json.loads(capsys.readouterr().out)
+    assert set(stats["scenes"]) == {"tiny-room", "tiny-forward", "third"}
+    assert all(s["count"] > 0 for s in stats["scenes"].values())
+    assert stats["workers"]["restarts"] == 1 and stats["workers"]["alive"] == 3 and stats["workers"]["pending"] == 0
+    assert stats["workers"]["per_scene"]["third"]["alive"] == 1
+    nodes = {w["scene"]: w["node"] for w in stats["workers"]["per_worker"].values() if w["state"] != "withdrawn"}
+    assert nodes["third"] != nodes["tiny-room"] == nodes["tiny-forward"]     # both nodes, one store
+    head = {n["NodeID"] for n in ray.nodes() if n["Resources"].get("head")}
+    assert nodes["tiny-room"] in head and nodes["third"] not in head
+    lr = stats["learner"]
+    assert lr["verified_samples"] >= 2 * lr["steps"] > 0 and lr["torn_samples"] == 0
+    assert stats["failed_validation"] == 0 and stats["corrupt_rows"] == 0
 
-        driver.send_signal(signal.SIGTERM)
-        out, _ = driver.communicate(timeout=120)
-    finally:
-        if driver.poll() is None:
-            driver.kill()
+    def exported():
+        lines = [line for line in _metrics_text(cluster).splitlines() if line.startswith("ray_nsf_")]
+        share = any(line.startswith("ray_nsf_scene_share{") and 'scene="third"' in line for line in lines)
+        fill = any(line.startswith("ray_nsf_buffer_fill{") for line in lines)
+        steps = any(line.startswith("ray_nsf_learner_steps{") and not line.endswith(" 0.0") for line in lines)
+        return share and fill and steps
+    wait_for(exported, 1800, "the job's Ray metrics (fill, the attached scene's share, learner steps)",
+             progress=progress)
+
+    assert main(["detach", "third", *address]) == 0
+    after = stats_now()["workers"]["per_worker"]["third#0"]
+    assert after["state"] == "exited" and not after["alive"]
+
+    driver.send_signal(signal.SIGTERM)
+    driver.wait(timeout=300)
+    out = log.read_text()
     assert driver.returncode == 0, out[-3000:]
+    assert "nsf run: warning" not in out            # the job's own demands fit the cluster
     summary = [line for line in out.splitlines() if line.startswith("nsf run: stopped at step")]
     assert summary, out[-3000:]
     step = int(summary[0].split("step ")[1].split("/")[0])
     assert (ws / "runs" / "tiny" / "checkpoints" / f"step_{step:07d}.pt").is_file()
     with pytest.raises(ValueError):
-        ray.get_actor("coordinator", namespace="nsf")          # the job's actors are gone
+        ray.get_actor("coordinator", namespace=namespace)          # the job's actors are gone
     capsys.readouterr()
     assert main(["stats", str(ws / "buffers" / "tiny"), "--json"]) == 0
     offline = json.loads(capsys.readouterr().out)
@@ -198,24 +278,36 @@ def test_streaming_job_attach_kill_restart_stats_two_nodes(cluster, tmp_path, ca
     assert offline["writing"] == 0
 
 
-def test_attach_without_a_running_job_is_a_one_line_error(cluster, tmp_path, capsys):
-    assert main(["attach", "synth:x", "--address", cluster["address"], "--workspace", str(tmp_path)]) == 2
+def test_attach_without_a_running_job_is_a_one_line_error(cluster, namespace, tmp_path, capsys):
+    assert main(["attach", "synth:x", "--address", cluster["address"], "--namespace", namespace,
+                 "--workspace", str(tmp_path)]) == 2
     err = capsys.readouterr().err
-    assert "no running job in Ray namespace 'nsf'" in err
+    assert f"no running job in Ray namespace {namespace!r}" in err
 
 
-def test_ray_job_submit_runs_the_job(cluster, tmp_path):
+@pytest.mark.timeout(2400)
+def test_ray_job_submit_runs_the_job(cluster, namespace, tmp_path):
     """`ray job submit --working-dir .` of the tiny job; the entrypoint names the project's
-    interpreter by its absolute path (the job's shell does not have the venv on PATH)."""
+    interpreter by its absolute path (the job's shell does not have the venv on PATH). Each
+    worker asks for 6 of node2's 10: the driver warns that the job needs more than the cluster
+    has, one worker waits as pending, and the job still trains on the other's scene."""
     ws = tmp_path / "ws"
     small = [s for s in SMALL if not s.startswith(("learner.steps", "workers.resources"))]
     entry = [sys.executable, "-m", "nsf", "run", "configs/job-tiny.yaml", "--workspace", str(ws), *sets(small),
-             "--set", "learner.steps=6", "--set", "runtime.status_every=1", "--set", "runtime.namespace=submitted"]
-    result = subprocess.run([str(RAY), "job", "submit", "--address", cluster["dashboard"], "--working-dir", ".",
-                             "--", *entry], capture_output=True, text=True, cwd=ROOT, timeout=400,
-                            env=dict(os.environ, OMP_NUM_THREADS="1"))
+             "--set", "learner.steps=6", "--set", "runtime.status_every=1", "--set", f"runtime.namespace={namespace}",
+             "--set", "workers.resources.node2=6"]
+    submission = f"nsf-{namespace}"
+    try:
+        result = subprocess.run([str(RAY), "job", "submit", "--address", cluster["dashboard"], "--working-dir", ".",
+                                 "--submission-id", submission, "--", *entry], capture_output=True, text=True, cwd=ROOT,
+                                timeout=1800, env=dict(os.environ, OMP_NUM_THREADS="1"))
+    finally:   # a job left running (the submit timed out or was interrupted) is stopped
+        subprocess.run([str(RAY), "job", "stop", "--address", cluster["dashboard"], submission],
+                       capture_output=True, timeout=120)
     out = result.stdout + result.stderr
     assert result.returncode == 0, out[-3000:]
+    assert "nsf run: warning: the job (2 workers and the learner) needs 12 node2, 10 free on the cluster" in out, out[-3000:]
+    assert "1 pending" in out
     assert "nsf run: finished at step 6/6" in out
     assert any(line.startswith("nsf run: step ") for line in out.splitlines())   # learner steps in the job logs
     assert (ws / "runs" / "tiny" / "checkpoints" / "step_0000006.pt").is_file()
@@ -223,8 +315,11 @@ def test_ray_job_submit_runs_the_job(cluster, tmp_path):
 
 def test_a_wrong_token_is_refused_with_a_one_line_error(cluster):
     env = dict(os.environ, RAY_AUTH_TOKEN=secrets.token_hex(32))
+    began = time.monotonic()
     result = subprocess.run([sys.executable, "-m", "nsf", "stats", "--json", "--address", cluster["address"]],
                             capture_output=True, text=True, env=env, timeout=120, cwd=ROOT)
+    assert time.monotonic() - began < 30
     assert result.returncode == 2
-    errors = [line for line in result.stderr.splitlines() if line.startswith("nsf: error:")]
-    assert len(errors) == 1 and "token" in errors[0] and "RAY_AUTH_TOKEN" in errors[0], result.stderr[-2000:]
+    lines = [line for line in (result.stdout + result.stderr).splitlines() if line.strip()]
+    assert lines == [f"nsf: error: the Ray cluster at {cluster['address']} rejected the token from $RAY_AUTH_TOKEN: "
+                     f"use the cluster's own token (`ray get-auth-token` on its head)"], lines   # no Ray log lines

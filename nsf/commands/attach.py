@@ -3,7 +3,9 @@
 ``nsf attach N [--address ADDR] [--workers K] [--resources NAME=AMOUNT ...]``: N is a scene of the
 workspace, ``synth:NAME[:LAYOUT]`` or ``NAME=CAPTURE_PATH`` (made, added and fitted first, with
 the running job's settings, when needed). Its triplets enter the job's buffer; scene-balanced
-eviction makes room for them until the scene holds its share.
+eviction makes room for them until the scene holds its share. It waits up to --wait seconds until
+Ray has placed and started the workers; one still pending is named with what it waits for (e.g.
+"needs 0.5 CPU, 0 free on the cluster"), stays queued in Ray, and the exit status is 1.
 """
 from __future__ import annotations
 
@@ -33,6 +35,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--resources", type=resources_arg, action="append", metavar="NAME=AMOUNT",
                         help="custom Ray resources of the new workers (replaces the job's workers.resources), "
                              "e.g. --resources render_node=1 to place them on the nodes that have it")
+    parser.add_argument("--wait", type=float, default=30.0, metavar="SECONDS",
+                        help="how long to wait for Ray to start the workers (default 30); a worker still "
+                             "pending then is reported with what it waits for (exit 1)")
 
 
 def run(args) -> int:
@@ -41,6 +46,12 @@ def run(args) -> int:
     if args.workers < 1:
         raise JobError(f"--workers {args.workers}: must be at least 1")
     resources = dict(args.resources) if args.resources else None
-    ids = attach_scene(args.scene, args.workspace, args.address, args.namespace, args.workers, resources)
-    print(f"nsf attach: started {', '.join(ids)} in the job of namespace {args.namespace!r}")
-    return 0
+    ids, pending = attach_scene(args.scene, args.workspace, args.address, args.namespace, args.workers, resources,
+                                args.wait)
+    started = [i for i in ids if i not in pending]
+    if started:
+        print(f"nsf attach: started {', '.join(started)} in the job of namespace {args.namespace!r}")
+    for worker_id, why in pending.items():
+        print(f"nsf attach: {worker_id} pending after {args.wait:g} s: {why}; Ray keeps it queued "
+              f"(`nsf detach {worker_id.rsplit('#', 1)[0]}` withdraws the scene's workers)")
+    return 1 if pending else 0

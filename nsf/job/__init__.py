@@ -3,6 +3,8 @@
 - `nsf.job.scenes.prepare_scenes(config, workspace)`: make/add/fit the job's scenes (idempotent).
 - `nsf.job.local.run_local(config, workspace, resume)`: one process, no Ray.
 - `nsf.job.cluster.run_ray(config, workspace, resume)`, `attach_scene`, `detach_scene`,
-  `live_stats`: Ray mode (only `nsf.job.cluster` and `nsf.job.metrics` import Ray).
+  `live_stats`: Ray mode (only `nsf.job.cluster`, `nsf.job.connection` and `nsf.job.metrics`
+  import Ray).
+- `nsf.job.connection.connect`: joining a Ray cluster, with one-line errors for a bad address or token.
 - `nsf.job.hub.JobHub`: the buffer Coordinator plus the job's worker registry and learner figures.
 """

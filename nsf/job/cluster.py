@@ -28,11 +28,13 @@ from learner.errors import LearnerError
 from nsf.config import ConfigError, from_dict, to_dict
 from nsf.errors import JobError
 from nsf.job.common import Ticker, run_dir, status_line, stop_on_signals
+from nsf.job.connection import connect
 from nsf.job.hub import JobHub
 from nsf.job.learning import CheckedSource, LearnerMeter, latest_checkpoint
 from nsf.job.scenes import parse_entry, prepare_scene, prepare_scenes
 from nsf.job.validate import check_job
 from nsf.jobconfig import JobConfig
+from nsf.threads import actor_threads, apply_threads
 
 HUB_NAME = "coordinator"
 USER_ERRORS = (JobError, ConfigError, BufferError, FactoryError, LearnerError)
@@ -56,28 +58,6 @@ def get(ref, timeout: float | None = None):
 
 
 # -- connecting --------------------------------------------------------------------------------
-
-def connect(address: str | None, namespace: str, start: dict | None = None) -> None:
-    """Join the Ray cluster at `address` (None: $RAY_ADDRESS, else start one here with the
-    `start` arguments of ray.init, else "auto" = the cluster started on this machine)."""
-    if ray.is_initialized():
-        return
-    kwargs = {"namespace": namespace, "log_to_driver": True}
-    if address is None and not os.environ.get("RAY_ADDRESS"):
-        if start is None:
-            address = "auto"
-        else:
-            kwargs.update(start)
-    try:
-        ray.init(address=address, **kwargs)
-    except ray.exceptions.AuthenticationError:  # a ConnectionError too: test it first
-        raise JobError(f"Ray token authentication failed at {address or os.environ.get('RAY_ADDRESS')}: use the "
-                       f"cluster's token (`ray get-auth-token` on the head) in $RAY_AUTH_TOKEN, the file "
-                       f"$RAY_AUTH_TOKEN_PATH names, or ~/.ray/auth_token") from None
-    except ConnectionError as e:
-        raise JobError(f"cannot reach a Ray cluster at {address or os.environ.get('RAY_ADDRESS')} "
-                       f"({str(e).splitlines()[0]}); start one with `ray start --head` or pass --address") from None
-
 
 def find_hub(namespace: str):
     """The running job's coordinator actor, or JobError."""
@@ -132,7 +112,7 @@ class WorkerActor:
         ctx = ray.get_runtime_context()
         self.worker_id, self.scene, self.root, self.index = worker_id, scene, scene_root, index
         self.config = from_dict(JobConfig, job)
-        self.hub = ray.get_actor(HUB_NAME, namespace=ctx.namespace)
+        self.hub = ray.get_actor(HUB_NAME, namespace=self.config.runtime.namespace)
         info = {"pid": os.getpid(), "node": ctx.get_node_id(), "ip": ray.util.get_node_ip_address(), "index": index}
         self.restarts = ray.get(self.hub.register_worker.remote(worker_id, scene, info))
         threading.Thread(target=self._loop, name="nsf-worker", daemon=True).start()
@@ -145,6 +125,7 @@ class WorkerActor:
         hub = HubProxy(self.hub)
         try:
             w = self.config.workers
+            apply_threads(actor_threads(w.num_cpus))   # this thread renders: the CPUs the actor reserved
             seed = w.seed * 1_000_003 + self.index * 1009 + self.restarts
             device = renderer_device(w.device, torch.cuda.is_available())
             worker = SceneWorker(self.root, w.triplets, device=device, seed=seed, renderer=w.renderer)
@@ -181,7 +162,8 @@ class LearnerActor:
     def open(self) -> dict:
         from learner.train import BufferSource, Learner
         config = from_dict(JobConfig, self.job)
-        hub = HubProxy(ray.get_actor(HUB_NAME, namespace=ray.get_runtime_context().namespace))
+        apply_threads(actor_threads(config.runtime.learner_num_cpus))
+        hub = HubProxy(ray.get_actor(HUB_NAME, namespace=config.runtime.namespace))
         b = config.buffer
         store = Store.open(b.url, storage_options=b.storage_options or None)
         self.reader = Reader(store, hub, config.learner.batch_size, prefetch=2)
@@ -217,28 +199,67 @@ class LearnerActor:
 
 # -- job control -------------------------------------------------------------------------------
 
-def start_worker(config: JobConfig, job: dict, scene: str, root: Path, index: int,
+def worker_demand(config: JobConfig, resources: dict | None = None) -> dict:
+    """Ray resources one worker actor asks for: {name: amount} ("CPU", "GPU", custom ones)."""
+    w = config.workers
+    demand = {"CPU": w.num_cpus, "GPU": w.num_gpus, **(resources if resources is not None else w.resources)}
+    return {name: float(amount) for name, amount in demand.items() if amount}
+
+
+def start_worker(hub, config: JobConfig, job: dict, scene: str, root: Path, index: int,
                  resources: dict | None = None) -> str:
-    """Create worker actor `scene#index` (detached, restarted by Ray) -> its worker id."""
+    """Create worker actor `scene#index` (detached, restarted by Ray) in the job's namespace,
+    registered with the hub as pending until it starts -> its worker id."""
     w = config.workers
     worker_id = f"{scene}#{index}"
+    get(hub.expect_worker.remote(worker_id, scene, worker_demand(config, resources)))
     ray.remote(WorkerActor).options(
-        name=worker_name(worker_id), lifetime="detached", num_cpus=w.num_cpus, num_gpus=w.num_gpus,
+        name=worker_name(worker_id), namespace=config.runtime.namespace, lifetime="detached",
+        num_cpus=w.num_cpus, num_gpus=w.num_gpus,
         resources=dict(resources if resources is not None else w.resources), max_restarts=w.max_restarts,
         max_task_retries=3, max_concurrency=2,
     ).remote(worker_id, scene, str(root), job, index)
     return worker_id
 
 
-def _kill(name: str) -> None:
+def shortfall(demand: dict) -> str | None:
+    """What of `demand` ({resource: amount}) the cluster cannot give now, as "needs 0.5 CPU, 0
+    free on the cluster" (free: summed over the nodes); None when all of it is free."""
+    free, total = ray.available_resources(), ray.cluster_resources()
+    short = [f"{amount:g} {name}, {free.get(name, 0.0):g} free on the cluster"
+             + ("" if total.get(name) else f" (no node has {name})")
+             for name, amount in sorted(demand.items()) if free.get(name, 0.0) < amount - 1e-9]
+    return "needs " + "; ".join(short) if short else None
+
+
+def waiting_for(worker_id: str, demand: dict, namespace: str) -> str:
+    """Why pending worker `worker_id` (asking for `demand`) has not started."""
     try:
-        ray.kill(ray.get_actor(name))
+        ray.get_actor(worker_name(worker_id), namespace=namespace)
+    except ValueError:
+        return "its actor is gone (it failed while starting: see the Ray worker logs)"
+    return shortfall(demand) or "its resources are free: Ray is still starting its process"
+
+
+def job_stats(hub, namespace: str) -> dict:
+    """JobHub.job_stats() with the reason each pending worker waits ("waiting": waiting_for)."""
+    stats = get(hub.job_stats.remote())
+    for worker_id, w in stats["workers"]["per_worker"].items():
+        if w["state"] == "pending":
+            w["waiting"] = waiting_for(worker_id, w["demand"], namespace)
+    return stats
+
+
+def _kill(name: str, namespace: str) -> None:
+    try:
+        ray.kill(ray.get_actor(name, namespace=namespace))
     except ValueError:
         pass
 
 
-def stop_workers(hub, scene: str | None = None, timeout: float = STOP_SECONDS) -> list[str]:
-    """Ask the workers (of `scene`) to stop, wait until they did (or `timeout`), kill their actors."""
+def stop_workers(hub, namespace: str, scene: str | None = None, timeout: float = STOP_SECONDS) -> list[str]:
+    """Ask the workers (of `scene`) to stop, wait until they did (or `timeout`), kill their actors
+    (in `namespace`)."""
     ids = get(hub.stop_workers.remote(scene))
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -247,8 +268,21 @@ def stop_workers(hub, scene: str | None = None, timeout: float = STOP_SECONDS) -
             break
         time.sleep(0.2)
     for i in ids:
-        _kill(worker_name(i))
+        _kill(worker_name(i), namespace)
     return ids
+
+
+def wait_placed(hub, namespace: str, ids: list[str], timeout: float) -> dict[str, str]:
+    """Wait up to `timeout` s until the workers `ids` started -> {worker id: what it waits for}
+    of those still pending."""
+    deadline = time.monotonic() + timeout
+    while True:
+        table = get(hub.worker_table.remote())
+        pending = [i for i in ids if table[i]["state"] == "pending"]
+        if not pending or time.monotonic() >= deadline:
+            break
+        time.sleep(0.5)
+    return {i: waiting_for(i, table[i]["demand"], namespace) for i in pending}
 
 
 def _take_over(namespace: str, resume: bool) -> None:
@@ -262,7 +296,7 @@ def _take_over(namespace: str, resume: bool) -> None:
                        f"stop its `nsf run` (Ctrl-C), or pass --resume to take over its buffer and run")
     try:
         for worker_id in get(old.worker_table.remote(), timeout=30):
-            _kill(worker_name(worker_id))
+            _kill(worker_name(worker_id), namespace)
         get(old.close.remote(), timeout=30)
     except (RayActorError, ray.exceptions.GetTimeoutError):
         pass
@@ -273,30 +307,42 @@ def run_ray(config: JobConfig, workspace: str | Path, resume: bool = False) -> d
     """Run the job on Ray (connect to runtime.address, or start Ray here) until the learner
     reaches its steps, max_seconds passes or SIGINT/SIGTERM arrives; then checkpoint, stop the
     workers, write the buffer's last snapshot and remove the job's actors -> summary (as run_local;
-    seconds count from after connecting to Ray)."""
+    seconds count from after connecting to Ray and preparing the scenes)."""
     rt = config.runtime
     check_job(config, workspace, resume)
-    roots = prepare_scenes(config, workspace)
     start = {"num_cpus": rt.num_cpus, "include_dashboard": rt.dashboard, "dashboard_host": rt.dashboard_host}
-    connect(rt.address, rt.namespace, start=start)
+    connect(rt.address, rt.namespace, start=start, log_to_driver=True)   # first: a bad address fails fast
+    roots = prepare_scenes(config, workspace)
     began = time.monotonic()
     job = to_dict(config)
     _take_over(rt.namespace, resume)
-    hub = ray.remote(HubActor).options(name=HUB_NAME, lifetime="detached", max_concurrency=64, num_cpus=0,
+    hub = ray.remote(HubActor).options(name=HUB_NAME, namespace=rt.namespace, lifetime="detached",
+                                       max_concurrency=64, num_cpus=0,
                                        max_restarts=3, max_task_retries=3).remote(to_dict(config.buffer), job)
     get(hub.ping.remote())
     gpus = rt.learner_num_gpus
     if gpus is None:
         gpus = 1.0 if ray.cluster_resources().get("GPU", 0) >= 1 else 0.0
+    learner_demand = {name: amount for name, amount in (("CPU", rt.learner_num_cpus), ("GPU", gpus)) if amount}
+    count = len(roots) * config.workers.per_scene
+    one = worker_demand(config)
+    demand = {name: count * one.get(name, 0.0) + learner_demand.get(name, 0.0) for name in {**one, **learner_demand}}
+    short = shortfall(demand)
+    if short:
+        print(f"nsf run: warning: the job ({count} workers and the learner) {short}; what does not fit "
+              f"waits for resources (`nsf stats` lists pending workers)", flush=True)
     learner = None
     stopped = False
     try:
         for name, root in roots.items():
             for i in range(config.workers.per_scene):
-                start_worker(config, job, name, root, i)
+                start_worker(hub, config, job, name, root, i)
         learner = ray.remote(LearnerActor).options(num_cpus=rt.learner_num_cpus, num_gpus=gpus,
                                                    max_restarts=0).remote(job, str(run_dir(config, workspace)), resume)
-        figures = get(learner.open.remote())
+        opened = learner.open.remote()
+        while not ray.wait([opened], timeout=rt.status_every)[0]:
+            print(f"nsf run: the learner has not started yet: {shortfall(learner_demand) or 'starting'}", flush=True)
+        figures = get(opened)
         ticker = Ticker(rt.status_every)
         first_step = None
         with stop_on_signals() as stop:
@@ -311,7 +357,7 @@ def run_ray(config: JobConfig, workspace: str | Path, resume: bool = False) -> d
                     first_step = first_step or time.monotonic() - began
                 hub.report_learner.remote(figures)
                 if ticker.due():
-                    print(f"nsf run: {status_line(get(hub.job_stats.remote()))}", flush=True)
+                    print(f"nsf run: {status_line(job_stats(hub, rt.namespace))}", flush=True)
             figures["checkpoint"] = get(learner.checkpoint.remote())
             figures["state"] = "stopped" if stopped else "finished"
             get(hub.report_learner.remote(figures))
@@ -319,7 +365,7 @@ def run_ray(config: JobConfig, workspace: str | Path, resume: bool = False) -> d
         raise JobError(f"the learner actor died ({str(e).splitlines()[0][:160]}); the buffer is intact: "
                        f"rerun with --resume to continue from the last checkpoint") from None
     finally:
-        stats = _shutdown(hub, learner)
+        stats = _shutdown(hub, learner, rt.namespace)
     return {"steps": figures["steps"], "target_steps": config.learner.steps, "checkpoint": figures["checkpoint"],
             "buffer": config.buffer.url, "ready": stats["ready"], "scenes": sorted(stats["scenes"]),
             "stopped": stopped, "run_dir": str(run_dir(config, workspace)), "learner": stats["learner"],
@@ -327,10 +373,10 @@ def run_ray(config: JobConfig, workspace: str | Path, resume: bool = False) -> d
             "first_step_seconds": first_step}
 
 
-def _shutdown(hub, learner) -> dict:
+def _shutdown(hub, learner, namespace: str) -> dict:
     """Stop the workers, close the learner and the coordinator (last snapshot), remove the actors."""
     try:
-        stop_workers(hub)
+        stop_workers(hub, namespace)
         if learner is not None:
             try:
                 get(learner.close.remote())
@@ -345,9 +391,10 @@ def _shutdown(hub, learner) -> dict:
 
 
 def attach_scene(entry: str, workspace: str | Path, address: str | None, namespace: str, workers: int = 1,
-                 resources: dict | None = None) -> list[str]:
+                 resources: dict | None = None, wait: float = 30.0) -> tuple[list[str], dict[str, str]]:
     """Add `workers` workers of scene `entry` to the running job (made/added/fitted first if
-    needed, with the job's settings) -> their worker ids."""
+    needed, with the job's settings) and wait up to `wait` s until they started -> (their worker
+    ids, {worker id: what it waits for} of those still pending: Ray starts them when it can)."""
     connect(address, namespace)
     hub = find_hub(namespace)
     job = get(hub.job_config.remote())
@@ -357,7 +404,8 @@ def attach_scene(entry: str, workspace: str | Path, address: str | None, namespa
     table = get(hub.worker_table.remote())
     # fresh indices: reusing a detached worker's id would count as its restart
     first = 1 + max((int(i.rsplit("#", 1)[1]) for i, w in table.items() if w["scene"] == scene.name), default=-1)
-    return [start_worker(config, job, scene.name, root, i, resources) for i in range(first, first + workers)]
+    ids = [start_worker(hub, config, job, scene.name, root, i, resources) for i in range(first, first + workers)]
+    return ids, wait_placed(hub, namespace, ids, wait)
 
 
 def detach_scene(name: str, address: str | None, namespace: str, timeout: float = STOP_SECONDS) -> list[str]:
@@ -369,10 +417,10 @@ def detach_scene(name: str, address: str | None, namespace: str, timeout: float 
     if not any(w["scene"] == name for w in table.values()):
         scenes = sorted({w["scene"] for w in table.values()})
         raise JobError(f"scene {name!r} has no workers in the running job (scenes: {', '.join(scenes) or 'none'})")
-    return stop_workers(hub, name, timeout)
+    return stop_workers(hub, namespace, name, timeout)
 
 
 def live_stats(address: str | None, namespace: str) -> dict:
-    """JobHub.job_stats() of the running job."""
+    """job_stats() of the running job."""
     connect(address, namespace)
-    return get(find_hub(namespace).job_stats.remote())
+    return job_stats(find_hub(namespace), namespace)

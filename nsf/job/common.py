@@ -48,7 +48,8 @@ def status_line(stats: dict) -> str:
     buffer = (f"buffer {stats['ready']}/{stats['capacity']} [{shares}] ins {stats['insert_rate']:.1f}/s "
               f"spi {stats['samples_per_insert']:.2f}")
     w = stats.get("workers") or {}
-    workers = f"workers {w.get('alive', 0)}/{len(w.get('per_worker', {}))} alive, {w.get('restarts', 0)} restarts"
+    pending = f", {w['pending']} pending" if w.get("pending") else ""
+    workers = f"workers {w.get('alive', 0)}/{len(w.get('per_worker', {}))} alive{pending}, {w.get('restarts', 0)} restarts"
     return f"{learner} | {buffer} | {workers}"
 
 

@@ -6,6 +6,8 @@ readers use it unchanged, and it also answers who is producing: workers register
 registration of the same worker id is a restart), send heartbeats with their counters (the
 reply says whether to keep running) and report failures; the job driver reports the learner's
 figures. `job_stats()` = the buffer's `stats()` plus ``"workers"`` and ``"learner"``.
+A worker's state: pending (asked for, not placed or started yet), starting, running, exited,
+failed, withdrawn (stopped while pending).
 Every argument and return value is a plain msgpack-able value. Times are seconds.
 """
 from __future__ import annotations
@@ -32,15 +34,24 @@ class JobHub(Coordinator):
         return self.job
 
     # -- workers ---------------------------------------------------------------------------
+    def expect_worker(self, worker_id: str, scene: str, demand: dict) -> None:
+        """A worker was asked for and waits for its resources (demand: Ray resource name ->
+        amount) and process; state "pending" until it registers."""
+        with self.lock:
+            self.workers[worker_id] = {"scene": scene, "state": "pending", "restarts": 0, "registered": None,
+                                       "last_seen": time.time(), "error": None, "rendered": 0, "rejected": {},
+                                       "seconds_per_triplet": None, "stop": False, "demand": dict(demand)}
+
     def register_worker(self, worker_id: str, scene: str, info: dict) -> int:
         """A worker (re)started; info: pid, node, ... -> how often it was restarted before."""
         with self.lock:
             old = self.workers.get(worker_id)
-            restarts = 0 if old is None else old["restarts"] + 1
+            restarts = 0 if old is None or old["registered"] is None else old["restarts"] + 1
             self.workers[worker_id] = {"scene": scene, "state": "starting", "restarts": restarts,
                                        "registered": time.time(), "last_seen": time.time(), "error": None,
                                        "rendered": 0, "rejected": {}, "seconds_per_triplet": None,
-                                       "stop": bool(old and old["stop"]), **dict(info)}
+                                       "stop": bool(old and old["stop"]), "demand": (old or {}).get("demand", {}),
+                                       **dict(info)}
             return restarts
 
     def heartbeat(self, worker_id: str, stats: dict) -> bool:
@@ -65,11 +76,14 @@ class JobHub(Coordinator):
                 self.workers[worker_id].update(state="exited", last_seen=time.time())
 
     def stop_workers(self, scene: str | None = None) -> list[str]:
-        """Ask the workers of `scene` (None: all) to stop after their current triplet -> their ids."""
+        """Ask the workers of `scene` (None: all) to stop after their current triplet -> their ids
+        (a pending one is "withdrawn": it stops as soon as it registers)."""
         with self.lock:
             ids = [i for i, w in self.workers.items() if scene is None or w["scene"] == scene]
             for i in ids:
                 self.workers[i]["stop"] = True
+                if self.workers[i]["state"] == "pending":
+                    self.workers[i]["state"] = "withdrawn"
             return ids
 
     def forget_worker(self, worker_id: str) -> None:
@@ -94,18 +108,20 @@ class JobHub(Coordinator):
 
     # -- everything ------------------------------------------------------------------------
     def job_stats(self) -> dict:
-        """`stats()` of the buffer plus "workers" {alive, restarts, failed, per_worker, per_scene}
+        """`stats()` of the buffer plus "workers" {alive, pending, restarts, failed, per_worker, per_scene}
         and "learner" (the driver's last report) and "job" (name, scenes, uptime)."""
         out = self.stats()
         table = self.worker_table()
         per_scene: dict[str, dict] = {}
         for w in table.values():
-            s = per_scene.setdefault(w["scene"], {"workers": 0, "alive": 0, "restarts": 0, "rendered": 0})
+            s = per_scene.setdefault(w["scene"], {"workers": 0, "alive": 0, "pending": 0, "restarts": 0, "rendered": 0})
             s["workers"] += 1
             s["alive"] += int(w["alive"])
+            s["pending"] += int(w["state"] == "pending")
             s["restarts"] += w["restarts"]
             s["rendered"] += int(w.get("rendered") or 0)
         out["workers"] = {"alive": sum(w["alive"] for w in table.values()),
+                          "pending": sum(w["state"] == "pending" for w in table.values()),
                           "restarts": sum(w["restarts"] for w in table.values()),
                           "failed": sum(w["state"] == "failed" for w in table.values()),
                           "per_worker": table, "per_scene": per_scene}
