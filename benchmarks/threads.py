@@ -1,7 +1,7 @@
 """The local-mode job's learner step rate at several CPU thread counts, in one run; one JSON line.
 
 What `nsf run CONFIG --local --threads N` does, in this process: the scenes are prepared (made,
-fitted) first and not timed; then, for each repeat and each setting in turn (interleaved, so
+fitted, with one thread) first and not timed; then, for each repeat and each setting in turn (interleaved, so
 that a change of the machine's load hits every setting alike), torch and OpenCV get N threads
 (nsf.threads.apply_threads) and the job trains for `--seconds` wall seconds from its first step
 on a fresh buffer. "default" is the count torch picks by itself in this process (run it without
@@ -61,6 +61,7 @@ def main() -> None:
 
 def measure(args, settings: list[str], workspace: Path, overrides: list[str]) -> dict:
     from nsf.job.local import run_local
+    apply_threads(1)
     prepare_scenes(load_job(args.config, workspace, overrides), workspace)
     out = {"config": str(args.config), "seconds_per_run": args.seconds, "repeats": args.repeats,
            "cores": available_cores(), "torch_default_threads": TORCH_DEFAULT,

@@ -29,7 +29,8 @@ CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
 
 
 class ConfigError(ValueError):
-    """A bad configuration value or key; the message names the key and the source file."""
+    """A bad configuration value or key; the message names the key and the file or the option
+    (``--set``, a flag) that gave the value."""
 
 
 Override = typing.Union[str, tuple[str, str]]
@@ -37,7 +38,7 @@ Override = typing.Union[str, tuple[str, str]]
 ``(shown, "section.key=value")`` for a value a command flag gave (``("--steps 0", "steps=0")``)."""
 
 
-def _split_override(item: str | tuple[str, str], source: str = "--set") -> tuple[str, list[str], str]:
+def _split_override(item: Override, source: str = "--set") -> tuple[str, list[str], str]:
     """An override -> (the text shown in errors, its key path, its raw YAML value)."""
     shown, text = item if isinstance(item, tuple) else (f"{source} {item}", item)
     if "=" not in text:

@@ -1,10 +1,10 @@
 """CPU threads of the compute verbs: ``--threads N`` on `nsf run`, `train`, `eval`, ...
 
 torch (and OpenCV) start one thread per core of the machine, however many of those cores the
-process may use or other jobs keep busy; on 2 contended cores that oversubscription made a
-local job step ~10x slower than with one thread (benchmarks/README.md). The verbs therefore
-set the thread count themselves: ``--threads N``, else ``$OMP_NUM_THREADS`` when set (the
-user's standing choice), else the cores this process may run on (its affinity mask).
+process may use or other jobs keep busy; on 2 cores that other jobs kept busy, two threads made
+a local job's learner step 6-8x slower than one (benchmarks/README.md, "Threads"). The verbs
+therefore set the thread count themselves: ``--threads N``, else ``$OMP_NUM_THREADS`` when set
+(the user's standing choice), else the cores this process may run on (its affinity mask).
 
 In local mode the learner and the scene renderers take turns on the one thread of the loop,
 so each uses all N in its turn. On Ray every actor is its own process and sets its threads

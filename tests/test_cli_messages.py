@@ -37,7 +37,7 @@ def _refused(argv: list[str], capsys) -> str:
     (["run", "tiny", "--local", "--set", "learner.crop=abc"], "--set learner.crop=abc: expected a list, got 'abc'"),
     (["run", "tiny", "--local", "--set", "runtime.max_seconds=soon"],
      "--set runtime.max_seconds=soon: expected a number or null, got 'soon'"),
-    (["scene", "fit", "room", "--seconds", "-2"], "--seconds -2.0: must be >= 0, got -2.0"),
+    (["scene", "fit", "room", "--seconds", "-2"], "--seconds -2: must be >= 0, got -2.0"),
 ])
 def test_bad_values_name_the_option_and_the_range(argv, message, tmp_path, capsys):
     assert _refused([*argv, "--workspace", str(tmp_path)], capsys) == message
