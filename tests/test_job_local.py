@@ -67,15 +67,15 @@ def test_job_config_presets_sizes_and_round_trip(tmp_path):
 
 
 def test_job_config_errors_name_the_key(tmp_path, capsys):
-    with pytest.raises(ConfigError, match=r"job-tiny.yaml: learner.stpes: unknown key"):
+    with pytest.raises(ConfigError, match=r"^--set learner.stpes=3: unknown key"):
         load_job(TINY, tmp_path, ["learner.stpes=3"])
     with pytest.raises(ConfigError, match="learner.crop .* larger than the buffer"):
         load_job(TINY, tmp_path, ["learner.crop=[128,256]"])
-    with pytest.raises(ConfigError, match="workers.triplets size 32x32 differs"):
+    with pytest.raises(ConfigError, match="workers.triplets height/width 32/32 differ from the buffer"):
         load_job(TINY, tmp_path, ["workers.triplets.height=32", "workers.triplets.width=32"])
     assert main(["run", str(TINY), "--local", "--workspace", str(tmp_path), "--set", "runtime.mode=cloud"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "runtime.mode: expected one of ['local', 'ray']" in err[0]
+    assert err == ["nsf: error: --set runtime.mode=cloud: expected one of ['local', 'ray'], got 'cloud'"]
 
 
 def test_scene_entries():
