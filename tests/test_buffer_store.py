@@ -47,7 +47,7 @@ def test_schema_mismatch_names_both(url):
     Store.create(url, 6, H, W)
     with pytest.raises(BufferError) as err:
         Coordinator(_config(url, height=32))
-    assert "16x24" in str(err.value) and "32x24" in str(err.value)
+    assert "height 16, width 24" in str(err.value) and "height 32, width 24" in str(err.value)
     with pytest.raises(BufferError, match="already exists"):
         Store.create(url, 6, H, W)
 

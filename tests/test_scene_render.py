@@ -76,7 +76,7 @@ def test_bad_input_exits_non_zero_with_one_line(workspace, tmp_path, capsys):
     assert main(base + ["nope", "--out", str(out), "--count", "1", "--renderer", "exact"]) == 2
     assert "no scene.json" in capsys.readouterr().err and not out.exists()
     assert main(base + ["box", "--out", str(out), "--count", "1", "--set", "hieght=3"]) == 2
-    assert "hieght: unknown key" in capsys.readouterr().err
+    assert "--set hieght=3: unknown key" in capsys.readouterr().err
     assert main(base + ["box", "--out", str(out), "--count", "0", "--renderer", "exact"]) == 2
     assert "--count 0" in capsys.readouterr().err
     out.mkdir()
