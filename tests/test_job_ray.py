@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import secrets
 import signal
 import socket
@@ -248,10 +249,12 @@ def test_streaming_job_attach_kill_restart_stats_two_nodes(cluster, namespace, d
     assert stats["failed_validation"] == 0 and stats["corrupt_rows"] == 0
 
     def exported():
+        # Prometheus names: "ray_" + the metric's name + its unit suffix ("_1" in Ray 2.61's exporter)
         lines = [line for line in _metrics_text(cluster).splitlines() if line.startswith("ray_nsf_")]
-        share = any(line.startswith("ray_nsf_scene_share{") and 'scene="third"' in line for line in lines)
-        fill = any(line.startswith("ray_nsf_buffer_fill{") for line in lines)
-        steps = any(line.startswith("ray_nsf_learner_steps{") and not line.endswith(" 0.0") for line in lines)
+        named = lambda name: [line for line in lines if re.match(rf"ray_{name}(_1)?{{", line)]  # noqa: E731
+        share = any('scene="third"' in line for line in named("nsf_scene_share"))
+        fill = bool(named("nsf_buffer_fill"))
+        steps = any(not line.endswith(" 0.0") for line in named("nsf_learner_steps"))
         return share and fill and steps
     wait_for(exported, 1800, "the job's Ray metrics (fill, the attached scene's share, learner steps)",
              progress=progress)
