@@ -42,7 +42,8 @@ class Slot:
 def _frozen(summary: dict) -> dict:
     """`summary` with its lists as tuples: the garbage collector stops tracking a tuple (and then
     a dict) of plain numbers, so a full buffer's summaries add nothing to a full collection,
-    which stalls every call (100,000 slots: 235 ms of CPU with lists, 135-160 ms frozen here)."""
+    which stalls every call (the collection's cost at 100,000 slots: benchmarks/README.md,
+    "One coordinator, many writers")."""
     return {k: tuple(v) if isinstance(v, list) else v for k, v in summary.items()}
 
 

@@ -37,7 +37,3 @@ class RateLimiter:
     def stall_free(self, batch: int) -> bool:
         """Whether the margin is wide enough that writers and a batch-`batch` reader cannot both block."""
         return self.spi == 0 or 2 * self.margin >= self.spi + batch
-
-    def achieved(self) -> float:
-        """Samples per insert so far (0 before the first insert)."""
-        return self.samples / self.inserts if self.inserts else 0.0

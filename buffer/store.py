@@ -9,8 +9,8 @@ shard is rewritten whole, so concurrent writers of neighbouring slots would lose
 
 Chunk keys use zarr v3's default encoding with the "." separator (``left/c.7.0.0.0`` is slot
 7), so a local store is one flat folder per array: writing a slot creates no directories
-(the "/" separator nests up to four folders per chunk; creating them took 0.4-1.4 ms of a
-3-4 ms first write of a 768x384 slot here).
+(the "/" separator nests up to four folders per chunk, and creating them was a large share of
+a slot's first write (benchmarks/README.md, "Figures behind the code")).
 Stores made with "/" open and work the same (the key encoding is read from zarr's metadata).
 
 A meta row is a little-endian uint32 payload length followed by a msgpack map; length 0 means
@@ -65,7 +65,8 @@ ARRAYS: dict[str, tuple[tuple[int, ...], str]] = {
 
 def checksum(array: np.ndarray) -> int:
     """XXH3-64 of an array's C-order bytes (no copy when contiguous): a 64-bit integrity hash
-    at memory speed, 5x faster than CRC-32C, which cost as much as reading the sample."""
+    at memory speed, several times faster than CRC-32C, which cost as much as reading the
+    sample (benchmarks/README.md, "Figures behind the code")."""
     return xxhash.xxh3_64_intdigest(memoryview(np.ascontiguousarray(array)).cast("B"))
 
 
@@ -107,8 +108,8 @@ class SlotChunks:
 
     in_place (sample arrays, not meta rows): on a writable local directory a chunk is
     written straight into a new file at its key (the old file unlinked first), as zarr would
-    lay it out, instead of zarr's write-to-temporary-and-rename, which made a 1.2 MB chunk
-    write 20% slower here (40% with two writer processes). Readers need no atomic chunk: a chunk read
+    lay it out, instead of zarr's write-to-temporary-and-rename, which made chunk writes
+    markedly slower (benchmarks/README.md, "Figures behind the code"). Readers need no atomic chunk: a chunk read
     mid-write fails its checksum (or its decode) and is dropped, and a writer clears the
     slot's meta row before it touches any chunk, so a crash leaves no row claiming one."""
 
@@ -401,7 +402,7 @@ class Store:
         """The stage that writes the meta row of `record`. None (clear) deletes the row's chunk
         where the store can (zarr then reads the fill value 0: the empty row), so the next row
         is written to a free name: replacing a file by rename makes ext4 flush the new one,
-        which cost 1-2 ms of a 4 KB row (p90 4-8 ms with two writers) against 0.04 ms here."""
+        which costs many times the write itself (benchmarks/README.md, "Figures behind the code")."""
         if record is None and self.group.store.supports_deletes:
             return [(self.meta_chunks, None)]
         return [(self.meta_chunks, self.meta_chunks.encode(encode_row(record, self.meta_bytes)))]
@@ -416,8 +417,8 @@ class Store:
         meta row: a writer killed after it leaves an empty row, never the row of the sample
         it was overwriting (whose arrays it may have half replaced). checksums: add ``crc``
         (array name -> `checksum`) to the row; on a direct store each array is hashed just
-        after its chunk is written, while the write has left it in the CPU cache (a 1.2 MB
-        array hashed 0.04 ms faster there than from memory)."""
+        after its chunk is written, while the write has left it in the CPU cache (faster than
+        hashing it from memory later)."""
         slot = self._check_slot(slot)
         self.check_arrays(arrays)
         crc: dict[str, int] = {}

@@ -4,9 +4,9 @@ Reasons (the keys the coordinator counts per scene): ``missing_array``, ``wrong_
 ``wrong_shape`` (the store's layout, `buffer.store.ARRAYS` at its height x width),
 ``nan_disparity``, ``infinite_disparity``, ``negative_disparity`` (pixels; zero is allowed),
 ``ao_out_of_range`` (AO outside [0, 1], NaN included) and ``flat_image`` (left, center or right
-all one colour: a render that saw nothing). The content checks cost about 0.4 ms on a
-768x384 record (min / max reductions; AO through its float16 bit patterns, since numpy's
-float16 reductions are 20x slower).
+all one colour: a render that saw nothing). The content checks are min / max reductions, AO
+through its float16 bit patterns since numpy's float16 reductions are many times slower; they
+cost a fraction of a millisecond per record (benchmarks/README.md, "Figures behind the code").
 """
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-# The paper's RAFT-Stereo training (Sec. 4.1; NS-SPEC "Stereo networks"): AdamW lr 2e-4,
+# The paper's RAFT-Stereo training (Sec. 4.1): AdamW lr 2e-4,
 # wd 1e-5, OneCycle (pct_start 0.01, linear), grad clip 1.0, batch 2, 768x384 crops, 22 GRU
 # iterations, frozen BatchNorm, 200k steps from scratch, the full NS loss (row I of Tab. 1:
 # gamma_disp 1, gamma_3rho 0.1, AO threshold 0.5, eta = AO). Needs a GPU.

@@ -40,7 +40,8 @@ def training_view_ratios(renderer, scene, count: int = 3, height: int = 64,
                          disparity_range: tuple[float, float] = (3.0, 6.0), seed: int = 0) -> list[tuple[float, float]]:
     """warp_ratios of `count` triplets rendered by `renderer` at training viewpoints of `scene`
     (the paper's poses), `height` pixels high at the frames' aspect ratio, uncropped, with a
-    median disparity drawn in `disparity_range` pixels: the real-scene check of issue 3 (<= 1/3)."""
+    median disparity drawn in `disparity_range` pixels: the check of a NeRF fitted on a
+    real capture (its triplets pass with ratios <= 1/3)."""
     from factory.triplets import PoseMix, TripletConfig, sample_triplet
     f = scene.frames[0]
     config = TripletConfig(height=height, width=round(height * f.width / f.height),

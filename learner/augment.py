@@ -1,4 +1,4 @@
-"""The authors' triplet augmentation on torch batches (NS-SPEC "Augmentation", learner.config).
+"""The authors' triplet augmentation on torch batches (settings: learner.config.AugmentConfig).
 
 One bilinear resampling per view does scale, stretch, flips and the crop at once: output pixel
 (u, v) of the crop (centre u + 0.5) reads the source at x = (u + 0.5 + ox) / sx in continuous

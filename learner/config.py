@@ -74,7 +74,7 @@ LOSS_ROWS: dict[str, LossConfig] = {
 
 @dataclass(frozen=True)
 class AugmentConfig:
-    """The authors' published triplet augmentation (NS-SPEC "Augmentation").
+    """The authors' published triplet augmentation.
 
     Geometric, shared by the three views and the labels: scale 2^U(scale_min, scale_max), stretch
     (x and y scales each multiplied by 2^U(-max_stretch, max_stretch) with probability

@@ -7,7 +7,7 @@ convention used here, so a zero disparity warp returns the image bit for bit.
 
 Every term is a per-sample mean, then a mean over the batch: a batch of B gives the mean of B
 single-sample losses. Shapes are checked, so a [B,H,W] tensor never silently broadcasts
-against a [B,1,H,W] one (NS-SPEC pitfall 2).
+against a [B,1,H,W] one.
 """
 from __future__ import annotations
 

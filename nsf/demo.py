@@ -30,10 +30,14 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from nsf.errors import JobError
+
+if TYPE_CHECKING:
+    from factory.scene_import import AddedScene
 
 REPO = Path(__file__).resolve().parent.parent
 SHARED_DATA = REPO.parent / "shared" / "data"
@@ -53,11 +57,11 @@ class DemoConfig:
     crop; disparity_range: median disparity per triplet (pixels at buffer_hw). smoke: a
     smoke-test configuration (``--fast``) whose figures mean nothing about the method.
     lr: the learner's peak learning rate (one-cycle schedule) for runs of at least lr_steps
-    steps, short_lr below: over ~500+ steps 2e-3 trains much further than the tiny preset's 4e-4 (exact labels, 540 steps: Motorcycle bad-2 56.5 % vs 78.0 %,
-    benchmarks/ablation.py --renderer exact), over 150 steps it overshoots (every loss row
-    worse than untrained). seconds_per_step: expected wall time per learner step including its share of
-    rendering, used to set the learner's steps (so its lr schedule ends with the budget);
-    the budget itself is a hard stop. eval_scale: fraction of the evaluation pairs' resolution
+    steps, short_lr below: over ~500+ steps 2e-3 trains much further than the tiny preset's
+    4e-4, over 150 steps it overshoots (benchmarks/README.md, "Figures behind the code").
+    seconds_per_step: expected wall time per learner step including its share of rendering,
+    used to set the learner's steps (so its lr schedule ends with the budget); the budget
+    itself is a hard stop. eval_scale: fraction of the evaluation pairs' resolution
     the methods see. middlebury_limit: evaluate only the first N Middlebury pairs (None: all).
     estimates: expected wall seconds of the stages other than training (progress display only).
     """
@@ -151,13 +155,13 @@ def _minutes(seconds: float) -> str:
 
 # -- stage 1: scenes ---------------------------------------------------------------------------------
 
-def scene_add(workspace: Path, source: Path, name: str) -> Path:
-    """`nsf scene add SOURCE --name NAME --force` in workspace (the same code path) -> scene root."""
-    from nsf.cli import build_parser
-    args = build_parser().parse_args(["--workspace", str(workspace), "scene", "add", str(source),
-                                      "--name", name, "--force"])
-    args._run(args)
-    return workspace / "scenes" / name
+def scene_add(workspace: Path, source: Path, name: str) -> AddedScene:
+    """What `nsf scene add SOURCE --name NAME --force` does in workspace (the same function)."""
+    from factory.scene_import import ImportOptions, add_scene
+    from nsf.scene_view import show_added
+    added = add_scene(source, workspace / "scenes", name, ImportOptions(force=True))
+    show_added(added, source)
+    return added
 
 
 def pose_error(exact_root: Path, posed_root: Path) -> dict:
@@ -175,7 +179,6 @@ def pose_error(exact_root: Path, posed_root: Path) -> dict:
 
 def procedural_scenes(config: DemoConfig, workspace: Path) -> list[dict]:
     """Make each layout's scene in workspace/exact/, pose its images by SfM into scenes/."""
-    from factory.scene import Scene
     from factory.synth import make_scene
     height, width = config.scene_hw
     out = []
@@ -186,8 +189,8 @@ def procedural_scenes(config: DemoConfig, workspace: Path) -> list[dict]:
         make_scene(exact, name, layout=layout, n_views=views, width=width, height=height,
                    seed=config.seed + k, supersample=config.supersample, force=True, progress=True)
         made = time.perf_counter() - start
-        root = scene_add(workspace, exact / "images", name)
-        sfm = Scene.load(root).sfm or {}
+        added = scene_add(workspace, exact / "images", name)
+        root, sfm = added.root, added.scene.sfm or {}
         out.append({"name": name, "kind": f"procedural ({layout})", "root": str(root), "images": views,
                     "registered": sfm.get("registered"), "total": sfm.get("total"),
                     "reprojection_error_px": sfm.get("reprojection_error_px"),
@@ -206,18 +209,16 @@ def capture_name(path: Path, taken: set[str]) -> str:
 
 def capture_scenes(paths: list[Path], workspace: Path) -> list[dict]:
     """Each capture added as `nsf scene add` would (SfM for images and videos)."""
-    from factory.scene import Scene
-    from nsf.commands.scene_add import detect_kind
     out, taken = [], set()
     for path in paths:
         path = path.expanduser().resolve()
         name = capture_name(path, taken)
         taken.add(name)
         start = time.perf_counter()
-        root = scene_add(workspace, path, name)
-        scene = Scene.load(root)
+        added = scene_add(workspace, path, name)
+        scene, root = added.scene, added.root
         sfm = scene.sfm or {}
-        out.append({"name": name, "kind": f"capture ({detect_kind(path)}) {path}", "root": str(root),
+        out.append({"name": name, "kind": f"capture ({added.kind}) {path}", "root": str(root),
                     "images": sfm.get("total", len(scene.frames)), "registered": sfm.get("registered", len(scene.frames)),
                     "total": sfm.get("total", len(scene.frames)),
                     "reprojection_error_px": sfm.get("reprojection_error_px"),

@@ -1,8 +1,8 @@
 """CPU threads of the compute verbs: ``--threads N`` on `nsf run`, `train`, `eval`, ...
 
 torch (and OpenCV) start one thread per core of the machine, however many of those cores the
-process may use or other jobs keep busy; on 2 cores that other jobs kept busy, two threads made
-a local job's learner step 6-8x slower than one (benchmarks/README.md, "Threads"). The verbs
+process may use or other jobs keep busy; on cores that other jobs keep busy, extra threads make
+a local job's learner step several times slower than one (benchmarks/README.md, "Threads"). The verbs
 therefore set the thread count themselves: ``--threads N``, else ``$OMP_NUM_THREADS`` when set
 (the user's standing choice), else the cores this process may run on (its affinity mask).
 

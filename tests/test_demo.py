@@ -69,6 +69,16 @@ def test_demo_names_a_missing_capture(tmp_path, capsys):
     assert len(err) == 1 and "nowhere" in err[0]
 
 
+def test_demo_adds_captures_as_scene_add_does(tmp_path, capsys):
+    from nsf.demo import capture_scenes
+    fern = require_data("scenes", "fern").resolve()
+    ws = tmp_path / "ws"
+    (row,) = capture_scenes([fern], ws)
+    assert f"scene add: 'fern' from llff {fern}: 20 images 504x378" in capsys.readouterr().out
+    assert row["name"] == "fern" and row["kind"] == f"capture (llff) {fern}" and row["root"] == str(ws / "scenes" / "fern")
+    assert row["images"] == row["registered"] == row["total"] == 20 and (ws / "scenes" / "fern" / "scene.json").is_file()
+
+
 def test_report_commands_reproduce_its_metrics_table(tmp_path, monkeypatch, capsys):
     import shlex
 

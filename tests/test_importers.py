@@ -4,6 +4,7 @@ from __future__ import annotations
 import json
 import shutil
 
+import cv2
 import numpy as np
 import pycolmap
 import pytest
@@ -88,3 +89,29 @@ def test_colmap_model_import_keeps_the_model_poses(fox_sfm, tmp_path):
     assert [f.source_name for f in scene.frames] == [f.source_name for f in sfm.frames]
     assert np.allclose(scene.poses, sfm.poses, atol=1e-6)
     assert scene.sfm == pytest.approx(sfm.sfm) and scene.near == pytest.approx(sfm.near)
+
+
+def test_add_scene_detects_the_kind_and_replaces_only_on_success(tmp_path):
+    """The library behind `nsf scene add`, the job's capture entries and the demo."""
+    from factory.errors import FactoryError
+    from factory.scene_import import ImportOptions, add_scene
+    fern = require_data("scenes", "fern")
+    scenes = tmp_path / "scenes"
+    added = add_scene(fern, scenes, "fern", ImportOptions(max_images=3))
+    assert added.kind == "llff" and added.root == scenes / "fern" and added.warnings == ()
+    assert len(added.scene.frames) == 3 and added.scene.root == added.root
+    assert Scene.load(scenes / "fern").frames[0].file == added.scene.frames[0].file
+    before = (scenes / "fern" / "scene.json").read_bytes()
+    with pytest.raises(FactoryError, match="exists; pass --force"):
+        add_scene(fern, scenes, "fern")
+    noise = tmp_path / "noise"
+    noise.mkdir()
+    for i, img in enumerate(np.random.default_rng(0).integers(0, 255, (4, 120, 160, 3), dtype=np.uint8)):
+        cv2.imwrite(str(noise / f"{i}.png"), img)
+    with pytest.raises(FactoryError, match="could not register"):
+        add_scene(noise, scenes, "fern", ImportOptions(force=True))
+    assert (scenes / "fern" / "scene.json").read_bytes() == before and [p.name for p in scenes.iterdir()] == ["fern"]
+    with pytest.raises(FactoryError, match="--downscale 0"):
+        add_scene(fern, scenes, "other", ImportOptions(downscale=0))
+    replaced = add_scene(fern, scenes, "fern", ImportOptions(max_images=4, force=True))
+    assert len(replaced.scene.frames) == 4 and [p.name for p in scenes.iterdir()] == ["fern"]

@@ -200,3 +200,23 @@ def test_local_job_trains_stops_on_sigterm_and_resumes(tmp_path, capsys):
     assert set(stats["scenes"]) == {"tiny-room", "tiny-forward"}
     assert all(s["count"] >= 2 for s in stats["scenes"].values())
     assert stats["ready"] == 16 and stats["samples"] >= 2 * 20   # batch 2 per step, both runs
+
+
+def test_a_capture_entry_is_added_and_fitted_once(tmp_path, capsys):
+    """A NAME=PATH scene entry goes through the same import as `nsf scene add` (its summary
+    line), its NeRF is fitted, and a second prepare touches neither."""
+    from conftest import require_data
+
+    from factory.nerf.model import checkpoint_path
+    from nsf.job.scenes import prepare_scenes
+    fern = require_data("scenes", "fern")
+    ws = tmp_path / "ws"
+    config = load_job(TINY, ws, ["nerf.fit.steps=2", "nerf.fit.max_seconds=6"])
+    roots = prepare_scenes(config, ws, [f"fern={fern}"])
+    out = capsys.readouterr().out
+    assert roots == {"fern": (ws / "scenes" / "fern").resolve()}
+    assert f"scene add: 'fern' from llff {fern}: 20 images 504x378" in out and "fitted scene 'fern'" in out
+    model = checkpoint_path(roots["fern"])
+    stamp = model.stat().st_mtime_ns
+    assert prepare_scenes(config, ws, [f"fern={fern}"]) == roots
+    assert capsys.readouterr().out == "" and model.stat().st_mtime_ns == stamp

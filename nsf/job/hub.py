@@ -86,10 +86,6 @@ class JobHub(Coordinator):
                     self.workers[i]["state"] = "withdrawn"
             return ids
 
-    def forget_worker(self, worker_id: str) -> None:
-        with self.lock:
-            self.workers.pop(worker_id, None)
-
     def worker_table(self) -> dict:
         """{worker id: its registry entry, with "alive"}."""
         now = time.time()

@@ -49,10 +49,9 @@ def _make(entry: SceneEntry, root: Path, workspace: Path, config: JobConfig) -> 
         make_scene(root, entry.name, layout=entry.layout, n_views=s.views, width=s.width, height=s.height,
                    seed=s.seed, supersample=s.supersample, progress=True)
     else:
-        from nsf.cli import build_parser
-        args = build_parser().parse_args(["--workspace", str(workspace), "scene", "add", entry.source,
-                                          "--name", entry.name])
-        args._run(args)
+        from factory.scene_import import add_scene
+        from nsf.scene_view import show_added
+        show_added(add_scene(entry.source, workspace / "scenes", entry.name), Path(entry.source).expanduser())
 
 
 def check_scene(entry: SceneEntry, workspace: str | Path, config: JobConfig) -> None:
