@@ -153,19 +153,21 @@ def _count_batch(batch: dict, counts: dict) -> None:
         counts["mixed_versions"] += verdict == "mixed"
 
 
-def _audit(coordinator: Coordinator, url: str, storage_options: dict | None) -> dict:
-    """lost_committed: ready slots that do not read back valid or that a rebuilt index lacks.
-    A writer killed between its meta row and its commit leaves a complete sample that the
+def audit(table: list[list], url: str, storage_options: dict | None = None) -> dict:
+    """Check the store at `url` against a coordinator's `index_table()` (taken once no writer
+    writes any more). lost_committed: ready slots that do not read back valid or that a rebuilt
+    index lacks. A writer killed between its meta row and its commit leaves a complete sample that the
     rebuilt index lists although the coordinator never did: counted as uncommitted_complete
     (and those failing validation, which should never happen, as uncommitted_invalid)."""
-    ready = {(slot, version) for slot, state, version, _ in coordinator.index_table() if state == "ready"}
-    rebuilt, _ = rebuild(Store.open(url, storage_options=storage_options))
+    ready = {(slot, version) for slot, state, version, _ in table if state == "ready"}
+    store = Store.open(url, storage_options=storage_options)
+    rebuilt, _ = rebuild(store)
     rebuilt_ready = {(slot, version) for slot, state, version, _ in rebuilt.table() if state == "ready"}
     extra = rebuilt_ready - ready
     return {"lost_committed": len(ready - rebuilt_ready) + sum(
-                read_valid(coordinator.store, slot, version) is None for slot, version in ready),
+                read_valid(store, slot, version) is None for slot, version in ready),
             "uncommitted_complete": len(extra),
-            "uncommitted_invalid": sum(read_valid(coordinator.store, slot, version) is None for slot, version in extra)}
+            "uncommitted_invalid": sum(read_valid(store, slot, version) is None for slot, version in extra)}
 
 
 def passed(result: dict) -> bool:
@@ -210,7 +212,7 @@ def run_check(location: str, writers: int = 2, seconds: float = 10.0, height: in
         team.stop()
         time.sleep(config.lease_seconds + 0.2)  # let the leases of killed writers expire
         stats = coordinator.stats()
-        return {**counts, "writes": stats["inserts"], **_audit(coordinator, url, storage_options),
+        return {**counts, "writes": stats["inserts"], **audit(coordinator.index_table(), url, storage_options),
                 "expired_leases": stats["expired_leases"], "dropped_reads": reader.counts["dropped"],
                 "seconds": round(time.time() - start, 2), "url": url}
     finally:

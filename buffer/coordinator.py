@@ -88,11 +88,18 @@ class Coordinator:
                     return None
 
     def commit(self, slot: int, version: int, summary: dict) -> bool:
-        """Publish a written slot; False if its lease had expired (the sample is then lost)."""
+        """Publish a written slot; False if its lease had expired (the sample is then lost).
+        A lease from a coordinator of this store that died (this one rebuilt the index after it)
+        is taken on when its slot was not given to anyone since and holds the writer's complete
+        meta row; one whose meta row this index was rebuilt from is published already (True)."""
+        slot, version = int(slot), int(version)
         with self.cond:
             now = time.time()
             self._expire(now)
-            if not self.index.commit(int(slot), int(version), now, dict(summary or {})):
+            if self.index.is_current(slot, version):
+                return True
+            if not (self.index.commit(slot, version, now, dict(summary or {}))
+                    or self._adopt(slot, version, now, dict(summary or {}))):
                 return False
             scene = self.index.slots[slot].scene
             self.limiter.inserts += 1
@@ -100,6 +107,20 @@ class Coordinator:
             self.counters.add("bytes_written", int((summary or {}).get("bytes", 0)), scene=scene)
             self.cond.notify_all()
             return True
+
+    def _adopt(self, slot: int, version: int, now: float, summary: dict) -> bool:
+        """Commit (slot, version), a lease this coordinator never issued, if the slot's meta row
+        on the store names that version (the writer finished it) and `Index.adopt` takes it."""
+        if self.index.slots[slot].version != 0:  # leased here since the rebuild: not an inherited lease
+            return False
+        try:
+            record = self.store.read_meta(slot)
+        except BufferError:
+            return False
+        if record is None or int(record.get("version", -1)) != version:
+            return False
+        return (self.index.adopt(slot, version, str(record.get("scene", "")))
+                and self.index.commit(slot, version, now, summary))
 
     def commit_lease(self, slot: int, version: int, summary: dict, scene: str) -> list:
         """`commit`, then a lease for the writer's next sample of `scene` if one is free right

@@ -248,6 +248,18 @@ class Index:
         self.quarantined.pop(slot, None)
         return True
 
+    def adopt(self, slot: int, version: int, scene: str) -> bool:
+        """Take on lease (slot, version) of `scene` issued by an earlier coordinator of the store
+        (one that died while the writer wrote): only for a slot free since this index was built,
+        never leased, expired or quarantined here, so no other writer can have been given it."""
+        s = self.slots[slot]
+        if s.state != FREE or s.version != 0 or slot in self.quarantined:
+            return False
+        self._set(slot, Slot(state=WRITING, version=version, scene=scene))
+        self.leased[slot] = version
+        self.next_version = max(self.next_version, version + 1)
+        return True
+
     def abort(self, slot: int, version: int) -> bool:
         s = self.slots[slot]
         if s.state != WRITING or s.version != version:

@@ -66,7 +66,9 @@ class RuntimeConfig:
     (inside ``ray job submit``) or starts a Ray instance here with num_cpus CPUs (None: all).
     namespace: the Ray namespace holding the job's named actors. render_per_step: local mode's
     triplets rendered per learner step. learner_num_cpus / learner_num_gpus: the learner actor's
-    resources (None GPUs: 1 when the cluster has a GPU). dashboard: start Ray's dashboard with a
+    resources (None GPUs: 1 when the cluster has a GPU). learner_max_restarts: how often the
+    driver starts a new learner actor, from the newest checkpoint, when its process dies (-1:
+    always). dashboard: start Ray's dashboard with a
     Ray started here, bound to dashboard_host. max_seconds: stop (checkpointed) after this many wall
     seconds of training, counted from the learner's first step (once the buffer holds min_fill). status_every: seconds between progress lines. verify_batches: re-check every batch's
     crc32 against its meta row in the learner (counts torn reads; costs a little CPU)."""
@@ -77,6 +79,7 @@ class RuntimeConfig:
     num_cpus: int | None = field(default=None, metadata={"range": "[1, inf)"})
     learner_num_cpus: float = field(default=1.0, metadata={"range": "[0, inf)"})
     learner_num_gpus: float | None = field(default=None, metadata={"range": "[0, inf)"})
+    learner_max_restarts: int = field(default=3, metadata={"range": "[-1, inf)"})
     dashboard: bool = True
     dashboard_host: str = "127.0.0.1"
     max_seconds: float | None = field(default=None, metadata={"range": "(0, inf)"})

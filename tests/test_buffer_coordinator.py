@@ -184,6 +184,60 @@ def test_reopen_rebuilds_the_index_and_counters(url):
     again.close()
 
 
+class _RestartedBeforeCommit:
+    """What a writer talks to when its coordinator dies between the lease and the commit: leases
+    come from `old`, the commit goes to a coordinator of the same store opened only then."""
+
+    def __init__(self, old, reopen) -> None:
+        self.old, self.reopen, self.new = old, reopen, None
+
+    def lease(self, scene, timeout=None):
+        return self.old.lease(scene, timeout=timeout)
+
+    def commit(self, slot, version, summary):
+        self.new = self.reopen()
+        return self.new.commit(slot, version, summary)
+
+    def report_rejected(self, scene, count, reason):
+        self.old.report_rejected(scene, count, reason)
+
+
+def test_a_restarted_coordinator_takes_on_the_leases_of_the_one_before(url):
+    from buffer.reader import read_valid
+    old = _coordinator(url, capacity=4)
+    for i in range(2):
+        Writer(old.store, old).write(token_record(i + 1, "a", H, W))
+    # restarted after the write, before the commit: the rebuilt index lists the complete sample
+    route = _RestartedBeforeCommit(old, lambda: _coordinator(url, capacity=4))
+    slot = Writer(old.store, route).write(token_record(3, "b", H, W))
+    first = route.new
+    ready = {s: v for s, state, v, _ in first.index_table() if state == READY}
+    assert slot in ready and read_valid(first.store, slot, ready[slot]) is not None
+    # restarted while the writer wrote (its meta row was cleared when the new index was built)
+    slot, version = first.lease("b")
+    again = _coordinator(url, capacity=4)
+    record = token_record(4, "b", H, W)
+    row = dict(record["meta"], slot=slot, version=version, inserted=time.time(), summary=SUMMARY)
+    again.store.write_slot(slot, {k: v for k, v in record.items() if k != "meta"}, row, checksums=True)
+    assert again.commit(slot, version, SUMMARY)
+    assert [slot, READY, version, "b"] in again.index_table()
+    assert read_valid(again.store, slot, version) is not None
+    assert again.stats()["scenes"]["b"]["inserts"] >= 1
+    assert again.lease("a")[1] > version          # versions stay unique
+    # a lease whose slot the new coordinator gave to another writer meanwhile is refused
+    slot, version = again.lease("b")
+    again.store.write_meta(slot, None)             # the write's first step: the row cleared
+    third = _coordinator(url, capacity=4)
+    taken = third.lease("a")
+    assert taken[0] == slot                         # the only free slot
+    again.store.write_slot(slot, {k: v for k, v in record.items() if k != "meta"}, dict(row, version=version),
+                           checksums=True)
+    assert not third.commit(slot, version, SUMMARY)
+    assert [slot, WRITING, taken[1], "a"] in third.index_table()
+    for c in (old, first, again, third):
+        c.close()
+
+
 def _scan_victim(index, scene):
     """The eviction rule by a scan of every slot: the lowest free slot, else the oldest ready
     slot of the scene holding most slots (ready or being written; ties: `scene`, then the

@@ -115,7 +115,7 @@ def test_hub_counts_restarts_and_stops_workers(tmp_path):
         console.print(stats_live.view(stats))                           # the `nsf stats --watch` view
         text = console.file.getvalue()
         assert "s#0" in text and "exited" in text and "learner" in text
-        assert hub.heartbeat("unknown#0", {}) is False
+        assert hub.heartbeat("unknown#0", {}) is None     # not registered here: the worker registers again
     finally:
         hub.close()
 

@@ -2,13 +2,16 @@
 
 - ``coordinator``: a named, detached `HubActor` (the buffer Coordinator + the job registry) in
   the job's namespace (default ``nsf``); `nsf attach`, `nsf detach` and `nsf stats --address`
-  find it with ``ray.get_actor``. It exports the job's Ray metrics.
+  find it with ``ray.get_actor``. It exports the job's Ray metrics. Ray restarts it whenever its
+  process dies: it rebuilds the index from the store, takes on the leases of writes in flight
+  (Coordinator.commit) and the workers register again with their next heartbeat.
 - ``worker:<scene>#<i>``: a named, detached `WorkerActor` per scene worker, restarted by Ray
   (max_restarts) when its process dies; its constructor starts the render loop on a thread, so
   a restarted worker resumes producing by itself. It writes samples straight into the Zarr
   store with buffer.Writer; only slot ids, versions and summaries go through Ray.
 - the `LearnerActor` (a GPU when the cluster has one) reads batches with buffer.Reader and
-  trains in chunks the driver asks for, so the driver can stop it between chunks.
+  trains in chunks the driver asks for, so the driver can stop it between chunks. When its
+  process dies the driver starts a new one from the newest checkpoint (runtime.learner_max_restarts).
 Every argument crossing Ray is a plain value (configs as dicts), never a pickled object of ours.
 """
 from __future__ import annotations
@@ -113,9 +116,18 @@ class WorkerActor:
         self.worker_id, self.scene, self.root, self.index = worker_id, scene, scene_root, index
         self.config = from_dict(JobConfig, job)
         self.hub = ray.get_actor(HUB_NAME, namespace=self.config.runtime.namespace)
-        info = {"pid": os.getpid(), "node": ctx.get_node_id(), "ip": ray.util.get_node_ip_address(), "index": index}
-        self.restarts = ray.get(self.hub.register_worker.remote(worker_id, scene, info))
+        self.info = {"pid": os.getpid(), "node": ctx.get_node_id(), "ip": ray.util.get_node_ip_address(), "index": index}
+        self.restarts = ray.get(self.hub.register_worker.remote(worker_id, scene, self.info))
         threading.Thread(target=self._loop, name="nsf-worker", daemon=True).start()
+
+    def _heartbeat(self, hub, stats: dict) -> bool:
+        """Send the counters -> whether to keep running; registers again with a hub restarted
+        since (its registry starts empty)."""
+        keep = hub.heartbeat(self.worker_id, stats)
+        if keep is None:
+            hub.register_worker(self.worker_id, self.scene, self.info)
+            keep = hub.heartbeat(self.worker_id, stats)
+        return bool(keep)
 
     def _loop(self) -> None:
         import torch
@@ -131,15 +143,15 @@ class WorkerActor:
             worker = SceneWorker(self.root, w.triplets, device=device, seed=seed, renderer=w.renderer)
             b = self.config.buffer
             writer = Writer(Store.open(b.url, storage_options=b.storage_options or None), hub)
-            keep = hub.heartbeat(self.worker_id, worker.stats())
+            keep = self._heartbeat(hub, worker.stats())
             while keep:
                 record = worker.next_triplet()
                 try:
                     while keep and writer.write(record, timeout=w.write_timeout) is None:
-                        keep = hub.heartbeat(self.worker_id, worker.stats())
+                        keep = self._heartbeat(hub, worker.stats())
                 except RecordRejected as e:  # counted by the hub per scene and reason; the next one
                     print(f"nsf worker {self.worker_id}: {e}", file=sys.stderr, flush=True)
-                keep = keep and hub.heartbeat(self.worker_id, worker.stats())
+                keep = keep and self._heartbeat(hub, worker.stats())
             hub.worker_exited(self.worker_id)
         except Exception as e:  # noqa: BLE001 - reported to the hub, shown by nsf stats
             try:
@@ -316,9 +328,11 @@ def run_ray(config: JobConfig, workspace: str | Path, resume: bool = False) -> d
     began = time.monotonic()
     job = to_dict(config)
     _take_over(rt.namespace, resume)
+    # restarted whenever its process dies: it rebuilds the index from the store, takes on the
+    # leases in flight and the workers register again
     hub = ray.remote(HubActor).options(name=HUB_NAME, namespace=rt.namespace, lifetime="detached",
                                        max_concurrency=64, num_cpus=0,
-                                       max_restarts=3, max_task_retries=3).remote(to_dict(config.buffer), job)
+                                       max_restarts=-1, max_task_retries=-1).remote(to_dict(config.buffer), job)
     get(hub.ping.remote())
     gpus = rt.learner_num_gpus
     if gpus is None:
@@ -337,22 +351,34 @@ def run_ray(config: JobConfig, workspace: str | Path, resume: bool = False) -> d
         for name, root in roots.items():
             for i in range(config.workers.per_scene):
                 start_worker(hub, config, job, name, root, i)
-        learner = ray.remote(LearnerActor).options(num_cpus=rt.learner_num_cpus, num_gpus=gpus,
-                                                   max_restarts=0).remote(job, str(run_dir(config, workspace)), resume)
-        opened = learner.open.remote()
-        while not ray.wait([opened], timeout=rt.status_every)[0]:
-            print(f"nsf run: the learner has not started yet: {shortfall(learner_demand) or 'starting'}", flush=True)
-        figures = get(opened)
         ticker = Ticker(rt.status_every)
         first_step = None
+        restarts = 0
         with stop_on_signals() as stop:
-            while figures["steps"] < config.learner.steps:
-                # As in local mode, the time budget counts training only (from the first step).
-                trained = time.monotonic() - began - (first_step or 0.0)
-                if stop.is_set() or (rt.max_seconds and first_step and trained > rt.max_seconds):
-                    stopped = True
-                    break
-                figures = get(learner.train.remote(CHUNK_SECONDS))
+            while True:
+                try:
+                    if learner is None:   # a new one resumes from the newest checkpoint
+                        learner, figures = _start_learner(job, run_dir(config, workspace), resume or restarts > 0,
+                                                          gpus, learner_demand)
+                    # As in local mode, the time budget counts training only (from the first step).
+                    trained = time.monotonic() - began - (first_step or 0.0)
+                    if figures["steps"] >= config.learner.steps:
+                        break
+                    if stop.is_set() or (rt.max_seconds and first_step and trained > rt.max_seconds):
+                        stopped = True
+                        break
+                    figures = get(learner.train.remote(CHUNK_SECONDS))
+                except RayActorError as e:
+                    if restarts == rt.learner_max_restarts:
+                        raise
+                    restarts += 1
+                    print(f"nsf run: the learner actor died ({str(e).splitlines()[0][:120]}); starting a new one "
+                          f"from the newest checkpoint (restart {restarts})", flush=True)
+                    if learner is not None:
+                        ray.kill(learner)
+                    learner = None
+                    continue
+                figures["restarts"] = restarts
                 if figures["steps"] > 0:
                     first_step = first_step or time.monotonic() - began
                 hub.report_learner.remote(figures)
@@ -371,6 +397,18 @@ def run_ray(config: JobConfig, workspace: str | Path, resume: bool = False) -> d
             "stopped": stopped, "run_dir": str(run_dir(config, workspace)), "learner": stats["learner"],
             "workers": stats["workers"], "inserts": stats["inserts"], "seconds": time.monotonic() - began,
             "first_step_seconds": first_step}
+
+
+def _start_learner(job: dict, folder: Path, resume: bool, gpus: float, demand: dict) -> tuple:
+    """A LearnerActor training into `folder` (resume: from its newest checkpoint), opened ->
+    (actor, its first figures); says every status_every s while Ray has not started it."""
+    rt = from_dict(JobConfig, job).runtime
+    learner = ray.remote(LearnerActor).options(num_cpus=rt.learner_num_cpus, num_gpus=gpus,
+                                               max_restarts=0).remote(job, str(folder), resume)
+    opened = learner.open.remote()
+    while not ray.wait([opened], timeout=rt.status_every)[0]:
+        print(f"nsf run: the learner has not started yet: {shortfall(demand) or 'starting'}", flush=True)
+    return learner, get(opened)
 
 
 def _shutdown(hub, learner, namespace: str) -> dict:

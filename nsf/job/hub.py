@@ -54,12 +54,13 @@ class JobHub(Coordinator):
                                        **dict(info)}
             return restarts
 
-    def heartbeat(self, worker_id: str, stats: dict) -> bool:
-        """A worker's counters (SceneWorker.stats()); -> False when it should stop."""
+    def heartbeat(self, worker_id: str, stats: dict) -> bool | None:
+        """A worker's counters (SceneWorker.stats()); -> False when it should stop, None when this
+        hub does not know it (a restarted hub starts with an empty registry): register again."""
         with self.lock:
             w = self.workers.get(worker_id)
             if w is None:
-                return False
+                return None
             w.update(stats, last_seen=time.time())
             if w["state"] == "starting":
                 w["state"] = "running"
