@@ -19,33 +19,25 @@ The group attribute ``nsf_buffer`` declares the schema version, capacity, sample
 row bytes, compression and the checksum (XXH3-64 of each array's bytes).
 
 Slot I/O bypasses zarr's Array indexing (its per-chunk pipeline costs milliseconds per slot):
-`SlotChunks` encodes and decodes a whole chunk with the array's own codec chain (bytes, then
-Blosc-LZ4 or nothing) and moves it through the array's own zarr store (`StorePath.set/get`,
-or their synchronous forms where the store has them), so every URL zarr supports works and
-zarr itself reads and writes the same chunks.
+`buffer.chunks` encodes and decodes a whole chunk with the array's own codec chain (bytes, then
+Blosc-LZ4 or nothing) and moves it through the array's own zarr store with `buffer.zarr_adapter`,
+the one module that uses zarr internals; this one uses zarr's public API only.
 """
 from __future__ import annotations
 
-import asyncio
 import os
 import struct
 import time
 from pathlib import Path
-from typing import Any, Iterable, Iterator
+from typing import Any, Iterator
 
 import msgpack
-import numcodecs
 import numpy as np
 import xxhash
 import zarr
-from zarr.abc.store import SupportsSyncStore
-from zarr.codecs import BloscCodec, BytesCodec
-from zarr.codecs.blosc import BloscShuffle
-from zarr.codecs.bytes import Endian
-from zarr.core.buffer import Buffer, default_buffer_prototype
-from zarr.core.sync import sync  # run a coroutine on zarr's own event loop
-from zarr.storage import LocalStore, StorePath
+from zarr.codecs import BloscCodec
 
+from buffer.chunks import SlotChunks, Stage, get_chunks, put_chunks
 from buffer.errors import BufferError
 from buffer.validate import layout_problem
 
@@ -98,119 +90,6 @@ def decode_row(row: np.ndarray) -> dict | None:
     return record
 
 
-_SHUFFLE = {BloscShuffle.noshuffle: numcodecs.Blosc.NOSHUFFLE, BloscShuffle.shuffle: numcodecs.Blosc.SHUFFLE,
-            BloscShuffle.bitshuffle: numcodecs.Blosc.BITSHUFFLE}
-
-
-class SlotChunks:
-    """Whole-chunk I/O of one zarr v3 array chunked one slot per chunk along axis 0, with the
-    codec chain `Store.create` gives it: little-endian bytes, optionally followed by Blosc.
-
-    in_place (sample arrays, not meta rows): on a writable local directory a chunk is
-    written straight into a new file at its key (the old file unlinked first), as zarr would
-    lay it out, instead of zarr's write-to-temporary-and-rename, which made chunk writes
-    markedly slower (benchmarks/README.md, "Figures behind the code"). Readers need no atomic chunk: a chunk read
-    mid-write fails its checksum (or its decode) and is dropped, and a writer clears the
-    slot's meta row before it touches any chunk, so a crash leaves no row claiming one."""
-
-    def __init__(self, array: zarr.Array, url: str, in_place: bool = False) -> None:
-        codecs = array.metadata.codecs
-        ok = (isinstance(codecs[0], BytesCodec) and codecs[0].endian in (None, Endian.little)
-              and all(isinstance(c, BloscCodec) for c in codecs[1:]) and len(codecs) <= 2)
-        if not ok or array.chunks[1:] != array.shape[1:] or array.chunks[0] != 1:
-            raise BufferError(f"{url}: array '{array.basename}' has codecs {codecs} and chunks {array.chunks}; "
-                              f"this buffer code reads only stores it created (use a new buffer path)")
-        self.path = array.async_array.store_path
-        self.key = array.metadata.encode_chunk_key
-        self.dtype = np.dtype(array.dtype).newbyteorder("<")
-        self.shape = tuple(array.shape[1:])
-        self.nbytes = int(np.prod(self.shape)) * self.dtype.itemsize
-        self.fill = array.metadata.fill_value
-        blosc = codecs[1] if len(codecs) == 2 else None
-        self.blosc = None if blosc is None else numcodecs.Blosc(
-            cname=blosc.cname.value, clevel=blosc.clevel, shuffle=_SHUFFLE[BloscShuffle(blosc.shuffle)],
-            blocksize=blosc.blocksize, typesize=blosc.typesize)
-        self.prototype = default_buffer_prototype()
-        store = self.path.store
-        local = in_place and isinstance(store, LocalStore) and not store.read_only
-        self.folder = Path(store.root) / self.path.path if local else None
-
-    def put(self, slot: int, value: Buffer | None) -> None:
-        """Store (None: delete) the chunk of `slot` synchronously (a store with synchronous I/O)."""
-        if value is None:
-            self.where(slot).delete_sync()
-            return
-        if self.folder is None:
-            self.where(slot).set_sync(value)
-            return
-        file = self.folder / self.key((slot,) + (0,) * len(self.shape))
-        try:  # a new file, not the old one truncated: ext4 flushes a file truncated to 0 on close
-            os.unlink(file)
-        except FileNotFoundError:
-            pass
-        try:
-            handle = open(file, "wb")
-        except FileNotFoundError:  # a store made with the "/" key separator: nested folders
-            file.parent.mkdir(parents=True, exist_ok=True)
-            handle = open(file, "wb")
-        with handle:
-            handle.write(value.as_buffer_like())
-
-    def where(self, slot: int) -> StorePath:
-        """The store path of the chunk of `slot`."""
-        return self.path / self.key((slot,) + (0,) * len(self.shape))
-
-    def encode(self, value: np.ndarray) -> Buffer:
-        """The stored bytes of a chunk holding `value` (no copy without compression)."""
-        flat = np.ascontiguousarray(value, dtype=self.dtype).reshape(-1).view(np.uint8)  # [nbytes]
-        if self.blosc is not None:
-            return self.prototype.buffer.from_bytes(self.blosc.encode(flat))
-        return self.prototype.buffer.from_array_like(flat)
-
-    def decode(self, stored: Buffer | None) -> np.ndarray:
-        """The slot's array (read-only view when uncompressed; the fill value when no chunk)."""
-        if stored is None:
-            return np.full(self.shape, self.fill, self.dtype)
-        raw = stored.as_numpy_array()
-        if self.blosc is not None:
-            raw = self.blosc.decode(raw)
-        if len(raw) != self.nbytes:
-            raise ValueError(f"chunk holds {len(raw)} bytes, expected {self.nbytes}")
-        return np.frombuffer(raw, self.dtype).reshape(self.shape)
-
-
-def put_chunks(slot: int, stages: Iterable[list[tuple[SlotChunks, Buffer | None]]], direct: bool) -> None:
-    """Store encoded chunks of `slot` stage after stage. direct (a store with synchronous I/O,
-    such as a local directory): one after another in this thread, since on busy CPUs the
-    thread hops of zarr's event loop cost more than concurrent writes save; else the chunks
-    of a stage concurrently on zarr's loop (remote stores), one trip for all stages. `stages`
-    may be lazy: a direct store encodes each stage just before writing it. A None value
-    deletes the chunk."""
-    if direct:
-        for stage in stages:
-            for chunks, value in stage:
-                chunks.put(slot, value)
-        return
-
-    async def put() -> None:
-        for stage in stages:
-            await asyncio.gather(*(chunks.where(slot).set(value) if value is not None else chunks.where(slot).delete()
-                                   for chunks, value in stage))
-
-    sync(put())
-
-
-def get_chunks(slot: int, sources: list[SlotChunks], direct: bool) -> list[Buffer | None]:
-    """The stored chunks of `slot` in `sources` (None where absent); `direct` as in `put_chunks`."""
-    if direct:
-        return [chunks.where(slot).get_sync(prototype=chunks.prototype) for chunks in sources]
-
-    async def get() -> list[Buffer | None]:
-        return await asyncio.gather(*(chunks.where(slot).get(chunks.prototype) for chunks in sources))
-
-    return sync(get())
-
-
 def _describe(schema: dict) -> str:
     return (f"schema {schema.get('schema')}, capacity {schema.get('capacity')}, "
             f"height {schema.get('height')}, width {schema.get('width')}, meta_bytes {schema.get('meta_bytes')}")
@@ -253,7 +132,7 @@ class Store:
             raise BufferError(f"{url}: buffer group lacks array {e}; the store is damaged or not a buffer") from None
         self.chunks = {name: SlotChunks(array, url, in_place=True) for name, array in self.arrays.items()}
         self.meta_chunks = SlotChunks(self.meta, url)
-        self.direct = isinstance(group.store, SupportsSyncStore)  # local directory, zarr's MemoryStore
+        self.direct = self.meta_chunks.raw.synchronous  # local directory, zarr's MemoryStore
 
     # -- opening ---------------------------------------------------------------------------
     @staticmethod
@@ -395,15 +274,15 @@ class Store:
         put_chunks(slot, [self._encode_arrays(arrays)], self.direct)
         return sum(arrays[name].nbytes for name in ARRAYS)
 
-    def _encode_arrays(self, arrays: dict[str, np.ndarray]) -> list[tuple[SlotChunks, Buffer]]:
+    def _encode_arrays(self, arrays: dict[str, np.ndarray]) -> Stage:
         return [(self.chunks[name], self.chunks[name].encode(arrays[name])) for name in ARRAYS]
 
-    def _encode_row(self, record: dict | None) -> list[tuple[SlotChunks, Buffer | None]]:
+    def _encode_row(self, record: dict | None) -> Stage:
         """The stage that writes the meta row of `record`. None (clear) deletes the row's chunk
         where the store can (zarr then reads the fill value 0: the empty row), so the next row
         is written to a free name: replacing a file by rename makes ext4 flush the new one,
         which costs many times the write itself (benchmarks/README.md, "Figures behind the code")."""
-        if record is None and self.group.store.supports_deletes:
+        if record is None and self.meta_chunks.raw.deletes:
             return [(self.meta_chunks, None)]
         return [(self.meta_chunks, self.meta_chunks.encode(encode_row(record, self.meta_bytes)))]
 
@@ -427,10 +306,10 @@ class Store:
             if checksums:
                 crc[name] = checksum(arrays[name])
 
-        def row() -> list[tuple[SlotChunks, Buffer | None]]:  # after every array: it holds their hashes
+        def row() -> Stage:  # after every array: it holds their hashes
             return self._encode_row(dict(record, crc=crc) if checksums else record)
 
-        def direct_stages() -> Iterator[list[tuple[SlotChunks, Buffer | None]]]:  # lazily: write, hash, next
+        def direct_stages() -> Iterator[Stage]:  # lazily: write, hash, next
             yield self._encode_row(None)
             for name in ARRAYS:
                 yield [(self.chunks[name], self.chunks[name].encode(arrays[name]))]

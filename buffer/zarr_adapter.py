@@ -1,0 +1,122 @@
+"""The one module that uses zarr internals: the stored (encoded) bytes of one array's chunks.
+
+The buffer's slot I/O (`buffer.chunks`) moves whole encoded chunks past zarr's Array indexing,
+which costs milliseconds per slot. What that needs from zarr beyond its public API (a store
+path per array, its chunk key encoding, synchronous store I/O, zarr's event loop, where a
+local store keeps a chunk's file) lives here and nowhere else, so a zarr release that moves
+any of it needs a change in this module only; tests/test_zarr_adapter.py exercises each
+function here against the installed zarr and names the one that broke. Everything else in
+the buffer uses zarr's public API (open_group, create_array, array indexing, attributes).
+
+Chunks are addressed by slot: the chunk at grid position (slot, 0, ..., 0), as in an array
+chunked one slot per chunk along axis 0. Chunk bytes are what the store holds, after the
+array's codec chain (uint8 [n] or bytes in, uint8 [n] out).
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any, Coroutine, TypeVar
+
+import numpy as np
+import zarr
+
+try:
+    from zarr.abc.store import SupportsSyncStore
+    from zarr.core.buffer import default_buffer_prototype
+    from zarr.core.sync import sync
+    from zarr.storage import LocalStore
+except ImportError as e:  # a zarr release moved them: say where to adapt, not just what is missing
+    raise ImportError(f"zarr {zarr.__version__}: buffer/zarr_adapter.py cannot import {e.name} ({e}); this "
+                      f"module is the one place that uses zarr internals: adapt it to this zarr release") from e
+
+T = TypeVar("T")
+
+
+def run(coroutine: Coroutine[Any, Any, T]) -> T:
+    """Run `coroutine` on zarr's own event loop (where its stores' async I/O runs) and return its result."""
+    return sync(coroutine)
+
+
+class ArrayChunks:
+    """Raw chunk I/O of one zarr v3 array in its own store (so every URL zarr supports works
+    and zarr itself reads and writes the same chunks).
+
+    Attributes from the array's metadata: name, dtype (numpy), shape, chunk_shape,
+    fill_value, codecs (the codec chain as zarr.json spells it: a tuple of {"name",
+    "configuration"} maps), synchronous (the store has synchronous I/O: `read` / `write` /
+    `delete` work; every store has the async forms), deletes (the store can delete a chunk),
+    in_place (asked for, and the store is a writable local directory).
+
+    in_place: `write` writes a chunk straight into a new file at its key (the old file
+    unlinked first), as zarr lays it out, instead of zarr's write-to-temporary-and-rename;
+    a reader can then see a partly written chunk."""
+
+    def __init__(self, array: zarr.Array, in_place: bool = False) -> None:
+        meta = array.metadata.to_dict()
+        self.name = array.basename
+        self.dtype = np.dtype(array.dtype)
+        self.shape = tuple(array.shape)
+        self.chunk_shape = tuple(array.chunks)
+        self.fill_value = array.fill_value
+        self.codecs = tuple(dict(c) for c in meta["codecs"])
+        self._path = array.store_path
+        self._encode_key = array.metadata.encode_chunk_key
+        self._zeros = (0,) * (len(self.shape) - 1)
+        self._prototype = default_buffer_prototype()
+        store = self._path.store
+        self.synchronous = isinstance(store, SupportsSyncStore)
+        self.deletes = bool(store.supports_deletes)
+        self.in_place = in_place and isinstance(store, LocalStore) and not store.read_only
+        self._folder = Path(store.root) / self._path.path if self.in_place else None
+
+    def key(self, slot: int) -> str:
+        """The store key of the chunk of `slot`, relative to the array (``c.7.0.0.0``)."""
+        return self._encode_key((slot,) + self._zeros)
+
+    def _buffer(self, data: bytes | np.ndarray):
+        if isinstance(data, np.ndarray):
+            return self._prototype.buffer.from_array_like(data.reshape(-1).view(np.uint8))
+        return self._prototype.buffer.from_bytes(data)
+
+    @staticmethod
+    def _bytes(stored) -> np.ndarray | None:
+        return None if stored is None else stored.as_numpy_array()
+
+    def read(self, slot: int) -> np.ndarray | None:
+        """The stored bytes of the chunk of `slot` (uint8 [n]), None when there is none."""
+        return self._bytes((self._path / self.key(slot)).get_sync(prototype=self._prototype))
+
+    def write(self, slot: int, data: bytes | np.ndarray) -> None:
+        """Store `data` (bytes, or a contiguous uint8 array) as the chunk of `slot`."""
+        if self._folder is None:
+            (self._path / self.key(slot)).set_sync(self._buffer(data))
+            return
+        file = self._folder / self.key(slot)
+        try:  # a new file, not the old one truncated: ext4 flushes a file truncated to 0 on close
+            os.unlink(file)
+        except FileNotFoundError:
+            pass
+        try:
+            handle = open(file, "wb")
+        except FileNotFoundError:  # a key encoding with "/" separators: nested folders
+            file.parent.mkdir(parents=True, exist_ok=True)
+            handle = open(file, "wb")
+        with handle:
+            handle.write(data)
+
+    def delete(self, slot: int) -> None:
+        """Delete the chunk of `slot` (zarr then reads the fill value there)."""
+        (self._path / self.key(slot)).delete_sync()
+
+    async def read_async(self, slot: int) -> np.ndarray | None:
+        """`read` for any store, on zarr's event loop (`run`)."""
+        return self._bytes(await (self._path / self.key(slot)).get(self._prototype))
+
+    async def write_async(self, slot: int, data: bytes | np.ndarray) -> None:
+        """`write` for any store, on zarr's event loop (`run`); never in place."""
+        await (self._path / self.key(slot)).set(self._buffer(data))
+
+    async def delete_async(self, slot: int) -> None:
+        """`delete` for any store, on zarr's event loop (`run`)."""
+        await (self._path / self.key(slot)).delete()
