@@ -28,8 +28,9 @@ def shared_data() -> Path:
 @pytest.fixture(autouse=True, scope="session")
 def _threads():
     import torch
-    # NSF_TORCH_THREADS=1 helps when other jobs share the cores (oversubscription is slow).
-    threads = int(os.environ.get("NSF_TORCH_THREADS", max(1, min(2, os.cpu_count() or 1))))
+    # One thread unless NSF_TORCH_THREADS says otherwise: on shared cores two torch threads ran a
+    # step many times slower than one (benchmarks/README.md, Threads), and CI machines are shared.
+    threads = int(os.environ.get("NSF_TORCH_THREADS", 1))
     torch.set_num_threads(threads)
     # The CLI verbs called in-process (nsf/threads.py) and the tests' subprocesses default to it too.
     os.environ.setdefault("OMP_NUM_THREADS", str(threads))
