@@ -5,7 +5,9 @@ it can run in-process, behind `buffer.service` (a local socket) or as a Ray acto
 (give that actor max_concurrency > 1: `lease` and `sample` block). No image bytes pass
 through it. On construction it rebuilds its index from the store's meta rows and restores the
 counters of the last snapshot; a daemon thread writes a counter snapshot every
-`snapshot_seconds`. Timeouts are seconds; None waits without limit.
+`snapshot_seconds` of real time. Timeouts are seconds; None waits without limit. Times
+(lease deadlines, timeouts, blocked seconds, sample ages, counter history) come from `clock`
+(`buffer.clock`; unix seconds by default), which tests replace to move time without sleeping.
 """
 from __future__ import annotations
 
@@ -15,6 +17,7 @@ import time
 import numpy as np
 
 from buffer import stats as stats_mod
+from buffer.clock import Clock, WallClock
 from buffer.config import BufferConfig
 from buffer.errors import BufferError
 from buffer.index import READY, WRITING
@@ -24,18 +27,20 @@ from buffer.store import Store
 
 
 class Coordinator:
-    def __init__(self, config: BufferConfig, store: Store | None = None) -> None:
+    def __init__(self, config: BufferConfig, store: Store | None = None, clock: Clock | None = None) -> None:
         self.config = config
+        self.clock = clock if clock is not None else WallClock()
         self.store = store if store is not None else Store.open_or_create(config)
         shape = (self.store.capacity, self.store.height, self.store.width)
         if shape != (config.capacity, config.height, config.width):
             raise BufferError(f"{self.store.url}: store holds capacity {shape[0]}, height {shape[1]}, width {shape[2]} "
                               f"but the config asks for capacity {config.capacity}, height {config.height}, "
                               f"width {config.width}")
-        self.index, self.counters = stats_mod.rebuild(self.store)
+        self.index, self.counters = stats_mod.rebuild(self.store, self.clock.now())
         self.counters.history_seconds = config.snapshot_seconds
-        self.limiter = RateLimiter(config.min_fill, config.samples_per_insert, config.spi_error_margin)
-        self.limiter.inserts = self.index.count(READY)  # a reopened buffer's content counts as inserted
+        # a reopened buffer's content counts as inserted
+        self.limiter = RateLimiter(config.min_fill, config.samples_per_insert, config.spi_error_margin,
+                                   inserted=self.index.count(READY))
         self.sampler = make_sampler(config.sampler, config.recency_half_life)
         self.rng = np.random.default_rng(config.seed)
         self.cond = threading.Condition()
@@ -53,13 +58,13 @@ class Coordinator:
 
     def _wait(self, deadline: float | None) -> bool:
         """Wait for a change (or the next lease deadline); False once `deadline` has passed."""
-        now = time.time()
+        now = self.clock.now()
         if self.closed:
             raise BufferError(f"{self.store.url}: the buffer coordinator is closed")
         if deadline is not None and now >= deadline:
             return False
         wake = [t for t in (deadline, self.index.next_deadline()) if t is not None]
-        self.cond.wait(timeout=max(0.0, min(wake) - now) + 1e-3 if wake else None)
+        self.clock.wait(self.cond, max(0.0, min(wake) - now) + 1e-3 if wake else None)
         return True
 
     # -- writers ---------------------------------------------------------------------------
@@ -67,11 +72,11 @@ class Coordinator:
         """A [slot, version] to write a sample of `scene` into, or None after `timeout` seconds.
         Blocks while the rate limiter holds inserts back or every slot is being written."""
         scene = str(scene)
-        start = time.time()
+        start = self.clock.now()
         deadline = None if timeout is None else start + timeout
         with self.cond:
             while True:
-                now = time.time()
+                now = self.clock.now()
                 self._expire(now)
                 pending = self.index.count(WRITING)
                 if self.limiter.can_insert(self.index.count(READY), pending):
@@ -84,7 +89,7 @@ class Coordinator:
                         self.counters.add("insert_blocked_seconds", now - start)
                         return [slot, version]
                 if not self._wait(deadline):
-                    self.counters.add("insert_blocked_seconds", time.time() - start)
+                    self.counters.add("insert_blocked_seconds", self.clock.now() - start)
                     return None
 
     def commit(self, slot: int, version: int, summary: dict) -> bool:
@@ -94,7 +99,7 @@ class Coordinator:
         meta row; one whose meta row this index was rebuilt from is published already (True)."""
         slot, version = int(slot), int(version)
         with self.cond:
-            now = time.time()
+            now = self.clock.now()
             self._expire(now)
             if self.index.is_current(slot, version):
                 return True
@@ -102,7 +107,7 @@ class Coordinator:
                     or self._adopt(slot, version, now, dict(summary or {}))):
                 return False
             scene = self.index.slots[slot].scene
-            self.limiter.inserts += 1
+            self.limiter.on_insert()
             self.counters.add("inserts", scene=scene)
             self.counters.add("bytes_written", int((summary or {}).get("bytes", 0)), scene=scene)
             self.cond.notify_all()
@@ -154,16 +159,16 @@ class Coordinator:
                               f"{batch_size} at samples_per_insert {self.config.samples_per_insert}: readers and "
                               f"writers could both block; raise it to at least "
                               f"{(self.config.samples_per_insert + batch_size) / 2}")
-        start = time.time()
+        start = self.clock.now()
         deadline = None if timeout is None else start + timeout
         with self.cond:
             while True:
-                now = time.time()
+                now = self.clock.now()
                 self._expire(now)
                 if self.limiter.can_sample(self.index.count(READY), batch_size):
                     break
                 if not self._wait(deadline):
-                    self.counters.add("sample_blocked_seconds", time.time() - start)
+                    self.counters.add("sample_blocked_seconds", self.clock.now() - start)
                     return []
             picks = self.sampler(self.index, batch_size, self.rng)
             ages = []
@@ -174,7 +179,7 @@ class Coordinator:
                 self.counters.add("samples", scene=s.scene)
             self.counters.sampled(ages)
             self.counters.add("sample_blocked_seconds", now - start)
-            self.limiter.samples += batch_size
+            self.limiter.on_sample(batch_size)
             self.cond.notify_all()
             return [[slot, self.index.slots[slot].version] for slot in picks]
 
@@ -197,7 +202,7 @@ class Coordinator:
     # -- state -----------------------------------------------------------------------------
     def stats(self) -> dict:
         with self.cond:
-            now = time.time()
+            now = self.clock.now()
             self._expire(now)
             self.counters.tick(now, self.index.count(READY))
             out = stats_mod.summarize(self.index, self.counters, self.store.describe(),
@@ -208,13 +213,13 @@ class Coordinator:
     def index_table(self) -> list[list]:
         """[[slot, state, version, scene]] per slot (compare with a rebuilt index)."""
         with self.cond:
-            self._expire(time.time())
+            self._expire(self.clock.now())
             return self.index.table()
 
     def snapshot(self) -> None:
         """Write the counters to the store now (also done every snapshot_seconds)."""
         with self.cond:
-            now = time.time()
+            now = self.clock.now()
             self.counters.tick(now, self.index.count(READY))
             snap = self.counters.to_snapshot(now, self.index.next_version)
             snap["quarantined"] = sorted([slot, version] for slot, version in self.index.quarantined.items())
@@ -226,15 +231,15 @@ class Coordinator:
             self._snapshot_error = str(e)
 
     def _snapshot_loop(self) -> None:
-        due = time.time() + self.config.snapshot_seconds
+        due = time.monotonic() + self.config.snapshot_seconds
         while True:
             with self.cond:
-                while not self.closed and time.time() < due:
-                    self.cond.wait(due - time.time())
+                while not self.closed and time.monotonic() < due:
+                    self.cond.wait(due - time.monotonic())
                 if self.closed:
                     return
             self.snapshot()
-            due = time.time() + self.config.snapshot_seconds
+            due = time.monotonic() + self.config.snapshot_seconds
 
     def close(self) -> None:
         """Write a last snapshot, wake every waiter (they raise BufferError) and stop."""

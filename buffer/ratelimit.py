@@ -4,19 +4,30 @@ Let D = samples_per_insert * inserts - samples (sampled items, not batches). Bef
 `min_fill` slots are ready nothing is sampled and inserts are free. After that an insert is
 allowed while D (counting leases in flight as inserts) stays <= spi * min_fill + margin, and a
 batch of B while D - B >= spi * min_fill - margin; the side that runs ahead blocks. With
-samples_per_insert = 0 only the minimum fill applies. The limiter holds counts only; the
-coordinator waits on its condition variable and asks `can_insert` / `can_sample` again.
+samples_per_insert = 0 only the minimum fill applies. The limiter keeps the counts (the
+coordinator reports each commit with `on_insert` and each sampled batch with `on_sample`);
+the coordinator waits on its condition variable and asks `can_insert` / `can_sample` again.
 """
 from __future__ import annotations
 
 
 class RateLimiter:
-    def __init__(self, min_fill: int, samples_per_insert: float, error_margin: float) -> None:
+    """`inserted`: inserts counted from the start (a reopened buffer's ready slots)."""
+
+    def __init__(self, min_fill: int, samples_per_insert: float, error_margin: float, inserted: int = 0) -> None:
         self.min_fill = min_fill
         self.spi = samples_per_insert
         self.margin = error_margin
-        self.inserts = 0
+        self.inserts = int(inserted)  # read-only outside: `on_insert` / `on_sample` count
         self.samples = 0
+
+    def on_insert(self) -> None:
+        """Count one committed insert (its lease was allowed by `can_insert`)."""
+        self.inserts += 1
+
+    def on_sample(self, batch: int) -> None:
+        """Count a sampled batch of `batch` items (allowed by `can_sample`)."""
+        self.samples += int(batch)
 
     def _diff(self, pending: int = 0) -> float:
         return self.spi * (self.inserts + pending) - self.samples
@@ -28,6 +39,7 @@ class RateLimiter:
         return self._diff(pending + 1) <= self.spi * self.min_fill + self.margin
 
     def can_sample(self, ready: int, batch: int) -> bool:
+        """May a batch of `batch` items be sampled, with `ready` slots ready?"""
         if ready < max(1, self.min_fill):
             return False
         if self.spi == 0:

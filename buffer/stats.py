@@ -92,8 +92,10 @@ class Counters:
                 "rejections": {k: dict(v) for k, v in self.rejections.items()}}
 
     @classmethod
-    def from_snapshot(cls, snapshot: dict | None, history_seconds: float = 10.0) -> "Counters":
-        counters = cls(history_seconds)
+    def from_snapshot(cls, snapshot: dict | None, history_seconds: float = 10.0,
+                      now: float | None = None) -> "Counters":
+        """Counters of `snapshot`; without one they start at `now` (unix seconds; None: time.time())."""
+        counters = cls(history_seconds, now)
         if snapshot:
             counters.started = float(snapshot.get("started", counters.started))
             for name, value in (snapshot.get("values") or {}).items():
@@ -178,14 +180,15 @@ def summarize(index: Index, counters: Counters, store_info: dict, target_spi: fl
     }
 
 
-def rebuild(store) -> tuple[Index, Counters]:
+def rebuild(store, now: float | None = None) -> tuple[Index, Counters]:
     """Index and counters of a store from its meta rows and its last snapshot (no job needed).
     Corrupt meta rows leave their slot free and are counted in `corrupt_rows`. A slot the
     snapshot lists as quarantined stays free and quarantined while its row names the same
-    version (the damaged sample is still there)."""
+    version (the damaged sample is still there). `now`: when the counters start without a
+    snapshot (None: time.time())."""
     index = Index(store.capacity)
     snapshot = store.read_snapshot()
-    counters = Counters.from_snapshot(snapshot)
+    counters = Counters.from_snapshot(snapshot, now=now)
     quarantined = {int(slot): int(version) for slot, version in (snapshot or {}).get("quarantined") or []}
     corrupt = 0
     for slot, record in enumerate(store.read_meta_rows()):

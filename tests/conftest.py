@@ -45,6 +45,32 @@ def url(request, tmp_path) -> str:
     return str(tmp_path / "buf")
 
 
+class FakeClock:
+    """A coordinator clock (`buffer.clock.Clock`) whose time moves only by `advance` or by a
+    wait, which returns at once having advanced by its timeout: leases expire and timeouts run
+    out without sleeping. For a test driving the coordinator from its own thread: a wait
+    without a timeout would never end, so it raises."""
+
+    def __init__(self, start: float = 1_000_000.0) -> None:
+        self.time = start
+
+    def now(self) -> float:
+        return self.time
+
+    def advance(self, seconds: float) -> None:
+        self.time += seconds
+
+    def wait(self, cond, seconds: float | None) -> None:
+        if seconds is None:
+            raise RuntimeError("a wait without a timeout on a FakeClock never ends: nothing else moves its time")
+        self.time += seconds
+
+
+@pytest.fixture
+def clock() -> FakeClock:
+    return FakeClock()
+
+
 @pytest.fixture(scope="session")
 def fitted_room(tmp_path_factory):
     """A dense handheld arc of a procedural room (24 views of 64x48) and its `tiny` NeRF with a

@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import json
 import re
-import time
 
 import fsspec
 import numpy as np
@@ -77,16 +76,18 @@ def test_buffer_check_of_a_missing_folder_is_an_error(tmp_path, capsys):
     assert not (tmp_path / "not").exists()                      # nothing created behind the user's back
 
 
-def test_stats_plot_axes_follow_the_data_and_label_every_line(tmp_path):
+def test_stats_plot_axes_follow_the_data_and_label_every_line(tmp_path, clock):
     url = str(tmp_path / "buf")
-    coordinator = Coordinator(BufferConfig(url=url, capacity=8, height=H, width=W, min_fill=1, snapshot_seconds=0.05))
+    coordinator = Coordinator(BufferConfig(url=url, capacity=8, height=H, width=W, min_fill=1, snapshot_seconds=0.05),
+                              clock=clock)
     writer = Writer(coordinator.store, coordinator)
     rng = np.random.default_rng(0)
     for i in range(6):
         record = token_record(i + 1, "near" if i % 2 else "far", H, W)
         record["disparity"][:] = rng.uniform(2.0, 28.0 if i % 2 else 10.0, (H, W))
         writer.write(record)
-        time.sleep(0.1)                                         # a few fill / rate snapshots
+        clock.advance(0.1)
+        coordinator.snapshot()                                  # a few fill / rate snapshots
     coordinator.close()
     fig = stats_view.figure(offline_stats(Store.open(url, read_only=True)))
     try:

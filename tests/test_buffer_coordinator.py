@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import random
-import threading
 import time
 from collections import Counter
 
@@ -19,9 +18,9 @@ H, W = 16, 24
 SUMMARY = {"bytes": 10}
 
 
-def _coordinator(url, **kw):
+def _coordinator(url, clock=None, **kw):
     return Coordinator(BufferConfig(**{"url": url, "capacity": 12, "height": H, "width": W, "min_fill": 1,
-                                       "seed": 0, **kw}))
+                                       "seed": 0, **kw}), clock=clock)
 
 
 def _insert(c, scene):
@@ -58,12 +57,14 @@ def test_eviction_is_oldest_first_within_a_scene(url):
     c.close()
 
 
-def test_expired_lease_frees_the_slot(url):
-    c = _coordinator(url, capacity=2, lease_seconds=0.2)
+def test_expired_lease_frees_the_slot(url, clock):
+    c = _coordinator(url, clock, capacity=2, lease_seconds=0.2)
     _insert(c, "a")
     slot, version = c.lease("a")
     assert slot == 1
-    time.sleep(0.3)
+    clock.advance(0.19)
+    assert c.index_table()[1][1] == "writing"  # not yet
+    clock.advance(0.02)
     assert not c.commit(slot, version, SUMMARY)  # too late: the lease expired
     stats = c.stats()
     assert stats["expired_leases"] == 1 and stats["writing"] == 0 and stats["ready"] == 1
@@ -88,22 +89,37 @@ def test_expiry_takes_only_leases_past_their_deadline():
     assert [s.state for s in index.slots].count(READY) == 1 and index.slots[1].state == READY
 
 
-def test_abort_and_lease_timeout(url):
-    c = _coordinator(url, capacity=2)
+def test_abort_and_lease_timeout(url, clock):
+    c = _coordinator(url, clock, capacity=2, lease_seconds=60.0)
     a, b = c.lease("a"), c.lease("a")
-    t0 = time.time()
+    t0 = clock.now()
     assert c.lease("a", timeout=0.2) is None  # every slot is being written
-    assert time.time() - t0 >= 0.2
+    assert 0.2 <= clock.now() - t0 < 0.21  # it waited out its timeout, not a lease's deadline
     assert c.abort(*a) and not c.abort(*a)
     assert c.lease("a", timeout=0.2)[0] == a[0]
-    assert c.stats()["blocked_seconds"]["insert"] >= 0.2
+    assert c.stats()["blocked_seconds"]["insert"] == clock.now() - t0  # the wait, then none
     c.close()
 
 
-def test_sample_waits_for_min_fill(url):
-    c = _coordinator(url, min_fill=3)
+def test_a_blocked_lease_gets_the_slot_of_a_lease_that_expires(url, clock):
+    c = _coordinator(url, clock, capacity=2, lease_seconds=5.0)
+    first = c.lease("a")
+    clock.advance(1.0)
+    c.lease("a")
+    t0 = clock.now()
+    slot, version = c.lease("a")  # no timeout: waits until the first lease's deadline
+    assert slot == first[0] and version > first[1]
+    assert 4.0 <= clock.now() - t0 < 4.01
+    stats = c.stats()
+    assert stats["expired_leases"] == 1 and stats["writing"] == 2
+    c.close()
+
+
+def test_sample_waits_for_min_fill(url, clock):
+    c = _coordinator(url, clock, min_fill=3)
     _insert(c, "a"), _insert(c, "a")
     assert c.sample(2, timeout=0.1) == []
+    assert c.stats()["blocked_seconds"]["sample"] >= 0.1
     _insert(c, "a")
     pairs = c.sample(2, timeout=1)
     assert len(pairs) == 2 and all(c.is_current(s, v) for s, v in pairs)
@@ -125,38 +141,29 @@ def test_scene_balanced_and_recency_samplers(url):
     recent.close()
 
 
-def test_rate_limiter_holds_samples_per_insert(url):
-    spi, margin, min_fill, batch = 2.0, 6.0, 4, 4
-    c = _coordinator(url, samples_per_insert=spi, spi_error_margin=margin, min_fill=min_fill)
-    stop = threading.Event()
-    worst = [0.0]
-
-    def write():
-        while not stop.is_set():
-            pair = c.lease("a", timeout=0.1)
-            if pair:
-                c.commit(*pair, SUMMARY)
-
-    def read():
-        while not stop.is_set():
-            c.sample(batch, timeout=0.1)
-            with c.cond:
-                if c.limiter.inserts >= min_fill:
-                    drift = spi * (c.limiter.inserts - min_fill) - c.limiter.samples
-                    worst[0] = max(worst[0], abs(drift))
-
-    threads = [threading.Thread(target=write), threading.Thread(target=write), threading.Thread(target=read)]
-    for t in threads:
-        t.start()
-    time.sleep(1.5)
-    stop.set()
-    for t in threads:
-        t.join()
+def test_rate_limiter_holds_samples_per_insert(url, clock):
+    """spi 2, margin 6, min_fill 4: inserts are free up to 4 ready, then allowed while
+    2 * inserts - samples <= 2 * 4 + 6; a batch of 4 while 2 * inserts - samples - 4 >= 2 * 4 - 6."""
+    c = _coordinator(url, clock, samples_per_insert=2.0, spi_error_margin=6.0, min_fill=4, capacity=40)
+    inserted = 0
+    while (pair := c.lease("a", timeout=0.0)) is not None:
+        assert c.commit(*pair, SUMMARY)
+        inserted += 1
+    assert inserted == 7  # 2 * 7 = 14 = 8 + 6: an eighth would exceed the margin
+    assert c.lease("a", timeout=1.0) is None  # blocked for its whole timeout
+    batches = 0
+    while c.sample(4, timeout=0.0):
+        batches += 1
+    assert batches == 3  # 14 - 4 * 3 - 4 = -2 < 2: a fourth batch would fall below
+    assert c.sample(4, timeout=1.0) == []
+    assert c.stats()["blocked_seconds"] == {"insert": pytest.approx(1.001), "sample": pytest.approx(1.001)}
+    for _ in range(50):  # in step: one batch per two inserts, neither side blocked
+        for _ in range(2):
+            assert c.commit(*c.lease("a", timeout=0.0), SUMMARY)
+        assert len(c.sample(4, timeout=0.0)) == 4
     stats = c.stats()
-    assert stats["inserts"] > 20 and stats["samples"] > 40
-    assert worst[0] <= margin + 1e-9, worst
-    assert abs(stats["samples_per_insert"] - spi) <= (margin + spi * min_fill) / stats["inserts"] + 1e-9
-    assert stats["blocked_seconds"]["insert"] > 0  # the writers ran ahead and were held back
+    assert (stats["inserts"], stats["samples"]) == (107, 212)
+    assert c.limiter.inserts == 107 and c.limiter.samples == 212
     c.close()
 
 

@@ -5,7 +5,6 @@ import signal
 import subprocess
 import sys
 import textwrap
-import time
 
 import pytest
 
@@ -32,10 +31,10 @@ _HANGING_WRITER = textwrap.dedent("""
 """)
 
 
-def test_sigkill_mid_write(tmp_path):
+def test_sigkill_mid_write(tmp_path, clock):
     url = str(tmp_path / "buf")
     config = BufferConfig(url=url, capacity=3, height=H, width=W, min_fill=1, lease_seconds=1.0)
-    coordinator = Coordinator(config)
+    coordinator = Coordinator(config, clock=clock)
     writer = Writer(coordinator.store, coordinator)
     for token in (1, 2, 3):
         writer.write(token_record(token, "a", H, W))
@@ -57,7 +56,7 @@ def test_sigkill_mid_write(tmp_path):
         proc.kill()
         server.close()
     assert coordinator.index_table()[victim][1] == "writing"
-    time.sleep(config.lease_seconds + 0.1)
+    clock.advance(config.lease_seconds + 0.1)
     table = coordinator.index_table()
     assert table[victim][1] == "free" and coordinator.stats()["expired_leases"] == 1
     for slot in (1, 2):  # committed samples survive, valid
