@@ -19,6 +19,7 @@ that dies without closing loses it to expiry like any lease.
 from __future__ import annotations
 
 import time
+from typing import Callable
 
 from buffer.errors import BufferError, RecordRejected
 from buffer.stats import sample_summary
@@ -28,20 +29,23 @@ from buffer.validate import content_problem, layout_problem
 
 class Writer:
     """`coordinator` is a `Coordinator` or any proxy with the same methods (`commit_lease`
-    too when lease_ahead)."""
+    too when lease_ahead). `clock`: seconds by which a held lease ages (monotonic by default;
+    a test passes its coordinator's clock)."""
 
-    def __init__(self, store: Store, coordinator, lease_ahead: bool = False) -> None:
+    def __init__(self, store: Store, coordinator, lease_ahead: bool = False,
+                 clock: Callable[[], float] = time.monotonic) -> None:
         self.store = store
         self.coordinator = coordinator
         self.lease_ahead = lease_ahead
-        self._held: tuple[int, int, str, float] | None = None  # slot, version, scene, monotonic use-by
+        self.clock = clock
+        self._held: tuple[int, int, str, float] | None = None  # slot, version, scene, use-by on `clock`
 
     def _lease(self, scene: str, timeout: float | None) -> tuple[int, int] | None:
         """The held lease when it is for `scene` and fresh, else a new one from the coordinator."""
         held, self._held = self._held, None
         if held is not None:
             slot, version, held_scene, use_by = held
-            if held_scene == scene and time.monotonic() < use_by:
+            if held_scene == scene and self.clock() < use_by:
                 return slot, version
             self.coordinator.abort(slot, version)
         pair = self.coordinator.lease(scene, timeout=timeout)
@@ -50,7 +54,7 @@ class Writer:
     def _commit(self, slot: int, version: int, summary: dict, scene: str) -> bool:
         if not self.lease_ahead:
             return bool(self.coordinator.commit(slot, version, summary))
-        sent = time.monotonic()
+        sent = self.clock()
         committed, following, lease_seconds = self.coordinator.commit_lease(slot, version, summary, scene)
         if following is not None:
             self._held = (int(following[0]), int(following[1]), scene, sent + float(lease_seconds) / 2)

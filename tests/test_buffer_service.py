@@ -6,8 +6,6 @@ import subprocess
 import sys
 import textwrap
 
-import time
-
 import numpy as np
 import pytest
 
@@ -57,19 +55,20 @@ def test_writer_and_reader_in_another_process(tmp_path):
         coordinator.close()
 
 
-def test_lease_ahead_writer_commits_and_leases_in_one_call(tmp_path):
+def test_lease_ahead_writer_commits_and_leases_in_one_call(tmp_path, clock):
     url = str(tmp_path / "buf")
-    coordinator = Coordinator(BufferConfig(url=url, capacity=5, height=H, width=W, min_fill=1, lease_seconds=0.6))
+    coordinator = Coordinator(BufferConfig(url=url, capacity=5, height=H, width=W, min_fill=1, lease_seconds=0.6),
+                              clock=clock)
     server = CoordinatorServer(coordinator)
     client = CoordinatorClient(server.address, server.authkey)
     try:
         store = Store.open(url)
-        writer = Writer(store, client, lease_ahead=True)
+        writer = Writer(store, client, lease_ahead=True, clock=clock.now)
         assert [writer.write(token_record(t, "a", H, W)) for t in (1, 2)] == [0, 1]
         states = [state for _, state, _, _ in client.index_table()]
         assert states == ["ready", "ready", "writing", "free", "free"]  # the next sample's lease, held
         assert writer.write(token_record(3, "b", H, W)) == 2  # another scene: held lease given back, new one
-        time.sleep(0.7)  # past the held lease's deadline: the next write takes a fresh one
+        clock.advance(0.7)  # past the held lease's deadline: the next write takes a fresh one
         assert writer.write(token_record(4, "b", H, W)) == 3
         writer.close()
         table = client.index_table()
