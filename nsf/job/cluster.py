@@ -329,10 +329,11 @@ def run_ray(config: JobConfig, workspace: str | Path, resume: bool = False) -> d
     job = to_dict(config)
     _take_over(rt.namespace, resume)
     # restarted whenever its process dies: it rebuilds the index from the store, takes on the
-    # leases in flight and the workers register again
+    # leases in flight and the workers register again; a call cut off by its death is retried
+    # on the restarted hub (3 times at most, so a hub that cannot start again fails the calls)
     hub = ray.remote(HubActor).options(name=HUB_NAME, namespace=rt.namespace, lifetime="detached",
                                        max_concurrency=64, num_cpus=0,
-                                       max_restarts=-1, max_task_retries=-1).remote(to_dict(config.buffer), job)
+                                       max_restarts=-1, max_task_retries=3).remote(to_dict(config.buffer), job)
     get(hub.ping.remote())
     gpus = rt.learner_num_gpus
     if gpus is None:
