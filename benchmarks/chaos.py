@@ -108,7 +108,7 @@ class Watcher:
         self.namespace = namespace
         self.lock = threading.Lock()
         self.seen: dict[tuple[int, int], tuple[str, float]] = {}   # ready pair -> (scene, first seen, monotonic)
-        self.learner: list[tuple[float, dict]] = []                # (monotonic, the hub's learner figures)
+        self.learner: list[tuple[int, dict]] = []                  # (driver, the hub's learner figures)
         self.newest_checkpoint = 0
         self.went_back: list[str] = []
         self.torn: dict[tuple, int] = {}                           # (driver, learner restart) -> torn samples
@@ -149,7 +149,7 @@ class Watcher:
                 self.failed_validation = max(self.failed_validation, int(stats.get("failed_validation", 0)))
                 if "updated" not in lr:      # nothing reported to this hub yet
                     continue
-                self.learner.append((now, lr))
+                self.learner.append((self.driver, lr))
                 if lr["steps"] < self.newest_checkpoint:
                     self.went_back.append(f"step {lr['steps']} after checkpoint {self.newest_checkpoint}")
                 self.newest_checkpoint = max(self.newest_checkpoint, checkpoint_step(lr.get("checkpoint")))
@@ -162,12 +162,12 @@ class Watcher:
                      if seen > t and pair not in before and (scene is None or s == scene)]
         return min(times) - t if times else None
 
-    def first_report_after(self, wall: float, restarts: int | None = None) -> float | None:
-        """Seconds from unix time `wall` to the first learner report after it (of a learner
-        restarted at least `restarts` times)."""
+    def first_report_after(self, wall: float, driver: int, restarts: int | None) -> float | None:
+        """Seconds from unix time `wall` to the first learner report after it of a later driver
+        than `driver`, or (restarts not None) of a learner that it restarted >= `restarts` times."""
         with self.lock:
-            times = [lr["updated"] for _, lr in self.learner
-                     if lr["updated"] > wall and (restarts is None or lr.get("restarts", 0) >= restarts)]
+            times = [lr["updated"] for d, lr in self.learner if lr["updated"] > wall and (
+                d > driver or (restarts is not None and lr.get("restarts", 0) >= restarts))]
         return min(times) - wall if times else None
 
     def latest_learner(self) -> dict:
@@ -220,7 +220,7 @@ class Soak:
 
     def kill(self, kind: str, watcher: Watcher) -> bool:
         """SIGKILL one process of `kind` -> whether there was one to kill."""
-        entry = {"kind": kind, "scene": None}
+        entry = {"kind": kind, "scene": None, "driver": watcher.driver}
         if kind == "driver":
             pid = self.drivers[-1].pid
         else:
@@ -275,7 +275,7 @@ class Soak:
             elif k["kind"] == "hub":
                 seconds = watcher.first_commit_after(k["t"], None, k["before"])
             else:
-                seconds = watcher.first_report_after(k["wall"], k.get("restarts"))
+                seconds = watcher.first_report_after(k["wall"], k["driver"], k.get("restarts"))
             out.setdefault(k["kind"], []).append(seconds)
         return out
 
@@ -327,7 +327,7 @@ def soak(args, workspace: Path) -> dict:
             if not job.kill(kind, watcher) and args.each_kind_once and kind not in first:
                 first.append(kind)       # none to kill now (restarting): later
         # let the last kills recover, then stop producing and note what the hub holds as committed
-        settle = time.monotonic() + 600
+        settle = time.monotonic() + 300
         while time.monotonic() < settle and any(None in v for v in job.recovery(watcher).values()):
             time.sleep(1.0)
         kills_by_kind = {kind: sum(k["kind"] == kind for k in job.kills) for kind in kinds}
