@@ -48,13 +48,13 @@ class SlotChunks:
     its decode) and is dropped, and a writer clears the slot's meta row before it touches
     any chunk, so a crash leaves no row claiming one."""
 
-    def __init__(self, array: "zarr.Array", url: str, in_place: bool = False) -> None:
+    def __init__(self, array: zarr.Array, url: str, in_place: bool = False) -> None:
         self.raw = ArrayChunks(array, in_place)
         raw = self.raw
         try:
             self.blosc = _blosc(raw.codecs)
             ours = raw.chunk_shape == (1,) + raw.shape[1:]
-        except ValueError:
+        except (ValueError, KeyError):  # another codec chain, or a Blosc configuration lacking a field
             ours = False
         if not ours:
             raise BufferError(f"{url}: array '{raw.name}' has codecs {list(raw.codecs)} and chunks {raw.chunk_shape}; "
