@@ -82,8 +82,10 @@ def test_lease_ahead_writer_commits_and_leases_in_one_call(tmp_path, clock):
         slot, version = client.lease("a")
         committed, following, seconds = client.commit_lease(slot, version, {"bytes": 1}, "a")
         assert committed and len(following) == 2 and seconds == 0.6
-        assert client.commit_lease(slot, version, {"bytes": 1}, "a")[0] is False  # committed once only
-        assert client.abort(*following)
+        # A retried commit (its answer lost, say) is answered True and publishes nothing twice.
+        again, following_again, _ = client.commit_lease(slot, version, {"bytes": 1}, "a")
+        assert again is True and client.stats()["inserts"] == 5
+        assert client.abort(*following) and client.abort(*following_again)
         client.close()
     finally:
         server.close()
