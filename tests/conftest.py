@@ -20,6 +20,11 @@ def require_data(*parts: str) -> Path:
     return path
 
 
+def sets(items: list[str]) -> list[str]:
+    """`--set` arguments for each override: ["a=1", "b=2"] -> ["--set", "a=1", "--set", "b=2"]."""
+    return [arg for item in items for arg in ("--set", item)]
+
+
 @pytest.fixture
 def shared_data() -> Path:
     return require_data()

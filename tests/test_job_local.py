@@ -17,6 +17,7 @@ import pytest
 from rich.console import Console
 
 from buffer import BufferConfig, Writer
+from conftest import sets
 from nsf import stats_live
 from nsf.cli import main
 from nsf.config import ConfigError, from_dict, to_dict
@@ -47,10 +48,6 @@ def _one_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(before)
-
-
-def sets(items: list[str]) -> list[str]:
-    return [arg for item in items for arg in ("--set", item)]
 
 
 def test_job_config_presets_sizes_and_round_trip(tmp_path):

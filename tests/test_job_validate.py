@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 
+from conftest import sets
 from nsf.cli import main
 from nsf.job.local import run_local
 from nsf.jobconfig import load_job
@@ -20,20 +21,6 @@ SMALL = ["scenes=[synth:small:forward]", "synth.width=64", "synth.height=48", "s
          "buffer.height=48", "buffer.width=64", "buffer.min_fill=4", "workers.triplets.min_ao_fraction=0.0",
          "learner.crop=[48,64]", "learner.checkpoint_every=1", "learner.log_every=1", "learner.image_every=0",
          "learner.augment.enabled=false", "runtime.verify_batches=true"]
-
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """Renderer and learner share this process in local mode: one torch thread."""
-    import torch
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
-def sets(items: list[str]) -> list[str]:
-    return [arg for item in items for arg in ("--set", item)]
 
 
 @pytest.mark.parametrize("runtime", [["--local"], []], ids=["local", "ray"])
