@@ -74,6 +74,13 @@ def wait_for(predicate, timeout: float, what: str, interval: float = 0.5, progre
         time.sleep(interval)
 
 
+def agents() -> list[str]:
+    """`ray start` flags putting a node's agents on free ports, not Ray's fixed defaults: another
+    Ray on this machine (a second test run, a soak) may hold those."""
+    return [f"--dashboard-agent-listen-port={free_port()}", f"--dashboard-agent-grpc-port={free_port()}",
+            f"--runtime-env-agent-port={free_port()}"]
+
+
 @pytest.fixture(scope="module")
 def cluster(tmp_path_factory):
     """Head (2 CPUs, resource head, dashboard on 127.0.0.1) + node 2 (1 CPU, resource node2)."""
@@ -84,7 +91,8 @@ def cluster(tmp_path_factory):
     common = ["--block", "--disable-usage-stats", f"--temp-dir={temp}"]
     nodes = [subprocess.Popen([str(RAY), "start", "--head", f"--port={port}", "--num-cpus=2", '--resources={"head": 100}',
                                "--include-dashboard=true", "--dashboard-host=127.0.0.1", f"--dashboard-port={dashboard}",
-                               f"--metrics-export-port={metrics[0]}", *common],
+                               f"--metrics-export-port={metrics[0]}", f"--ray-client-server-port={free_port()}",
+                               *agents(), *common],
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
     address = f"127.0.0.1:{port}"
     try:
@@ -92,7 +100,8 @@ def cluster(tmp_path_factory):
         wait_for(lambda: subprocess.run([str(RAY), "status", f"--address={address}"], capture_output=True).returncode == 0,
                  300, "the head node")
         nodes.append(subprocess.Popen([str(RAY), "start", f"--address={address}", "--num-cpus=1",
-                                       '--resources={"node2": 10}', f"--metrics-export-port={metrics[1]}", *common],
+                                       '--resources={"node2": 10}', f"--metrics-export-port={metrics[1]}",
+                                       *agents(), *common],
                                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         ray.init(address=address, namespace="nsf", log_to_driver=False)
         wait_for(lambda: len([n for n in ray.nodes() if n["Alive"]]) == 2, 300, "the second node")
