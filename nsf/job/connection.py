@@ -125,6 +125,10 @@ def _check_token() -> None:
             return
     except AuthenticationError:   # $RAY_AUTH_TOKEN_PATH names a missing or empty file
         pass
+    finally:
+        # The loader caches what it read for the whole process: a later connect (or ray.init) of
+        # this process must read the token its environment holds then.
+        loader.reset_cache()
     named = os.environ.get("RAY_AUTH_TOKEN_PATH")
     looked = ["$RAY_AUTH_TOKEN (unset or empty)",
               f"$RAY_AUTH_TOKEN_PATH ({named}: no token there)" if named else "$RAY_AUTH_TOKEN_PATH (unset)",
