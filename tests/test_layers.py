@@ -1,6 +1,6 @@
 """The layering of the packages, read from the source (every import statement, those inside
 functions included, relative ones resolved): factory/, buffer/ and learner/ import none of each
-other nor nsf/; only the CLI (nsf/cli.py, nsf/__main__.py, nsf/commands/) imports the CLI, in the
+other nor nsf/, only common/ (which imports nothing of ours); only the CLI (nsf/cli.py, nsf/__main__.py, nsf/commands/) imports the CLI, in the
 packages and in benchmarks/; no two modules import each other, directly or through others."""
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import ast
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-PACKAGES = ("factory", "buffer", "learner", "nsf")
+PACKAGES = ("common", "factory", "buffer", "learner", "nsf")
 LIBRARIES = ("factory", "buffer", "learner")
 CLI_MODULES = ("nsf.cli", "nsf.__main__")
 
@@ -91,7 +91,15 @@ def test_libraries_import_none_of_each_other_nor_nsf():
     known, graph = _graph()
     bad = [f"{_where(known, module, line)}: {module} imports {target}"
            for module, edges in graph.items() if module.split(".")[0] in LIBRARIES
-           for target, line in edges if target.split(".")[0] != module.split(".")[0]]
+           for target, line in edges if target.split(".")[0] not in (module.split(".")[0], "common")]
+    assert not bad, "\n".join(bad)
+
+
+def test_common_imports_nothing_of_ours_but_itself():
+    known, graph = _graph()
+    bad = [f"{_where(known, module, line)}: {module} imports {target}"
+           for module, edges in graph.items() if module.split(".")[0] == "common"
+           for target, line in edges if target.split(".")[0] != "common"]
     assert not bad, "\n".join(bad)
 
 
