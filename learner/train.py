@@ -226,6 +226,13 @@ class Learner:
             old.unlink()
         return path
 
+    def ensure_checkpoint(self) -> Path:
+        """The newest checkpoint when it is the one of the current step, else one written now."""
+        latest = self.latest_checkpoint()
+        if latest is not None and latest.name == checkpoint_name(self.steps_done):
+            return latest
+        return self.save_checkpoint()
+
     def _restore_newest_intact(self) -> Path:
         """Restore the newest checkpoint that loads; set the newer, damaged ones aside (warned) -> its path."""
         found = newest_intact_checkpoint(self.checkpoint_dir)

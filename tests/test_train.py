@@ -106,6 +106,23 @@ def test_checkpoints_load_weights_only_and_logs_are_written(batches, tmp_path):
         Learner(TrainConfig(**FAST), CyclingSource(batches), tmp_path / "run")
 
 
+def test_ensure_checkpoint_writes_the_current_step_once(batches, tmp_path):
+    learner = Learner(TrainConfig(**dict(FAST, checkpoint_every=2)), CyclingSource(batches), tmp_path / "run")
+    for _ in range(3):
+        learner.step()
+    folder = tmp_path / "run" / "checkpoints"
+    assert [p.name for p in sorted(folder.glob("*.pt"))] == ["step_0000002.pt"]
+    written = learner.ensure_checkpoint()
+    assert written == folder / "step_0000003.pt" and written.is_file()
+    stamp = (written.stat().st_ino, written.stat().st_mtime_ns)     # a save renames a new file into place
+    assert learner.ensure_checkpoint() == written
+    assert (written.stat().st_ino, written.stat().st_mtime_ns) == stamp          # not written again
+    learner.step()
+    assert learner.ensure_checkpoint() == folder / "step_0000004.pt"           # written by the step itself
+    assert [p.name for p in sorted(folder.glob("*.pt"))] == ["step_0000002.pt", "step_0000003.pt", "step_0000004.pt"]
+    learner.close()
+
+
 def test_non_finite_steps_are_skipped_and_counted(batches, tmp_path):
     learner = Learner(TrainConfig(**dict(FAST, max_consecutive_skips=3)), CyclingSource(batches), tmp_path / "run")
     learner.step()
