@@ -14,6 +14,7 @@ import sys
 import time
 from pathlib import Path
 
+from common.errors import UserError
 from nsf.threads import add_threads_argument, apply_threads
 
 # (verb path, module): nested verbs such as "scene add" become sub-sub-commands.
@@ -42,21 +43,6 @@ GROUP_HELP = {
     "scene": "posed scenes: add captures, fit their NeRFs, render fixed triplet datasets",
     "buffer": "replay-buffer tools",
 }
-
-USER_ERRORS: tuple[type[BaseException], ...] = ()
-
-
-def _user_error_types() -> tuple[type[BaseException], ...]:
-    """Exception types whose message is meant for the user (printed without a type name)."""
-    types_: list[type[BaseException]] = []
-    for mod, name in [("nsf.config", "ConfigError"), ("buffer.errors", "BufferError"),
-                      ("factory.errors", "FactoryError"), ("learner.errors", "LearnerError"),
-                      ("nsf.errors", "JobError")]:
-        try:
-            types_.append(getattr(importlib.import_module(mod), name))
-        except (ImportError, AttributeError):
-            pass
-    return tuple(types_) + (FileNotFoundError, FileExistsError, NotADirectoryError, PermissionError)
 
 
 class Parser(argparse.ArgumentParser):
@@ -105,7 +91,6 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     args._started = started
-    user_errors = _user_error_types()
     try:
         if hasattr(args, "threads"):
             apply_threads(args.threads)
@@ -118,7 +103,9 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as e:  # noqa: BLE001 - the one place errors become messages
         if args.debug:
             raise
-        if isinstance(e, user_errors):
+        # A message meant for the user, printed without a type name: every package's errors
+        # derive from UserError; these OS errors name a path the user gave.
+        if isinstance(e, (UserError, FileNotFoundError, FileExistsError, NotADirectoryError, PermissionError)):
             msg = str(e) or type(e).__name__
             if isinstance(e, OSError) and e.filename and str(e.filename) not in msg:
                 msg = f"{e.filename}: {e.strerror or msg}"

@@ -23,12 +23,14 @@ from typing import Any, TypeVar
 
 import yaml
 
+from common.errors import UserError
+
 T = TypeVar("T")
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
 
 
-class ConfigError(ValueError):
+class ConfigError(UserError, ValueError):
     """A bad configuration value or key; the message names the key and the file or the option
     (``--set``, a flag) that gave the value."""
 

@@ -1,6 +1,8 @@
 """Errors of the `nsf` composition layer (the job wiring): one line naming the thing and the fix."""
 
+from common.errors import UserError
 
-class JobError(RuntimeError):
+
+class JobError(UserError):
     """A job cannot start or be reached (no cluster, no running job, a scene that cannot be
     prepared...); the CLI prints the message as one line and exits 2."""

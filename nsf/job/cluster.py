@@ -25,10 +25,9 @@ from pathlib import Path
 import ray
 from ray.exceptions import RayActorError, RayTaskError
 
-from buffer import BufferConfig, BufferError, Reader, RecordRejected, Store, Writer
-from factory.errors import FactoryError
-from learner.errors import LearnerError
-from nsf.config import ConfigError, from_dict, to_dict
+from buffer import BufferConfig, Reader, RecordRejected, Store, Writer
+from common.errors import UserError
+from nsf.config import from_dict, to_dict
 from nsf.errors import JobError
 from nsf.job.common import Ticker, run_dir, status_line, stop_on_signals
 from nsf.job.connection import connect
@@ -40,7 +39,6 @@ from nsf.jobconfig import JobConfig
 from nsf.threads import actor_threads, apply_threads
 
 HUB_NAME = "coordinator"
-USER_ERRORS = (JobError, ConfigError, BufferError, FactoryError, LearnerError)
 CHUNK_SECONDS = 1.0       # learner training time per driver round trip
 METRICS_SECONDS = 2.0     # period of the hub's metrics export
 STOP_SECONDS = 30.0       # how long stopping workers may take before they are killed
@@ -55,7 +53,7 @@ def get(ref, timeout: float | None = None):
     try:
         return ray.get(ref, timeout=timeout)
     except RayTaskError as e:
-        if isinstance(e.cause, USER_ERRORS):
+        if isinstance(e.cause, UserError):
             raise e.cause from None
         raise
 
