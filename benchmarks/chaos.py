@@ -14,7 +14,7 @@ ready samples are noted; one the restarted hub no longer lists without a newer s
 slot is lost. At the end the workers are detached, the hub's index table taken, the driver
 stopped with SIGTERM (as Ctrl-C would) and the store audited against that table with
 buffer.check.audit. JSON: kills and restarts by kind, recovery seconds (p50, max) by kind, torn
-samples served to the learner (crc re-checked), reads failing validation, committed samples
+samples served to the learner (checksums re-checked), reads failing validation, committed samples
 lost, the driver's exit status. --each-kind-once: the first kills are one of each kind, in
 random order. Usage: python benchmarks/chaos.py [--minutes M] [--each-kind-once] [--kill-driver]
 """

@@ -17,7 +17,7 @@ import numpy as np
 import torch
 
 from buffer.errors import BufferError
-from buffer.store import ARRAYS, Store, checksum
+from buffer.store import ARRAYS, CHECKSUM_KEY, Store, checksum
 
 _SAMPLE_POLL = 0.5   # seconds a sample() call waits before the thread checks for close()
 _MAX_BAD_ROUNDS = 50  # consecutive sample rounds without one valid slot before giving up
@@ -33,8 +33,8 @@ def read_valid(store: Store, slot: int, version: int) -> tuple[dict[str, np.ndar
         return None
     if meta is None or meta.get("version") != version:
         return None
-    crc = meta.get("crc") or {}
-    if any(crc.get(name) != checksum(arrays[name]) for name in ARRAYS):
+    hashes = meta.get(CHECKSUM_KEY) or {}
+    if any(hashes.get(name) != checksum(arrays[name]) for name in ARRAYS):
         return None
     return arrays, meta
 

@@ -16,7 +16,9 @@ Stores made with "/" open and work the same (the key encoding is read from zarr'
 A meta row is a little-endian uint32 payload length followed by a msgpack map; length 0 means
 the slot holds nothing (free, or being written), and so does a missing row chunk (zeros).
 The group attribute ``nsf_buffer`` declares the schema version, capacity, sample size, meta
-row bytes, compression and the checksum (XXH3-64 of each array's bytes).
+row bytes, compression and the checksum (XXH3-64 of each array's bytes). A row written with
+checksums holds them as ``xxh3`` (array name -> `checksum`); rows written before that key was
+named so hold the same values as ``crc``, which reading renames to ``xxh3``.
 
 Slot I/O bypasses zarr's Array indexing (its per-chunk pipeline costs milliseconds per slot):
 `buffer.chunks` encodes and decodes a whole chunk with the array's own codec chain (bytes, then
@@ -44,6 +46,8 @@ from buffer.validate import layout_problem
 SCHEMA_VERSION = 2  # 2: XXH3-64 checksums (1: CRC-32C)
 ATTR = "nsf_buffer"
 SNAPSHOT_BYTES = 1 << 20
+CHECKSUM_KEY = "xxh3"  # meta key of a row's checksums (array name -> `checksum`)
+_OLD_CHECKSUM_KEY = "crc"  # its name in rows written before (the same XXH3-64 values)
 _LEN = struct.Struct("<I")
 # name -> (trailing shape after (H, W), dtype)
 ARRAYS: dict[str, tuple[tuple[int, ...], str]] = {
@@ -87,6 +91,13 @@ def decode_row(row: np.ndarray) -> dict | None:
     record = msgpack.unpackb(data[_LEN.size:_LEN.size + length], raw=False)
     if not isinstance(record, dict):
         raise ValueError("payload is not a map")
+    return record
+
+
+def _current_keys(record: dict | None) -> dict | None:
+    """A decoded meta record with this version's keys: an older row's ``crc`` as ``xxh3``."""
+    if record is not None and _OLD_CHECKSUM_KEY in record and CHECKSUM_KEY not in record:
+        record[CHECKSUM_KEY] = record.pop(_OLD_CHECKSUM_KEY)
     return record
 
 
@@ -294,20 +305,20 @@ class Store:
         """The whole write protocol: clear the meta row, write the arrays, then the meta row.
         Returns the raw array bytes. The clearing write is what lets a rebuilt index trust a
         meta row: a writer killed after it leaves an empty row, never the row of the sample
-        it was overwriting (whose arrays it may have half replaced). checksums: add ``crc``
+        it was overwriting (whose arrays it may have half replaced). checksums: add ``xxh3``
         (array name -> `checksum`) to the row; on a direct store each array is hashed just
         after its chunk is written, while the write has left it in the CPU cache (faster than
         hashing it from memory later)."""
         slot = self._check_slot(slot)
         self.check_arrays(arrays)
-        crc: dict[str, int] = {}
+        hashes: dict[str, int] = {}
 
         def hashed(name: str) -> None:
             if checksums:
-                crc[name] = checksum(arrays[name])
+                hashes[name] = checksum(arrays[name])
 
         def row() -> Stage:  # after every array: it holds their hashes
-            return self._encode_row(dict(record, crc=crc) if checksums else record)
+            return self._encode_row(dict(record, **{CHECKSUM_KEY: hashes}) if checksums else record)
 
         def direct_stages() -> Iterator[Stage]:  # lazily: write, hash, next
             yield self._encode_row(None)
@@ -327,7 +338,7 @@ class Store:
 
     def _decode(self, slot: int, row: np.ndarray) -> dict | None:
         try:
-            return decode_row(row)
+            return _current_keys(decode_row(row))
         except Exception as e:  # noqa: BLE001 - msgpack raises several types
             raise BufferError(f"{self.url}: meta row of slot {slot} is corrupt ({e}); "
                               f"the slot will be treated as free") from None
@@ -354,7 +365,7 @@ class Store:
         out: list[dict | None | Exception] = []
         for row in rows:
             try:
-                out.append(decode_row(row))
+                out.append(_current_keys(decode_row(row)))
             except Exception as e:  # noqa: BLE001
                 out.append(ValueError(str(e)))
         return out

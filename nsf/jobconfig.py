@@ -71,7 +71,7 @@ class RuntimeConfig:
     always). dashboard: start Ray's dashboard with a
     Ray started here, bound to dashboard_host. max_seconds: stop (checkpointed) after this many wall
     seconds of training, counted from the learner's first step (once the buffer holds min_fill). status_every: seconds between progress lines. verify_batches: re-check every batch's
-    crc32 against its meta row in the learner (counts torn reads; costs a little CPU)."""
+    XXH3-64 checksums against its meta row in the learner (counts torn reads; costs a little CPU)."""
     mode: Literal["local", "ray"] = "ray"
     address: str | None = None
     namespace: str = "nsf"

@@ -74,7 +74,7 @@ def test_local_chunks_are_written_in_place_and_old_nested_keys_still_work(tmp_pa
     group = zarr.open_group(url, mode="r")
     for slot, token in ((1, 6), (3, 7)):
         arrays = _sample(token)
-        assert decode_row(group["meta"][slot])["crc"] == {name: checksum(arrays[name]) for name in ARRAYS}
+        assert decode_row(group["meta"][slot])["xxh3"] == {name: checksum(arrays[name]) for name in ARRAYS}
         for name in ARRAYS:
             np.testing.assert_array_equal(group[name][slot], arrays[name])
     assert (tmp_path / "buf" / "left" / "c" / "3" / "0" / "0" / "0").is_file()

@@ -9,17 +9,18 @@ from pathlib import Path
 
 import numpy as np
 
-from buffer.store import ARRAYS, checksum
+from buffer.store import ARRAYS, CHECKSUM_KEY, checksum
 
 # batch key -> dtype the store keeps it in (the Reader hands ao out as float32; float16 -> float32
-# -> float16 is exact, so the crc of the stored bytes can be recomputed)
+# -> float16 is exact, so the XXH3-64 of the stored bytes can be recomputed)
 _STORED = {name: np.dtype(dtype) for name, (_, dtype) in ARRAYS.items()}
 
 
 class CheckedSource:
     """Wraps a learner source (``next_batch``, ``stats``); with verify=True it recomputes the
-    crc32 of every sample of every batch against the crc in its meta row and counts torn ones
-    (a sample whose bytes are not those its writer committed). The counts appear in stats()."""
+    XXH3-64 checksums of every sample of every batch against those in its meta row and counts
+    torn ones (a sample whose bytes are not those its writer committed). The counts appear in
+    stats()."""
 
     def __init__(self, source, verify: bool) -> None:
         self.source = source
@@ -31,8 +32,8 @@ class CheckedSource:
         batch = self.source.next_batch(timeout=timeout)
         if self.verify:
             for i, meta in enumerate(batch["meta"]):
-                crc = meta.get("crc") or {}
-                bad = any(crc.get(name) != checksum(batch[name][i].cpu().numpy().astype(dtype))
+                hashes = meta.get(CHECKSUM_KEY) or {}
+                bad = any(hashes.get(name) != checksum(batch[name][i].cpu().numpy().astype(dtype))
                           for name, dtype in _STORED.items())
                 self.torn += int(bad)
                 self.verified += 1
