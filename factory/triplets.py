@@ -197,12 +197,16 @@ def sample_baseline(rng: np.random.Generator, config: TripletConfig, fx: float |
 
 # -- rendering --------------------------------------------------------------------------------
 
+CENTER = 1  # index of the center view in a (left, center, right) render
+
+
 def stereo_poses(cam_from_world: np.ndarray, baseline: float) -> np.ndarray:
-    """Center pose [3,4] -> [3,3,4] (center, left, right): same rotation, the left camera's
-    centre moved by -b and the right's by +b along the center camera's x axis."""
+    """Center pose [3,4] -> [3,3,4] (left, center, right): same rotation, the left camera's
+    centre moved by -b and the right's by +b along the center camera's x axis (t = -R c, so
+    moving the centre by -b x_cam adds +b to t's x and the right's subtracts it)."""
     shift = np.array([baseline, 0.0, 0.0])
     poses = np.repeat(np.asarray(cam_from_world, np.float64)[None], 3, axis=0)   # [3,3,4]
-    poses[1, :, 3] += shift
+    poses[0, :, 3] += shift
     poses[2, :, 3] -= shift
     return poses
 
@@ -215,24 +219,27 @@ def _render(renderer, K: np.ndarray, poses: np.ndarray, height: int, width: int)
 
 def render_stereo_views(renderer, K: np.ndarray, cam_from_world: np.ndarray, baseline: float,
                         height: int, width: int, center: dict | None = None) -> dict:
-    """Render (center, left, right) -> {"rgb" [3,H,W,3], "depth" [3,H,W], "ao" [3,H,W]} tensors.
+    """Render (left, center, right) -> {"rgb" [3,H,W,3], "depth" [3,H,W], "ao" [3,H,W]} tensors.
 
     One render_views call of three views; when ``center`` (a one-view render at this K and
     pose, e.g. made to choose the baseline) is given, only left and right are rendered."""
     poses = stereo_poses(cam_from_world, baseline)
     if center is None:
         return _render(renderer, K, poses, height, width)
-    sides = _render(renderer, K, poses[1:], height, width)
-    return {key: torch.cat([center[key].to(sides[key].device), sides[key]]) for key in ("rgb", "depth", "ao")}
+    sides = _render(renderer, K, poses[[0, 2]], height, width)   # left, right
+    return {key: torch.cat([sides[key][:1], center[key].to(sides[key].device), sides[key][1:]])
+            for key in ("rgb", "depth", "ao")}
 
 
 def quality_reason(views: dict, config: TripletConfig) -> str | None:
-    """The quality gate on a render dict (view 0 = center): None to keep it, else the reason
+    """The quality gate on a render dict of (left, center, right) views or of the center view
+    alone (the center is the middle view either way): None to keep it, else the reason
     ``non_finite`` (a NaN/inf in rgb, depth or AO) or ``low_ao`` (fewer than min_ao_fraction
     of the center pixels with AO >= ao_threshold)."""
     if not all(bool(torch.isfinite(views[key]).all()) for key in ("rgb", "depth", "ao")):
         return REJECT_NON_FINITE
-    covered = (views["ao"][0] >= config.ao_threshold).float().mean()
+    center_ao = views["ao"][len(views["ao"]) // 2]
+    covered = (center_ao >= config.ao_threshold).float().mean()
     if float(covered) < config.min_ao_fraction:
         return REJECT_LOW_AO
     return None
@@ -244,18 +251,18 @@ def _to_uint8(rgb: torch.Tensor) -> np.ndarray:
 
 def triplet_record(views: dict, K: np.ndarray, cam_from_world: np.ndarray, baseline: float,
                    scene: str, version: str, render_seconds: float) -> dict:
-    """Rendered (center, left, right) views -> the triplet record of docs/interfaces.md.
+    """Rendered (left, center, right) views -> the triplet record of docs/interfaces.md.
 
     Disparity d = b * fx / z on the center view, float32 pixels; 0 where the depth is not
     positive (no surface)."""
-    z = views["depth"][0]
+    z = views["depth"][CENTER]
     disparity = torch.where(z > 0, baseline * float(K[0, 0]) / z.clamp_min(1e-12), torch.zeros_like(z))
     return {
-        "left": _to_uint8(views["rgb"][1]),
-        "center": _to_uint8(views["rgb"][0]),
+        "left": _to_uint8(views["rgb"][0]),
+        "center": _to_uint8(views["rgb"][CENTER]),
         "right": _to_uint8(views["rgb"][2]),
         "disparity": disparity.to(torch.float32).cpu().numpy(),
-        "ao": views["ao"][0].clamp(0.0, 1.0).to(torch.float16).cpu().numpy(),
+        "ao": views["ao"][CENTER].clamp(0.0, 1.0).to(torch.float16).cpu().numpy(),
         "meta": {"scene": scene, "baseline": float(baseline), "K": np.asarray(K, np.float64).tolist(),
                  "pose": np.asarray(cam_from_world, np.float64).tolist(), "nerf_version": str(version),
                  "render_seconds": float(render_seconds)},

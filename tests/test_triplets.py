@@ -17,7 +17,7 @@ from factory.scene import Scene
 from factory.synth import SynthRenderer, make_scene
 from factory.triplets import (PoseMix, TripletConfig, interpolate_pose, jitter_pose, quality_reason,
                               render_intrinsics, render_stereo_views, render_triplet, sample_pose,
-                              sample_triplet)
+                              sample_triplet, stereo_poses)
 from nsf.config import load, resolve_preset
 
 
@@ -59,6 +59,28 @@ def test_right_view_is_the_camera_moved_plus_b_along_its_own_x(room):
     assert psnr(rec["right"], left) < 25          # the sign matters: a mirrored baseline differs
     assert rec["meta"]["baseline"] == b and rec["meta"]["nerf_version"] == "exact"
     assert np.allclose(rec["meta"]["pose"], pose)
+
+
+def test_stereo_views_are_left_center_right_from_left_to_right(room):
+    scene, renderer = room
+    pose = jitter_pose(scene.frames[1].cam_from_world, np.random.default_rng(1), 10.0, 0.05)
+    b = 0.1
+    centres = [-p[:, :3].T @ p[:, 3] for p in stereo_poses(pose, b)]   # camera centres, world
+    x_axis = pose[0, :3]                                                 # the center camera's x, in world
+    along = [float(c @ x_axis) for c in centres]
+    np.testing.assert_allclose(np.diff(along), [b, b], atol=1e-12)       # left < center < right, b apart
+    np.testing.assert_allclose(centres[1], -pose[:, :3].T @ pose[:, 3], atol=1e-12)
+    K = scene.frames[1].K
+    full = render_stereo_views(renderer, K, pose, b, 32, 40)
+    center = renderer.render_views(torch.tensor(K[None], dtype=torch.float32),
+                                   torch.tensor(pose[None], dtype=torch.float32), 32, 40)
+    given = render_stereo_views(renderer, K, pose, b, 32, 40, center=center)
+    for key in ("rgb", "depth", "ao"):                                   # the given center goes in the middle
+        torch.testing.assert_close(given[key], full[key])
+        torch.testing.assert_close(full[key][1], center[key][0])
+    rec = render_triplet(renderer, K, pose, b, 32, 40)
+    assert psnr(rec["center"], render_rgb_u8(renderer, K, pose, 32, 40)) >= 40
+    assert psnr(rec["left"], rec["center"]) < 40 and psnr(rec["right"], rec["center"]) < 40
 
 
 @pytest.mark.parametrize("mode", ["disparity", "paper"])
@@ -180,9 +202,13 @@ def test_quality_gate_rejects_low_ao_and_non_finite_renders(room):
     views = render_stereo_views(renderer, frame.K, frame.cam_from_world, 0.1, 16, 20)
     assert quality_reason(views, config) is None
     low = dict(views, ao=views["ao"].clone())
-    low["ao"][0, :7] = 0.3                      # 7 of 16 rows of the center below the threshold
+    low["ao"][0, :7] = 0.3                      # the left view's AO does not gate
+    low["ao"][2, :7] = 0.3                      # nor the right's
+    assert quality_reason(low, config) is None
+    low["ao"][1, :7] = 0.3                      # 7 of 16 rows of the center below the threshold
     assert quality_reason(low, config) == "low_ao"
-    low["ao"][0, :7] = 0.5                      # exactly at the threshold counts as covered
+    assert quality_reason({key: low[key][1:2] for key in low}, config) == "low_ao"  # the center alone
+    low["ao"][1, :7] = 0.5                      # exactly at the threshold counts as covered
     assert quality_reason(low, config) is None
     for key in ("rgb", "depth", "ao"):
         bad = dict(views, **{key: views[key].clone()})
