@@ -37,7 +37,7 @@ class Views:
     left: torch.Tensor          # [B,3,h,w] clean, for the photometric loss
     center: torch.Tensor        # [B,3,h,w]
     right: torch.Tensor         # [B,3,h,w]
-    net_center: torch.Tensor    # [B,3,h,w] 0..255, the network's left input
+    net_left: torch.Tensor      # [B,3,h,w] 0..255, the network's left input: the center view, augmented
     net_right: torch.Tensor     # [B,3,h,w] 0..255, the network's right input
     disparity: torch.Tensor     # [B,1,h,w] pixels, center view
     ao: torch.Tensor            # [B,1,h,w] in [0,1]
@@ -135,13 +135,13 @@ class TripletAugmenter:
         out_disp = labels[:, :1] * sx.float().to(device).view(b, 1, 1, 1)
         out_left, out_center, out_right = views[:, 0:3], views[:, 3:6], views[:, 6:9]
 
-        net_center, net_right = out_center, out_right
+        net_left, net_right = out_center, out_right
         if cfg.enabled:
             net_right = self._perturb_right(right, grid, uu, vv)
             net_right = self._erase(net_right)
-            net_center, net_right = self._colour(net_center, net_right)
+            net_left, net_right = self._colour(net_left, net_right)
         return Views(left=out_left, center=out_center, right=out_right,
-                     net_center=net_center * 255.0, net_right=net_right * 255.0,
+                     net_left=net_left * 255.0, net_right=net_right * 255.0,
                      disparity=out_disp, ao=labels[:, 1:2])
 
     def _perturb_right(self, right: torch.Tensor, grid, uu: torch.Tensor, vv: torch.Tensor) -> torch.Tensor:

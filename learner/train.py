@@ -291,7 +291,7 @@ class Learner:
         data_wait = time.perf_counter() - start
         views = self.augmenter(batch, self.device)
         labels, confidence = self._labels(views)
-        predictions = self.model(views.net_center, views.net_right, iters=cfg.iters)
+        predictions = self.model(views.net_left, views.net_right, iters=cfg.iters)
         loss, figures = ns_loss(predictions, views.left, views.center, views.right, labels, confidence, cfg.loss)
         lr = self.optimizer.param_groups[0]["lr"]
         self.optimizer.zero_grad(set_to_none=True)

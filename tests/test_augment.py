@@ -33,7 +33,7 @@ def test_still_config_is_the_identity(batch):
     views = TripletAugmenter(STILL, (64, 128))(batch)
     center = batch["center"].permute(0, 3, 1, 2).float() / 255
     assert torch.allclose(views.center, center, atol=1e-5)
-    assert torch.allclose(views.net_center, center * 255, atol=1e-3)
+    assert torch.allclose(views.net_left, center * 255, atol=1e-3)
     assert torch.equal(views.disparity[:, 0], batch["disparity"])
 
 
@@ -82,7 +82,7 @@ def test_network_jitter_leaves_the_loss_views_clean(batch):
     for key in ("left", "center", "right", "disparity", "ao"):
         assert torch.equal(getattr(a, key), getattr(b, key)), key
     assert (a.net_right - b.net_right).abs().mean() > 1.0     # 0..255 scale
-    assert a.net_center.min() >= 0 and a.net_center.max() <= 255
+    assert a.net_left.min() >= 0 and a.net_left.max() <= 255
 
 
 def test_same_seed_same_batch_and_state_round_trip(batch):

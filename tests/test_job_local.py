@@ -136,7 +136,7 @@ def _fixed_batch_loss(model, store, config) -> float:
     views = TripletAugmenter(dataclasses.replace(config.augment, enabled=False), config.crop)(batch)
     model.eval()
     with torch.no_grad():
-        predictions = model(views.net_center, views.net_right, iters=config.iters)
+        predictions = model(views.net_left, views.net_right, iters=config.iters)
         loss, _ = ns_loss(predictions, views.left, views.center, views.right, views.disparity, views.ao, config.loss)
     return float(loss)
 
