@@ -28,6 +28,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 DATA = ROOT.parent / "shared" / "data"
 
+from common.device import resolve_device  # noqa: E402
 from factory.consistency import training_view_ratios  # noqa: E402
 from factory.nerf import NerfConfig, fit_scene, load_nerf  # noqa: E402
 from factory.nerf.config import CAPTURE_OVERRIDES  # noqa: E402
@@ -122,13 +123,14 @@ def triplets_per_second(renderer, scene: Scene, sizes_hw, count: int) -> dict:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    ap.add_argument("--device", default="auto", help="torch device: auto (cuda if present), cpu, cuda, cuda:1 ...")
     ap.add_argument("--steps", type=int, default=400, help="fixed step budget for fern and fox")
     ap.add_argument("--synth-steps", type=int, default=600)
     ap.add_argument("--eval-every", type=int, default=50)
     ap.add_argument("--triplets", type=int, default=2, help="triplets rendered per size")
     ap.add_argument("--quick", action="store_true", help="synthetic scene only")
     args = ap.parse_args()
+    args.device = resolve_device(args.device)
     result = {"benchmark": "nerf", "device": args.device, "torch_threads": torch.get_num_threads()}
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)

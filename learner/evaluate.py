@@ -26,6 +26,7 @@ from rich import box
 from rich.table import Table
 from tqdm import tqdm
 
+from common.device import resolve_device
 from learner.datasets import StereoSample
 from learner.errors import LearnerError
 from learner.metrics import image_metrics, match_size, mean_metrics
@@ -192,12 +193,8 @@ def compare_table(results: list[dict], labels: list[str]) -> Table:
 METHODS = {"sgbm": sgbm_predictor, "zero": zero_predictor}
 
 
-def default_device() -> str:
-    return "cuda" if torch.cuda.is_available() else "cpu"
-
-
 def make_predictor(model_path: str | Path | None = None, method: str | None = None,
-                   iters: int | None = None, device: str | None = None) -> tuple[PredictFn, str]:
+                   iters: int | None = None, device: str = "auto") -> tuple[PredictFn, str]:
     """(predict_fn, label) from a checkpoint or a classical method name; exactly one is given.
 
     ``iters`` None uses the checkpoint's preset test iterations.
@@ -210,7 +207,7 @@ def make_predictor(model_path: str | Path | None = None, method: str | None = No
             raise LearnerError(f"unknown method {method!r}; use one of {', '.join(METHODS)}")
         return METHODS[method](), method
     from learner.models import load_checkpoint
-    device = device or default_device()
+    device = resolve_device(device)
     model, _ = load_checkpoint(model_path, device=device)
     steps = iters if iters is not None else model.config.test_iters
     label = f"{Path(model_path).stem} ({model.preset or 'custom'}, {steps} iters)"

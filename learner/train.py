@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from common.device import resolve_device
 from learner.augment import TripletAugmenter, Views
 from learner.checkpoints import checkpoint_files, checkpoint_name, newest_intact_checkpoint
 from learner.config import TrainConfig
@@ -32,15 +33,6 @@ from learner.losses import ns_loss
 from learner.models import PRESETS, build_model, save_checkpoint
 
 SCHEDULE_TAIL = 100      # OneCycle runs this many steps past the end (the lr never reaches 0)
-
-
-def resolve_device(name: str) -> torch.device:
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    device = torch.device(name)
-    if device.type == "cuda" and not torch.cuda.is_available():
-        raise LearnerError(f"device {name!r} asked for but CUDA is not available: use device: cpu or auto")
-    return device
 
 
 # -- RNG states as plain values (weights_only checkpoints) ------------------------------------
@@ -182,7 +174,7 @@ class Learner:
         self.config = config
         self.source = source
         self.run_dir = Path(run_dir)
-        self.device = resolve_device(config.device)
+        self.device = torch.device(resolve_device(config.device))
         on_cuda = self.device.type == "cuda"
         torch.manual_seed(config.seed)
         np.random.seed(config.seed)

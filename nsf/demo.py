@@ -232,7 +232,7 @@ def fit_nerfs(config: DemoConfig, scenes: list[dict]) -> None:
     """Fit every scene's NeRF (cpu preset; contracted space for real captures); adds psnr/seconds."""
     from factory.nerf import NerfConfig, fit_scene
     from factory.nerf.config import CAPTURE_OVERRIDES
-    from learner.evaluate import default_device
+    from common.device import resolve_device
     from nsf.config import load, resolve_preset
     for s in scenes:
         overrides = list(config.nerf_overrides) + ([] if s["kind"].startswith("procedural") else list(CAPTURE_OVERRIDES))
@@ -241,7 +241,7 @@ def fit_nerfs(config: DemoConfig, scenes: list[dict]) -> None:
         if config.nerf_seconds is not None:
             overrides.append(f"fit.max_seconds={config.nerf_seconds}")
         nerf = load(NerfConfig, resolve_preset(config.nerf_preset, "nerf"), overrides)
-        report = fit_scene(s["root"], nerf, progress=True, device=default_device())
+        report = fit_scene(s["root"], nerf, progress=True, device=resolve_device("auto"))
         s.update(nerf_preset=nerf.preset, nerf_steps=report["steps"], nerf_seconds=report["seconds"],
                  heldout_psnr=report["heldout_psnr"], heldout_views=len(report["heldout_views"]))
         print(f"nsf demo: {s['name']}: NeRF {report['steps']} steps in {report['seconds']:.0f} s, "

@@ -47,8 +47,8 @@ def test_a_file_as_buffer_fails_before_any_scene_is_made_or_fitted(tmp_path, cap
     (["scenes=['desk={tmp}']", "workers.renderer=exact"], "workers.renderer is exact but it is not a procedural"),
     (["learner.model=tinyy"], "learner: unknown model preset 'tinyy'"),
     (["learner.crop=[60,90]", "buffer.height=64", "buffer.width=96"], "learner: train crop [60, 90]"),
-    (["workers.device=gpu"], "workers.device 'gpu' is not a device"),
-    (["learner.device=cuda:7"], "learner.device 'cuda:7': this machine has"),
+    (["workers.device=gpu"], "workers.device: device 'gpu' is not a device"),
+    (["learner.device=cuda:7"], "learner.device: device 'cuda:7': this machine has"),
     (["buffer.capacity=32"], "store holds"),                       # an existing store of another shape
     ([], "already holds checkpoints: resume it"),                 # a run folder with checkpoints, no --resume
 ])

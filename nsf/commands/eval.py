@@ -37,7 +37,7 @@ def add_arguments(parser) -> None:
                              "size; default 1 = full size)")
     parser.add_argument("--limit", type=int, default=None, metavar="N", help="evaluate only the first N pairs")
     parser.add_argument("--json", type=Path, metavar="OUT", help="write the result JSON here")
-    parser.add_argument("--device", default=None, help="torch device (default cuda when available, else cpu)")
+    parser.add_argument("--device", default="auto", help="torch device: auto (cuda if present), cpu, cuda, cuda:1 ...")
 
 
 def run(args) -> int:

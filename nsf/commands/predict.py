@@ -26,7 +26,7 @@ def add_arguments(parser) -> None:
                              "render writes 64, the paper's); the PNG itself does not record it")
     parser.add_argument("--ndisp", type=int, default=None, help="SGBM search range in pixels (default: estimated)")
     parser.add_argument("--iters", type=int, default=None, help="GRU iterations (default: the preset's test iterations)")
-    parser.add_argument("--device", default=None, help="torch device (default cuda when available, else cpu)")
+    parser.add_argument("--device", default="auto", help="torch device: auto (cuda if present), cpu, cuda, cuda:1 ...")
 
 
 def _pairs(args) -> list[tuple[Path, Path, str]]:

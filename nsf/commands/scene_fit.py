@@ -25,8 +25,7 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
-    import torch
-
+    from common.device import resolve_device
     from factory.errors import FactoryError
     from factory.nerf import NerfConfig, fit_scene
     from factory.nerf.heldout import describe
@@ -40,7 +39,7 @@ def run(args) -> int:
     root = args.workspace / "scenes" / args.name
     if not (root / "scene.json").is_file():
         raise FactoryError(f"scene {args.name!r} not found in {args.workspace / 'scenes'}; add it with `nsf scene add` or `nsf synth`")
-    device = ("cuda" if torch.cuda.is_available() else "cpu") if args.device == "auto" else args.device
+    device = resolve_device(args.device)
     with stop_on_signals() as stop:
         report = fit_scene(root, config, progress=True, device=device, stop=stop, started=args._started)
     checkpoint = root / "nerf" / "model.pt"

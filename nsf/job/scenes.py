@@ -8,6 +8,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from common.device import resolve_device
 from nsf.errors import JobError
 from nsf.jobconfig import JobConfig
 
@@ -81,11 +82,8 @@ def prepare_scene(entry: SceneEntry, workspace: str | Path, config: JobConfig, d
     if config.workers.renderer == "exact":
         return root
     if not checkpoint_path(root).is_file():
-        import torch
-
         from factory.nerf import fit_scene
-        if device == "auto":
-            device = "cuda" if torch.cuda.is_available() else "cpu"
+        device = resolve_device(device)
         fit = config.nerf.fit  # the budget: whichever of steps and seconds runs out first
         budget = f"{fit.steps} steps" + (f" / {fit.max_seconds:g} s" if fit.max_seconds > 0 else "")
         print(f"nsf: scene {entry.name!r} has no NeRF: fitting it now (preset {config.nerf.preset}, {budget})",

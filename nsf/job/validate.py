@@ -5,25 +5,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from common.device import resolve_device
+from common.errors import UserError
 from nsf.errors import JobError
 from nsf.job.common import run_dir
 from nsf.job.scenes import check_scene, parse_entries
 from nsf.jobconfig import JobConfig
-
-
-def check_device(key: str, name: str, here: bool) -> None:
-    """JobError unless `name` is ``auto`` or a torch device; with `here`, one this machine has
-    (a Ray job's workers and learner may run on other machines: only the name is checked)."""
-    import torch
-    if name == "auto":
-        return
-    try:
-        device = torch.device(name)
-    except (RuntimeError, ValueError):
-        raise JobError(f"{key} {name!r} is not a device: use auto, cpu, cuda or cuda:N") from None
-    count = torch.cuda.device_count() if torch.cuda.is_available() else 0
-    if here and device.type == "cuda" and (device.index or 0) >= count:
-        raise JobError(f"{key} {name!r}: this machine has {count} CUDA device(s); use {key}=auto or cpu")
 
 
 def check_job(config: JobConfig, workspace: str | Path, resume: bool) -> None:
@@ -45,6 +32,9 @@ def check_job(config: JobConfig, workspace: str | Path, resume: bool) -> None:
     except LearnerError as e:
         raise LearnerError(f"learner: {e}") from None
     here = config.runtime.mode == "local"
-    check_device("workers.device", config.workers.device, here)
-    check_device("learner.device", config.learner.device, here)
+    for key, device in (("workers.device", config.workers.device), ("learner.device", config.learner.device)):
+        try:
+            resolve_device(device, here)
+        except UserError as e:
+            raise JobError(f"{key}: {e}") from None
     check_run_folder(run_dir(config, workspace), resume)
