@@ -12,7 +12,7 @@ from typing import Literal, Optional
 Photometric = Literal["none", "pair", "triplet"]
 Proxy = Literal["nerf", "sgm", "sgm-triplet"]
 Eta = Literal["one", "threshold", "ao"]
-Sequence = Literal["raft", "halving"]
+SequenceWeights = Literal["raft", "halving"]  # how the predictions of one forward pass are weighted
 
 
 @dataclass(frozen=True)
@@ -49,7 +49,7 @@ class LossConfig:
     ssim_window: int = 7
     max_disparity: float = field(default=512.0, metadata={"range": "(0, inf)"})
     sequence_gamma: float = field(default=0.9, metadata={"range": "(0, 1]"})
-    sequence: Sequence = "raft"
+    sequence: SequenceWeights = "raft"
 
     def __post_init__(self) -> None:
         if self.photometric == "none" and self.proxy is None:
