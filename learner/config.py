@@ -29,12 +29,12 @@ class LossConfig:
       "sgm" (StereoSGBM on (center, right) + left-right check, confidence = label valid),
       "sgm-triplet" (SGBM on both pairs of the triplet, merged), None = no disparity term.
     - eta: per-pixel weight of L_disp: "one" (every valid label), "threshold" (1 where the
-      confidence >= ao_threshold else 0), "ao" (the paper's eta_disp: 0 where AO < th, else AO).
+      confidence > ao_threshold else 0), "ao" (the paper's eta_disp: 0 where AO <= th, else AO).
     - complement: weight the photometric term by (1 - eta) (the paper's L_NS, row I); otherwise the
       photometric term has weight 1 everywhere (rows G, H: the two terms simply added).
     - automask: Monodepth2's mu, keep pixels whose warped loss beats the unwarped one.
-    Labels that are non-finite, <= 0, > max_disparity, or with confidence below the threshold
-    (when eta != "one") count as zero in L_disp (averaged over all pixels).
+    Labels that are non-finite, <= 0, > max_disparity, or with confidence at or below the
+    threshold (when eta != "one") count as zero in L_disp (averaged over all pixels).
     """
 
     photometric: Photometric = "triplet"
