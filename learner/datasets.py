@@ -48,8 +48,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from common.pfm import read_pfm
 from learner.errors import LearnerError
-from learner.pfm import read_pfm
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".ppm", ".pgm", ".bmp", ".tif", ".tiff")
 LEGACY_NOC_TOLERANCE = 1.0  # pixels; the legacy GT is quantised to 1/gt_scale px

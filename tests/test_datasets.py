@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 from conftest import require_data
 
+from common.pfm import write_pfm
 from learner.datasets import legacy_noc, open_dataset, read_gt
 from learner.errors import LearnerError
-from learner.pfm import read_pfm, write_pfm, write_png16
+from learner.png16 import write_png16
 
 LEGACY = ("stereo", "middlebury-2001-2006")
 TEDDY_H = ("stereo", "middlebury-2014-teddy-H")
@@ -196,32 +197,6 @@ def test_missing_gt_unknown_kind_and_missing_path(tmp_path):
         open_dataset(f"kitti2015:{tmp_path / 'nope'}")
     with pytest.raises(LearnerError, match="path missing"):
         open_dataset("eth3d")
-
-
-@pytest.mark.parametrize("little_endian", [True, False])
-def test_pfm_round_trip_both_byte_orders(tmp_path, little_endian):
-    rng = np.random.default_rng(0)
-    grey = rng.uniform(0, 200, (7, 5)).astype(np.float32)
-    grey[2, 3] = np.nan
-    colour = rng.normal(size=(4, 6, 3)).astype(np.float32)
-    for name, image in (("grey.pfm", grey), ("colour.pfm", colour)):
-        write_pfm(tmp_path / name, image, little_endian=little_endian)
-        back = read_pfm(tmp_path / name)
-        assert back.dtype == np.float32
-        np.testing.assert_array_equal(back, image)  # NaN <-> inf on disk, compared equal as NaN
-    header = (tmp_path / "grey.pfm").read_bytes().split(b"\n")[:3]
-    assert header[0] == b"Pf" and header[1] == b"5 7" and (float(header[2]) < 0) == little_endian
-    assert np.isinf(read_pfm(tmp_path / "grey.pfm", invalid_to_nan=False)[2, 3])
-
-
-def test_pfm_reader_against_hand_written_big_endian_bytes(tmp_path):
-    # 3 x 2 image, top row [1,2,3], bottom row [4,5,6]: stored bottom row first, big endian.
-    data = b"Pf\n3 2\n1.0\n" + np.array([4, 5, 6, 1, 2, 3], dtype=">f4").tobytes()
-    (tmp_path / "be.pfm").write_bytes(data)
-    assert read_pfm(tmp_path / "be.pfm").tolist() == [[1, 2, 3], [4, 5, 6]]
-    (tmp_path / "bad.pfm").write_bytes(b"P6\n3 2\n255\n")
-    with pytest.raises(LearnerError, match="not a PFM"):
-        read_pfm(tmp_path / "bad.pfm")
 
 
 def test_png16_round_trip(tmp_path):

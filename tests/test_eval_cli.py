@@ -9,9 +9,9 @@ import pytest
 import torch
 from conftest import require_data
 
+from common.pfm import read_pfm, write_pfm
 from learner.datasets import StereoSample, open_dataset, read_gt
 from learner.metrics import image_metrics
-from learner.pfm import read_pfm, write_pfm
 from nsf.cli import main
 
 SCHEMA = {"dataset", "method", "n_images", "threshold", "scale", "all", "noc", "per_image", "seconds_per_image"}

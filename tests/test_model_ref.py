@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 import torch
 
+from common.pfm import read_pfm, write_pfm
 from learner.models import build_model, load_checkpoint, save_checkpoint
-from learner.pfm import read_pfm, write_pfm
 from nsf.cli import main
 from nsf.modelref import resolve_model
 

@@ -8,9 +8,9 @@ import cv2
 import numpy as np
 import pytest
 
+from common.pfm import read_pfm
 from factory.synth import load_depth, make_scene
 from learner.datasets import open_dataset
-from learner.pfm import read_pfm
 from nsf.cli import main
 
 

@@ -59,9 +59,10 @@ def _target(option: Path | None, folder_mode: bool, stem: str, suffix: str) -> P
 def run(args) -> int:
     from tqdm import tqdm
 
+    from common.pfm import write_pfm
     from learner.datasets import read_image
     from learner.evaluate import make_predictor
-    from learner.pfm import write_pfm, write_png16
+    from learner.png16 import write_png16
     from learner.visualize import disparity_picture, save_rgb
 
     if not 0 < args.png16_scale < float("inf"):

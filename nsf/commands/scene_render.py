@@ -25,8 +25,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from common.pfm import write_pfm
 from factory.errors import FactoryError
-from factory.pfm import write_pfm
 
 HELP = "render a fixed dataset of stereo triplets to files (the paper's offline mode)"
 INDEX_COLUMNS = ["left", "center", "right", "disparity", "ao", "baseline", "fx", "scene", "disparity_scale"]
