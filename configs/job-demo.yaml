@@ -1,15 +1,17 @@
-# The demo's training stage as a job file: three procedural scenes (made and fitted with the cpu
-# NeRF preset on first use), the tiny RAFT-Stereo with the full NS loss (row I), bounded by
-# minutes (runtime.max_seconds; the learner's steps set its lr schedule). Sizes in pixels.
-# `nsf run configs/job-demo.yaml --local` on a laptop; without --local on Ray (one worker per
-# scene rendering concurrently with the learner).
+# `nsf demo`'s training stage, and the one source of its settings: the demo loads this file and
+# changes only what its command line asks (--minutes: runtime.max_seconds; --fast: merges
+# configs/demo-fast.yaml over it; --set KEY=VALUE). Three procedural scenes (the demo poses their
+# images by SfM; `nsf run` makes them with exact poses), NeRFs of the cpu preset with fewer
+# samples per ray (faster triplets on a CPU), the tiny RAFT-Stereo with the full NS loss (row I),
+# bounded by runtime.max_seconds of training. Sizes in pixels; crop is (height, width).
+# `nsf run configs/job-demo.yaml --local` runs the same job on its own.
 name: demo
 scenes: ["synth:demo-room:room", "synth:demo-objects:objects", "synth:demo-forward:forward"]
-synth: {width: 320, height: 240, views: 12, seed: 0}
+synth: {width: 320, height: 240, views: 24, seed: 0, supersample: 2}
 nerf:
   preset: cpu
-  fit: {steps: 800}
-  render: {samples: 128, render_samples: 128}
+  fit: {steps: 3000, max_seconds: 150.0, samples_per_batch: 32768}
+  render: {samples: 64, render_samples: 128}
 buffer:
   capacity: 160
   height: 112
@@ -24,6 +26,7 @@ workers:
   per_scene: 1
   num_cpus: 1.0
   renderer: nerf
+  seed: 0
   triplets:
     preset: default
     disparity_range: [3.0, 28.0]
@@ -31,14 +34,19 @@ workers:
 learner:
   preset: tiny
   crop: [96, 192]
-  steps: 540
-  checkpoint_every: 135
-  log_every: 5
-  image_every: 54
+  steps: 720
+  lr: 2.0e-3           # over ~500+ steps 2e-3 trains much further than the preset's 4e-4
+  seed: 0
+  checkpoint_every: 180
+  log_every: 3
+  image_every: 72
   loss_row: I
   augment: {eraser_size: [12, 24]}
 runtime:
-  mode: ray
-  render_per_step: 1
-  max_seconds: 540.0
+  mode: local
+  # render only when the rate limiter has no sample to give (a CPU NeRF triplet costs seconds,
+  # a tiny learner step a fraction of one), so the learner trains at samples_per_insert uses
+  # per triplet instead of waiting on every render
+  render_per_step: 0
+  max_seconds: 720.0
   status_every: 30.0

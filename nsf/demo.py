@@ -1,12 +1,13 @@
 """`nsf demo`: the whole pipeline end to end, then a report with pictures.
 
-Stages (each announced with a time estimate that is rescaled by how fast the finished stages
-ran on this machine):
-1. scenes: procedural scenes (``factory.synth``) whose images are posed by SfM through the
-   `nsf scene add` code path, and compared with their exact poses; or the user's captures;
-2. NeRFs: one fit per scene (``cpu`` preset), held-out PSNR;
-3. training: the streaming job in local mode (`nsf.job.run_local`) with the ``tiny`` stereo
-   preset and the full NS loss (row I) for a bounded wall time;
+Every setting of scenes, NeRFs and training comes from one job file, configs/job-demo.yaml
+(`demo_job`: the command line changes only what it names). Stages (each announced with a time
+estimate that is rescaled by how fast the finished stages ran on this machine):
+1. scenes: the job's ``synth:`` scenes (``factory.synth``) whose images are posed by SfM through
+   the `nsf scene add` code path, and compared with their exact poses; or the user's captures;
+2. NeRFs: one fit per scene (the job's ``nerf`` section), held-out PSNR;
+3. training: the streaming job (`nsf.job.run_local` in local mode, as the file says) with the
+   ``tiny`` stereo preset and the full NS loss (row I) for runtime.max_seconds of training;
 4. evaluation: the real Middlebury Motorcycle pair (scikit-image) and, when present, the
    Middlebury 2001-2006 pairs of ../shared/data, for the trained network, the untrained one
    (same preset and seed) and SGBM, all at ``eval_scale`` of the pair's resolution (each
@@ -38,6 +39,8 @@ from nsf.errors import JobError
 
 if TYPE_CHECKING:
     from factory.scene_import import AddedScene
+    from nsf.job.scenes import SceneEntry
+    from nsf.jobconfig import JobConfig
 
 REPO = Path(__file__).resolve().parent.parent
 SHARED_DATA = REPO.parent / "shared" / "data"
@@ -48,64 +51,53 @@ JOB_NAME = "demo"
 
 @dataclass
 class DemoConfig:
-    """Sizes and budgets of one demo run (pixels, seconds, counts).
-
-    views: images per procedural layout; scene_hw: their (height, width). nerf_steps,
-    nerf_seconds (per scene: whichever runs out first ends its fit) and nerf_overrides
-    (``section.key=value``) adjust the NeRF preset (fewer samples per ray render triplets faster
-    on CPU). buffer_hw: (height, width) of the triplets; crop_hw: the learner's (height, width)
-    crop; disparity_range: median disparity per triplet (pixels at buffer_hw). smoke: a
-    smoke-test configuration (``--fast``) whose figures mean nothing about the method.
-    lr: the learner's peak learning rate (one-cycle schedule) for runs of at least lr_steps
-    steps, short_lr below: over ~500+ steps 2e-3 trains much further than the tiny preset's
-    4e-4, over 150 steps it overshoots (benchmarks/README.md, "Figures behind the code").
-    seconds_per_step: expected wall time per learner step including its share of rendering,
-    used to set the learner's steps (so its lr schedule ends with the budget); the budget
-    itself is a hard stop. eval_scale: fraction of the evaluation pairs' resolution
+    """What the demo does beyond its training job (the job, scenes and NeRF settings included, is
+    configs/job-demo.yaml: `demo_job`). eval_scale: fraction of the evaluation pairs' resolution
     the methods see. middlebury_limit: evaluate only the first N Middlebury pairs (None: all).
     estimates: expected wall seconds of the stages other than training (progress display only).
-    """
-    minutes: float = 12.0
-    layouts: tuple[str, ...] = ("room", "objects", "forward")
-    views: tuple[int, ...] = (24, 24, 16)
-    scene_hw: tuple[int, int] = (240, 320)
-    supersample: int = 2
-    nerf_preset: str = "cpu"
-    nerf_steps: int | None = 3000
-    nerf_seconds: float | None = 150.0
-    nerf_overrides: tuple[str, ...] = ("render.samples=64", "render.render_samples=128", "fit.samples_per_batch=32768")
-    buffer_hw: tuple[int, int] = (112, 224)
-    capacity: int = 160
-    min_fill: int = 6
-    samples_per_insert: float = 16.0
-    disparity_range: tuple[float, float] = (3.0, 28.0)
-    min_ao_fraction: float = 0.3
-    crop_hw: tuple[int, int] = (96, 192)
-    lr: float = 2e-3
-    short_lr: float = 4e-4
-    lr_steps: int = 500
-    seconds_per_step: float = 1.0
+    smoke: a smoke-test configuration (``--fast``) whose figures mean nothing about the method."""
     eval_scale: float = 0.5
     middlebury_limit: int | None = None
-    seed: int = 0
     estimates: dict = field(default_factory=lambda: {"scenes": 150.0, "nerf": 540.0, "eval": 120.0, "report": 30.0})
     smoke: bool = False
 
 
-FAST = DemoConfig(minutes=0.4, layouts=("room", "forward"), views=(8, 8), scene_hw=(120, 160), supersample=1,
-                  nerf_preset="tiny", nerf_steps=60, nerf_seconds=None, nerf_overrides=(), buffer_hw=(64, 128), capacity=32,
-                  min_fill=4, samples_per_insert=4.0, disparity_range=(2.0, 12.0), min_ao_fraction=0.0,
-                  crop_hw=(64, 128), seconds_per_step=0.5, eval_scale=0.2, middlebury_limit=2,
-                  estimates={"scenes": 40.0, "nerf": 30.0, "eval": 15.0, "report": 10.0}, smoke=True)
+FAST = DemoConfig(eval_scale=0.2, middlebury_limit=2, smoke=True,
+                  estimates={"scenes": 40.0, "nerf": 30.0, "eval": 15.0, "report": 10.0})
+FAST_OVERLAY = "demo-fast.yaml"      # in configs/: merged over the demo's job by --fast
 
 
-def demo_config(fast: bool = False, minutes: float | None = None) -> DemoConfig:
-    base = FAST if fast else DemoConfig()
+def demo_config(fast: bool = False) -> DemoConfig:
+    return FAST if fast else DemoConfig()
+
+
+def demo_job(fast: bool = False, minutes: float | None = None, overrides: list[str] | None = None,
+             path: str | Path | None = None) -> dict:
+    """The training stage's job as plain values: the job file `path` (default configs/job-demo.yaml)
+    with, and only with, what the command line changes: --fast merges configs/demo-fast.yaml
+    over it, --minutes sets runtime.max_seconds, then the --set overrides."""
+    from nsf.config import CONFIG_DIR, apply_overrides, read_yaml, resolve_preset
+    from nsf.jobconfig import merge
+    raw = read_yaml(path if path is not None else resolve_preset(JOB_NAME, "job"))
+    if fast:
+        raw = merge(raw, read_yaml(CONFIG_DIR / FAST_OVERLAY))
+    sets = list(overrides or [])
     if minutes is not None:
         if minutes <= 0:
             raise JobError(f"--minutes {minutes}: give a positive number of minutes of training")
-        base = dataclasses.replace(base, minutes=float(minutes))
-    return base
+        sets.insert(0, f"runtime.max_seconds={float(minutes) * 60.0}")
+    return apply_overrides(raw, sets)
+
+
+def write_job(job: dict, out: Path, workspace: Path):
+    """Write OUT/job-demo.yaml (`nsf run` reruns it) and load it as `nsf run` does -> (path, JobConfig)."""
+    import yaml
+
+    from nsf.jobconfig import load_job
+    path = out / f"job-{JOB_NAME}.yaml"
+    path.write_text(f"# written by nsf demo; rerun with: nsf --workspace {workspace} run {path}\n"
+                    + yaml.safe_dump(job, sort_keys=False))
+    return path, load_job(path, workspace)
 
 
 # -- progress --------------------------------------------------------------------------------------
@@ -177,21 +169,32 @@ def pose_error(exact_root: Path, posed_root: Path) -> dict:
             "rotation_error_deg": float(np.median(rotation))}
 
 
-def procedural_scenes(config: DemoConfig, workspace: Path) -> list[dict]:
-    """Make each layout's scene in workspace/exact/, pose its images by SfM into scenes/."""
+def synth_entries(job: JobConfig) -> list[SceneEntry]:
+    """The job's scene entries, each a ``synth:`` one (the demo poses those by SfM), or JobError."""
+    from nsf.job.scenes import parse_entry
+    entries = [parse_entry(e) for e in job.scenes]
+    other = [e.name for e in entries if e.kind != "synth"]
+    if other:
+        raise JobError(f"the demo's job lists scenes {other} that are not synth:NAME[:LAYOUT] entries; "
+                       f"give captures with --scenes, or train on them with `nsf run`")
+    return entries
+
+
+def procedural_scenes(job: JobConfig, workspace: Path) -> list[dict]:
+    """Make each synth: scene of the job (its ``synth`` section) in workspace/exact/, pose its
+    images by SfM into scenes/ (the `nsf scene add` path)."""
     from factory.synth import make_scene
-    height, width = config.scene_hw
+    s = job.synth
     out = []
-    for k, (layout, views) in enumerate(zip(config.layouts, config.views)):
-        name = f"demo-{layout}"
-        exact = workspace / "exact" / name
+    for entry in synth_entries(job):
+        exact = workspace / "exact" / entry.name
         start = time.perf_counter()
-        make_scene(exact, name, layout=layout, n_views=views, width=width, height=height,
-                   seed=config.seed + k, supersample=config.supersample, force=True, progress=True)
+        make_scene(exact, entry.name, layout=entry.layout, n_views=s.views, width=s.width, height=s.height,
+                   seed=s.seed, supersample=s.supersample, force=True, progress=True)
         made = time.perf_counter() - start
-        added = scene_add(workspace, exact / "images", name)
+        added = scene_add(workspace, exact / "images", entry.name)
         root, sfm = added.root, added.scene.sfm or {}
-        out.append({"name": name, "kind": f"procedural ({layout})", "root": str(root), "images": views,
+        out.append({"name": entry.name, "kind": f"procedural ({entry.layout})", "root": str(root), "images": s.views,
                     "registered": sfm.get("registered"), "total": sfm.get("total"),
                     "reprojection_error_px": sfm.get("reprojection_error_px"),
                     "synth_seconds": made, "sfm_seconds": time.perf_counter() - start - made,
@@ -228,19 +231,17 @@ def capture_scenes(paths: list[Path], workspace: Path) -> list[dict]:
 
 # -- stage 2: NeRFs --------------------------------------------------------------------------------------
 
-def fit_nerfs(config: DemoConfig, scenes: list[dict]) -> None:
-    """Fit every scene's NeRF (cpu preset; contracted space for real captures); adds psnr/seconds."""
+def fit_nerfs(job: JobConfig, scenes: list[dict]) -> None:
+    """Fit every scene's NeRF with the job's nerf section (contracted space for real captures);
+    adds psnr/seconds."""
     from factory.nerf import NerfConfig, fit_scene
     from factory.nerf.config import CAPTURE_OVERRIDES
     from common.device import resolve_device
-    from nsf.config import load, resolve_preset
+    from nsf.config import apply_overrides, from_dict, to_dict
     for s in scenes:
-        overrides = list(config.nerf_overrides) + ([] if s["kind"].startswith("procedural") else list(CAPTURE_OVERRIDES))
-        if config.nerf_steps is not None:
-            overrides.append(f"fit.steps={config.nerf_steps}")
-        if config.nerf_seconds is not None:
-            overrides.append(f"fit.max_seconds={config.nerf_seconds}")
-        nerf = load(NerfConfig, resolve_preset(config.nerf_preset, "nerf"), overrides)
+        nerf = job.nerf
+        if not s["kind"].startswith("procedural"):
+            nerf = from_dict(NerfConfig, apply_overrides(to_dict(nerf), list(CAPTURE_OVERRIDES)))
         report = fit_scene(s["root"], nerf, progress=True, device=resolve_device("auto"))
         s.update(nerf_preset=nerf.preset, nerf_steps=report["steps"], nerf_seconds=report["seconds"],
                  heldout_psnr=report["heldout_psnr"], heldout_views=len(report["heldout_views"]))
@@ -250,47 +251,15 @@ def fit_nerfs(config: DemoConfig, scenes: list[dict]) -> None:
 
 # -- stage 3: the streaming job ----------------------------------------------------------------------
 
-def job_dict(config: DemoConfig, scene_names: list[str]) -> dict:
-    """The job file of the training stage (written to OUT/job-demo.yaml; `nsf run` can rerun it)."""
-    height, width = config.buffer_hw
-    budget = config.minutes * 60.0
-    steps = max(10, int(budget / config.seconds_per_step))
-    return {
-        "name": JOB_NAME,
-        "scenes": list(scene_names),
-        "nerf": {"preset": config.nerf_preset},
-        "buffer": {"capacity": config.capacity, "height": height, "width": width, "min_fill": config.min_fill,
-                   "sampler": "scene_balanced", "samples_per_insert": config.samples_per_insert,
-                   "spi_error_margin": 4.0 * config.samples_per_insert, "lease_seconds": 120.0,
-                   "snapshot_seconds": 10.0},
-        "workers": {"per_scene": 1, "renderer": "nerf", "seed": config.seed,
-                    "triplets": {"preset": "default", "disparity_range": list(config.disparity_range),
-                                 "min_ao_fraction": config.min_ao_fraction}},
-        "learner": {"preset": "tiny", "crop": list(config.crop_hw), "steps": steps,
-                    "lr": config.lr if steps >= config.lr_steps else config.short_lr,
-                    "seed": config.seed, "checkpoint_every": max(10, steps // 4), "log_every": max(1, steps // 200),
-                    "image_every": max(10, steps // 10), "loss_row": "I",
-                    "augment": {"eraser_size": [max(1, config.crop_hw[0] // 8), max(2, config.crop_hw[0] // 4)]}},
-        # render_per_step 0: render only when the rate limiter has no sample to give (a CPU
-        # NeRF triplet costs seconds, a tiny learner step a fraction of one), so the learner
-        # trains at samples_per_insert uses per triplet instead of waiting on every render.
-        "runtime": {"mode": "local", "render_per_step": 0, "max_seconds": budget,
-                    "status_every": 30.0},
-    }
-
-
-def train(config: DemoConfig, scenes: list[dict], workspace: Path, out: Path) -> dict:
-    import yaml
-
-    from nsf.job.local import run_local
-    from nsf.jobconfig import load_job
-    job_file = out / "job-demo.yaml"
-    job_file.write_text("# written by nsf demo; rerun with: nsf --workspace "
-                        f"{workspace} run {job_file} --local\n"
-                        + yaml.safe_dump(job_dict(config, [s["name"] for s in scenes]), sort_keys=False))
-    job = load_job(job_file, workspace)
+def train(job: JobConfig, job_file: Path, workspace: Path) -> dict:
+    """The streaming job (runtime.mode: local in one process, ray on Ray) -> its summary."""
     start = time.perf_counter()
-    summary = run_local(job, workspace)
+    if job.runtime.mode == "local":
+        from nsf.job.local import run_local
+        summary = run_local(job, workspace)
+    else:
+        from nsf.job.cluster import run_ray
+        summary = run_ray(job, workspace)
     summary["seconds"] = time.perf_counter() - start
     summary["job_file"] = str(job_file)
     return summary
@@ -307,14 +276,14 @@ def export_model(checkpoint: str, path: Path, summary: dict) -> Path:
 
 # -- stage 4: evaluation -----------------------------------------------------------------------------
 
-def untrained_checkpoint(config: DemoConfig, model_path: Path, path: Path) -> Path:
+def untrained_checkpoint(seed: int, model_path: Path, path: Path) -> Path:
     """The untrained network (the trained one's preset, built after seeding torch as the Learner
     does) as a checkpoint, so `nsf eval --model` reproduces its rows of the report too."""
     import torch
 
     from learner.models import build_model, load_checkpoint, save_checkpoint
     trained, _ = load_checkpoint(model_path)
-    torch.manual_seed(config.seed)
+    torch.manual_seed(seed)
     return save_checkpoint(path, build_model(trained.preset or "tiny"), {"step": 0, "made_by": "nsf demo"})
 
 
@@ -378,39 +347,50 @@ def machine() -> dict:
             "load_average_1_5_15": [round(x, 2) for x in load]}
 
 
-def run_demo(config: DemoConfig, out: Path, captures: list[Path] | None = None) -> dict:
-    """Run every stage into `out` -> the demo summary (also OUT/demo.json)."""
+def run_demo(config: DemoConfig, job: dict, out: Path, captures: list[Path] | None = None) -> dict:
+    """Run every stage into `out`, training the job `job` (plain values, `demo_job`; with
+    captures, on them instead of its scenes) -> the demo summary (also OUT/demo.json)."""
+    from nsf.config import to_dict
     from nsf.report import demo_markdown, demo_pictures
     out = Path(out).resolve()
     workspace = out / "workspace"
-    if workspace.exists():
-        if not (workspace / MARKER).exists():
-            raise JobError(f"{workspace}: exists and was not made by nsf demo; choose another --out")
-        shutil.rmtree(workspace)
+    if workspace.exists() and not (workspace / MARKER).exists():
+        raise JobError(f"{workspace}: exists and was not made by nsf demo; choose another --out")
     (out / "pictures").mkdir(parents=True, exist_ok=True)
+    job_file, job_config = write_job(job, out, workspace)      # a bad job fails before any work
+    if not captures:
+        synth_entries(job_config)
+    if workspace.exists():
+        shutil.rmtree(workspace)
     workspace.mkdir(parents=True)
     (workspace / MARKER).write_text("made by nsf demo; replaced by the next run with the same --out\n")
-    per_scene = config.estimates["nerf"] / len(config.layouts)
+    minutes = (job_config.runtime.max_seconds or 0.0) / 60.0
     stages = Stages({"scenes": config.estimates["scenes"], "nerf": config.estimates["nerf"],
-                     "train": config.minutes * 60.0, "eval": config.estimates["eval"],
+                     "train": minutes * 60.0, "eval": config.estimates["eval"],
                      "report": config.estimates["report"]}, adapt=not captures)
     summary = {"config": dataclasses.asdict(config), "machine": machine(), "captures": [str(p) for p in captures or []]}
     started = time.perf_counter()
 
     stages.begin("scenes", "your captures, posed like `nsf scene add`" if captures
-                 else f"{len(config.layouts)} procedural scenes, posed by SfM from their images")
-    scenes = capture_scenes(captures, workspace) if captures else procedural_scenes(config, workspace)
+                 else f"{len(job_config.scenes)} procedural scenes, posed by SfM from their images")
+    scenes = capture_scenes(captures, workspace) if captures else procedural_scenes(job_config, workspace)
     stages.end()
+    if captures:
+        job_file, job_config = write_job(dict(job, scenes=[s["name"] for s in scenes]), out, workspace)
+    summary["job"] = to_dict(job_config)
+    per_scene = config.estimates["nerf"] / max(1, len(job.get("scenes") or []))
     stages.estimates["nerf"] = per_scene * len(scenes)
-    stages.begin("nerf", f"fit {len(scenes)} NeRF{'s' if len(scenes) > 1 else ''} ({config.nerf_preset} preset)")
-    fit_nerfs(config, scenes)
+    stages.begin("nerf", f"fit {len(scenes)} NeRF{'s' if len(scenes) > 1 else ''} ({job_config.nerf.preset} preset)")
+    fit_nerfs(job_config, scenes)
     stages.end()
-    stages.begin("train", f"streaming job, local mode, tiny RAFT-Stereo, full NS loss, {config.minutes:g} min")
-    training = train(config, scenes, workspace, out)
+    stages.begin("train", f"streaming job, {job_config.runtime.mode} mode, {job_config.learner.model} RAFT-Stereo, "
+                          f"loss row {job_config.learner.loss_row}, {minutes:g} min")
+    training = train(job_config, job_file, workspace)
     model_path = export_model(training["checkpoint"], out / "model.pt", training)
     stages.end()
     stages.begin("eval", "trained vs untrained vs SGBM on real stereo pairs")
-    checkpoints = {"trained": model_path, "untrained": untrained_checkpoint(config, model_path, out / "untrained.pt")}
+    checkpoints = {"trained": model_path,
+                   "untrained": untrained_checkpoint(job_config.learner.seed, model_path, out / "untrained.pt")}
     metrics, predictors, datasets, commands = evaluate_all(config, checkpoints)
     (out / "metrics.json").write_text(json.dumps(metrics, indent=1))
     stages.end()

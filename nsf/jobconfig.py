@@ -113,11 +113,11 @@ class JobConfig:
                              f"buffer's samples (height {b.height}, width {b.width})")
 
 
-def _merge(base: dict, top: dict) -> dict:
+def merge(base: dict, top: dict) -> dict:
     """`top` over `base`, recursively for nested mappings."""
     out = copy.deepcopy(base)
     for key, value in top.items():
-        out[key] = _merge(out[key], value) if isinstance(value, dict) and isinstance(out.get(key), dict) else value
+        out[key] = merge(out[key], value) if isinstance(value, dict) and isinstance(out.get(key), dict) else value
     return out
 
 
@@ -131,7 +131,7 @@ def _with_preset(section, kind: str, keep_key: bool, source: str, where: str) ->
     name = section.get("preset") if keep_key else section.pop("preset", None)
     if name is None:
         return section
-    return _merge(read_yaml(resolve_preset(str(name), kind)), section)
+    return merge(read_yaml(resolve_preset(str(name), kind)), section)
 
 
 def load_job(path: str | Path, workspace: str | Path, overrides: list[str] | None = None) -> JobConfig:

@@ -277,7 +277,7 @@ def _fmt(value, spec: str = ".2f", none: str = "-") -> str:
 
 def demo_markdown(out: Path, summary: dict, metrics: dict, pictures: dict[str, Path]) -> str:
     """The text of report.md."""
-    cfg, training, scenes = summary["config"], summary["training"], summary["scenes"]
+    cfg, job, training, scenes = summary["config"], summary["job"], summary["training"], summary["scenes"]
     head = headline(metrics["motorcycle"], "the real Middlebury Motorcycle pair") if "motorcycle" in metrics else ""
     smoke = cfg.get("smoke", False)
     stage, cpu = summary["stage_seconds"], summary.get("stage_cpu_seconds", {})
@@ -287,7 +287,7 @@ def demo_markdown(out: Path, summary: dict, metrics: dict, pictures: dict[str, P
         *([SMOKE_NOTE, ""] if smoke else []),
         f"{len(scenes)} scene{'s' if len(scenes) > 1 else ''} -> camera poses -> one NeRF each -> stereo "
         "triplets streamed into a replay buffer -> "
-        f"a tiny RAFT-Stereo trained for {cfg['minutes']:g} min with the NeRF-Supervised loss, without any "
+        f"a {job['learner']['model']} RAFT-Stereo trained for {job['runtime']['max_seconds'] / 60:g} min with the NeRF-Supervised loss, without any "
         f"ground truth -> evaluated on real photographs.", "",
         head, "",
         f"Total {summary['total_seconds'] / 60:.1f} min on {m['cpu']} ({m['cores']} cores, "
@@ -310,7 +310,7 @@ def demo_markdown(out: Path, summary: dict, metrics: dict, pictures: dict[str, P
         ("Procedural scenes are posed by COLMAP from their images alone (the `nsf scene add` path); the pose "
          "errors compare those poses with the exact ones after a similarity alignment. "
          if any("centre_error_of_extent" in s for s in scenes) else "")
-        + f"NeRFs: `{cfg['nerf_preset']}` preset, PSNR on held-out views (every 8th image).", "",
+        + f"NeRFs: `{job['nerf']['preset']}` preset, PSNR on held-out views (every 8th image).", "",
         "## 2. The replay buffer", "",
         figure_block(pictures["triplets"], out, "One buffer sample per scene: the three rectified views the "
                      "NeRF rendered (left and right cameras moved by -b and +b along the center camera's x "
@@ -318,9 +318,9 @@ def demo_markdown(out: Path, summary: dict, metrics: dict, pictures: dict[str, P
                      "confidence: bright = reliable)."),
         figure_block(pictures["disparities"], out, "Distribution of the NeRF disparities in the buffer per "
                      f"scene. Baselines are chosen per triplet so that its median disparity is uniform in "
-                     f"{cfg['disparity_range']} px at the {format_size(buffer_hw(training['buffer']))} sample size."),
+                     f"{job['workers']['triplets']['disparity_range']} px at the {format_size(buffer_hw(training['buffer']))} sample size."),
         "## 3. Training", "",
-        f"{training['steps']} steps of the `tiny` preset (target {training['target_steps']}; "
+        f"{training['steps']} steps of the `{job['learner']['model']}` preset (target {training['target_steps']}; "
         f"{'stopped by the time budget' if training['stopped'] else 'all steps done'}) in "
         f"{training['seconds'] / 60:.1f} min, {training['ready']} samples in the buffer at the end. "
         f"Job file: `{Path(training['job_file']).name}`; run folder `{Path(training['run_dir']).relative_to(out)}`.", "",

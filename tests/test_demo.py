@@ -45,11 +45,36 @@ def test_fast_demo_writes_a_complete_report(tmp_path, capsys):
     assert "stage 3/5" in capsys.readouterr().out
 
 
-def test_demo_learning_rate_follows_the_step_budget():
-    from nsf.demo import demo_config, job_dict
-    full, short = demo_config(), demo_config(minutes=3)
-    assert job_dict(full, ["a"])["learner"]["lr"] == full.lr               # 720 steps
-    assert job_dict(short, ["a"])["learner"]["lr"] == short.short_lr       # 180 steps
+def test_the_demo_trains_its_job_file_changed_only_by_its_command_line(tmp_path):
+    import yaml
+
+    from nsf.config import resolve_preset, to_dict
+    from nsf.demo import demo_job, write_job
+    from nsf.jobconfig import load_job
+    ws = tmp_path / "ws"
+    shipped = to_dict(load_job(resolve_preset("demo", "job"), ws))
+    assert to_dict(write_job(demo_job(), tmp_path, ws)[1]) == shipped          # nothing added in code
+
+    # a value changed in the job file is the value the demo's job trains with
+    raw = yaml.safe_load(resolve_preset("demo", "job").read_text())
+    raw["buffer"]["capacity"], raw["learner"]["lr"] = 77, 1.5e-3
+    (tmp_path / "mine.yaml").write_text(yaml.safe_dump(raw))
+    _, job = write_job(demo_job(path=tmp_path / "mine.yaml"), tmp_path, ws)
+    assert (job.buffer.capacity, job.learner.lr) == (77, 1.5e-3)
+
+    # --minutes and --set change what they name and nothing else
+    _, job = write_job(demo_job(minutes=3, overrides=["synth.views=10"]), tmp_path, ws)
+    changed = to_dict(job)
+    assert changed["runtime"]["max_seconds"] == 180.0 and changed["synth"]["views"] == 10
+    changed["runtime"]["max_seconds"], changed["synth"]["views"] = shipped["runtime"]["max_seconds"], shipped["synth"]["views"]
+    assert changed == shipped
+
+    # --fast: the overlay's keys over the job file, the rest of it unchanged
+    _, fast = write_job(demo_job(fast=True), tmp_path, ws)
+    assert (fast.buffer.height, fast.buffer.width, fast.nerf.preset) == (64, 128, "tiny")
+    assert fast.learner.loss_row == "I" and fast.buffer.sampler == "scene_balanced"
+    # the written job file is the one `nsf run` reads
+    assert to_dict(load_job(tmp_path / "job-demo.yaml", ws)) == to_dict(fast)
 
 
 def test_demo_rejects_bad_minutes_and_foreign_out(tmp_path, capsys):
@@ -91,7 +116,7 @@ def test_report_commands_reproduce_its_metrics_table(tmp_path, monkeypatch, caps
     config = demo_config(fast=True)                           # inputs at 0.2x, 2 Middlebury pairs
     torch.manual_seed(1)
     model = save_checkpoint(tmp_path / "model.pt", build_model("tiny"), {"step": 1})
-    checkpoints = {"trained": model, "untrained": untrained_checkpoint(config, model, tmp_path / "untrained.pt")}
+    checkpoints = {"trained": model, "untrained": untrained_checkpoint(0, model, tmp_path / "untrained.pt")}
     metrics, _, _, commands = evaluate_all(config, checkpoints)
     _, table = metric_rows(metrics)
     lines = reproduce_block(commands).split("```")[1].strip().splitlines()

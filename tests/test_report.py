@@ -14,7 +14,8 @@ from learner.datasets import open_dataset
 from learner.evaluate import evaluate, sgbm_predictor
 from learner.visualize import BAR_WIDTH, add_colour_bar, ao_picture, colorize
 from nsf.cli import main
-from nsf.demo import demo_config, machine
+from nsf.config import to_dict
+from nsf.demo import demo_config, demo_job, machine, write_job
 from nsf.report import demo_markdown, demo_pictures, prediction_plot, prediction_rows
 from tests.conftest import require_data
 
@@ -68,7 +69,8 @@ def built(tmp_path_factory, evaluated):
     _write_buffer(url)
     run_dir = out / "workspace" / "runs" / "demo"
     run_dir.mkdir(parents=True)
-    summary = {"config": dataclasses.asdict(demo_config()), "machine": machine(),
+    _, job = write_job(demo_job(), out, out / "workspace")
+    summary = {"config": dataclasses.asdict(demo_config()), "job": to_dict(job), "machine": machine(),
                "scenes": [{"name": "scene0", "kind": "procedural (room)", "registered": 8, "total": 8}],
                "training": {"buffer": url, "run_dir": str(run_dir), "steps": 3, "target_steps": 3, "stopped": False,
                             "seconds": 1.0, "ready": 4, "job_file": str(out / "job-demo.yaml")},
