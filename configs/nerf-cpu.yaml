@@ -1,7 +1,7 @@
 # CPU, minutes per scene: a tensorial (VM) NeRF for the demo's procedural scenes and small captures.
 preset: cpu
 encoder: {kind: tensorf, resolution: 128, components: 12, vm: true}
-field: {hidden: 48, geo_features: 15, color_hidden: 48, dir_frequencies: 2, density_bias: -1.0}
+mlp: {hidden: 48, geo_features: 15, color_hidden: 48, dir_frequencies: 2, density_bias: -1.0}
 occupancy: {enabled: true, resolution: 64, threshold: 0.005, update_every: 16, warmup_steps: 64, ema: 0.9, cells_per_update: 0.25}
 render: {bound: 1.1, samples: 96, render_samples: 384, contraction: false, background: random, chunk: 8192}
 fit: {steps: 1500, batch_rays: 1024, samples_per_batch: 98304, max_batch_rays: 8192, lr: 0.1, mlp_lr: 0.01,

@@ -1,7 +1,7 @@
 # Tests: a small tensorial (VM) NeRF that fits a small procedural scene in about a minute on CPU.
 preset: tiny
 encoder: {kind: tensorf, resolution: 96, components: 8, vm: true}
-field: {hidden: 32, geo_features: 15, color_hidden: 32, dir_frequencies: 0, density_bias: -1.0}
+mlp: {hidden: 32, geo_features: 15, color_hidden: 32, dir_frequencies: 0, density_bias: -1.0}
 occupancy: {enabled: true, resolution: 48, threshold: 0.005, update_every: 8, warmup_steps: 64, ema: 0.9, cells_per_update: 0.25}
 render: {bound: 1.1, samples: 64, render_samples: 256, contraction: false, background: random, chunk: 8192}
 fit: {steps: 600, batch_rays: 1024, samples_per_batch: 65536, max_batch_rays: 4096, lr: 0.1, mlp_lr: 0.01,

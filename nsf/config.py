@@ -4,7 +4,8 @@ Each package owns the dataclass configs of its parts; this module only loads YAM
 into them. An unknown key, a value of the wrong type or one out of its field's range is a
 `ConfigError` whose message is one line naming the key and the file, or the ``--set`` that gave
 the value: ``configs/job-tiny.yaml: learner.stpes: unknown key (known: steps, batch_size, ...)``,
-``--set augment.hflip_prob=2: must be in [0, 1], got 2.0``.
+``--set augment.hflip_prob=2: must be in [0, 1], got 2.0``. A key that a dataclass lists in
+its ``RENAMED`` class table (old name -> new) is refused naming the new one.
 ``--set section.key=value`` overrides are parsed with YAML rules (``3`` is an int, ``[1,2]`` a list).
 
 Ranges: a dataclass field declares its allowed values as an interval in its metadata,
@@ -207,6 +208,8 @@ def _from_dict(cls: type[T], data: dict, origin: _Origin, prefix: str = "") -> T
     for key, value in data.items():
         where = f"{prefix}{key}"
         if key not in fields:
+            if key in getattr(cls, "RENAMED", {}):  # a class's old key -> its new name
+                raise origin.error(where, f"renamed to {prefix}{cls.RENAMED[key]}: use that name")
             known = ", ".join(sorted(fields))
             raise origin.error(where, f"unknown key (known: {known})")
         kwargs[key] = _convert(hints[key], value, where, origin)

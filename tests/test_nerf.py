@@ -18,7 +18,8 @@ from factory.nerf.render import distortion_loss, image_rays, march_rays, render_
 from factory.nerf.space import from_grid, inverse_spacing, spacing, to_grid
 from factory.synth import load_depth, make_scene
 from nsf.cli import main
-from nsf.config import load, resolve_preset
+from nsf.config import ConfigError, load, resolve_preset
+from nsf.jobconfig import JobConfig
 
 W, H = 64, 48
 
@@ -252,6 +253,30 @@ def test_missing_or_foreign_checkpoint_is_a_factory_error(tmp_path):
     torch.save({"weights": torch.zeros(2)}, checkpoint_path(tmp_path))
     with pytest.raises(FactoryError, match="not an NS-Factory NeRF"):
         load_nerf(tmp_path)
+
+
+def test_a_checkpoint_with_the_old_field_section_loads_as_mlp(tmp_path):
+    model = NerfModel(tiny("mlp.hidden=24", "mlp.color_hidden=20", "mlp.dir_frequencies=2"), 0.1, 2.0)
+    path = save_checkpoint(model, tmp_path, steps=3)
+    ckpt = torch.load(path, weights_only=True)
+    ckpt["config"]["field"] = ckpt["config"].pop("mlp")   # as written before the section was renamed
+    torch.save(ckpt, path)
+    loaded = load_nerf(tmp_path).model
+    assert loaded.config == model.config and loaded.config.mlp.hidden == 24
+    state = model.state_dict()
+    assert all(torch.equal(value, state[key]) for key, value in loaded.state_dict().items())
+
+
+def test_a_config_with_the_old_field_section_names_the_new_one(tmp_path):
+    with pytest.raises(ConfigError, match=r"^<defaults>: field: renamed to mlp: use that name$"):
+        load(NerfConfig, data={"field": {"hidden": 8}})
+    with pytest.raises(ConfigError, match=r"^--set field.hidden=8: field: renamed to mlp"):
+        tiny("field.hidden=8")
+    yaml_path = tmp_path / "job.yaml"
+    yaml_path.write_text("nerf: {field: {hidden: 8}}\n")
+    with pytest.raises(ConfigError, match=r"job.yaml: nerf.field: renamed to nerf.mlp: use that name$"):
+        load(JobConfig, yaml_path)
+    assert tiny("mlp.hidden=8").mlp.hidden == 8
 
 
 def test_model_state_is_plain_tensors():

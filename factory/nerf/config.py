@@ -6,34 +6,34 @@ A field's ``range`` metadata is the interval of values the config loader accepts
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
-from dataclasses import field as _field
-from typing import Literal
+from dataclasses import dataclass, field
+from typing import ClassVar, Literal
 
 
 @dataclass
 class EncoderConfig:
     kind: Literal["hash", "tensorf"] = "tensorf"
     # multi-resolution hash grid (Instant-NGP)
-    levels: int = _field(default=16, metadata={"range": "[1, inf)"})
-    features_per_level: int = _field(default=2, metadata={"range": "[1, inf)"})
-    log2_table_size: int = _field(default=19, metadata={"range": "[1, 30]"})
-    base_resolution: int = _field(default=16, metadata={"range": "[1, inf)"})
-    finest_resolution: int = _field(default=2048, metadata={"range": "[1, inf)"})
+    levels: int = field(default=16, metadata={"range": "[1, inf)"})
+    features_per_level: int = field(default=2, metadata={"range": "[1, inf)"})
+    log2_table_size: int = field(default=19, metadata={"range": "[1, 30]"})
+    base_resolution: int = field(default=16, metadata={"range": "[1, inf)"})
+    finest_resolution: int = field(default=2048, metadata={"range": "[1, inf)"})
     # tensorial encoder: VM (planes x lines, TensoRF) or tri-plane (planes only);
     # resolution: grid side (cells across the field's cube)
-    resolution: int = _field(default=128, metadata={"range": "[1, inf)"})
-    components: int = _field(default=16, metadata={"range": "[1, inf)"})  # feature channels per plane
+    resolution: int = field(default=128, metadata={"range": "[1, inf)"})
+    components: int = field(default=16, metadata={"range": "[1, inf)"})  # feature channels per plane
     vm: bool = True                  # False: tri-plane features
 
 
 @dataclass
-class FieldConfig:
-    hidden: int = _field(default=64, metadata={"range": "[1, inf)"})  # density MLP width
+class MlpConfig:
+    """The MLPs after the encoder (factory/nerf/field.py): density, then colour from the view."""
+    hidden: int = field(default=64, metadata={"range": "[1, inf)"})  # density MLP width
     geo_features: int = 15           # features passed from the density MLP to the colour MLP
-    color_hidden: int = _field(default=64, metadata={"range": "[1, inf)"})  # colour MLP width
+    color_hidden: int = field(default=64, metadata={"range": "[1, inf)"})  # colour MLP width
     # sin/cos frequencies of the view direction (0: colour ignores the view)
-    dir_frequencies: int = _field(default=4, metadata={"range": "[0, inf)"})
+    dir_frequencies: int = field(default=4, metadata={"range": "[0, inf)"})
     density_bias: float = -1.0       # initial log-density: untrained space starts below the occupancy threshold
 
 
@@ -41,80 +41,83 @@ class FieldConfig:
 class OccupancyConfig:
     enabled: bool = True
     # cells per side over the field's cube
-    resolution: int = _field(default=64, metadata={"range": "[1, inf)"})
+    resolution: int = field(default=64, metadata={"range": "[1, inf)"})
     # a cell is occupied when its opacity over one render step exceeds this
-    threshold: float = _field(default=0.01, metadata={"range": "[0, 1)"})
-    update_every: int = _field(default=16, metadata={"range": "[1, inf)"})  # training steps between updates
+    threshold: float = field(default=0.01, metadata={"range": "[0, 1)"})
+    update_every: int = field(default=16, metadata={"range": "[1, inf)"})  # training steps between updates
     # first update after this many steps (all samples evaluated before)
-    warmup_steps: int = _field(default=64, metadata={"range": "[0, inf)"})
+    warmup_steps: int = field(default=64, metadata={"range": "[0, inf)"})
     # decay of the cell density (max(decayed, new))
-    ema: float = _field(default=0.95, metadata={"range": "[0, 1]"})
+    ema: float = field(default=0.95, metadata={"range": "[0, 1]"})
     # fraction of the cells re-evaluated per update
-    cells_per_update: float = _field(default=0.25, metadata={"range": "(0, 1]"})
+    cells_per_update: float = field(default=0.25, metadata={"range": "(0, 1]"})
 
 
 @dataclass
 class RenderConfig:
     # half side of the cube the field covers (scene units)
-    bound: float = _field(default=1.0, metadata={"range": "(0, inf)"})
+    bound: float = field(default=1.0, metadata={"range": "(0, inf)"})
     # samples per ray between near and far when fitting (padded layout)
-    samples: int = _field(default=256, metadata={"range": "[1, inf)"})
+    samples: int = field(default=256, metadata={"range": "[1, inf)"})
     # samples per ray when rendering images (0: same as samples)
-    render_samples: int = _field(default=0, metadata={"range": "[0, inf)"})
+    render_samples: int = field(default=0, metadata={"range": "[0, inf)"})
     contraction: bool = False        # mip-NeRF 360 style (L-inf) contraction of space beyond `bound`
     # far z-depth when contraction is on (scene units)
-    unbounded_far: float = _field(default=1000.0, metadata={"range": "(0, inf)"})
+    unbounded_far: float = field(default=1000.0, metadata={"range": "(0, inf)"})
     # what rays see beyond the field: a fixed colour, a learned colour, a learned environment
     # (MLP of the direction), or "random": a random colour per ray while fitting (black when
     # rendering), which forces opaque surfaces in closed or fully observed scenes
     background: Literal["black", "white", "random", "color", "dir"] = "random"
-    chunk: int = _field(default=16384, metadata={"range": "[1, inf)"})  # rays per chunk when rendering images
+    chunk: int = field(default=16384, metadata={"range": "[1, inf)"})  # rays per chunk when rendering images
 
 
 @dataclass
 class FitConfig:
-    steps: int = _field(default=2000, metadata={"range": "[1, inf)"})
+    steps: int = field(default=2000, metadata={"range": "[1, inf)"})
     # wall-clock budget of the whole fit (0: none): loading, fitting, the occupancy grid's refresh
     # and the held-out PSNR; the lr schedule follows whichever of steps and fitting time runs out first
-    max_seconds: float = _field(default=0.0, metadata={"range": "[0, inf)"})
+    max_seconds: float = field(default=0.0, metadata={"range": "[0, inf)"})
     # share of max_seconds kept after fitting for the grid refresh and the held-out PSNR, both sized
     # to fit it (fewer lattice points per cell, a random sample of the held-out pixels)
-    finish_share: float = _field(default=0.1, metadata={"range": "[0, 1)"})
-    batch_rays: int = _field(default=2048, metadata={"range": "[1, inf)"})  # rays per step to start with
+    finish_share: float = field(default=0.1, metadata={"range": "[0, 1)"})
+    batch_rays: int = field(default=2048, metadata={"range": "[1, inf)"})  # rays per step to start with
     # target of evaluated samples per step (adapts the ray count)
-    samples_per_batch: int = _field(default=131072, metadata={"range": "[1, inf)"})
-    max_batch_rays: int = _field(default=16384, metadata={"range": "[1, inf)"})
-    lr: float = _field(default=0.02, metadata={"range": "(0, inf)"})  # encoder learning rate
-    mlp_lr: float = _field(default=0.005, metadata={"range": "(0, inf)"})
+    samples_per_batch: int = field(default=131072, metadata={"range": "[1, inf)"})
+    max_batch_rays: int = field(default=16384, metadata={"range": "[1, inf)"})
+    lr: float = field(default=0.02, metadata={"range": "(0, inf)"})  # encoder learning rate
+    mlp_lr: float = field(default=0.005, metadata={"range": "(0, inf)"})
     # final / initial learning rate (exponential schedule)
-    lr_decay: float = _field(default=0.1, metadata={"range": "(0, inf)"})
+    lr_decay: float = field(default=0.1, metadata={"range": "(0, inf)"})
     pixel_jitter: bool = True        # rays through a random point of their pixel (False: the centre)
     loss: Literal["l2", "huber"] = "l2"
-    huber_delta: float = _field(default=0.1, metadata={"range": "(0, inf)"})
+    huber_delta: float = field(default=0.1, metadata={"range": "(0, inf)"})
     # weight of mip-NeRF 360's distortion loss (0: off)
-    distortion: float = _field(default=0.01, metadata={"range": "[0, inf)"})
+    distortion: float = field(default=0.01, metadata={"range": "[0, inf)"})
     # fraction of the budget after which the distortion loss applies:
     # on from the start it pulls far surfaces towards the cameras
     # before they form; late, it only sharpens formed surfaces
-    distortion_from: float = _field(default=0.0, metadata={"range": "[0, 1]"})
+    distortion_from: float = field(default=0.0, metadata={"range": "[0, 1]"})
     # weight of the tensorial encoder's total variation (0: off)
-    tv: float = _field(default=0.0, metadata={"range": "[0, inf)"})
+    tv: float = field(default=0.0, metadata={"range": "[0, inf)"})
     # every 8th image (0, 8, 16, ...) is held out; 0: none
-    heldout_every: int = _field(default=8, metadata={"range": "[0, inf)"})
+    heldout_every: int = field(default=8, metadata={"range": "[0, inf)"})
     # steps between held-out PSNR checks during fitting (0: only at the end)
-    eval_every: int = _field(default=0, metadata={"range": "[0, inf)"})
-    log_every: int = _field(default=25, metadata={"range": "[1, inf)"})
+    eval_every: int = field(default=0, metadata={"range": "[0, inf)"})
+    log_every: int = field(default=25, metadata={"range": "[1, inf)"})
     seed: int = 0
 
 
 @dataclass
 class NerfConfig:
     preset: str = "custom"
-    encoder: EncoderConfig = _field(default_factory=EncoderConfig)
-    field: FieldConfig = _field(default_factory=FieldConfig)
-    occupancy: OccupancyConfig = _field(default_factory=OccupancyConfig)
-    render: RenderConfig = _field(default_factory=RenderConfig)
-    fit: FitConfig = _field(default_factory=FitConfig)
+    encoder: EncoderConfig = field(default_factory=EncoderConfig)
+    mlp: MlpConfig = field(default_factory=MlpConfig)
+    occupancy: OccupancyConfig = field(default_factory=OccupancyConfig)
+    render: RenderConfig = field(default_factory=RenderConfig)
+    fit: FitConfig = field(default_factory=FitConfig)
+    # sections of older versions -> their names now: a config naming one is refused with the new
+    # name (nsf.config), a checkpoint's stored config is read with it (config_from_dict)
+    RENAMED: ClassVar[dict[str, str]] = {"field": "mlp"}
 
 
 # Overrides of any preset for real captures (unbounded, with a sky or far background): contract
@@ -124,7 +127,8 @@ CAPTURE_OVERRIDES = ("render.contraction=true", "render.bound=1.0", "render.back
 
 def config_from_dict(data: dict) -> NerfConfig:
     """Rebuild a NerfConfig from ``dataclasses.asdict`` output (as stored in a checkpoint)."""
-    sections = {"encoder": EncoderConfig, "field": FieldConfig, "occupancy": OccupancyConfig,
+    sections = {"encoder": EncoderConfig, "mlp": MlpConfig, "occupancy": OccupancyConfig,
                 "render": RenderConfig, "fit": FitConfig}
+    data = {NerfConfig.RENAMED.get(key, key): value for key, value in data.items()}  # older checkpoints
     return NerfConfig(preset=data.get("preset", "custom"),
                       **{k: cls(**data.get(k, {})) for k, cls in sections.items()})

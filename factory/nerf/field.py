@@ -9,7 +9,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from factory.nerf.config import FieldConfig, RenderConfig
+from factory.nerf.config import MlpConfig, RenderConfig
 from factory.nerf.encoding import build_encoder
 
 
@@ -36,7 +36,7 @@ def encode_direction(d: torch.Tensor, frequencies: int) -> torch.Tensor:
 
 
 class RadianceField(nn.Module):
-    def __init__(self, encoder_cfg, cfg: FieldConfig, render_cfg: RenderConfig):
+    def __init__(self, encoder_cfg, cfg: MlpConfig, render_cfg: RenderConfig):
         super().__init__()
         self.cfg = cfg
         self.encoder = build_encoder(encoder_cfg)

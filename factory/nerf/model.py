@@ -23,7 +23,7 @@ class NerfModel(nn.Module):
         super().__init__()
         self.config = config
         self.near, self.far = float(near), float(far)
-        self.field = RadianceField(config.encoder, config.field, config.render)
+        self.field = RadianceField(config.encoder, config.mlp, config.render)
         self.grid = OccupancyGrid(config.occupancy)
 
     def render_step(self) -> float:
