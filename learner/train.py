@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from common.config import to_dict
 from common.device import resolve_device
 from learner.augment import TripletAugmenter, Views
 from learner.checkpoints import checkpoint_files, checkpoint_name, newest_intact_checkpoint
@@ -136,7 +137,7 @@ class BufferSource:
 
 def _build(preset: str, amp: bool, channels_last: bool) -> torch.nn.Module:
     """build_model(preset) with the run-time options its config has (RAFT-Stereo: AMP, channels-last)."""
-    fields = PRESETS[preset].to_dict() if preset in PRESETS else {}
+    fields = to_dict(PRESETS[preset]) if preset in PRESETS else {}
     options = {"mixed_precision": amp, "channels_last": channels_last}
     return build_model(preset, **{k: v for k, v in options.items() if k in fields})
 
@@ -212,7 +213,7 @@ class Learner:
         """Write checkpoints/step_NNNNNNN.pt and drop all but the newest keep_checkpoints."""
         info = {"step": self.steps_done, "skipped": self.skipped,
                 "optimizer": self.optimizer.state_dict(), "scheduler": self.scheduler.state_dict(),
-                "rng": rng_state(self.augmenter), "train_config": dataclasses.asdict(self.config)}
+                "rng": rng_state(self.augmenter), "train_config": to_dict(self.config)}
         path = save_checkpoint(self.checkpoint_dir / checkpoint_name(self.steps_done), self.model, info)
         for old in checkpoint_files(self.checkpoint_dir)[:-self.config.keep_checkpoints]:
             old.unlink()

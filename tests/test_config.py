@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import ClassVar, Literal
 
 import pytest
 
@@ -133,6 +133,19 @@ def _config_classes():
         seen.append(cls)
         todo += [tp for tp in typing.get_type_hints(cls).values() if dataclasses.is_dataclass(tp)]
     return seen
+
+
+@dataclass
+class Renamed:
+    inner: Inner = field(default_factory=Inner)
+    RENAMED: ClassVar[dict[str, str]] = {"old": "inner"}
+
+
+def test_a_renamed_key_is_refused_in_a_config_and_read_in_stored_data():
+    with pytest.raises(ConfigError, match=r"^c\.yaml: old: renamed to inner: use that name$"):
+        from_dict(Renamed, {"old": {"steps": 3}}, source="c.yaml")
+    assert from_dict(Renamed, {"old": {"steps": 3}}, stored=True) == Renamed(Inner(steps=3))
+    assert to_dict(Renamed()) == {"inner": {"steps": 10, "lr": 1e-3, "mode": "a"}}   # no class table
 
 
 def test_every_declared_range_parses_and_holds_its_default():

@@ -6,6 +6,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
+from common.config import ConfigError
 from learner.errors import LearnerError
 from learner.models import PRESETS, build_model, describe, load_checkpoint, save_checkpoint
 from learner.models.corr import AllPairsCorr, LeanCorr
@@ -156,7 +157,7 @@ def test_presets_parameter_counts_and_description():
 def test_bad_model_inputs_are_one_line_errors():
     with pytest.raises(LearnerError, match="unknown model preset"):
         build_model("raft-stereo-huge")
-    with pytest.raises(LearnerError, match="unknown RAFT-Stereo config keys"):
+    with pytest.raises(ConfigError, match=r"^raft-stereo model options: n_layers: unknown key \(known: .*n_gru_layers"):
         build_model("tiny", n_layers=3)
     model = build_model("tiny")
     with pytest.raises(LearnerError, match="multiple of 8"):
@@ -179,6 +180,26 @@ def test_checkpoint_round_trip_gives_identical_outputs(tmp_path):
     left, right = _pair(b=1)
     with torch.no_grad():
         assert torch.equal(model(left, right)[-1], loaded(left, right)[-1])
+
+
+def test_model_configs_stored_by_earlier_versions_still_load(tmp_path):
+    # The tiny preset's model_config as checkpoints have stored it from the start (every field,
+    # encoder_dims a list): the writer still writes exactly that, and the reader reads it back.
+    stored = {"n_downsample": 3, "n_gru_layers": 2, "hidden_dim": 32, "encoder_dims": [16, 24, 32],
+              "feature_dim": 64, "motion_dim": 32, "motion_width": 32, "head_dim": 64, "corr_levels": 4,
+              "corr_radius": 4, "corr": "all-pairs", "shared_backbone": False, "slow_fast_gru": False,
+              "train_iters": 8, "test_iters": 12, "mixed_precision": False, "channels_last": False}
+    path = save_checkpoint(tmp_path / "model.pt", build_model("tiny"))
+    payload = torch.load(path, weights_only=True)
+    assert payload["model_config"] == stored
+    payload["model_config"] = dict(stored, encoder_dims=(16, 24, 32))     # a tuple, as dataclasses.asdict gives
+    torch.save(payload, path)
+    assert load_checkpoint(path)[0].config == PRESETS["tiny"]
+    payload["model_config"] = dict(stored, n_layers=3)                     # a key no version wrote
+    torch.save(payload, path)
+    with pytest.raises(LearnerError, match=rf"checkpoint {path} has an unusable model_config \(model_config: "
+                                           r"n_layers: unknown key"):
+        load_checkpoint(path)
 
 
 def test_foreign_or_corrupt_checkpoints_are_one_line_errors(tmp_path):

@@ -116,19 +116,10 @@ class NerfConfig:
     render: RenderConfig = field(default_factory=RenderConfig)
     fit: FitConfig = field(default_factory=FitConfig)
     # sections of older versions -> their names now: a config naming one is refused with the new
-    # name (nsf.config), a checkpoint's stored config is read with it (config_from_dict)
+    # name (common.config), a checkpoint's stored config is read with it (from_dict(stored=True))
     RENAMED: ClassVar[dict[str, str]] = {"field": "mlp"}
 
 
 # Overrides of any preset for real captures (unbounded, with a sky or far background): contract
 # space beyond the unit cube and learn an environment colour per direction.
 CAPTURE_OVERRIDES = ("render.contraction=true", "render.bound=1.0", "render.background=dir")
-
-
-def config_from_dict(data: dict) -> NerfConfig:
-    """Rebuild a NerfConfig from ``dataclasses.asdict`` output (as stored in a checkpoint)."""
-    sections = {"encoder": EncoderConfig, "mlp": MlpConfig, "occupancy": OccupancyConfig,
-                "render": RenderConfig, "fit": FitConfig}
-    data = {NerfConfig.RENAMED.get(key, key): value for key, value in data.items()}  # older checkpoints
-    return NerfConfig(preset=data.get("preset", "custom"),
-                      **{k: cls(**data.get(k, {})) for k, cls in sections.items()})

@@ -26,7 +26,6 @@ fit.json marks it interrupted; before the first step nothing is written.
 """
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 import time
@@ -35,6 +34,7 @@ from pathlib import Path
 import torch
 import torch.nn.functional as F
 
+from common.config import to_dict
 from factory.errors import FactoryError
 from factory.nerf.config import NerfConfig
 from factory.nerf.heldout import heldout_psnr, psnr
@@ -151,7 +151,7 @@ def fit_scene(scene_root: str | Path, config: NerfConfig, progress: bool = True,
               "seconds": round(seconds, 3), "wall_seconds": round(time.monotonic() - started, 3), "budget": budget,
               "grid_refresh": refresh, "psnr_curve": curve, "heldout_psnr": None, "heldout": None,
               "heldout_views": held_ids, "train_views": len(train_ids), "occupied_fraction": round(occupied, 4),
-              "device": str(device), "config": dataclasses.asdict(config)}
+              "device": str(device), "config": to_dict(config)}
     _write_report(scene.root, report)
     if report["status"] == "evaluating":
         result = heldout_psnr(model, held, held_ids, None if budget is None else max(0.0, deadline - time.monotonic()),

@@ -3,15 +3,15 @@ checkpoint format ``SCENE/nerf/model.pt``: a plain dict (format, config as a pla
 dict of tensors, near/far, steps) loadable with ``torch.load(weights_only=True)``."""
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 from pathlib import Path
 
 import torch
 from torch import nn
 
+from common.config import ConfigError, from_dict, to_dict
 from factory.errors import FactoryError
-from factory.nerf.config import NerfConfig, config_from_dict
+from factory.nerf.config import NerfConfig
 from factory.nerf.field import RadianceField
 from factory.nerf.occupancy import REFRESH_POINTS_PER_SIDE, OccupancyGrid
 
@@ -50,7 +50,7 @@ def save_checkpoint(model: NerfModel, scene_root: str | Path, steps: int) -> Pat
     path = checkpoint_path(scene_root)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".pt.tmp")
-    torch.save({"format": CHECKPOINT_FORMAT, "config": dataclasses.asdict(model.config),
+    torch.save({"format": CHECKPOINT_FORMAT, "config": to_dict(model.config),
                 "state": {k: v.detach().cpu() for k, v in model.state_dict().items()},
                 "near": model.near, "far": model.far, "steps": int(steps)}, tmp)
     tmp.replace(path)
@@ -71,8 +71,8 @@ def load_checkpoint(scene_root: str | Path, device: str = "cpu") -> tuple[NerfMo
     if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
         raise FactoryError(f"{path}: not an NS-Factory NeRF checkpoint; refit with `nsf scene fit`")
     try:
-        config = config_from_dict(ckpt["config"])
-    except TypeError as e:                                         # keys this version does not know
+        config = from_dict(NerfConfig, ckpt["config"], source="its config", stored=True)
+    except ConfigError as e:                                       # keys or values this version does not know
         raise FactoryError(f"{path}: NeRF checkpoint from another NS-Factory version ({e}); refit with `nsf scene fit`") from None
     model = NerfModel(config, ckpt["near"], ckpt["far"])
     model.load_state_dict(ckpt["state"])

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from torch import nn
 
+from common.config import from_dict, to_dict
 from learner.errors import LearnerError
 from learner.models.checkpoint import load_checkpoint, save_checkpoint
 from learner.models.presets import ARCHS, PRESETS, arch_of
@@ -34,12 +35,12 @@ def build_model(preset_or_config: str | RAFTStereoConfig | PSMNetConfig | dict =
         arch = fields.pop("arch", RAFTStereo.arch)
         if arch not in ARCHS:
             raise LearnerError(f"unknown model arch {arch!r}: choose one of {sorted(ARCHS)}")
-        config = ARCHS[arch][1].from_dict(fields)
+        config = from_dict(ARCHS[arch][1], fields, source=f"{arch} model config")
     else:
         config = preset_or_config
     model_cls, config_cls = ARCHS[arch_of(config)]
     if overrides:
-        config = config_cls.from_dict({**config.to_dict(), **overrides})
+        config = from_dict(config_cls, {**to_dict(config), **overrides}, source=f"{arch_of(config)} model options")
     return model_cls(config, preset=preset)
 
 
@@ -47,4 +48,4 @@ def describe(preset: str) -> dict:
     """Summary of a preset: {"preset", "arch", "params", and every config field (n_downsample, ...)}."""
     model = build_model(preset)
     return {"preset": preset, "arch": model.arch, "params": sum(p.numel() for p in model.parameters()),
-            **model.config.to_dict()}
+            **to_dict(model.config)}

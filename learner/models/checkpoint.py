@@ -14,6 +14,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
+from common.config import ConfigError, from_dict, to_dict
 from learner.errors import LearnerError
 from learner.models.presets import ARCHS
 
@@ -28,7 +29,7 @@ def save_checkpoint(path: str | Path, model: nn.Module, info: dict | None = None
         "format": FORMAT,
         "arch": model.arch,
         "preset": model.preset,
-        "model_config": model.config.to_dict(),
+        "model_config": to_dict(model.config),
         "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
         "info": dict(info or {}),
     }
@@ -61,8 +62,8 @@ def load_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> tup
                            f"format {FORMAT!r}, arch one of {sorted(ARCHS)}): use a checkpoint written by nsf train")
     model_cls, config_cls = ARCHS[payload["arch"]]
     try:
-        config = config_cls.from_dict(payload["model_config"])
-    except (KeyError, TypeError, ValueError) as e:
+        config = from_dict(config_cls, payload["model_config"], source="model_config", stored=True)
+    except (KeyError, ConfigError) as e:
         raise LearnerError(f"checkpoint {path} has an unusable model_config ({e}): "
                            f"the file is damaged or was edited") from e
     model = model_cls(config, preset=payload.get("preset"))

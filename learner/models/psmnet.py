@@ -10,7 +10,6 @@ eval mode returns only the final one. H, W and d_max must be multiples of 16.
 """
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 
 import torch
@@ -24,17 +23,6 @@ from learner.models.freeze import FreezableBatchNorm
 @dataclass(frozen=True)
 class PSMNetConfig:
     max_disparity: int = 256   # d_max, full-resolution pixels (the NS paper's setting)
-
-    def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "PSMNetConfig":
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(d) - known)
-        if unknown:
-            raise LearnerError(f"unknown PSMNet config keys {unknown}: valid keys are {sorted(known)}")
-        return cls(**d)
 
     def __post_init__(self):
         if self.max_disparity <= 0 or self.max_disparity % 16:

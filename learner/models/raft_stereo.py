@@ -12,7 +12,6 @@ followed by convex upsampling of factor*d to full resolution.
 """
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 
 import torch
@@ -47,22 +46,6 @@ class RAFTStereoConfig:
     test_iters: int = 32
     mixed_precision: bool = False         # bfloat16 autocast, only when the input is on CUDA
     channels_last: bool = False           # channels-last activations, only on CUDA
-
-    def to_dict(self) -> dict:
-        d = dataclasses.asdict(self)
-        d["encoder_dims"] = list(self.encoder_dims)
-        return d
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "RAFTStereoConfig":
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(d) - known)
-        if unknown:
-            raise LearnerError(f"unknown RAFT-Stereo config keys {unknown}: valid keys are {sorted(known)}")
-        d = dict(d)
-        if "encoder_dims" in d:
-            d["encoder_dims"] = tuple(int(c) for c in d["encoder_dims"])
-        return cls(**d)
 
     def __post_init__(self):
         if self.corr not in CORR_KINDS:
