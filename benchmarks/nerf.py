@@ -29,12 +29,12 @@ sys.path.insert(0, str(ROOT))
 DATA = ROOT.parent / "shared" / "data"
 
 from common.device import resolve_device  # noqa: E402
-from factory.consistency import training_view_ratios  # noqa: E402
 from factory.nerf import NerfConfig, fit_scene, load_nerf  # noqa: E402
 from factory.nerf.config import CAPTURE_OVERRIDES  # noqa: E402
 from factory.nerf.render import image_rays, march_rays, render_rays  # noqa: E402
 from factory.scene import Scene  # noqa: E402
 from factory.synth import make_scene  # noqa: E402
+from factory.triplets import training_view_ratios  # noqa: E402
 from nsf.config import load, resolve_preset  # noqa: E402
 from nsf.sizes import format_size  # noqa: E402
 

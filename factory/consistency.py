@@ -1,5 +1,5 @@
 """Photometric consistency of a rendered triplet under its own disparity: the check that a
-triplet's labels agree with its views (tests, benchmarks/nerf.py).
+triplet's labels agree with its views (the triplet quality gate, tests, benchmarks/nerf.py).
 
 Conventions: rectified views, disparity d >= 0 in pixels of the center view; a center pixel
 (x, y) is seen at x - d in the right view and at x + d in the left view.
@@ -35,22 +35,3 @@ def warp_ratios(record: dict, ao_threshold: float = 0.5) -> tuple[float, float]:
                  / max(warp_error(record["center"], record[view], zero, mask), 1e-9)
                  for view, sign in (("right", -1.0), ("left", 1.0)))
 
-
-def training_view_ratios(renderer, scene, count: int = 3, height: int = 64,
-                         disparity_range: tuple[float, float] = (3.0, 6.0), seed: int = 0) -> list[tuple[float, float]]:
-    """warp_ratios of `count` triplets rendered by `renderer` at training viewpoints of `scene`
-    (the paper's poses), `height` pixels high at the frames' aspect ratio, uncropped, with a
-    median disparity drawn in `disparity_range` pixels: the check of a NeRF fitted on a
-    real capture (its triplets pass with ratios <= 1/3)."""
-    from factory.triplets import PoseMix, TripletConfig, sample_triplet
-    f = scene.frames[0]
-    config = TripletConfig(height=height, width=round(height * f.width / f.height),
-                           poses=PoseMix(train=1, jitter=0, interpolate=0), disparity_range=disparity_range,
-                           focal_scale=(1.0, 1.0), random_crop=False)
-    rng = np.random.default_rng(seed)
-    out = []
-    for _ in range(count):
-        record, _reason = sample_triplet(renderer, scene, rng, config)
-        if record is not None:
-            out.append(warp_ratios(record))
-    return out

@@ -27,6 +27,7 @@ from factory.scene import Scene
 
 REJECT_NON_FINITE = "non_finite"
 REJECT_LOW_AO = "low_ao"
+REJECT_PHOTOMETRIC = "photometric"
 
 
 @dataclass
@@ -59,6 +60,9 @@ class TripletConfig:
       pixels); otherwise centred.
     ao_threshold, min_ao_fraction: the quality gate keeps a triplet only when all values are
       finite and at least ``min_ao_fraction`` of the center pixels have AO >= ``ao_threshold``.
+    max_warp_ratio: and only when each side view, warped to the center by the rendered
+      disparity, explains the center: its warp error on those pixels is at most this fraction
+      of the error without any shift (factory.consistency.warp_ratios; 0 = no such check).
     max_attempts: a worker gives up after this many rejected renders in a row.
     A field's ``range`` metadata is the interval of values the config loader accepts.
     """
@@ -75,6 +79,7 @@ class TripletConfig:
     random_crop: bool = True
     ao_threshold: float = field(default=0.5, metadata={"range": "[0, 1]"})
     min_ao_fraction: float = field(default=0.5, metadata={"range": "[0, 1]"})
+    max_warp_ratio: float = field(default=0.8, metadata={"range": "[0, inf)"})
     max_attempts: int = field(default=20, metadata={"range": "[1, inf)"})
 
     def __post_init__(self):
@@ -301,5 +306,35 @@ def sample_triplet(renderer, scene: Scene, rng: np.random.Generator,
     reason = quality_reason(views, config)
     if reason:
         return None, reason
-    return triplet_record(views, K, pose, baseline, scene.name, renderer.version,
-                          time.perf_counter() - start), None
+    record = triplet_record(views, K, pose, baseline, scene.name, renderer.version, time.perf_counter() - start)
+    return (None, REJECT_PHOTOMETRIC) if photometric_reject(record, config) else (record, None)
+
+
+def photometric_reject(record: dict, config: TripletConfig) -> bool:
+    """True when a side view of the triplet, warped to the center by its disparity, does not
+    explain the center (a warp ratio above max_warp_ratio on AO-confident pixels): a label
+    that disagrees with its own views, e.g. a NeRF floater or a wrong depth."""
+    if not config.max_warp_ratio:
+        return False
+    from factory.consistency import warp_ratios
+    return max(warp_ratios(record, config.ao_threshold)) > config.max_warp_ratio
+
+
+def training_view_ratios(renderer, scene, count: int = 3, height: int = 64,
+                         disparity_range: tuple[float, float] = (3.0, 6.0), seed: int = 0) -> list[tuple[float, float]]:
+    """warp_ratios of `count` triplets rendered by `renderer` at training viewpoints of `scene`
+    (the paper's poses), `height` pixels high at the frames' aspect ratio, uncropped, with a
+    median disparity drawn in `disparity_range` pixels, photometric check off: the check of a
+    NeRF fitted on a real capture (its triplets pass with ratios <= 1/3)."""
+    from factory.consistency import warp_ratios
+    f = scene.frames[0]
+    config = TripletConfig(height=height, width=round(height * f.width / f.height),
+                           poses=PoseMix(train=1, jitter=0, interpolate=0), disparity_range=disparity_range,
+                           focal_scale=(1.0, 1.0), random_crop=False, max_warp_ratio=0.0)
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(count):
+        record, _reason = sample_triplet(renderer, scene, rng, config)
+        if record is not None:
+            out.append(warp_ratios(record))
+    return out

@@ -21,7 +21,6 @@ runs/), so `nsf stats`, `nsf eval` etc. work on it afterwards.
 """
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
 import platform
@@ -368,7 +367,7 @@ def run_demo(config: DemoConfig, job: dict, out: Path, captures: list[Path] | No
     stages = Stages({"scenes": config.estimates["scenes"], "nerf": config.estimates["nerf"],
                      "train": minutes * 60.0, "eval": config.estimates["eval"],
                      "report": config.estimates["report"]}, adapt=not captures)
-    summary = {"config": dataclasses.asdict(config), "machine": machine(), "captures": [str(p) for p in captures or []]}
+    summary = {"config": to_dict(config), "machine": machine(), "captures": [str(p) for p in captures or []]}
     started = time.perf_counter()
 
     stages.begin("scenes", "your captures, posed like `nsf scene add`" if captures

@@ -2,8 +2,6 @@
 smoke-run label, the headline's per-metric verdict, per-image picture titles, the AO colour bar."""
 from __future__ import annotations
 
-import dataclasses
-
 import cv2
 import numpy as np
 import pytest
@@ -70,7 +68,7 @@ def built(tmp_path_factory, evaluated):
     run_dir = out / "workspace" / "runs" / "demo"
     run_dir.mkdir(parents=True)
     _, job = write_job(demo_job(), out, out / "workspace")
-    summary = {"config": dataclasses.asdict(demo_config()), "job": to_dict(job), "machine": machine(),
+    summary = {"config": to_dict(demo_config()), "job": to_dict(job), "machine": machine(),
                "scenes": [{"name": "scene0", "kind": "procedural (room)", "registered": 8, "total": 8}],
                "training": {"buffer": url, "run_dir": str(run_dir), "steps": 3, "target_steps": 3, "stopped": False,
                             "seconds": 1.0, "ready": 4, "job_file": str(out / "job-demo.yaml")},
@@ -80,7 +78,7 @@ def built(tmp_path_factory, evaluated):
 
 def _report(built, fast: bool) -> str:
     out, summary, metrics, pictures = built
-    summary = dict(summary, config=dataclasses.asdict(demo_config(fast=fast)))
+    summary = dict(summary, config=to_dict(demo_config(fast=fast)))
     return demo_markdown(out, summary, metrics, pictures)
 
 

@@ -9,15 +9,15 @@ import pytest
 import torch
 from conftest import require_data
 
-from factory.consistency import training_view_ratios, warp_error, warp_ratios
+from factory.consistency import warp_error, warp_ratios
 from factory.importers import import_llff
 from factory.nerf import NerfConfig, fit_scene, load_nerf
 from factory.nerf.config import CAPTURE_OVERRIDES
 from factory.scene import Scene
 from factory.synth import SynthRenderer, make_scene
 from factory.triplets import (PoseMix, TripletConfig, interpolate_pose, jitter_pose, quality_reason,
-                              render_intrinsics, render_stereo_views, render_triplet, sample_pose,
-                              sample_triplet, stereo_poses)
+                              photometric_reject, render_intrinsics, render_stereo_views, render_triplet,
+                              sample_pose, sample_triplet, stereo_poses, training_view_ratios)
 from nsf.config import load, resolve_preset
 
 
@@ -262,6 +262,29 @@ def test_scene_worker_renders_with_the_fitted_nerf(fitted_room):
 
 
 FERN_STEPS = 400      # of the cpu preset's 1500: enough for the ratio (benchmarks/nerf.py, the same fit: <= 0.25), ~1.5 min on 2 cores
+
+
+
+def test_the_photometric_gate_rejects_a_label_its_views_do_not_explain(room):
+    scene, renderer = room
+    config = TripletConfig(height=48, width=64, disparity_range=(3.0, 8.0))
+    rng = np.random.default_rng(2)
+    rec, reason = sample_triplet(renderer, scene, rng, config)
+    assert reason is None and not photometric_reject(rec, config)
+    wrong = dict(rec, disparity=np.zeros_like(rec["disparity"]) + 2.0 * rec["disparity"].max())
+    assert photometric_reject(wrong, config)                              # a disparity the views deny
+    assert not photometric_reject(wrong, dataclasses.replace(config, max_warp_ratio=0.0))   # 0: no check
+
+    # a renderer whose depth is wrong by half: every triplet fails the gate, counted as photometric
+    class HalfDepth:
+        version = renderer.version
+
+        def render_views(self, *args, **kwargs):
+            views = renderer.render_views(*args, **kwargs)
+            return dict(views, depth=views["depth"] * 0.5)
+
+    results = [sample_triplet(HalfDepth(), scene, rng, config) for _ in range(3)]
+    assert all(record is None and why == "photometric" for record, why in results)
 
 
 @pytest.mark.slow
