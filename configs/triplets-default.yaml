@@ -24,8 +24,10 @@ baselines: [0.5, 0.3, 0.1]
 # the scale at which it just covers 320x256; a random 320x256 window (principal-point shift).
 focal_scale: [1.0, 1.25]
 random_crop: true
-# Quality gate: keep a triplet when all values are finite and >= 50% of the center pixels
-# have AO >= 0.5 (the NS loss's confidence threshold).
+# Quality gate: keep a triplet when all values are finite, >= 50% of the center pixels
+# have AO >= 0.5 (the NS loss's confidence threshold), and on those pixels each side view warped
+# by the rendered disparity leaves at most 0.8 of the error of no warp (0 turns that check off).
 ao_threshold: 0.5
 min_ao_fraction: 0.5
+max_warp_ratio: 0.8
 max_attempts: 20
