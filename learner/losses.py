@@ -49,31 +49,70 @@ def warp(image: torch.Tensor, disparity: torch.Tensor, side: str) -> tuple[torch
     return left_sample + frac * (right_sample - left_sample), valid
 
 
-def ssim_distance(a: torch.Tensor, b: torch.Tensor, window: int = 7) -> torch.Tensor:
+def _valid_window_sum(padded: torch.Tensor, window: int) -> torch.Tensor:
+    """Sum of every window x window block: [N,C,H+window-1,W+window-1] -> [N,C,H,W] (separable
+    running sums of shifted views, 2 (window - 1) additions per pixel)."""
+    h, w = padded.shape[-2] - window + 1, padded.shape[-1] - window + 1
+    rows = padded[..., :h, :].clone()
+    for i in range(1, window):
+        rows += padded[..., i:i + h, :]
+    out = rows[..., :w].clone()
+    for j in range(1, window):
+        out += rows[..., j:j + w]
+    return out
+
+
+class _WindowSum(torch.autograd.Function):
+    """``_valid_window_sum`` with its gradient: the window sum of the incoming gradient
+    zero-padded by window - 1 on every side (a box filter is its own adjoint, up to the padding).
+    CPU's avg_pool2d spends window**2 additions per pixel, forward and backward, and was most of a
+    tiny-preset training step (figures: benchmarks/README.md, learner step on CPU)."""
+
+    @staticmethod
+    def forward(ctx, padded: torch.Tensor, window: int) -> torch.Tensor:
+        ctx.window = window
+        return _valid_window_sum(padded, window)
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor) -> tuple[torch.Tensor, None]:
+        return _valid_window_sum(F.pad(grad, (ctx.window - 1,) * 4), ctx.window), None
+
+
+def window_mean(x: torch.Tensor, window: int = 7) -> torch.Tensor:
+    """Mean over the window x window neighbourhood of every pixel of [B,C,H,W], reflection padding."""
+    pad = window // 2
+    return _WindowSum.apply(F.pad(x, (pad, pad, pad, pad), mode="reflect"), window) / (window * window)
+
+
+def window_stats(a: torch.Tensor, window: int = 7) -> tuple[torch.Tensor, torch.Tensor]:
+    """(local mean, local mean of a*a) of [B,C,H,W]: the statistics SSIM needs of one image."""
+    return window_mean(a, window), window_mean(a * a, window)
+
+
+def ssim_distance(a: torch.Tensor, b: torch.Tensor, window: int = 7,
+                  a_stats: tuple[torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
     """(1 - SSIM) / 2 per pixel and channel, clamped to [0,1]; [B,C,H,W] images in [0,1].
 
-    Local statistics over a window x window average with reflection padding.
+    Local statistics over a window x window average with reflection padding. a_stats:
+    ``window_stats(a, window)`` when the caller compares one image with many.
     """
-    pad = window // 2
-
-    def mean(x: torch.Tensor) -> torch.Tensor:
-        return F.avg_pool2d(F.pad(x, (pad, pad, pad, pad), mode="reflect"), window, stride=1)
-
-    mu_a, mu_b = mean(a), mean(b)
-    var_a = mean(a * a) - mu_a * mu_a
-    var_b = mean(b * b) - mu_b * mu_b
-    cov = mean(a * b) - mu_a * mu_b
+    mu_a, mean_aa = a_stats if a_stats is not None else window_stats(a, window)
+    mu_b, mean_bb = window_stats(b, window)
+    var_a = mean_aa - mu_a * mu_a
+    var_b = mean_bb - mu_b * mu_b
+    cov = window_mean(a * b, window) - mu_a * mu_b
     numerator = (2 * mu_a * mu_b + SSIM_C1) * (2 * cov + SSIM_C2)
     denominator = (mu_a * mu_a + mu_b * mu_b + SSIM_C1) * (var_a + var_b + SSIM_C2)
     return ((1 - numerator / denominator) / 2).clamp(0, 1)
 
 
-def photometric_distance(a: torch.Tensor, b: torch.Tensor, beta: float = 0.85,
-                         window: int = 7) -> torch.Tensor:
-    """L_rho = beta (1 - SSIM)/2 + (1 - beta) |a - b|, mean over channels -> [B,1,H,W]."""
+def photometric_distance(a: torch.Tensor, b: torch.Tensor, beta: float = 0.85, window: int = 7,
+                         a_stats: tuple[torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
+    """L_rho = beta (1 - SSIM)/2 + (1 - beta) |a - b|, mean over channels -> [B,1,H,W].
+    a_stats: as in ``ssim_distance``."""
     if a.shape != b.shape:
         raise ValueError(f"photometric_distance: shapes {tuple(a.shape)} and {tuple(b.shape)} differ")
-    per_channel = beta * ssim_distance(a, b, window) + (1 - beta) * (a - b).abs()
+    per_channel = beta * ssim_distance(a, b, window, a_stats) + (1 - beta) * (a - b).abs()
     return per_channel.mean(dim=1, keepdim=True)
 
 
@@ -115,13 +154,15 @@ class _Photometric:
     def __init__(self, left: torch.Tensor, center: torch.Tensor, right: torch.Tensor, config: LossConfig):
         self.left, self.center, self.right, self.config = left, center, right, config
         self.triplet = config.photometric == "triplet"
+        self.center_stats = window_stats(center, config.ssim_window)      # reused by every distance
         identity = self._distance(right)                                   # [B,1,H,W]
         if self.triplet:
             identity = torch.minimum(identity, self._distance(left))
         self.identity = identity
 
     def _distance(self, reconstruction: torch.Tensor) -> torch.Tensor:
-        return photometric_distance(self.center, reconstruction, self.config.beta, self.config.ssim_window)
+        return photometric_distance(self.center, reconstruction, self.config.beta, self.config.ssim_window,
+                                    self.center_stats)
 
     def __call__(self, disparity: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(loss [B,1,H,W] with 0 where invalid, valid bool [B,1,H,W], automask bool [B,1,H,W])."""

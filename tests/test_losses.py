@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from learner.config import LOSS_ROWS, LossConfig
-from learner.losses import ns_loss, photometric_distance, sequence_weights, warp
+from learner.losses import ns_loss, photometric_distance, sequence_weights, warp, window_mean, window_stats
 
 H, W = 64, 128
 
@@ -79,6 +79,20 @@ def test_photometric_distance_zero_on_identity_and_bounded():
     assert (d >= 0).all() and (d <= 1).all() and d.mean() > 0.1
     # beta = 0 is the mean absolute difference over channels
     assert torch.allclose(photometric_distance(a, b, beta=0.0), (a - b).abs().mean(1, keepdim=True))
+
+
+@pytest.mark.parametrize("window", [3, 7])
+def test_window_mean_is_the_reflection_padded_box_average_and_its_gradient(window):
+    pad = window // 2
+    x = torch.rand(2, 3, 13, 21, dtype=torch.float64, requires_grad=True)
+    reference = torch.nn.functional.avg_pool2d(torch.nn.functional.pad(x, (pad,) * 4, mode="reflect"), window, 1)
+    assert torch.allclose(window_mean(x, window), reference, atol=1e-12)
+    assert torch.autograd.gradcheck(lambda t: window_mean(t, window).square(), (x,))
+
+
+def test_photometric_distance_with_reused_statistics_of_the_first_image():
+    a, b = torch.rand(2, 3, 16, 24), torch.rand(2, 3, 16, 24)
+    assert torch.equal(photometric_distance(a, b, a_stats=window_stats(a)), photometric_distance(a, b))
 
 
 def _random_inputs(b: int, seed: int = 0):
