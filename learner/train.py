@@ -6,7 +6,8 @@ on a background thread so a step does not wait on storage) and optionally ``stat
 
 Run folder: ``checkpoints/step_NNNNNNN.pt`` (model + optimizer + scheduler + step + every RNG
 state, all ``torch.load(weights_only=True)``-loadable; the scheduler is rebuilt at the step on
-resume, its lr being a function of the step), ``metrics.csv`` and ``validation.csv``
+resume, its lr being a function of the step; under a time budget the lr is a function of the
+step and the training seconds, which the checkpoint keeps), ``metrics.csv`` and ``validation.csv``
 (one row per logged step), ``tb/`` (TensorBoard: every figure, buffer stats and a picture of
 input / label disparity / prediction).
 """
@@ -34,6 +35,20 @@ from learner.losses import ns_loss
 from learner.models import PRESETS, build_model, save_checkpoint
 
 SCHEDULE_TAIL = 100      # OneCycle runs this many steps past the end (the lr never reaches 0)
+ONE_CYCLE_DIV = 25.0     # the one-cycle starts at max lr / this
+ONE_CYCLE_FINAL_DIV = 1e4  # and ends at its start lr / this
+
+
+def one_cycle_lr(progress: float, max_lr: float, pct_start: float) -> float:
+    """The one-cycle lr at `progress` (fraction of the run, clamped to [0, 1]): linear warm-up from
+    max_lr / ONE_CYCLE_DIV to max_lr over the first pct_start, then linear anneal to
+    max_lr / ONE_CYCLE_DIV / ONE_CYCLE_FINAL_DIV at 1 (OneCycleLR's linear shape, by progress)."""
+    progress = min(max(progress, 0.0), 1.0)
+    start = max_lr / ONE_CYCLE_DIV
+    if progress <= pct_start:
+        return start + (max_lr - start) * progress / pct_start
+    end = start / ONE_CYCLE_FINAL_DIV
+    return max_lr + (end - max_lr) * (progress - pct_start) / (1.0 - pct_start)
 
 
 # -- RNG states as plain values (weights_only checkpoints) ------------------------------------
@@ -168,10 +183,13 @@ class Learner:
     with a warning on stderr. resume=False refuses a run_dir that already has checkpoints.
     validate: optional ``fn(model) -> dict of figures`` called every config.validate_every steps;
     by default built from config.validation with learner.datasets and learner.evaluate.
+    budget_seconds: the run's training time budget (seconds of steps, from the first); the
+    one-cycle then spans whichever of config.steps and the budget comes first (``budget_lr``).
+    None or 0: the lr follows config.steps alone (OneCycleLR).
     """
 
     def __init__(self, config: TrainConfig, source, run_dir: str | Path, resume: bool = False,
-                 validate: Callable[[torch.nn.Module], dict] | None = None):
+                 validate: Callable[[torch.nn.Module], dict] | None = None, budget_seconds: float | None = None):
         self.config = config
         self.source = source
         self.run_dir = Path(run_dir)
@@ -188,6 +206,8 @@ class Learner:
                                            weight_decay=config.weight_decay, eps=1e-8)
         self.steps_done = 0
         self.skipped = 0
+        self.trained_seconds = 0.0        # summed step times (step_s), kept by checkpoints
+        self.budget_seconds = budget_seconds or None
         self.scheduler = self._schedule()
         self.augmenter = TripletAugmenter(config.augment, config.crop, seed=config.seed)
         self._consecutive_skips = 0
@@ -212,7 +232,8 @@ class Learner:
     def save_checkpoint(self) -> Path:
         """Write checkpoints/step_NNNNNNN.pt and drop all but the newest keep_checkpoints."""
         info = {"step": self.steps_done, "skipped": self.skipped,
-                "optimizer": self.optimizer.state_dict(), "scheduler": self.scheduler.state_dict(),
+                "optimizer": self.optimizer.state_dict(), "trained_seconds": self.trained_seconds,
+                "scheduler": self.scheduler.state_dict() if self.scheduler is not None else {},
                 "rng": rng_state(self.augmenter), "train_config": to_dict(self.config)}
         path = save_checkpoint(self.checkpoint_dir / checkpoint_name(self.steps_done), self.model, info)
         for old in checkpoint_files(self.checkpoint_dir)[:-self.config.keep_checkpoints]:
@@ -249,20 +270,31 @@ class Learner:
             set_rng_state(info["rng"], self.augmenter)
             self.steps_done = int(info["step"])
             self.skipped = int(info["skipped"])
+            self.trained_seconds = float(info.get("trained_seconds", 0.0))  # older checkpoints: none
         except (KeyError, RuntimeError, ValueError) as e:
             reason = f"no {e} entry" if isinstance(e, KeyError) else str(e).splitlines()[0]
             raise LearnerError(f"cannot resume from {path} ({reason}): "
                                "the checkpoint is damaged or from another model/config") from None
         self.scheduler = self._schedule()
 
-    def _schedule(self) -> torch.optim.lr_scheduler.OneCycleLR:
+    def _schedule(self) -> torch.optim.lr_scheduler.OneCycleLR | None:
         """OneCycle over config.steps (+ a tail), positioned after steps_done steps. The lr is a
         closed-form function of the step, so a resumed run continues exactly, and a run resumed
-        with more steps stretches its schedule from where it is."""
+        with more steps stretches its schedule from where it is. None under a time budget: each
+        step sets ``budget_lr()`` itself."""
+        if self.budget_seconds:
+            return None
         cfg = self.config
         return torch.optim.lr_scheduler.OneCycleLR(
             self.optimizer, max_lr=cfg.lr, total_steps=cfg.steps + SCHEDULE_TAIL, pct_start=cfg.pct_start,
-            anneal_strategy="linear", cycle_momentum=False, last_epoch=self.steps_done - 1)
+            anneal_strategy="linear", cycle_momentum=False, div_factor=ONE_CYCLE_DIV,
+            final_div_factor=ONE_CYCLE_FINAL_DIV, last_epoch=self.steps_done - 1)
+
+    def budget_lr(self) -> float:
+        """The next step's lr under the time budget: the one-cycle at progress
+        max(steps_done / config.steps, trained_seconds / budget_seconds)."""
+        progress = max(self.steps_done / self.config.steps, self.trained_seconds / self.budget_seconds)
+        return one_cycle_lr(progress, self.config.lr, self.config.pct_start)
 
     # -- one step --------------------------------------------------------------------------
     def _labels(self, views: Views) -> tuple[torch.Tensor | None, torch.Tensor | None]:
@@ -286,6 +318,10 @@ class Learner:
         labels, confidence = self._labels(views)
         predictions = self.model(views.net_left, views.net_right, iters=cfg.iters)
         loss, figures = ns_loss(predictions, views.left, views.center, views.right, labels, confidence, cfg.loss)
+        if self.scheduler is None:
+            budget_lr = self.budget_lr()
+            for group in self.optimizer.param_groups:
+                group["lr"] = budget_lr
         lr = self.optimizer.param_groups[0]["lr"]
         self.optimizer.zero_grad(set_to_none=True)
         grad_norm = float("nan")
@@ -299,11 +335,13 @@ class Learner:
             self.optimizer.zero_grad(set_to_none=True)
             self.skipped += 1
             self._consecutive_skips += 1
-        self.scheduler.step()
+        if self.scheduler is not None:
+            self.scheduler.step()
         self.steps_done += 1
         if self.device.type == "cuda":
             torch.cuda.synchronize(self.device)
         elapsed = time.perf_counter() - start
+        self.trained_seconds += elapsed
         final = predictions[-1].detach()
         if labels is not None:
             usable = torch.isfinite(labels) & (labels > 0)
