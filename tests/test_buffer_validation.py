@@ -143,7 +143,7 @@ def test_the_job_producer_drops_a_rejected_triplet_and_goes_on(tmp_path, capsys)
         assert producer.produce(3) == 2 and producer.pending is None and renderer.calls == 6
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and "flat_image" in err[0] and "'fwd'" in err[0]
-        stats = hub.stats()
+        stats = hub.buffer.stats()
         assert stats["ready"] == 2 and stats["scenes"]["fwd"]["rejected_reasons"] == {"flat_image": 1}
     finally:
         hub.close()

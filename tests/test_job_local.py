@@ -8,6 +8,8 @@ import io
 import json
 import os
 import signal
+import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -22,6 +24,7 @@ from nsf import stats_live
 from nsf.cli import main
 from nsf.config import ConfigError, from_dict, to_dict
 from nsf.errors import JobError
+from nsf.job.common import worker_seed
 from nsf.job.hub import JobHub
 from nsf.job.local import run_local
 from nsf.job.scenes import parse_entry
@@ -86,6 +89,20 @@ def test_scene_entries():
         parse_entry("synth:")
 
 
+def test_worker_seeds_differ_per_scene_index_and_restart_and_are_stable():
+    seeds = [worker_seed(0, worker_id, restarts) for worker_id in ("room#0", "room#1", "forward#0", "forward#1")
+             for restarts in (0, 1, 2)]
+    assert len(set(seeds)) == len(seeds) and all(s >= 0 for s in seeds)
+    assert worker_seed(1, "room#0", 0) != worker_seed(0, "room#0", 0)
+    assert worker_seed(-1, "room#0", 0) >= 0                              # default_rng takes no negative seed
+    # the same in every process: crc32 of the id, not Python's per-process salted hash()
+    assert worker_seed(3, "room#1", 2) == 57679612018616696834
+    code = "from nsf.job.common import worker_seed; print(worker_seed(3, 'room#1', 2))"
+    other = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True,
+                           env={**os.environ, "PYTHONHASHSEED": "random"})
+    assert int(other.stdout) == worker_seed(3, "room#1", 2)
+
+
 def test_hub_counts_restarts_and_stops_workers(tmp_path):
     from factory.synth import make_scene
     from factory.triplets import TripletConfig
@@ -96,7 +113,7 @@ def test_hub_counts_restarts_and_stops_workers(tmp_path):
     try:
         assert hub.register_worker("s#0", "s", {"pid": 1}) == 0
         worker = SceneWorker(root, TripletConfig(height=24, width=32, disparity_range=(1.0, 4.0)), renderer="exact")
-        slot = Writer(hub.store, hub).write(worker.next_triplet())
+        slot = Writer(hub.buffer.store, hub.buffer).write(worker.next_triplet())
         assert hub.heartbeat("s#0", worker.stats()) is True
         assert hub.register_worker("s#0", "s", {"pid": 2}) == 1           # the same id again: a restart
         assert hub.heartbeat("s#0", worker.stats()) is True

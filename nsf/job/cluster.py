@@ -1,8 +1,9 @@
 """Ray mode: the job's plain objects as Ray actors.
 
-- ``coordinator``: a named, detached `HubActor` (the buffer Coordinator + the job registry) in
-  the job's namespace (default ``nsf``); `nsf attach`, `nsf detach` and `nsf stats --address`
-  find it with ``ray.get_actor``. It exports the job's Ray metrics. Ray restarts it whenever its
+- ``coordinator``: a named, detached `HubActor` (a JobHub: the job registry, answering the
+  buffer Coordinator's methods by forwarding them to its coordinator) in the job's namespace
+  (default ``nsf``); `nsf attach`, `nsf detach` and `nsf stats --address` find it with
+  ``ray.get_actor``. It exports the job's Ray metrics. Ray restarts it whenever its
   process dies: it rebuilds the index from the store, takes on the leases of writes in flight
   (Coordinator.commit) and the workers register again with their next heartbeat.
 - ``worker:<scene>#<i>``: a named, detached `WorkerActor` per scene worker, restarted by Ray
@@ -12,6 +13,7 @@
 - the `LearnerActor` (a GPU when the cluster has one) reads batches with buffer.Reader and
   trains in chunks the driver asks for, so the driver can stop it between chunks. When its
   process dies the driver starts a new one from the newest checkpoint (runtime.learner_max_restarts).
+The driver is nsf.job.driver.drive over a `RayRuntime`.
 Every argument crossing Ray is a plain value (configs as dicts), never a pickled object of ours.
 """
 from __future__ import annotations
@@ -26,11 +28,14 @@ import ray
 from ray.exceptions import RayActorError, RayTaskError
 
 from buffer import BufferConfig, Reader, RecordRejected, Store, Writer
+from buffer.service import METHODS as COORDINATOR_METHODS
+from common.device import resolve_device
 from common.errors import UserError
 from nsf.config import from_dict, to_dict
 from nsf.errors import JobError
-from nsf.job.common import Ticker, run_dir, status_line, stop_on_signals
+from nsf.job.common import run_dir, worker_seed
 from nsf.job.connection import connect
+from nsf.job.driver import drive
 from nsf.job.hub import JobHub
 from nsf.job.learning import CheckedSource, LearnerMeter, latest_checkpoint
 from nsf.job.scenes import parse_entry, prepare_scene, prepare_scenes
@@ -83,7 +88,10 @@ class HubProxy:
 # -- actors ------------------------------------------------------------------------------------
 
 class HubActor(JobHub):
-    """JobHub that also exports Ray metrics every METRICS_SECONDS."""
+    """JobHub that also answers the buffer coordinator's remote API, COORDINATOR_METHODS (what
+    Writer, Reader and BufferSource call through HubProxy), by forwarding each to its `buffer`
+    (methods set below, before ray.remote sees the class), and exports Ray metrics every
+    METRICS_SECONDS."""
 
     def __init__(self, buffer: dict, job: dict) -> None:
         super().__init__(from_dict(BufferConfig, buffer), job)
@@ -104,14 +112,27 @@ class HubActor(JobHub):
         super().close()
 
 
+def _forward(method: str):
+    """HubActor.`method`: the same method of its buffer Coordinator."""
+    def call(self, *args, **kwargs):
+        return getattr(self.buffer, method)(*args, **kwargs)
+    call.__name__, call.__qualname__ = method, f"HubActor.{method}"
+    call.__doc__ = f"Coordinator.{method} of the job's buffer."
+    return call
+
+
+for _method in COORDINATOR_METHODS:
+    setattr(HubActor, _method, _forward(_method))
+
+
 class WorkerActor:
     """One scene worker: renders triplets of its scene and writes them into the buffer until
     the hub tells it to stop. A restart (new process) registers again and carries on with a
-    different random stream."""
+    different random stream (nsf.job.common.worker_seed of its restarts)."""
 
     def __init__(self, worker_id: str, scene: str, scene_root: str, job: dict, index: int) -> None:
         ctx = ray.get_runtime_context()
-        self.worker_id, self.scene, self.root, self.index = worker_id, scene, scene_root, index
+        self.worker_id, self.scene, self.root = worker_id, scene, scene_root
         self.config = from_dict(JobConfig, job)
         self.hub = ray.get_actor(HUB_NAME, namespace=self.config.runtime.namespace)
         self.info = {"pid": os.getpid(), "node": ctx.get_node_id(), "ip": ray.util.get_node_ip_address(), "index": index}
@@ -128,17 +149,13 @@ class WorkerActor:
         return bool(keep)
 
     def _loop(self) -> None:
-        import torch
-
         from factory.worker import SceneWorker
-        from nsf.job.local import renderer_device
         hub = HubProxy(self.hub)
         try:
             w = self.config.workers
             apply_threads(actor_threads(w.num_cpus))   # this thread renders: the CPUs the actor reserved
-            seed = w.seed * 1_000_003 + self.index * 1009 + self.restarts
-            device = renderer_device(w.device, torch.cuda.is_available())
-            worker = SceneWorker(self.root, w.triplets, device=device, seed=seed, renderer=w.renderer)
+            worker = SceneWorker(self.root, w.triplets, device=resolve_device(w.device),
+                                 seed=worker_seed(w.seed, self.worker_id, self.restarts), renderer=w.renderer)
             b = self.config.buffer
             writer = Writer(Store.open(b.url, storage_options=b.storage_options or None), hub)
             keep = self._heartbeat(hub, worker.stats())
@@ -194,11 +211,7 @@ class LearnerActor:
         return self.figures("training")
 
     def checkpoint(self) -> str:
-        """The newest checkpoint, written now unless one for the current step exists."""
-        current = latest_checkpoint(self.learner)
-        if current is None or not current.endswith(f"step_{self.learner.steps_done:07d}.pt"):
-            current = str(self.learner.save_checkpoint())
-        return current
+        return str(self.learner.ensure_checkpoint())
 
     def close(self) -> None:
         if self.reader is not None:
@@ -313,25 +326,81 @@ def _take_over(namespace: str, resume: bool) -> None:
     ray.kill(old)
 
 
+class RayRuntime:
+    """The driver's runtime on Ray (nsf.job.driver.Runtime): the hub actor `hub`, a worker actor
+    per scene worker of `roots` ({name: root}) and a LearnerActor with `gpus` GPUs (`demand`: its
+    Ray resources), replaced from the newest checkpoint when its process dies (at most
+    runtime.learner_max_restarts times; the figures count them as "restarts")."""
+
+    def __init__(self, config: JobConfig, roots: dict[str, Path], hub, folder: Path, resume: bool,
+                 gpus: float, demand: dict) -> None:
+        self.config, self.roots, self.hub, self.folder, self.resume = config, roots, hub, folder, resume
+        self.gpus, self.demand = gpus, demand
+        self.job = to_dict(config)
+        self.learner = None
+        self.restarts = 0
+
+    def open(self) -> dict:
+        for name, root in self.roots.items():
+            for i in range(self.config.workers.per_scene):
+                start_worker(self.hub, self.config, self.job, name, root, i)
+        return self.train()
+
+    def train(self) -> dict:
+        """Figures after CHUNK_SECONDS of training; with no learner actor (the first call, the
+        first after one died) those of a new one instead, opened from the newest checkpoint
+        (when resuming or after a death)."""
+        while True:
+            try:
+                if self.learner is None:
+                    self.learner, figures = _start_learner(self.job, self.folder, self.resume or self.restarts > 0,
+                                                           self.gpus, self.demand)
+                else:
+                    figures = get(self.learner.train.remote(CHUNK_SECONDS))
+                return dict(figures, restarts=self.restarts)
+            except RayActorError as e:
+                if self.restarts == self.config.runtime.learner_max_restarts:
+                    raise
+                self.restarts += 1
+                print(f"nsf run: the learner actor died ({str(e).splitlines()[0][:120]}); starting a new one "
+                      f"from the newest checkpoint (restart {self.restarts})", flush=True)
+                if self.learner is not None:
+                    ray.kill(self.learner)
+                self.learner = None
+
+    def checkpoint(self) -> str:
+        return get(self.learner.checkpoint.remote())
+
+    def report(self, figures: dict, wait: bool = False) -> None:
+        ref = self.hub.report_learner.remote(figures)
+        if wait:
+            get(ref)
+
+    def job_stats(self) -> dict:
+        return job_stats(self.hub, self.config.runtime.namespace)
+
+    def close(self) -> dict:
+        return _shutdown(self.hub, self.learner, self.config.runtime.namespace)
+
+
 def run_ray(config: JobConfig, workspace: str | Path, resume: bool = False) -> dict:
-    """Run the job on Ray (connect to runtime.address, or start Ray here) until the learner
-    reaches its steps, max_seconds passes or SIGINT/SIGTERM arrives; then checkpoint, stop the
-    workers, write the buffer's last snapshot and remove the job's actors -> summary (as run_local;
-    seconds count from after connecting to Ray and preparing the scenes)."""
+    """Run the job on Ray (connect to runtime.address, or start Ray here; nsf.job.driver.drive)
+    until the learner reaches its steps, max_seconds of training pass or SIGINT/SIGTERM arrives;
+    then checkpoint, stop the workers, write the buffer's last snapshot and remove the job's
+    actors -> summary (drive's; seconds count from after connecting to Ray and preparing the scenes)."""
     rt = config.runtime
     check_job(config, workspace, resume)
     start = {"num_cpus": rt.num_cpus, "include_dashboard": rt.dashboard, "dashboard_host": rt.dashboard_host}
     connect(rt.address, rt.namespace, start=start, log_to_driver=True)   # first: a bad address fails fast
     roots = prepare_scenes(config, workspace)
     began = time.monotonic()
-    job = to_dict(config)
     _take_over(rt.namespace, resume)
     # restarted whenever its process dies: it rebuilds the index from the store, takes on the
     # leases in flight and the workers register again; a call cut off by its death is retried
     # on the restarted hub (3 times at most, so a hub that cannot start again fails the calls)
     hub = ray.remote(HubActor).options(name=HUB_NAME, namespace=rt.namespace, lifetime="detached",
-                                       max_concurrency=64, num_cpus=0,
-                                       max_restarts=-1, max_task_retries=3).remote(to_dict(config.buffer), job)
+                                       max_concurrency=64, num_cpus=0, max_restarts=-1,
+                                       max_task_retries=3).remote(to_dict(config.buffer), to_dict(config))
     get(hub.ping.remote())
     gpus = rt.learner_num_gpus
     if gpus is None:
@@ -344,58 +413,12 @@ def run_ray(config: JobConfig, workspace: str | Path, resume: bool = False) -> d
     if short:
         print(f"nsf run: warning: the job ({count} workers and the learner) {short}; what does not fit "
               f"waits for resources (`nsf stats` lists pending workers)", flush=True)
-    learner = None
-    stopped = False
+    runtime = RayRuntime(config, roots, hub, run_dir(config, workspace), resume, gpus, learner_demand)
     try:
-        for name, root in roots.items():
-            for i in range(config.workers.per_scene):
-                start_worker(hub, config, job, name, root, i)
-        ticker = Ticker(rt.status_every)
-        first_step = None
-        restarts = 0
-        with stop_on_signals() as stop:
-            while True:
-                try:
-                    if learner is None:   # a new one resumes from the newest checkpoint
-                        learner, figures = _start_learner(job, run_dir(config, workspace), resume or restarts > 0,
-                                                          gpus, learner_demand)
-                    # As in local mode, the time budget counts training only (from the first step).
-                    trained = time.monotonic() - began - (first_step or 0.0)
-                    if figures["steps"] >= config.learner.steps:
-                        break
-                    if stop.is_set() or (rt.max_seconds and first_step and trained > rt.max_seconds):
-                        stopped = True
-                        break
-                    figures = get(learner.train.remote(CHUNK_SECONDS))
-                except RayActorError as e:
-                    if restarts == rt.learner_max_restarts:
-                        raise
-                    restarts += 1
-                    print(f"nsf run: the learner actor died ({str(e).splitlines()[0][:120]}); starting a new one "
-                          f"from the newest checkpoint (restart {restarts})", flush=True)
-                    if learner is not None:
-                        ray.kill(learner)
-                    learner = None
-                    continue
-                figures["restarts"] = restarts
-                if figures["steps"] > 0:
-                    first_step = first_step or time.monotonic() - began
-                hub.report_learner.remote(figures)
-                if ticker.due():
-                    print(f"nsf run: {status_line(job_stats(hub, rt.namespace))}", flush=True)
-            figures["checkpoint"] = get(learner.checkpoint.remote())
-            figures["state"] = "stopped" if stopped else "finished"
-            get(hub.report_learner.remote(figures))
+        return drive(config, workspace, runtime, began)
     except RayActorError as e:
         raise JobError(f"the learner actor died ({str(e).splitlines()[0][:160]}); the buffer is intact: "
                        f"rerun with --resume to continue from the last checkpoint") from None
-    finally:
-        stats = _shutdown(hub, learner, rt.namespace)
-    return {"steps": figures["steps"], "target_steps": config.learner.steps, "checkpoint": figures["checkpoint"],
-            "buffer": config.buffer.url, "ready": stats["ready"], "scenes": sorted(stats["scenes"]),
-            "stopped": stopped, "run_dir": str(run_dir(config, workspace)), "learner": stats["learner"],
-            "workers": stats["workers"], "inserts": stats["inserts"], "seconds": time.monotonic() - began,
-            "first_step_seconds": first_step}
 
 
 def _start_learner(job: dict, folder: Path, resume: bool, gpus: float, demand: dict) -> tuple:

@@ -1,10 +1,12 @@
-"""Pieces both runtimes share: stopping on Ctrl-C / SIGTERM, progress lines, the final summary."""
+"""Pieces both runtimes share: stopping on Ctrl-C / SIGTERM, workers' seeds, progress lines, the
+final summary."""
 from __future__ import annotations
 
 import contextlib
 import signal
 import threading
 import time
+import zlib
 from pathlib import Path
 
 from nsf.jobconfig import JobConfig
@@ -31,6 +33,13 @@ def stop_on_signals():
     finally:
         for sig, old in previous.items():
             signal.signal(sig, old)
+
+
+def worker_seed(seed: int, worker_id: str, restarts: int) -> int:
+    """The seed of scene worker `worker_id` ("scene#index") started `restarts` times before, in a
+    job of workers.seed `seed`: distinct per scene, index and restart, the same in every process
+    (crc32 of the id, never Python's salted hash()); a non-negative int for numpy's default_rng."""
+    return (seed % 2**32) << 64 | zlib.crc32(worker_id.encode()) << 32 | restarts % 2**32
 
 
 def run_dir(config: JobConfig, workspace: str | Path) -> Path:

@@ -1,8 +1,10 @@
-"""`JobHub`: the buffer's Coordinator plus the job's registry of workers and learner figures.
+"""`JobHub`: the job's buffer Coordinator (`buffer`) plus the job's registry of workers and
+learner figures.
 
 One object per running job (a named detached Ray actor in Ray mode, a plain object in local
-mode). It is the buffer Coordinator itself (same methods, same thread safety), so writers and
-readers use it unchanged, and it also answers who is producing: workers register (a second
+mode). It holds the buffer Coordinator as `buffer`: writers and readers of local mode use that
+object; in Ray mode the hub actor answers the coordinator's methods by forwarding them to it
+(nsf.job.cluster.HubActor). It also answers who is producing: workers register (a second
 registration of the same worker id is a restart), send heartbeats with their counters (the
 reply says whether to keep running) and report failures; the job driver reports the learner's
 figures. `job_stats()` = the buffer's `stats()` plus ``"workers"`` and ``"learner"``.
@@ -20,9 +22,9 @@ from buffer import BufferConfig, Coordinator
 ALIVE_SECONDS = 30.0     # a running worker silent for longer (and 5x its triplet time) is not alive
 
 
-class JobHub(Coordinator):
+class JobHub:
     def __init__(self, config: BufferConfig, job: dict) -> None:
-        super().__init__(config)
+        self.buffer = Coordinator(config)   # rebuilds its index from the store (a restarted hub too)
         self.job = job
         self.lock = threading.Lock()
         self.workers: dict[str, dict] = {}
@@ -107,7 +109,7 @@ class JobHub(Coordinator):
     def job_stats(self) -> dict:
         """`stats()` of the buffer plus "workers" {alive, pending, restarts, failed, per_worker, per_scene}
         and "learner" (the driver's last report) and "job" (name, scenes, uptime)."""
-        out = self.stats()
+        out = self.buffer.stats()
         table = self.worker_table()
         per_scene: dict[str, dict] = {}
         for w in table.values():
@@ -126,3 +128,7 @@ class JobHub(Coordinator):
             out["learner"] = dict(self.learner)
         out["job"] = {"name": self.job.get("name"), "scenes": sorted(per_scene), "uptime": time.time() - self.started}
         return out
+
+    def close(self) -> None:
+        """Close the buffer coordinator: its last snapshot; blocked leases and samples raise BufferError."""
+        self.buffer.close()

@@ -1,8 +1,9 @@
-"""Local mode: the whole job in one process, no Ray — a cooperative loop of "render k triplets,
-train one step" over the same objects the Ray actors wrap (SceneWorker, Writer, JobHub as the
-coordinator, Reader, Learner). When the learner's batch cannot be sampled yet (buffer below
-min_fill, or the rate limiter waits for inserts) the source renders more triplets until it can,
-so that time counts as the learner's data wait.
+"""Local mode: the whole job in one process, no Ray — the job driver (nsf.job.driver) over a
+cooperative loop of "render k triplets, train one step" with the same objects the Ray actors
+wrap (SceneWorker, Writer and Reader on the JobHub's buffer coordinator, Learner). When the
+learner's batch cannot be sampled yet (buffer below min_fill, or the rate limiter waits for
+inserts) the source renders more triplets until it can, so that time counts as the learner's
+data wait.
 """
 from __future__ import annotations
 
@@ -13,10 +14,12 @@ import time
 from pathlib import Path
 
 from buffer import Reader, RecordRejected, Writer
+from common.device import resolve_device
 from factory.worker import SceneWorker
 from learner.train import BufferSource, Learner
 from nsf.config import to_dict
-from nsf.job.common import Ticker, run_dir, status_line, stop_on_signals
+from nsf.job.common import run_dir, worker_seed
+from nsf.job.driver import drive
 from nsf.job.hub import JobHub
 from nsf.job.learning import CheckedSource, LearnerMeter, latest_checkpoint
 from nsf.job.scenes import prepare_scenes
@@ -26,10 +29,6 @@ from nsf.jobconfig import JobConfig
 _POLL = 0.05   # seconds one sample attempt waits before the source renders another triplet
 
 
-def renderer_device(device: str, has_gpu: bool) -> str:
-    return ("cuda" if has_gpu else "cpu") if device == "auto" else device
-
-
 class Producer:
     """Round-robin over in-process SceneWorkers, writing into the buffer. A rendered triplet
     that cannot be leased right now (rate limiter) is kept and written first next time; one
@@ -37,7 +36,7 @@ class Producer:
 
     def __init__(self, hub: JobHub, workers: dict[str, SceneWorker]) -> None:
         self.hub = hub
-        self.writer = Writer(hub.store, hub)
+        self.writer = Writer(hub.buffer.store, hub.buffer)
         self.workers = workers
         self.order = itertools.cycle(list(workers.items()))
         self.pending: dict | None = None
@@ -80,62 +79,69 @@ class CooperativeSource:
                 self.producer.produce(1)
 
 
+class LocalRuntime:
+    """The driver's runtime in one process (nsf.job.driver.Runtime): SceneWorkers of the scenes
+    `roots` ({name: root}) and the Learner in this process, the hub a plain JobHub."""
+
+    def __init__(self, config: JobConfig, roots: dict[str, Path], hub: JobHub, folder: Path, resume: bool) -> None:
+        self.config, self.roots, self.hub, self.folder, self.resume = config, roots, hub, folder, resume
+        self.workers: dict[str, SceneWorker] = {}
+        self.reader = self.learner = self.producer = self.source = None
+        self.meter = LearnerMeter()
+
+    def open(self) -> dict:
+        w = self.config.workers
+        device = resolve_device(w.device)
+        for name, root in self.roots.items():
+            for i in range(w.per_scene):
+                worker_id = f"{name}#{i}"
+                self.workers[worker_id] = SceneWorker(root, w.triplets, device=device,
+                                                      seed=worker_seed(w.seed, worker_id, 0), renderer=w.renderer)
+                self.hub.register_worker(worker_id, name, {"pid": os.getpid(), "node": "local", "index": i})
+        self.producer = Producer(self.hub, self.workers)
+        buffer = self.hub.buffer
+        self.reader = Reader(buffer.store, buffer, self.config.learner.batch_size, prefetch=0)
+        self.source = CheckedSource(BufferSource(CooperativeSource(self.reader, self.producer), buffer),
+                                    self.config.runtime.verify_batches)
+        self.learner = Learner(self.config.learner, self.source, self.folder, resume=self.resume)
+        return self._figures()
+
+    def train(self) -> dict:
+        self.producer.produce(self.config.runtime.render_per_step)
+        self.meter.add(self.learner.step())
+        return self._figures()
+
+    def _figures(self) -> dict:
+        return self.meter.figures(self.learner, latest_checkpoint(self.learner), self.source, "training")
+
+    def checkpoint(self) -> str:
+        return str(self.learner.ensure_checkpoint())
+
+    def report(self, figures: dict, wait: bool = False) -> None:  # noqa: ARG002 - a plain call: always waits
+        self.hub.report_learner(figures)
+
+    def job_stats(self) -> dict:
+        return self.hub.job_stats()
+
+    def close(self) -> dict:
+        try:
+            for worker_id in self.workers:
+                self.hub.worker_exited(worker_id)
+            return self.hub.job_stats()
+        finally:
+            if self.reader is not None:
+                self.reader.close()
+            if self.learner is not None:
+                self.learner.close()
+            self.hub.close()
+
+
 def run_local(config: JobConfig, workspace: str | Path, resume: bool = False) -> dict:
-    """Run the job in this process until the learner reaches its steps, max_seconds passes or
-    SIGINT/SIGTERM arrives; always ends with a checkpoint and a consistent buffer -> summary
-    {steps, target_steps, checkpoint, buffer, ready, scenes, stopped, run_dir, learner (figures),
-    workers, inserts, seconds (after scene preparation), first_step_seconds}."""
-    import torch
+    """Run the job in this process (nsf.job.driver.drive) until the learner reaches its steps,
+    max_seconds of training pass or SIGINT/SIGTERM arrives; always ends with a checkpoint and a
+    consistent buffer -> summary (drive's; seconds count from after scene preparation)."""
     check_job(config, workspace, resume)
     roots = prepare_scenes(config, workspace)
+    began = time.monotonic()
     hub = JobHub(config.buffer, to_dict(config))
-    device = renderer_device(config.workers.device, torch.cuda.is_available())
-    workers: dict[str, SceneWorker] = {}
-    for name, root in roots.items():
-        for i in range(config.workers.per_scene):
-            worker_id = f"{name}#{i}"
-            workers[worker_id] = SceneWorker(root, config.workers.triplets, device=device,
-                                             seed=config.workers.seed + 1000 * i + len(workers),
-                                             renderer=config.workers.renderer)
-            hub.register_worker(worker_id, name, {"pid": os.getpid(), "node": "local", "index": i})
-    producer = Producer(hub, workers)
-    reader = Reader(hub.store, hub, config.learner.batch_size, prefetch=0)
-    source = CheckedSource(BufferSource(CooperativeSource(reader, producer), hub), config.runtime.verify_batches)
-    stopped = False
-    learner = None
-    try:
-        learner = Learner(config.learner, source, run_dir(config, workspace), resume=resume)
-        meter = LearnerMeter()
-        ticker = Ticker(config.runtime.status_every)
-        start = time.monotonic()
-        first_step = None
-        with stop_on_signals() as stop:
-            while learner.steps_done < config.learner.steps:
-                # The time budget counts training only: from the first step (the buffer filled to min_fill).
-                trained = time.monotonic() - start - (first_step or 0.0)
-                if stop.is_set() or (config.runtime.max_seconds and first_step and trained > config.runtime.max_seconds):
-                    stopped = True
-                    break
-                producer.produce(config.runtime.render_per_step)
-                meter.add(learner.step())
-                first_step = first_step or time.monotonic() - start
-                hub.report_learner(meter.figures(learner, latest_checkpoint(learner), source, "training"))
-                if ticker.due():
-                    print(f"nsf run: {status_line(hub.job_stats())}", flush=True)
-        checkpoint = latest_checkpoint(learner)
-        if checkpoint is None or not checkpoint.endswith(f"step_{learner.steps_done:07d}.pt"):
-            checkpoint = str(learner.save_checkpoint())
-        hub.report_learner(meter.figures(learner, checkpoint, source, "stopped" if stopped else "finished"))
-        for worker_id in workers:
-            hub.worker_exited(worker_id)
-        stats = hub.job_stats()
-    finally:
-        reader.close()
-        if learner is not None:
-            learner.close()
-        hub.close()
-    return {"steps": learner.steps_done, "target_steps": config.learner.steps, "checkpoint": checkpoint,
-            "buffer": hub.store.url, "ready": stats["ready"], "scenes": sorted(stats["scenes"]),
-            "stopped": stopped, "run_dir": str(learner.run_dir), "learner": stats["learner"],
-            "workers": stats["workers"], "inserts": stats["inserts"], "seconds": time.monotonic() - start,
-            "first_step_seconds": first_step}
+    return drive(config, workspace, LocalRuntime(config, roots, hub, run_dir(config, workspace), resume), began)

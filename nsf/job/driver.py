@@ -1,0 +1,77 @@
+"""The job driver, one for both runtimes: open the learner, train until it reaches its steps,
+runtime.max_seconds of training have passed (counted from the first step this run trains,
+i.e. once the buffer holds min_fill) or SIGINT/SIGTERM arrives; report the learner's figures
+to the hub after every round and print a status line every runtime.status_every seconds; end
+with a checkpoint, the final figures (state "stopped" or "finished") and the summary.
+
+A runtime places and calls the job's parts (`nsf.job.local.LocalRuntime`: one process;
+`nsf.job.cluster.RayRuntime`: Ray actors); see `Runtime`.
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Protocol
+
+from nsf.job.common import Ticker, run_dir, status_line, stop_on_signals
+from nsf.jobconfig import JobConfig
+
+
+class Runtime(Protocol):
+    """Learner figures are `nsf.job.learning.LearnerMeter.figures` (plain values, "steps" the
+    learner's steps done)."""
+
+    def open(self) -> dict:
+        """Start the workers and the learner -> the learner's first figures."""
+
+    def train(self) -> dict:
+        """Train one round (local: render runtime.render_per_step triplets, then one step; Ray: a
+        chunk of seconds) -> the learner's figures."""
+
+    def checkpoint(self) -> str:
+        """The checkpoint of the learner's current step, written unless it exists -> its path."""
+
+    def report(self, figures: dict, wait: bool = False) -> None:
+        """The learner's figures to the hub (wait: return once the hub has them)."""
+
+    def job_stats(self) -> dict:
+        """JobHub.job_stats() of the running job."""
+
+    def close(self) -> dict:
+        """Stop the workers and the learner, close the hub (the buffer's last snapshot) -> the
+        last job_stats()."""
+
+
+def drive(config: JobConfig, workspace: str | Path, runtime: Runtime, began: float) -> dict:
+    """Run the job on `runtime`; began: time.monotonic() the job's seconds count from -> summary
+    {steps, target_steps, checkpoint, buffer, ready, scenes, stopped, run_dir, learner (the
+    final figures), workers, inserts, seconds, first_step_seconds (from began to the first step
+    trained; None when none was)}."""
+    rt = config.runtime
+    stopped = False
+    first_step = None
+    try:
+        with stop_on_signals() as stop:
+            figures = runtime.open()
+            opened_at = figures["steps"]
+            ticker = Ticker(rt.status_every)
+            while figures["steps"] < config.learner.steps:
+                trained = time.monotonic() - began - (first_step or 0.0)
+                if stop.is_set() or (rt.max_seconds and first_step and trained > rt.max_seconds):
+                    stopped = True
+                    break
+                figures = runtime.train()
+                if first_step is None and figures["steps"] > opened_at:
+                    first_step = time.monotonic() - began
+                runtime.report(figures)
+                if ticker.due():
+                    print(f"nsf run: {status_line(runtime.job_stats())}", flush=True)
+            figures = dict(figures, checkpoint=runtime.checkpoint(), state="stopped" if stopped else "finished")
+            runtime.report(figures, wait=True)
+    finally:
+        stats = runtime.close()
+    return {"steps": figures["steps"], "target_steps": config.learner.steps, "checkpoint": figures["checkpoint"],
+            "buffer": config.buffer.url, "ready": stats["ready"], "scenes": sorted(stats["scenes"]),
+            "stopped": stopped, "run_dir": str(run_dir(config, workspace)), "learner": stats["learner"],
+            "workers": stats["workers"], "inserts": stats["inserts"], "seconds": time.monotonic() - began,
+            "first_step_seconds": first_step}
