@@ -3,7 +3,8 @@
 # configs/demo-fast.yaml over it; --set KEY=VALUE). Three procedural scenes (the demo poses their
 # images by SfM; `nsf run` makes them with exact poses), NeRFs of the cpu preset with fewer
 # samples per ray (faster triplets on a CPU), the tiny RAFT-Stereo with the full NS loss (row I),
-# bounded by runtime.max_seconds of training. Sizes in pixels; crop is (height, width).
+# for runtime.max_seconds of training (the one-cycle lr spans that budget, so the run anneals on
+# any machine's speed). Sizes in pixels; crop is (height, width).
 # `nsf run configs/job-demo.yaml --local` runs the same job on its own.
 name: demo
 scenes: ["synth:demo-room:room", "synth:demo-objects:objects", "synth:demo-forward:forward"]
@@ -34,7 +35,7 @@ workers:
 learner:
   preset: tiny
   crop: [96, 192]
-  steps: 720
+  steps: 100000        # a cap: runtime.max_seconds ends the run and its lr schedule spans that
   lr: 2.0e-3           # over ~500+ steps 2e-3 trains much further than the preset's 4e-4
   seed: 0
   checkpoint_every: 180

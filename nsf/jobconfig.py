@@ -68,10 +68,13 @@ class RuntimeConfig:
     triplets rendered per learner step. learner_num_cpus / learner_num_gpus: the learner actor's
     resources (None GPUs: 1 when the cluster has a GPU). learner_max_restarts: how often the
     driver starts a new learner actor, from the newest checkpoint, when its process dies (-1:
-    always). dashboard: start Ray's dashboard with a
-    Ray started here, bound to dashboard_host. max_seconds: stop (checkpointed) after this many wall
-    seconds of training, counted from the learner's first step (once the buffer holds min_fill). status_every: seconds between progress lines. verify_batches: re-check every batch's
-    XXH3-64 checksums against its meta row in the learner (counts torn reads; costs a little CPU)."""
+    always). dashboard: start Ray's dashboard with a Ray started here, bound to dashboard_host.
+    max_seconds: the training budget: stop (checkpointed) after this many wall seconds of learner
+    steps (waits for data included; the wait for min_fill before the first step not), summed over
+    the run and the runs it resumes; the learner's one-cycle lr spans it (None: the lr spans
+    learner.steps). status_every: seconds between progress lines. verify_batches: re-check every
+    batch's XXH3-64 checksums against its meta row in the learner (counts torn reads; costs a
+    little CPU)."""
     mode: Literal["local", "ray"] = "ray"
     address: str | None = None
     namespace: str = "nsf"

@@ -216,6 +216,26 @@ def test_local_job_trains_stops_on_sigterm_and_resumes(tmp_path, capsys):
     assert stats["ready"] == 16 and stats["samples"] >= 2 * 20   # batch 2 per step, both runs
 
 
+
+@pytest.mark.slow
+def test_a_time_budget_ends_the_job_and_its_lr_schedule_across_resumes(tmp_path):
+    """runtime.max_seconds is the learner's training time, whatever its speed: the job stops
+    once its steps have taken that long, the one-cycle lr has annealed by then, and a resumed
+    job keeps the same budget (spent: it stops before training another step)."""
+    ws = tmp_path / "ws"
+    budget = [*SMALL, "workers.renderer=exact", "learner.steps=100000", "learner.checkpoint_every=100000",
+              "runtime.max_seconds=12"]
+    summary = run_local(load_job(TINY, ws, budget), ws)
+    assert summary["stopped"] and 2 <= summary["steps"] < 100000
+    assert summary["learner"]["trained_seconds"] >= 12.0
+    lrs = [float(r["lr"]) for r in _read_metrics(ws / "runs" / "tiny")]
+    assert len(lrs) == summary["steps"]
+    assert max(lrs) > 5 * lrs[-1], lrs                   # annealed by the end of the budget, not of the steps
+    again = run_local(load_job(TINY, ws, budget), ws, resume=True)
+    assert again["steps"] == summary["steps"] and again["stopped"]
+    assert again["checkpoint"] == summary["checkpoint"]
+
+
 def test_a_capture_entry_is_added_and_fitted_once(tmp_path, capsys):
     """A NAME=PATH scene entry goes through the same import as `nsf scene add` (its summary
     line), its NeRF is fitted, and a second prepare touches neither."""

@@ -195,7 +195,8 @@ class LearnerActor:
         store = Store.open(b.url, storage_options=b.storage_options or None)
         self.reader = Reader(store, hub, config.learner.batch_size, prefetch=2)
         self.source = CheckedSource(BufferSource(self.reader, hub), config.runtime.verify_batches)
-        self.learner = Learner(config.learner, self.source, self.run_dir, resume=self.resume)
+        self.learner = Learner(config.learner, self.source, self.run_dir, resume=self.resume,
+                               budget_seconds=config.runtime.max_seconds)
         return self.figures("training")
 
     def figures(self, state: str) -> dict:

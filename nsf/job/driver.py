@@ -1,6 +1,7 @@
 """The job driver, one for both runtimes: open the learner, train until it reaches its steps,
-runtime.max_seconds of training have passed (counted from the first step this run trains,
-i.e. once the buffer holds min_fill) or SIGINT/SIGTERM arrives; report the learner's figures
+runtime.max_seconds of training have passed (the learner's trained_seconds: wall time of its
+steps, in this run and the runs it resumes, so a job trained in pieces keeps one budget, the
+one its lr schedule spans) or SIGINT/SIGTERM arrives; report the learner's figures
 to the hub after every round and print a status line every runtime.status_every seconds; end
 with a checkpoint, the final figures (state "stopped" or "finished") and the summary.
 
@@ -56,8 +57,7 @@ def drive(config: JobConfig, workspace: str | Path, runtime: Runtime, began: flo
             opened_at = figures["steps"]
             ticker = Ticker(rt.status_every)
             while figures["steps"] < config.learner.steps:
-                trained = time.monotonic() - began - (first_step or 0.0)
-                if stop.is_set() or (rt.max_seconds and first_step and trained > rt.max_seconds):
+                if stop.is_set() or (rt.max_seconds and figures["trained_seconds"] >= rt.max_seconds):
                     stopped = True
                     break
                 figures = runtime.train()

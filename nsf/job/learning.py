@@ -81,6 +81,7 @@ class LearnerMeter:
                 "steps_per_s": self.steps_per_s or (self.steps / self.step_s if self.step_s else 0.0),
                 "data_wait_fraction": self.wait_s / self.step_s if self.step_s else 0.0,
                 "skipped": int(learner.skipped), "checkpoint": checkpoint,
+                "trained_seconds": float(learner.trained_seconds),
                 "verified_samples": source.verified, "torn_samples": source.torn}
 
 

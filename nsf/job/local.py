@@ -103,7 +103,8 @@ class LocalRuntime:
         self.reader = Reader(buffer.store, buffer, self.config.learner.batch_size, prefetch=0)
         self.source = CheckedSource(BufferSource(CooperativeSource(self.reader, self.producer), buffer),
                                     self.config.runtime.verify_batches)
-        self.learner = Learner(self.config.learner, self.source, self.folder, resume=self.resume)
+        self.learner = Learner(self.config.learner, self.source, self.folder, resume=self.resume,
+                               budget_seconds=self.config.runtime.max_seconds)
         return self._figures()
 
     def train(self) -> dict:
