@@ -134,6 +134,37 @@ def test_hub_counts_restarts_and_stops_workers(tmp_path):
         hub.close()
 
 
+
+def test_renders_the_quality_gate_rejects_reach_the_buffer_stats(tmp_path):
+    import dataclasses
+
+    from factory.errors import FactoryError
+    from factory.synth import make_scene
+    from factory.triplets import TripletConfig
+    from factory.worker import SceneWorker
+    root = tmp_path / "scenes" / "s"
+    make_scene(root, "s", layout="forward", n_views=4, width=32, height=24)
+    hub = JobHub(BufferConfig(url=str(tmp_path / "buf"), capacity=4, height=24, width=32, min_fill=1), {"name": "t"})
+    try:
+        hub.register_worker("s#0", "s", {"pid": 1})
+        # a photometric threshold no render meets: every triplet is rejected by the gate
+        strict = TripletConfig(height=24, width=32, disparity_range=(1.0, 4.0), max_warp_ratio=1e-9, max_attempts=2)
+        worker = SceneWorker(root, strict, renderer="exact")
+        with pytest.raises(FactoryError, match="photometric: 2"):
+            worker.next_triplet()
+        hub.heartbeat("s#0", worker.stats())
+        hub.heartbeat("s#0", worker.stats())                      # the same counters again: nothing new
+        worker.config = dataclasses.replace(strict, max_attempts=1)
+        with pytest.raises(FactoryError):
+            worker.next_triplet()
+        hub.heartbeat("s#0", worker.stats())
+        stats = hub.job_stats()
+        assert stats["rejected"] == 3 and stats["rejected_reasons"] == {"photometric": 3}
+        assert stats["scenes"]["s"]["rejected"] == 3 and stats["scenes"]["s"]["rejected_reasons"] == {"photometric": 3}
+    finally:
+        hub.close()
+
+
 def _read_metrics(run_dir: Path) -> list[dict]:
     with (run_dir / "metrics.csv").open(newline="") as f:
         return list(csv.DictReader(f))

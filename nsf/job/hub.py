@@ -58,15 +58,23 @@ class JobHub:
 
     def heartbeat(self, worker_id: str, stats: dict) -> bool | None:
         """A worker's counters (SceneWorker.stats()); -> False when it should stop, None when this
-        hub does not know it (a restarted hub starts with an empty registry): register again."""
+        hub does not know it (a restarted hub starts with an empty registry): register again.
+        Renders its quality gate rejected since the last heartbeat are counted by the buffer
+        (per scene and reason in its stats(), beside the records the writers refused)."""
         with self.lock:
             w = self.workers.get(worker_id)
             if w is None:
                 return None
+            before = w.get("rejected") or {}
+            new = {reason: int(n) - int(before.get(reason, 0)) for reason, n in (stats.get("rejected") or {}).items()}
             w.update(stats, last_seen=time.time())
             if w["state"] == "starting":
                 w["state"] = "running"
-            return not w["stop"]
+            keep, scene = not w["stop"], w["scene"]
+        for reason, count in sorted(new.items()):
+            if count > 0:
+                self.buffer.report_rejected(scene, count, reason)
+        return keep
 
     def worker_failed(self, worker_id: str, message: str) -> None:
         with self.lock:
