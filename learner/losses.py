@@ -49,17 +49,27 @@ def warp(image: torch.Tensor, disparity: torch.Tensor, side: str) -> tuple[torch
     return left_sample + frac * (right_sample - left_sample), valid
 
 
+def _window_sum_1d(x: torch.Tensor, window: int, dim: int) -> torch.Tensor:
+    """Sums of every `window` consecutive entries along `dim` (size n -> n - window + 1) by binary
+    doubling: sums of 1, 2, 4, ... consecutive entries, those of window's set bits added up (for
+    window 7: 4 full-size additions instead of 6)."""
+    n = x.shape[dim] - window + 1
+    total, offset, span, power = None, 0, 1, x     # power: sums of `span` consecutive entries
+    while True:
+        if window & span:
+            part = power.narrow(dim, offset, n)
+            total = part.clone() if total is None else total.add_(part)
+            offset += span
+        if 2 * span > window:
+            return total
+        length = power.shape[dim] - span
+        power = power.narrow(dim, 0, length) + power.narrow(dim, span, length)
+        span *= 2
+
+
 def _valid_window_sum(padded: torch.Tensor, window: int) -> torch.Tensor:
-    """Sum of every window x window block: [N,C,H+window-1,W+window-1] -> [N,C,H,W] (separable
-    running sums of shifted views, 2 (window - 1) additions per pixel)."""
-    h, w = padded.shape[-2] - window + 1, padded.shape[-1] - window + 1
-    rows = padded[..., :h, :].clone()
-    for i in range(1, window):
-        rows += padded[..., i:i + h, :]
-    out = rows[..., :w].clone()
-    for j in range(1, window):
-        out += rows[..., j:j + w]
-    return out
+    """Sum of every window x window block: [N,C,H+window-1,W+window-1] -> [N,C,H,W] (separable)."""
+    return _window_sum_1d(_window_sum_1d(padded, window, -2), window, -1)
 
 
 class _WindowSum(torch.autograd.Function):

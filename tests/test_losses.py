@@ -81,7 +81,7 @@ def test_photometric_distance_zero_on_identity_and_bounded():
     assert torch.allclose(photometric_distance(a, b, beta=0.0), (a - b).abs().mean(1, keepdim=True))
 
 
-@pytest.mark.parametrize("window", [3, 7])
+@pytest.mark.parametrize("window", [1, 3, 5, 7])
 def test_window_mean_is_the_reflection_padded_box_average_and_its_gradient(window):
     pad = window // 2
     x = torch.rand(2, 3, 13, 21, dtype=torch.float64, requires_grad=True)
