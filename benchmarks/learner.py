@@ -10,13 +10,25 @@ figures follow other processes' load; ``streaming_efficiency_cpu`` compares the 
 thread's CPU seconds per step (plus its data waits) instead, which that load does not move.
 Sizes are WIDTHxHEIGHT. Optionally (--inference-size WxH) the milliseconds of one inference at --inference-iters.
 
+Settings (``settings`` in the JSON, --settings to choose): the same in-memory training step under
+variants, each its own Learner from the same seed, timed in rotating order in the same run
+(--blocks blocks of --steps steps each), with the loss of every step so the curves can be compared
+with the baseline's (``loss_max_rel_diff``): ``baseline`` (1 intra-op thread), ``threads-2``,
+``channels-last`` (the model's weights, hence its activations, channels-last), ``corr-lean`` (the
+lean correlation lookup instead of all-pairs) and, opt-in, ``compile`` (torch.compile of the
+model; its first step, the compilation, is ``first_step_s``). ``cpu_bf16`` says whether this CPU
+has native bfloat16 (oneDNN's check); the model's bfloat16 autocast stays CUDA-only
+(RAFTStereoConfig.mixed_precision), so it is not a setting here.
+
     .venv/bin/python benchmarks/learner.py                       # CPU: tiny, 256x128, batch 2
+    .venv/bin/python benchmarks/learner.py --settings baseline,compile --steps 3
     .venv/bin/python benchmarks/learner.py --preset raft-stereo --crop 768x384 --steps 20 \\
         --inference-size 736x496 --device cuda                   # GPU figures
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import resource
@@ -78,6 +90,64 @@ def timed_steps(learner: Learner, steps: int) -> tuple[float, float, float]:
     return time.perf_counter() - start, time.thread_time() - cpu, wait
 
 
+SETTINGS = ("baseline", "threads-2", "channels-last", "corr-lean", "compile")
+DEFAULT_SETTINGS = "baseline,threads-2,channels-last,corr-lean"
+
+
+def setting_learner(name: str, config: TrainConfig, batch: dict, run_dir: Path) -> Learner:
+    """A Learner on the in-memory batch with setting `name` applied to its model."""
+    learner = Learner(config, MemorySource(batch), run_dir)
+    model = learner.model
+    if name == "channels-last":
+        model.to(memory_format=torch.channels_last)
+    elif name == "corr-lean":              # the lookup has no weights: the config picks it per forward
+        model.config = dataclasses.replace(model.config, corr="lean")
+    elif name == "compile":
+        learner.model = torch.compile(model)
+    return learner
+
+
+def compare_settings(names: list[str], config: TrainConfig, batch: dict, root: Path,
+                     steps: int, blocks: int) -> dict:
+    """{setting: figures}: steps/s, CPU s per step, first (warm-up) step seconds, the loss curve's
+    largest relative difference from the baseline's (same seed, same batch)."""
+    learners, first, losses = {}, {}, {}
+    for name in names:
+        torch.set_num_threads(2 if name == "threads-2" else 1)
+        learners[name] = setting_learner(name, config, batch, root / f"run-{name}")
+        start = time.perf_counter()
+        losses[name] = [learners[name].step()["loss"]]
+        first[name] = time.perf_counter() - start
+    wall, cpu = dict.fromkeys(names, 0.0), dict.fromkeys(names, 0.0)
+    for block in range(blocks):             # rotating order: drifts in machine load hit every setting
+        for name in names[block % len(names):] + names[:block % len(names)]:
+            torch.set_num_threads(2 if name == "threads-2" else 1)
+            start, cpu_start = time.perf_counter(), time.process_time()
+            losses[name] += [learners[name].step()["loss"] for _ in range(steps)]
+            wall[name] += time.perf_counter() - start
+            cpu[name] += time.process_time() - cpu_start
+    torch.set_num_threads(1)
+    base = losses.get("baseline")
+    result = {}
+    for name in names:
+        figures = {"steps_per_s": round(steps * blocks / wall[name], 4),
+                   "cpu_s_per_step": round(cpu[name] / (steps * blocks), 3),
+                   "first_step_s": round(first[name], 2), "loss_last": round(losses[name][-1], 5)}
+        if base is not None:
+            figures["loss_max_rel_diff"] = float(f"{max(abs(a - b) / abs(b) for a, b in zip(losses[name], base)):.3g}")
+        result[name] = figures
+        learners[name].close()
+    if base is not None:
+        result["ratios_to_baseline"] = {n: round(result[n]["steps_per_s"] / result["baseline"]["steps_per_s"], 3)
+                                        for n in names if n != "baseline"}
+    return result
+
+
+def cpu_bf16() -> bool:
+    """Whether this CPU runs bfloat16 natively (AVX512-BF16 / AMX), as oneDNN reports it."""
+    return bool(torch.backends.mkldnn.is_available() and torch.ops.mkldnn._is_mkldnn_bf16_supported())
+
+
 def inference_ms(model: torch.nn.Module, hw: tuple[int, int], iters: int, device: torch.device, repeats: int) -> float:
     model.eval()
     pair = torch.rand(2, 1, 3, *hw, device=device) * 255          # [2,1,3,H,W]
@@ -108,7 +178,13 @@ def main() -> None:
     parser.add_argument("--no-amp", action="store_true")
     parser.add_argument("--inference-size", dest="inference_hw", type=parse_size, default=None, metavar="WxH")
     parser.add_argument("--inference-iters", type=int, default=32)
+    parser.add_argument("--settings", default=DEFAULT_SETTINGS,
+                        help=f"comma-separated, of {', '.join(SETTINGS)} ('' = none; CPU only)")
     args = parser.parse_args()
+    settings = [name for name in args.settings.split(",") if name]
+    unknown = sorted(set(settings) - set(SETTINGS))
+    if unknown:
+        parser.error(f"unknown settings {unknown}: choose from {', '.join(SETTINGS)}")
 
     from learner.models import PRESETS
     height, width = args.crop_hw
@@ -166,6 +242,10 @@ def main() -> None:
         if device.type == "cuda":
             result["peak_gpu_mib"] = round(torch.cuda.max_memory_allocated(device) / 2 ** 20, 1)
             result["gpu"] = torch.cuda.get_device_name(device)
+        if settings and device.type == "cpu":
+            result["cpu_bf16"] = cpu_bf16()
+            result["settings"] = compare_settings(settings, config, batch, tmp, args.steps, args.blocks)
+            result["load_average_1min_end"] = round(os.getloadavg()[0], 2)
         if args.inference_hw:
             result["inference_size"] = format_size(args.inference_hw)
             result["inference_iters"] = args.inference_iters
