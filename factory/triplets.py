@@ -62,7 +62,8 @@ class TripletConfig:
       finite and at least ``min_ao_fraction`` of the center pixels have AO >= ``ao_threshold``.
     max_warp_ratio: and only when each side view, warped to the center by the rendered
       disparity, explains the center: its warp error on those pixels is at most this fraction
-      of the error without any shift (factory.consistency.warp_ratios; 0 = no such check).
+      of the error without any shift (factory.consistency.warp_ratios; 0, the default, = no
+      such check: a 2-minute CPU NeRF of fern gives ratios of 0.50 to 0.97, median 0.66).
     max_attempts: a worker gives up after this many rejected renders in a row.
     A field's ``range`` metadata is the interval of values the config loader accepts.
     """
@@ -79,7 +80,7 @@ class TripletConfig:
     random_crop: bool = True
     ao_threshold: float = field(default=0.5, metadata={"range": "[0, 1]"})
     min_ao_fraction: float = field(default=0.5, metadata={"range": "[0, 1]"})
-    max_warp_ratio: float = field(default=0.8, metadata={"range": "[0, inf)"})
+    max_warp_ratio: float = field(default=0.0, metadata={"range": "[0, inf)"})
     max_attempts: int = field(default=20, metadata={"range": "[1, inf)"})
 
     def __post_init__(self):

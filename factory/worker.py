@@ -71,7 +71,8 @@ class SceneWorker:
         reasons = ", ".join(f"{k}: {v}" for k, v in sorted(streak.items()))
         raise FactoryError(f"scene {self.scene.name!r}: {self.config.max_attempts} renders in a row failed the "
                            f"quality gate ({reasons}); check the NeRF fit (nsf scene fit) or lower "
-                           f"min_ao_fraction / ao_threshold")
+                           f"min_ao_fraction / ao_threshold"
+                           + (" / raise max_warp_ratio (0: no photometric check)" if "photometric" in streak else ""))
 
     def stats(self) -> dict:
         """Plain counters: scene, nerf_version, rendered, rejected {reason: n}, seconds_per_triplet

@@ -267,7 +267,8 @@ FERN_STEPS = 400      # of the cpu preset's 1500: enough for the ratio (benchmar
 
 def test_the_photometric_gate_rejects_a_label_its_views_do_not_explain(room):
     scene, renderer = room
-    config = TripletConfig(height=48, width=64, disparity_range=(3.0, 8.0))
+    assert TripletConfig().max_warp_ratio == 0.0                          # off unless asked for
+    config = TripletConfig(height=48, width=64, disparity_range=(3.0, 8.0), max_warp_ratio=0.8)
     rng = np.random.default_rng(2)
     rec, reason = sample_triplet(renderer, scene, rng, config)
     assert reason is None and not photometric_reject(rec, config)
