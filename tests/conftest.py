@@ -76,6 +76,17 @@ def clock() -> FakeClock:
     return FakeClock()
 
 
+FITTED_ROOM_TIMEOUT = 2400   # seconds: the first test using fitted_room also pays its fit (minutes on a busy machine)
+
+
+def pytest_collection_modifyitems(config, items):  # noqa: ARG001 - pytest hook signature
+    """Tests using the session's fitted_room get a timeout that covers fitting it, whichever of
+    them runs first (pytest-timeout counts fixture setup in the test's time)."""
+    for item in items:
+        if "fitted_room" in getattr(item, "fixturenames", ()) and item.get_closest_marker("timeout") is None:
+            item.add_marker(pytest.mark.timeout(FITTED_ROOM_TIMEOUT))
+
+
 @pytest.fixture(scope="session")
 def fitted_room(tmp_path_factory):
     """A dense handheld arc of a procedural room (24 views of 64x48) and its `tiny` NeRF with a
