@@ -206,7 +206,7 @@ class Learner:
                                            weight_decay=config.weight_decay, eps=1e-8)
         self.steps_done = 0
         self.skipped = 0
-        self.trained_seconds = 0.0        # summed wall time of steps (with their logging), kept by checkpoints
+        self.trained_seconds = 0.0        # summed step times (step_s, data waits included), kept by checkpoints
         self.budget_seconds = budget_seconds or None
         self.scheduler = self._schedule()
         self.augmenter = TripletAugmenter(config.augment, config.crop, seed=config.seed)
@@ -348,11 +348,7 @@ class Learner:
             figures["epe_label"] = float(((final - labels).abs() * usable).sum() / usable.sum().clamp(min=1))
         figures.update(lr=lr, grad_norm=grad_norm, samples_per_s=len(final) / elapsed,
                        data_wait_s=data_wait, step_s=elapsed, skipped=float(self.skipped))
-        logged = time.perf_counter()
         self._after_step(figures, views, labels, final)
-        # the budget's clock counts logging and checkpoints too, so the schedule's end meets a
-        # driver's stop after budget_seconds of training wall time
-        self.trained_seconds += time.perf_counter() - logged
         if self._consecutive_skips >= cfg.max_consecutive_skips:
             raise LearnerError(f"{self._consecutive_skips} training steps in a row had a non-finite loss or "
                                "gradient: lower the lr or check the buffer's samples")

@@ -24,7 +24,9 @@ def test_one_cycle_lr_warms_up_then_anneals_linearly():
 
 def test_a_short_budget_anneals_the_lr_by_its_end_whatever_the_step_count(batches, tmp_path):  # noqa: F811
     config = TrainConfig(**dict(FAST, steps=10 ** 6, checkpoint_every=10 ** 6, lr=LR, pct_start=PCT))
-    budget = 0.5
+    probe = Learner(config, CyclingSource(batches), tmp_path / "probe")
+    budget = 6 * max(probe.step()["step_s"] for _ in range(2))   # a few steps' worth at this machine's load
+    probe.close()
     learner = Learner(config, CyclingSource(batches), tmp_path / "run", budget_seconds=budget)
     lrs, trained = [], [0.0]                   # trained[i]: summed step_s before step i
     while trained[-1] < budget and len(lrs) < 500:
