@@ -23,9 +23,10 @@ $(STAMP): pyproject.toml
 test: install
 	$(PY) -m pytest -q $(PYTEST_ARGS)
 
-# The edit loop: everything but the slow and the Ray tests.
+# The edit loop: everything but the slow and the Ray tests, one test process per core (each
+# test runs torch on one thread: tests/conftest.py).
 test-fast: install
-	$(PY) -m pytest -q -m "not slow and not ray" $(PYTEST_ARGS)
+	$(PY) -m pytest -q -n auto -m "not slow and not ray" $(PYTEST_ARGS)
 
 demo: install
 	$(VENV)/bin/nsf demo $(DEMO_ARGS)
