@@ -33,7 +33,7 @@ from common.device import resolve_device
 from common.errors import UserError
 from nsf.config import from_dict, to_dict
 from nsf.errors import JobError
-from nsf.job.common import run_dir, worker_seed
+from nsf.job.common import Ticker, run_dir, status_line, worker_seed
 from nsf.job.connection import connect
 from nsf.job.driver import drive
 from nsf.job.hub import JobHub
@@ -346,6 +346,14 @@ class RayRuntime:
             for i in range(self.config.workers.per_scene):
                 start_worker(self.hub, self.config, self.job, name, root, i)
         return self.train()
+
+    def wait_for_data(self, stop) -> None:
+        ticker = Ticker(self.config.runtime.status_every)
+        while not stop.is_set() and get(self.hub.stats.remote())["ready"] < self.config.buffer.min_fill:
+            if ticker.due():
+                print(f"nsf run: waiting for the buffer to hold min_fill samples | "
+                      f"{status_line(self.job_stats())}", flush=True)
+            time.sleep(0.5)
 
     def train(self) -> dict:
         """Figures after CHUNK_SECONDS of training; with no learner actor (the first call, the

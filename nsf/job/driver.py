@@ -1,7 +1,7 @@
 """The job driver, one for both runtimes: open the learner, train until it reaches its steps,
 runtime.max_seconds of training have passed (the learner's trained_seconds: wall time of its
-steps, in this run and the runs it resumes, so a job trained in pieces keeps one budget, the
-one its lr schedule spans) or SIGINT/SIGTERM arrives; report the learner's figures
+steps, from once the buffer holds min_fill, in this run and the runs it resumes, so a job
+trained in pieces keeps one budget, the one its lr schedule spans) or SIGINT/SIGTERM arrives; report the learner's figures
 to the hub after every round and print a status line every runtime.status_every seconds; end
 with a checkpoint, the final figures (state "stopped" or "finished") and the summary.
 
@@ -24,6 +24,10 @@ class Runtime(Protocol):
 
     def open(self) -> dict:
         """Start the workers and the learner -> the learner's first figures."""
+
+    def wait_for_data(self, stop) -> None:
+        """Return once the buffer holds min_fill samples (local: rendering them) or the Event
+        `stop` is set: that wait is not training time."""
 
     def train(self) -> dict:
         """Train one round (local: render runtime.render_per_step triplets, then one step; Ray: a
@@ -54,6 +58,7 @@ def drive(config: JobConfig, workspace: str | Path, runtime: Runtime, began: flo
     try:
         with stop_on_signals() as stop:
             figures = runtime.open()
+            runtime.wait_for_data(stop)
             opened_at = figures["steps"]
             ticker = Ticker(rt.status_every)
             while figures["steps"] < config.learner.steps:

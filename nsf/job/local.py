@@ -107,6 +107,10 @@ class LocalRuntime:
                                budget_seconds=self.config.runtime.max_seconds)
         return self._figures()
 
+    def wait_for_data(self, stop) -> None:
+        while not stop.is_set() and self.hub.buffer.stats()["ready"] < self.config.buffer.min_fill:
+            self.producer.produce(1)
+
     def train(self) -> dict:
         self.producer.produce(self.config.runtime.render_per_step)
         self.meter.add(self.learner.step())
