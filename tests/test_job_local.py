@@ -135,7 +135,7 @@ def test_hub_counts_restarts_and_stops_workers(tmp_path):
 
 
 
-def test_renders_the_quality_gate_rejects_reach_the_buffer_stats(tmp_path):
+def test_renders_the_quality_gate_rejects_reach_the_buffer_stats(tmp_path, capsys):
     import dataclasses
 
     from factory.errors import FactoryError
@@ -163,6 +163,10 @@ def test_renders_the_quality_gate_rejects_reach_the_buffer_stats(tmp_path):
         assert stats["scenes"]["s"]["rejected"] == 3 and stats["scenes"]["s"]["rejected_reasons"] == {"photometric": 3}
     finally:
         hub.close()
+    capsys.readouterr()
+    assert main(["stats", str(tmp_path / "buf"), "--json"]) == 0         # `nsf stats` of the store: the same
+    shown = json.loads(capsys.readouterr().out)
+    assert shown["rejected"] == 3 and shown["rejected_reasons"] == {"photometric": 3}
 
 
 def _read_metrics(run_dir: Path) -> list[dict]:
