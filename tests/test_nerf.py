@@ -255,6 +255,16 @@ def test_missing_or_foreign_checkpoint_is_a_factory_error(tmp_path):
         load_nerf(tmp_path)
 
 
+def test_weights_that_do_not_fit_their_config_are_a_factory_error(tmp_path, capsys):
+    model = NerfModel(tiny("mlp.hidden=24"), 0.1, 2.0)
+    path = save_checkpoint(model, tmp_path, steps=3)
+    ckpt = torch.load(path, weights_only=True)
+    ckpt["config"]["mlp"]["hidden"] = 16                  # an edited config: the weights are 24 wide
+    torch.save(ckpt, path)
+    with pytest.raises(FactoryError, match=r"weights do not match its own config .*refit with `nsf scene fit`"):
+        load_nerf(tmp_path)
+
+
 def test_a_checkpoint_with_the_old_field_section_loads_as_mlp(tmp_path):
     model = NerfModel(tiny("mlp.hidden=24", "mlp.color_hidden=20", "mlp.dir_frequencies=2"), 0.1, 2.0)
     path = save_checkpoint(model, tmp_path, steps=3)

@@ -75,5 +75,10 @@ def load_checkpoint(scene_root: str | Path, device: str = "cpu") -> tuple[NerfMo
     except ConfigError as e:                                       # keys or values this version does not know
         raise FactoryError(f"{path}: NeRF checkpoint from another NS-Factory version ({e}); refit with `nsf scene fit`") from None
     model = NerfModel(config, ckpt["near"], ckpt["far"])
-    model.load_state_dict(ckpt["state"])
+    try:
+        model.load_state_dict(ckpt["state"])
+    except (RuntimeError, KeyError, TypeError) as e:                # weights that do not fit their config
+        first = str(e).strip().splitlines()
+        raise FactoryError(f"{path}: its weights do not match its own config ({first[0][:160] if first else type(e).__name__}); "
+                           f"the file is damaged or was edited: refit with `nsf scene fit`") from None
     return model.to(device).eval(), hashlib.sha1(blob).hexdigest()[:16]
