@@ -382,16 +382,23 @@ class Learner:
         self.validation_log.append(self.steps_done, results)
         return results
 
+    def budget_spent(self) -> bool:
+        """True once a time budget is set and trained_seconds has reached it."""
+        return bool(self.budget_seconds) and self.trained_seconds >= self.budget_seconds
+
     def run(self, progress: bool = False) -> dict[str, float]:
-        """Step until config.steps; -> the last step's figures ({} when already done)."""
+        """Step until config.steps or the time budget is spent (then with a checkpoint of the
+        last step); -> the last step's figures ({} when already done)."""
         from tqdm import tqdm
         figures: dict[str, float] = {}
         with tqdm(total=self.config.steps, initial=self.steps_done, desc="train", unit="step",
                   disable=not progress) as bar:
-            while self.steps_done < self.config.steps:
+            while self.steps_done < self.config.steps and not self.budget_spent():
                 figures = self.step()
                 bar.update(1)
                 bar.set_postfix(loss=f"{figures['loss']:.3f}", wait=f"{figures['data_wait_s']:.2f}s")
+        if self.budget_spent():
+            self.ensure_checkpoint()
         self.writer.flush()
         return figures
 

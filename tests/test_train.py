@@ -3,6 +3,7 @@ checkpoints and logs, validation, ablation rows, and `nsf train` on a real Zarr 
 from __future__ import annotations
 
 import csv
+import shutil
 
 import cv2
 import numpy as np
@@ -202,3 +203,9 @@ def test_nsf_train_on_a_zarr_buffer(records, tmp_path, capsys):
     assert (run / "checkpoints" / "step_0000005.pt").is_file()
     assert main(["--workspace", str(tmp_path), "train", "tiny", "--buffer", "nowhere"]) == 2
     assert "nowhere" in capsys.readouterr().err
+    # a time budget ends the run (with a checkpoint of its last step) long before its steps
+    shutil.rmtree(run)
+    assert main(args(10 ** 6, "--seconds", "1e-6")) == 0               # spent after its first step
+    assert sorted(p.name for p in (run / "checkpoints").glob("step_*.pt")) == ["step_0000001.pt"]
+    assert "at step 1/1000000" in capsys.readouterr().out
+    assert main(args(3, "--seconds", "0")) == 2 and "--seconds 0" in capsys.readouterr().err

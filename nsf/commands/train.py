@@ -1,6 +1,6 @@
 """`nsf train`: train a stereo network on an existing replay buffer.
 
-``nsf train CONFIG --buffer PATH [--run NAME] [--steps N] [--resume] [--set key=value ...]``
+``nsf train CONFIG --buffer PATH [--run NAME] [--steps N] [--seconds S] [--resume] [--set key=value ...]``
 reads a TrainConfig (``configs/train-<name>.yaml`` or a path), samples the buffer (no writer:
 whatever it holds is the training set) and writes ``WORKSPACE/runs/NAME/`` (checkpoints,
 metrics.csv, TensorBoard). ``nsf train --describe`` prints the parameter count of every model
@@ -18,6 +18,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--buffer", help="replay buffer: a store path, or a name under WORKSPACE/buffers/")
     parser.add_argument("--run", help="run name under WORKSPACE/runs/ (default: the config's name)")
     parser.add_argument("--steps", type=int, help="total training steps (overrides the config)")
+    parser.add_argument("--seconds", type=float, default=None, metavar="S",
+                        help="training time budget: stop after S seconds of steps, summed over --resume runs; the "
+                             "one-cycle lr spans it (or the steps, whichever ends first)")
     parser.add_argument("--resume", action="store_true", help="continue the run from its newest intact checkpoint")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                         help="override a config key, e.g. --set loss_row=C --set augment.hflip_prob=0")
@@ -67,6 +70,8 @@ def run(args) -> int:
 
     if not args.config:
         raise LearnerError("nsf train needs a CONFIG (a train preset such as tiny, or a YAML path)")
+    if args.seconds is not None and args.seconds <= 0:
+        raise LearnerError(f"--seconds {args.seconds:g}: give a positive training time in seconds")
     path = resolve_preset(args.config, "train")
     overrides = list(args.overrides) + ([(f"--steps {args.steps}", f"steps={args.steps}")]
                                         if args.steps is not None else [])
@@ -86,7 +91,7 @@ def run(args) -> int:
     reader = Reader(store, coordinator, config.batch_size, prefetch=2)
     try:
         learner = Learner(config, BufferSource(reader, coordinator), args.workspace / "runs" / run_name,
-                          resume=args.resume)
+                          resume=args.resume, budget_seconds=args.seconds)
         try:
             figures = learner.run(progress=True)
         finally:
