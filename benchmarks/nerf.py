@@ -30,7 +30,6 @@ DATA = ROOT.parent / "shared" / "data"
 
 from common.device import resolve_device  # noqa: E402
 from factory.nerf import NerfConfig, fit_scene, load_nerf  # noqa: E402
-from factory.nerf.config import CAPTURE_OVERRIDES  # noqa: E402
 from factory.nerf.render import image_rays, march_rays, render_rays  # noqa: E402
 from factory.scene import Scene  # noqa: E402
 from factory.synth import make_scene  # noqa: E402
@@ -96,7 +95,7 @@ def real_scene(kind: str, work: Path, steps: int, device: str) -> dict:
         if not src.exists():
             return {"skipped": f"{src} missing"}
         importers.import_transforms(src, root, "fox")
-    cfg = preset("cpu", [f"fit.steps={steps}", *CAPTURE_OVERRIDES])
+    cfg = preset("cpu", [f"fit.steps={steps}"])      # space model: the capture's kind (auto)
     report = fit_scene(root, cfg, progress=False, device=device)
     return {"steps": steps, "seconds": report["seconds"], "heldout_psnr": report["heldout_psnr"],
             "heldout_views": len(report["heldout_views"]),

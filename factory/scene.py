@@ -55,6 +55,7 @@ class Scene:
     to_source: dict = field(default_factory=lambda: {"scale": 1.0, "rotation": np.eye(3).tolist(),
                                                      "translation": [0.0, 0.0, 0.0]})
     sfm: dict | None = None
+    capture: dict | None = None      # {"kind", ...}: factory.space_model's capture kind
 
     # -- I/O ------------------------------------------------------------------------------
     @classmethod
@@ -75,7 +76,8 @@ class Scene:
                         cam_from_world=np.asarray(f["cam_from_world"], dtype=np.float64).reshape(3, 4))
                   for f in data["frames"]]
         return cls(name=data["name"], root=root, frames=frames, near=float(data["near"]),
-                   far=float(data["far"]), to_source=data.get("to_source") or {}, sfm=data.get("sfm"))
+                   far=float(data["far"]), to_source=data.get("to_source") or {}, sfm=data.get("sfm"),
+                   capture=data.get("capture"))
 
     def to_json(self) -> dict:
         return {
@@ -88,6 +90,7 @@ class Scene:
             "far": float(self.far),
             "to_source": _plain(self.to_source),
             "sfm": _plain(self.sfm),
+            **({"capture": _plain(self.capture)} if self.capture else {}),
         }
 
     def save(self) -> Path:

@@ -14,6 +14,7 @@ from pathlib import Path
 from factory import capture, importers
 from factory.errors import FactoryError
 from factory.images import IMAGE_SUFFIXES, check_downscale, check_max_images
+from factory.space_model import check_kind, kind_from_poses
 from factory.scene import Scene
 from factory.video import VIDEO_SUFFIXES
 
@@ -27,12 +28,15 @@ class ImportOptions:
     downscale: divide image width and height by it (whole number >= 1); max_images: keep at
     most that many evenly spaced images (None: all of them, `VIDEO_FRAMES` frames of a video);
     camera_model: the COLMAP camera model of SfM (images and videos); force: replace a scene
-    of that name (else an existing one is refused).
+    of that name (else an existing one is refused). kind: the capture kind recorded in
+    scene.json (procedural, forward or inward: factory.space_model), None to read it off
+    the poses.
     """
     downscale: int = 1
     max_images: int | None = None
     camera_model: str = capture.SfmConfig.camera_model
     force: bool = False
+    kind: str | None = None
 
 
 @dataclass(frozen=True)
@@ -117,6 +121,8 @@ def add_scene(source: str | Path, scenes_dir: str | Path, name: str,
     check_downscale(options.downscale)
     check_max_images(options.max_images)
     check_name(name)
+    if options.kind is not None:
+        check_kind(options.kind)
     config = capture.SfmConfig(camera_model=capture.check_camera_model(options.camera_model))
     scenes_dir = Path(scenes_dir)
     target = scenes_dir / name
@@ -129,6 +135,10 @@ def add_scene(source: str | Path, scenes_dir: str | Path, name: str,
     tmp.chmod(0o755)                                   # mkdtemp makes it private
     try:
         _, warnings = _build(kind, source.resolve(), tmp, name, options, config)
+        built = Scene.load(tmp)           # the capture kind, which picks the NeRF's space model
+        built.capture = ({"kind": options.kind, "given": True} if options.kind is not None
+                         else kind_from_poses(built.poses))
+        built.save()
         shutil.rmtree(tmp / ".work", ignore_errors=True)
         _move_into_place(tmp, target)
     finally:

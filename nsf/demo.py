@@ -146,11 +146,12 @@ def _minutes(seconds: float) -> str:
 
 # -- stage 1: scenes ---------------------------------------------------------------------------------
 
-def scene_add(workspace: Path, source: Path, name: str) -> AddedScene:
-    """What `nsf scene add SOURCE --name NAME --force` does in workspace (the same function)."""
+def scene_add(workspace: Path, source: Path, name: str, kind: str | None = None) -> AddedScene:
+    """What `nsf scene add SOURCE --name NAME --force [--kind KIND]` does in workspace (the same
+    function)."""
     from factory.scene_import import ImportOptions, add_scene
     from nsf.scene_view import show_added
-    added = add_scene(source, workspace / "scenes", name, ImportOptions(force=True))
+    added = add_scene(source, workspace / "scenes", name, ImportOptions(force=True, kind=kind))
     show_added(added, source)
     return added
 
@@ -191,7 +192,7 @@ def procedural_scenes(job: JobConfig, workspace: Path) -> list[dict]:
         make_scene(exact, entry.name, layout=entry.layout, n_views=s.views, width=s.width, height=s.height,
                    seed=s.seed, supersample=s.supersample, force=True, progress=True)
         made = time.perf_counter() - start
-        added = scene_add(workspace, exact / "images", entry.name)
+        added = scene_add(workspace, exact / "images", entry.name, kind="procedural")   # a closed room
         root, sfm = added.root, added.scene.sfm or {}
         out.append({"name": entry.name, "kind": f"procedural ({entry.layout})", "root": str(root), "images": s.views,
                     "registered": sfm.get("registered"), "total": sfm.get("total"),
@@ -231,18 +232,14 @@ def capture_scenes(paths: list[Path], workspace: Path) -> list[dict]:
 # -- stage 2: NeRFs --------------------------------------------------------------------------------------
 
 def fit_nerfs(job: JobConfig, scenes: list[dict]) -> None:
-    """Fit every scene's NeRF with the job's nerf section (contracted space for real captures);
-    adds psnr/seconds."""
-    from factory.nerf import NerfConfig, fit_scene
-    from factory.nerf.config import CAPTURE_OVERRIDES
+    """Fit every scene's NeRF with the job's nerf section (its space model from each scene's
+    capture kind, as `nsf scene fit` does); adds psnr/seconds."""
     from common.device import resolve_device
-    from nsf.config import apply_overrides, from_dict, to_dict
+    from factory.nerf import fit_scene
     for s in scenes:
-        nerf = job.nerf
-        if not s["kind"].startswith("procedural"):
-            nerf = from_dict(NerfConfig, apply_overrides(to_dict(nerf), list(CAPTURE_OVERRIDES)))
-        report = fit_scene(s["root"], nerf, progress=True, device=resolve_device("auto"))
-        s.update(nerf_preset=nerf.preset, nerf_steps=report["steps"], nerf_seconds=report["seconds"],
+        report = fit_scene(s["root"], job.nerf, progress=True, device=resolve_device("auto"))
+        s.update(nerf_preset=job.nerf.preset, nerf_steps=report["steps"], nerf_seconds=report["seconds"],
+                 space=report["space"],
                  heldout_psnr=report["heldout_psnr"], heldout_views=len(report["heldout_views"]))
         print(f"nsf demo: {s['name']}: NeRF {report['steps']} steps in {report['seconds']:.0f} s, "
               f"held-out PSNR {report['heldout_psnr']} dB", flush=True)

@@ -16,5 +16,8 @@ def show_added(added: AddedScene, source: Path) -> None:
     f0 = scene.frames[0]
     sfm = (f", registered {scene.sfm['registered']}/{scene.sfm['total']}, "
            f"reprojection error {scene.sfm['reprojection_error_px']:.2f} px") if scene.sfm else ""
+    capture = scene.capture or {}
+    spread = f", view spread {capture['view_spread_deg']:.0f} deg" if "view_spread_deg" in capture else ""
     print(f"scene add: {added.root.name!r} from {added.kind} {source}: {len(scene.frames)} images "
-          f"{format_size((f0.height, f0.width))}{sfm}, near {scene.near:.3f}, far {scene.far:.3f} -> {added.root}")
+          f"{format_size((f0.height, f0.width))}{sfm}, near {scene.near:.3f}, far {scene.far:.3f}, "
+          f"capture kind {capture.get('kind', '?')}{spread} -> {added.root}")

@@ -16,6 +16,7 @@ from factory.nerf.model import NerfModel, checkpoint_path, save_checkpoint
 from factory.nerf.occupancy import OccupancyGrid
 from factory.nerf.render import distortion_loss, image_rays, march_rays, render_rays
 from factory.nerf.space import from_grid, inverse_spacing, spacing, to_grid
+from factory.space_model import resolve_space
 from factory.synth import load_depth, make_scene
 from nsf.cli import main
 from nsf.config import ConfigError, load, resolve_preset
@@ -26,6 +27,11 @@ W, H = 64, 48
 
 def tiny(*overrides: str) -> NerfConfig:
     return load(NerfConfig, resolve_preset("tiny", "nerf"), list(overrides))
+
+
+def room_tiny(*overrides: str) -> NerfConfig:
+    """The tiny preset with the space model of a procedural room ("auto" resolved)."""
+    return resolve_space(tiny(*overrides), "procedural")[0]
 
 
 def test_rays_go_through_pixel_centres_with_unit_z():
@@ -256,7 +262,7 @@ def test_missing_or_foreign_checkpoint_is_a_factory_error(tmp_path):
 
 
 def test_weights_that_do_not_fit_their_config_are_a_factory_error(tmp_path, capsys):
-    model = NerfModel(tiny("mlp.hidden=24"), 0.1, 2.0)
+    model = NerfModel(room_tiny("mlp.hidden=24"), 0.1, 2.0)
     path = save_checkpoint(model, tmp_path, steps=3)
     ckpt = torch.load(path, weights_only=True)
     ckpt["config"]["mlp"]["hidden"] = 16                  # an edited config: the weights are 24 wide
@@ -266,7 +272,7 @@ def test_weights_that_do_not_fit_their_config_are_a_factory_error(tmp_path, caps
 
 
 def test_a_checkpoint_with_the_old_field_section_loads_as_mlp(tmp_path):
-    model = NerfModel(tiny("mlp.hidden=24", "mlp.color_hidden=20", "mlp.dir_frequencies=2"), 0.1, 2.0)
+    model = NerfModel(room_tiny("mlp.hidden=24", "mlp.color_hidden=20", "mlp.dir_frequencies=2"), 0.1, 2.0)
     path = save_checkpoint(model, tmp_path, steps=3)
     ckpt = torch.load(path, weights_only=True)
     ckpt["config"]["field"] = ckpt["config"].pop("mlp")   # as written before the section was renamed
@@ -290,5 +296,5 @@ def test_a_config_with_the_old_field_section_names_the_new_one(tmp_path):
 
 
 def test_model_state_is_plain_tensors():
-    model = NerfModel(tiny(), 0.1, 2.0)
+    model = NerfModel(room_tiny(), 0.1, 2.0)
     assert all(isinstance(v, torch.Tensor) for v in model.state_dict().values())

@@ -24,6 +24,7 @@ from factory.nerf.occupancy import REFRESH_POINTS_PER_SIDE, OccupancyGrid
 from factory.nerf.render import render_image
 from factory.nerf.views import RayBatches
 from factory.scene import Scene
+from factory.space_model import resolve_space
 from factory.synth import make_scene
 from nsf.cli import build_parser, main
 from nsf.config import load, resolve_preset
@@ -35,7 +36,8 @@ SMALL = ["--set", "fit.batch_rays=64", "--set", "fit.samples_per_batch=4096", "-
 
 def test_heldout_psnr_is_exact_without_a_budget_and_a_random_sample_within_one(tmp_path):
     scene = make_scene(tmp_path / "s", "s", layout="room", n_views=4, width=48, height=32, seed=2, texture_size=16)
-    model = NerfModel(load(NerfConfig, resolve_preset("tiny", "nerf")), scene.near, scene.far)
+    model = NerfModel(resolve_space(load(NerfConfig, resolve_preset("tiny", "nerf")), "procedural")[0],
+                      scene.near, scene.far)
     ids = [0, 2]
     views = RayBatches(scene, ids, "cpu")
     err = 0.0

@@ -12,7 +12,6 @@ from conftest import require_data
 from factory.consistency import warp_error, warp_ratios
 from factory.importers import import_llff
 from factory.nerf import NerfConfig, fit_scene, load_nerf
-from factory.nerf.config import CAPTURE_OVERRIDES
 from factory.scene import Scene
 from factory.synth import SynthRenderer, make_scene
 from factory.triplets import (PoseMix, TripletConfig, interpolate_pose, jitter_pose, quality_reason,
@@ -296,7 +295,7 @@ def test_fern_triplets_are_explained_by_their_disparity(tmp_path):
     of the error of no warp, over AO >= 0.5 pixels."""
     root = tmp_path / "fern"
     import_llff(require_data("scenes", "fern"), root, "fern")
-    config = load(NerfConfig, resolve_preset("cpu", "nerf"), [*CAPTURE_OVERRIDES, f"fit.steps={FERN_STEPS}"])
+    config = load(NerfConfig, resolve_preset("cpu", "nerf"), [f"fit.steps={FERN_STEPS}"])   # space: auto
     fit_scene(root, config, progress=False)
     ratios = training_view_ratios(load_nerf(root), Scene.load(root), count=3)
     assert len(ratios) == 3

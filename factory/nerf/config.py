@@ -55,19 +55,20 @@ class OccupancyConfig:
 
 @dataclass
 class RenderConfig:
-    # half side of the cube the field covers (scene units)
-    bound: float = field(default=1.0, metadata={"range": "(0, inf)"})
+    # half side of the cube the field covers (scene units); "auto" here, in contraction and in
+    # background: chosen at fit time from the scene's capture kind (factory.space_model)
+    bound: float | Literal["auto"] = field(default="auto", metadata={"range": "(0, inf)"})
     # samples per ray between near and far when fitting (padded layout)
     samples: int = field(default=256, metadata={"range": "[1, inf)"})
     # samples per ray when rendering images (0: same as samples)
     render_samples: int = field(default=0, metadata={"range": "[0, inf)"})
-    contraction: bool = False        # mip-NeRF 360 style (L-inf) contraction of space beyond `bound`
+    contraction: bool | Literal["auto"] = "auto"   # mip-NeRF 360 style (L-inf) contraction beyond `bound`
     # far z-depth when contraction is on (scene units)
     unbounded_far: float = field(default=1000.0, metadata={"range": "(0, inf)"})
     # what rays see beyond the field: a fixed colour, a learned colour, a learned environment
     # (MLP of the direction), or "random": a random colour per ray while fitting (black when
     # rendering), which forces opaque surfaces in closed or fully observed scenes
-    background: Literal["black", "white", "random", "color", "dir"] = "random"
+    background: Literal["auto", "black", "white", "random", "color", "dir"] = "auto"
     chunk: int = field(default=16384, metadata={"range": "[1, inf)"})  # rays per chunk when rendering images
 
 
@@ -119,7 +120,3 @@ class NerfConfig:
     # name (common.config), a checkpoint's stored config is read with it (from_dict(stored=True))
     RENAMED: ClassVar[dict[str, str]] = {"field": "mlp"}
 
-
-# Overrides of any preset for real captures (unbounded, with a sky or far background): contract
-# space beyond the unit cube and learn an environment colour per direction.
-CAPTURE_OVERRIDES = ("render.contraction=true", "render.bound=1.0", "render.background=dir")

@@ -18,7 +18,9 @@ interrupted_during (null | "fitting" | "grid refresh" | "held-out evaluation"), 
 (lattice points done of points_per_side^3; 0: the grid of the last training update kept),
 seconds}, psnr_curve rows {step, seconds, train_psnr, heldout_psnr|null,
 heldout_pixels|null}, heldout_psnr (dB | null), heldout (the held-out result, see heldout.py |
-null), heldout_views, train_views, occupied_fraction, device, config}.
+null), heldout_views, train_views, occupied_fraction, device, space (the scene's capture kind,
+what decided it, and the contraction, bound and background fitted with; "auto": those taken
+from the kind, factory/space_model.py), config (as fitted, "auto" resolved)}.
 
 A set `stop` (an Event: a signal handler's) ends the call early and keeps what was done: during
 fitting, the model of the steps done so far is saved (no grid refresh, no held-out PSNR) and
@@ -41,6 +43,7 @@ from factory.nerf.heldout import heldout_psnr, psnr
 from factory.nerf.model import NerfModel, save_checkpoint
 from factory.nerf.occupancy import REFRESH_POINTS_PER_SIDE
 from factory.nerf.render import distortion_loss, render_rays
+from factory.space_model import capture_kind, resolve_space
 from factory.nerf.views import RayBatches, split_views
 from factory.scene import Scene
 
@@ -66,6 +69,9 @@ def fit_scene(scene_root: str | Path, config: NerfConfig, progress: bool = True,
     from tqdm import tqdm
     started = time.monotonic() if started is None else started
     scene = Scene.load(scene_root)
+    capture = capture_kind(scene_root)
+    config, space = resolve_space(config, capture["kind"])     # "auto" settings from the capture kind
+    space = {**capture, **space}
     fc = config.fit
     train_ids, held_ids = split_views(len(scene.frames), fc.heldout_every)
     if fc.tv > 0 and config.encoder.kind != "tensorf":
@@ -151,7 +157,7 @@ def fit_scene(scene_root: str | Path, config: NerfConfig, progress: bool = True,
               "seconds": round(seconds, 3), "wall_seconds": round(time.monotonic() - started, 3), "budget": budget,
               "grid_refresh": refresh, "psnr_curve": curve, "heldout_psnr": None, "heldout": None,
               "heldout_views": held_ids, "train_views": len(train_ids), "occupied_fraction": round(occupied, 4),
-              "device": str(device), "config": to_dict(config)}
+              "device": str(device), "space": space, "config": to_dict(config)}
     _write_report(scene.root, report)
     if report["status"] == "evaluating":
         result = heldout_psnr(model, held, held_ids, None if budget is None else max(0.0, deadline - time.monotonic()),

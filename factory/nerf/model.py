@@ -14,6 +14,7 @@ from factory.errors import FactoryError
 from factory.nerf.config import NerfConfig
 from factory.nerf.field import RadianceField
 from factory.nerf.occupancy import REFRESH_POINTS_PER_SIDE, OccupancyGrid
+from factory.space_model import unresolved
 
 CHECKPOINT_FORMAT = "nsf-nerf/1"
 
@@ -21,6 +22,10 @@ CHECKPOINT_FORMAT = "nsf-nerf/1"
 class NerfModel(nn.Module):
     def __init__(self, config: NerfConfig, near: float, far: float):
         super().__init__()
+        left = unresolved(config.render)
+        if left:
+            raise FactoryError(f"render {', '.join(left)}: auto is decided per scene; fit the scene (nsf scene fit) or "
+                               f"resolve it with factory.space_model.resolve_space")
         self.config = config
         self.near, self.far = float(near), float(far)
         self.field = RadianceField(config.encoder, config.mlp, config.render)

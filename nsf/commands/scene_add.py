@@ -22,6 +22,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--camera-model", metavar="MODEL",
                         help="COLMAP camera model for SfM, e.g. SIMPLE_RADIAL, OPENCV, PINHOLE (default SIMPLE_RADIAL)")
     parser.add_argument("--force", action="store_true", help="replace an existing scene of that name")
+    parser.add_argument("--kind", choices=("procedural", "forward", "inward"), default=None,
+                        help="the capture kind, which picks the NeRF's space model (default: read off the poses: "
+                             "forward-facing or inward; procedural: a closed room, bounded space)")
 
 
 def run(args) -> int:
@@ -29,7 +32,7 @@ def run(args) -> int:
     from nsf.scene_view import show_added
 
     given = {"downscale": args.downscale, "max_images": args.max_images, "camera_model": args.camera_model}
-    options = ImportOptions(force=args.force, **{k: v for k, v in given.items() if v is not None})
+    options = ImportOptions(force=args.force, kind=args.kind, **{k: v for k, v in given.items() if v is not None})
     added = add_scene(args.source, args.workspace / "scenes", args.name, options)
     show_added(added, args.source.expanduser())
     return 0

@@ -53,6 +53,9 @@ def run(args) -> int:
     held_text = ("no held-out views" if held is None else f"held-out PSNR {held['psnr']:.2f} dB {describe(held)}"
                  if held["psnr"] is not None else f"no held-out PSNR {describe(held)}")
     budget = f", budget {report['budget']['max_seconds']:g} s" if report["budget"] else ""
-    print(f"fit: scene {args.name!r}, preset {config.preset}, {report['steps']} steps in {report['seconds']:.1f} s "
+    space = report["space"]
+    print(f"fit: scene {args.name!r}, preset {config.preset}, {space['kind']} capture "
+          f"({'contracted' if space['contraction'] else 'bounded'} space, bound {space['bound']:g}, "
+          f"{space['background']} background), {report['steps']} steps in {report['seconds']:.1f} s "
           f"({report['wall_seconds']:.1f} s in all{budget}), {held_text} -> {checkpoint}")
     return 0

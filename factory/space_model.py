@@ -1,0 +1,87 @@
+"""Which space model a scene's NeRF gets, decided in one place from the kind of capture.
+
+Capture kinds (recorded in scene.json's ``capture`` by `nsf scene add`, or read off the scene):
+- ``procedural``: a bounded room made by ``factory.synth`` (its folder has synth.json);
+- ``forward``: a forward-facing capture (LLFF-like: every camera looks within
+  FORWARD_SPREAD_DEG of the mean viewing direction), e.g. fern;
+- ``inward``: cameras that look from many directions (around an object, along a facade
+  turning, a 360 walk), e.g. the Strecha scenes.
+
+A NeRF config whose ``render.contraction``, ``render.bound`` or ``render.background`` is
+``auto`` (the tiny and cpu presets) takes that setting from SPACE of the scene's kind at fit
+time; any other value (a preset's or the user's ``--set``) is kept. Real captures are
+unbounded (their background reaches far beyond the cameras): L-inf contraction beyond a unit
+cube and a background that depends on the view direction. Procedural rooms are closed: no
+contraction, a slightly larger cube, and a random background colour while fitting so that
+every surface becomes opaque. Forward-facing and inward captures get the same space today (no
+NDC parametrisation yet); the kind is recorded so that the choice can differ later.
+"""
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+
+from factory.errors import FactoryError
+
+KINDS = ("procedural", "forward", "inward")
+FORWARD_SPREAD_DEG = 50.0      # largest angle of a camera's viewing direction from the mean one
+AUTO = "auto"
+SPACE = {
+    "procedural": {"contraction": False, "bound": 1.1, "background": "random"},
+    "forward": {"contraction": True, "bound": 1.0, "background": "dir"},
+    "inward": {"contraction": True, "bound": 1.0, "background": "dir"},
+}
+
+
+def view_spread_deg(cam_from_world: np.ndarray) -> float:
+    """Largest angle in degrees between a camera's viewing direction (its +z axis in the world,
+    the third row of R for x_cam = R x_world + t) and the mean direction. cam_from_world [N,3,4]."""
+    z = np.asarray(cam_from_world, np.float64)[:, 2, :3]                     # [N,3] unit rows
+    mean = z.sum(axis=0)
+    norm = np.linalg.norm(mean)
+    if norm < 1e-9:
+        return 180.0
+    cosines = np.clip(z @ (mean / norm), -1.0, 1.0)
+    return float(np.degrees(np.arccos(cosines.min())))
+
+
+def kind_from_poses(cam_from_world: np.ndarray) -> dict:
+    """{"kind": forward | inward, "view_spread_deg"} of a real capture's cameras [N,3,4]."""
+    spread = view_spread_deg(cam_from_world)
+    return {"kind": "forward" if spread <= FORWARD_SPREAD_DEG else "inward", "view_spread_deg": round(spread, 2)}
+
+
+def check_kind(kind: str) -> str:
+    if kind not in KINDS:
+        raise FactoryError(f"capture kind {kind!r}: unknown; use one of {', '.join(KINDS)}")
+    return kind
+
+
+def capture_kind(scene_root: str | Path) -> dict:
+    """The scene's capture record {"kind", "decided_by", ...}: scene.json's ``capture`` when
+    `nsf scene add` recorded one, else procedural for a synth scene, else read off its poses."""
+    from factory.scene import Scene
+    root = Path(scene_root)
+    scene = Scene.load(root)
+    if scene.capture and scene.capture.get("kind"):
+        return {**scene.capture, "kind": check_kind(scene.capture["kind"]), "decided_by": "scene.json"}
+    if (root / "synth.json").is_file():
+        return {"kind": "procedural", "decided_by": "synth.json"}
+    return {**kind_from_poses(scene.poses), "decided_by": "poses"}
+
+
+def resolve_space(config, kind: str):
+    """A NerfConfig with its ``auto`` space settings taken from SPACE[kind] -> (config, record
+    {"kind", setting: value, "auto": [the settings taken from the kind]})."""
+    chosen = SPACE[check_kind(kind)]
+    auto = [key for key in chosen if getattr(config.render, key) == AUTO]
+    render = dataclasses.replace(config.render, **{key: chosen[key] for key in auto})
+    record = {"kind": kind, **{key: getattr(render, key) for key in chosen}, "auto": auto}
+    return dataclasses.replace(config, render=render), record
+
+
+def unresolved(render) -> list[str]:
+    """The space settings of a RenderConfig still ``auto`` (a model cannot be built with them)."""
+    return [key for key in SPACE["procedural"] if getattr(render, key) == AUTO]
