@@ -190,7 +190,7 @@ def procedural_scenes(job: JobConfig, workspace: Path) -> list[dict]:
         exact = workspace / "exact" / entry.name
         start = time.perf_counter()
         make_scene(exact, entry.name, layout=entry.layout, n_views=s.views, width=s.width, height=s.height,
-                   seed=s.seed, supersample=s.supersample, force=True, progress=True)
+                   seed=entry.synth_seed(job), supersample=s.supersample, force=True, progress=True)
         made = time.perf_counter() - start
         added = scene_add(workspace, exact / "images", entry.name, kind="procedural")   # a closed room
         root, sfm = added.root, added.scene.sfm or {}

@@ -8,7 +8,7 @@ size always equals the buffer's (``height`` x ``width`` pixels).
 
 Scene entries (strings):
 - ``NAME``: a scene already in ``WORKSPACE/scenes/NAME``;
-- ``synth:NAME`` or ``synth:NAME:LAYOUT``: a procedural scene, made (``synth`` section) on first use;
+- ``synth:NAME``, ``synth:NAME:LAYOUT`` or ``synth:NAME:LAYOUT:SEED``: a procedural scene, made (``synth`` section; SEED overrides its seed) on first use;
 - ``PATH`` or ``NAME=PATH``: a capture (anything `nsf scene add` takes), added on first use.
 Every scene without a fitted NeRF is fitted with the ``nerf`` section before the job starts
 (unless ``workers.renderer`` is ``exact``, the procedural ray caster).
@@ -106,7 +106,7 @@ class JobConfig:
         if not self.name or "/" in self.name or self.name.startswith("."):
             raise ValueError(f"name {self.name!r}: use a plain folder name")
         if not self.scenes:
-            raise ValueError("scenes: list at least one scene (NAME, synth:NAME[:LAYOUT] or a capture path)")
+            raise ValueError("scenes: list at least one scene (NAME, synth:NAME[:LAYOUT[:SEED]] or a capture path)")
         t, b = self.workers.triplets, self.buffer
         if (t.height, t.width) != (b.height, b.width):
             raise ValueError(f"workers.triplets height/width {t.height}/{t.width} differ from the buffer's "

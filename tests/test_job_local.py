@@ -78,7 +78,7 @@ def test_job_config_errors_name_the_key(tmp_path, capsys):
     assert err == ["nsf: error: --set runtime.mode=cloud: expected one of ['local', 'ray'], got 'cloud'"]
 
 
-def test_scene_entries():
+def test_scene_entries(tmp_path):
     assert parse_entry("synth:a") == parse_entry("synth:a:room")
     assert parse_entry("synth:b:forward").layout == "forward"
     assert parse_entry("lab").kind == "workspace"
@@ -87,6 +87,13 @@ def test_scene_entries():
     assert parse_entry("./captures/kitchen").name == "kitchen"
     with pytest.raises(JobError, match="synth:NAME"):
         parse_entry("synth:")
+    job = load_job(TINY, tmp_path)
+    seeded = parse_entry("synth:c:objects:7")
+    assert (seeded.layout, seeded.seed, seeded.synth_seed(job)) == ("objects", 7, 7)
+    assert parse_entry("synth:c:objects").synth_seed(job) == job.synth.seed
+    for bad in ("synth:c:objects:x", "synth:c:objects:-1", "synth:c:room:1:2"):
+        with pytest.raises(JobError, match="SEED a non-negative integer"):
+            parse_entry(bad)
 
 
 def test_worker_seeds_differ_per_scene_index_and_restart_and_are_stable():

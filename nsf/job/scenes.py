@@ -15,21 +15,30 @@ from nsf.jobconfig import JobConfig
 
 @dataclass(frozen=True)
 class SceneEntry:
-    """One parsed scene entry. kind: ``workspace``, ``synth`` (layout) or ``capture`` (source)."""
+    """One parsed scene entry. kind: ``workspace``, ``synth`` (layout, seed: None = the job's
+    synth.seed) or ``capture`` (source)."""
     name: str
     kind: str
     layout: str = "room"
     source: str | None = None
+    seed: int | None = None
+
+    def synth_seed(self, config: JobConfig) -> int:
+        """The seed this synth entry's scene is made with: its own, else the job's synth.seed."""
+        return config.synth.seed if self.seed is None else self.seed
 
 
 def parse_entry(text: str) -> SceneEntry:
-    """``NAME`` | ``synth:NAME[:LAYOUT]`` | ``PATH`` | ``NAME=PATH`` -> SceneEntry."""
+    """``NAME`` | ``synth:NAME[:LAYOUT[:SEED]]`` | ``PATH`` | ``NAME=PATH`` -> SceneEntry."""
     text = str(text).strip()
     if text.startswith("synth:"):
         parts = text.split(":")
-        if len(parts) not in (2, 3) or not parts[1]:
-            raise JobError(f"scene entry {text!r}: expected synth:NAME or synth:NAME:LAYOUT")
-        return SceneEntry(name=parts[1], kind="synth", layout=parts[2] if len(parts) == 3 else "room")
+        seed = parts[3] if len(parts) == 4 else None
+        if len(parts) not in (2, 3, 4) or not parts[1] or (seed is not None and not seed.isdigit()):
+            raise JobError(f"scene entry {text!r}: expected synth:NAME, synth:NAME:LAYOUT or "
+                           f"synth:NAME:LAYOUT:SEED (SEED a non-negative integer)")
+        return SceneEntry(name=parts[1], kind="synth", layout=parts[2] if len(parts) >= 3 else "room",
+                          seed=None if seed is None else int(seed))
     if "=" in text:
         name, source = text.split("=", 1)
         return SceneEntry(name=name.strip(), kind="capture", source=source.strip())
@@ -48,7 +57,7 @@ def _make(entry: SceneEntry, root: Path, workspace: Path, config: JobConfig) -> 
         from factory.synth import make_scene
         s = config.synth
         make_scene(root, entry.name, layout=entry.layout, n_views=s.views, width=s.width, height=s.height,
-                   seed=s.seed, supersample=s.supersample, progress=True)
+                   seed=entry.synth_seed(config), supersample=s.supersample, progress=True)
     else:
         from factory.scene_import import add_scene
         from nsf.scene_view import show_added
