@@ -263,11 +263,8 @@ def train(job: JobConfig, job_file: Path, workspace: Path) -> dict:
 
 def export_model(checkpoint: str, path: Path, summary: dict) -> Path:
     """The trained weights alone (no optimizer state) as a checkpoint `nsf eval --model` reads."""
-    from learner.models import load_checkpoint, save_checkpoint
-    model, info = load_checkpoint(checkpoint)
-    return save_checkpoint(path, model, {"step": info.get("step"), "source": str(checkpoint),
-                                          "loss_row": "I", "made_by": "nsf demo",
-                                          "train_seconds": round(summary["seconds"], 1)})
+    from learner.models import weights_only
+    return weights_only(checkpoint, path, {"made_by": "nsf demo", "train_seconds": round(summary["seconds"], 1)})
 
 
 # -- stage 4: evaluation -----------------------------------------------------------------------------

@@ -13,7 +13,7 @@ import torch
 from common.pfm import read_pfm, write_pfm
 from learner.models import build_model, load_checkpoint, save_checkpoint
 from nsf.cli import main
-from nsf.modelref import resolve_model
+from nsf.modelref import resolve_model, shipped_models
 
 
 @pytest.fixture
@@ -57,14 +57,32 @@ def test_nothing_matching_is_one_line_listing_what_was_tried(run, tmp_path, caps
                  "--out", str(tmp_path / "m.pt")])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1, err
-    assert err[0] == (f"nsf: error: --model t4: no checkpoint found (tried t4 as a file, t4/checkpoints/step_*.pt, "
-                      f"t4/step_*.pt, {ws}/runs/t4/checkpoints/step_*.pt, {ws}/runs/t4/step_*.pt); pass a .pt "
-                      f"file, a run folder or a run name under {ws}/runs")
+    assert err[0] == (f"nsf: error: --model t4: no checkpoint found (tried t4 as a file, shipped models "
+                      f"{shipped_models()}, t4/checkpoints/step_*.pt, t4/step_*.pt, {ws}/runs/t4/checkpoints/step_*.pt, "
+                      f"{ws}/runs/t4/step_*.pt); pass a .pt file, a shipped model's name, a run folder or a run "
+                      f"name under {ws}/runs")
     for stale in (run / "checkpoints" / "step_0000002.pt", run / "checkpoints" / "step_0000004.pt"):
         stale.write_bytes(b"PK")
     assert main(["export", "--workspace", str(ws), "--model", "t3", "--format", "torchscript",
                  "--out", str(tmp_path / "m.pt")]) == 2
     assert "no checkpoint in" in capsys.readouterr().err and not (tmp_path / "m.pt").exists()
+
+
+def test_export_weights_keeps_the_network_and_drops_the_training_state(run, tmp_path, capsys):
+    source = run / "checkpoints" / "step_0000004.pt"
+    payload = torch.load(source, weights_only=True)
+    payload["info"].update(optimizer={"state": {}, "blob": torch.zeros(1_000_000)}, trained_seconds=12.5)
+    torch.save(payload, source)                                            # a training checkpoint's extras
+    out = tmp_path / "small.pt"
+    assert main(["export", "--workspace", str(tmp_path / "ws"), "--model", "t3", "--format", "weights",
+                 "--out", str(out)]) == 0
+    assert capsys.readouterr().out.startswith(f"export: {source} -> {out} (weights only, ")
+    model, info = load_checkpoint(out)
+    original, _ = load_checkpoint(source)
+    assert info == {"step": 4, "trained_seconds": 12.5, "source": str(source)}
+    assert out.stat().st_size < source.stat().st_size / 2
+    for key, value in original.state_dict().items():
+        assert torch.equal(model.state_dict()[key], value), key
 
 
 def _pair(root):

@@ -11,13 +11,13 @@ from torch import nn
 
 from common.config import from_dict, to_dict
 from learner.errors import LearnerError
-from learner.models.checkpoint import load_checkpoint, save_checkpoint
+from learner.models.checkpoint import load_checkpoint, save_checkpoint, weights_only
 from learner.models.presets import ARCHS, PRESETS, arch_of
 from learner.models.psmnet import PSMNet, PSMNetConfig
 from learner.models.raft_stereo import RAFTStereo, RAFTStereoConfig
 
 __all__ = ["ARCHS", "PRESETS", "PSMNet", "PSMNetConfig", "RAFTStereo", "RAFTStereoConfig", "build_model",
-           "describe", "load_checkpoint", "save_checkpoint"]
+           "describe", "load_checkpoint", "save_checkpoint", "weights_only"]
 
 
 def build_model(preset_or_config: str | RAFTStereoConfig | PSMNetConfig | dict = "raft-stereo",

@@ -71,6 +71,17 @@ def load_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> tup
     return model.to(device).eval(), payload.get("info", {})
 
 
+def weights_only(checkpoint: str | Path, path: str | Path, info: dict | None = None) -> Path:
+    """The network of ``checkpoint`` alone (no optimizer, scheduler or rng state) at ``path``: the
+    file `--model` reads and the form a shipped model takes. Its info keeps the source's step,
+    trained_seconds and loss settings, plus ``source`` and ``info``."""
+    model, source = load_checkpoint(checkpoint)
+    train = source.get("train_config") or {}
+    kept = {"step": source.get("step"), "trained_seconds": source.get("trained_seconds"),
+            "loss_row": train.get("loss_row"), "source": str(checkpoint)}
+    return save_checkpoint(path, model, {**{k: v for k, v in kept.items() if v is not None}, **(info or {})})
+
+
 def _load_state(model: nn.Module, state: dict, path: Path) -> None:
     try:
         model.load_state_dict(state)

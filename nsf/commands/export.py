@@ -1,16 +1,21 @@
-"""`nsf export`: export a checkpoint to ONNX or TorchScript and check it against PyTorch."""
+"""`nsf export`: export a checkpoint to ONNX or TorchScript and check it against PyTorch, or its
+weights alone (``--format weights``: the small checkpoint `--model` reads, as models are shipped)."""
 from __future__ import annotations
 
 from nsf.modelref import MODEL_HELP, resolve_model
 from nsf.sizes import format_size, parse_size
 
-HELP = "export a checkpoint to ONNX or TorchScript (fixed input size), verified against PyTorch"
+HELP = ("export a checkpoint to ONNX or TorchScript (fixed input size), verified against PyTorch, or its "
+        "weights alone (no optimizer state)")
+WEIGHTS = "weights"
 
 
 def add_arguments(parser) -> None:
     from learner.export import FORMATS
     parser.add_argument("--model", required=True, metavar="CKPT", help=MODEL_HELP)
-    parser.add_argument("--format", choices=FORMATS, required=True, help="onnx or torchscript")
+    parser.add_argument("--format", choices=(*FORMATS, WEIGHTS), required=True,
+                        help="onnx, torchscript, or weights (the network alone as a .pt checkpoint that "
+                             "--model reads; --size and --iters do not apply)")
     parser.add_argument("--out", required=True, help="file to write (.onnx / .pt)")
     parser.add_argument("--size", dest="size_hw", type=parse_size, default=(480, 640),
                         help="input size WIDTHxHEIGHT in pixels, both multiples of the model stride; 32 always "
@@ -21,8 +26,12 @@ def add_arguments(parser) -> None:
 
 def run(args) -> int:
     from learner.export import TOLERANCE_PX, export_model
-    from learner.models import load_checkpoint
+    from learner.models import load_checkpoint, weights_only
     checkpoint = resolve_model(args.model, args.workspace)
+    if args.format == WEIGHTS:
+        path = weights_only(checkpoint, args.out)
+        print(f"export: {checkpoint} -> {path} (weights only, {path.stat().st_size / 1e6:.1f} MB)")
+        return 0
     model, _ = load_checkpoint(checkpoint)
     height, width = args.size_hw
     report = export_model(model, args.format, args.out, height, width, args.iters)
