@@ -10,7 +10,7 @@ estimate that is rescaled by how fast the finished stages ran on this machine):
    ``tiny`` stereo preset and the full NS loss (row I) for runtime.max_seconds of training;
 4. evaluation: the real Middlebury Motorcycle pair (scikit-image) and, when present, the
    Middlebury 2001-2006 pairs of ../shared/data, for the trained network, the untrained one
-   (same preset and seed) and SGBM, all at ``eval_scale`` of the pair's resolution (each
+   (same preset and seed), the shipped model (models/ns-tiny.pt, when present) and SGBM, all at ``eval_scale`` of the pair's resolution (each
    prediction resized to the GT and scaled by gt_W / pred_W, the metrics' rule), exactly as
    the `nsf eval ... --scale` command lines the report lists for its rows;
 5. report: OUT/report.md, OUT/metrics.json, OUT/model.pt, OUT/untrained.pt, OUT/demo.json,
@@ -35,6 +35,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from nsf.errors import JobError
+from nsf.modelref import SHIPPED, SHIPPED_LABEL, SHIPPED_MODEL, model_arg
 
 if TYPE_CHECKING:
     from factory.scene_import import AddedScene
@@ -304,7 +305,7 @@ def evaluate_all(config: DemoConfig, checkpoints: dict[str, Path]) -> tuple[dict
     from learner.evaluate import at_scale, evaluate, make_predictor
     predictors = {label: make_predictor(model_path=path)[0] for label, path in checkpoints.items()}
     predictors["sgbm"] = make_predictor(method="sgbm")[0]
-    method_args = {label: ["--model", path.name] for label, path in checkpoints.items()} | {"sgbm": ["--method", "sgbm"]}
+    method_args = {label: ["--model", model_arg(path)] for label, path in checkpoints.items()} | {"sgbm": ["--method", "sgbm"]}
     datasets, specs = eval_datasets(config), eval_specs()
     metrics, commands = {}, {}
     for dname, samples in datasets.items():
@@ -384,6 +385,9 @@ def run_demo(config: DemoConfig, job: dict, out: Path, captures: list[Path] | No
     stages.begin("eval", "trained vs untrained vs SGBM on real stereo pairs")
     checkpoints = {"trained": model_path,
                    "untrained": untrained_checkpoint(job_config.learner.seed, model_path, out / "untrained.pt")}
+    shipped = SHIPPED / f"{SHIPPED_MODEL}.pt"
+    if shipped.is_file():
+        checkpoints[SHIPPED_LABEL] = shipped
     metrics, predictors, datasets, commands = evaluate_all(config, checkpoints)
     (out / "metrics.json").write_text(json.dumps(metrics, indent=1))
     stages.end()

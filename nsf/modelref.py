@@ -12,11 +12,19 @@ from learner.errors import LearnerError
 MODEL_HELP = ("checkpoint: a .pt file, a shipped model's name (ns-tiny), a run folder (its newest intact "
               "checkpoint) or a run name under WORKSPACE/runs/")
 SHIPPED = Path(__file__).resolve().parents[1] / "models"      # the shipped models, weights only
+SHIPPED_MODEL = "ns-tiny"       # the one the demo's report compares with (a row when the file is there)
+SHIPPED_LABEL = f"{SHIPPED_MODEL} (shipped)"
 
 
 def shipped_models() -> list[str]:
     """Names of the models shipped in SHIPPED (file stems)."""
     return sorted(p.stem for p in SHIPPED.glob("*.pt"))
+
+
+def model_arg(path: Path) -> str:
+    """The shortest `--model` value naming `path` from its own folder: a shipped model's name,
+    else the file name."""
+    return path.stem if path.parent == SHIPPED else path.name
 
 
 def resolve_model(value: str | Path, workspace: str | Path) -> Path:

@@ -19,6 +19,7 @@ import numpy as np  # noqa: E402
 from buffer import Store  # noqa: E402
 from learner.metrics import match_size  # noqa: E402
 from learner.visualize import ao_picture, disparity_picture, error_picture  # noqa: E402
+from nsf.modelref import SHIPPED_LABEL  # noqa: E402
 from nsf.sizes import format_size  # noqa: E402
 
 DPI = 110
@@ -299,7 +300,10 @@ def demo_markdown(out: Path, summary: dict, metrics: dict, pictures: dict[str, P
         figure_block(pictures["table"], out, "Evaluation on real stereo pairs. All methods see the pairs at "
                      f"{cfg['eval_scale']:g} x their resolution (a tiny CPU network); each prediction is resized "
                      "to the ground truth and its values scaled by gt_W / pred_W. Untrained = same preset, "
-                     "same seed, no training."),
+                     "same seed, no training."
+                     + (f" {SHIPPED_LABEL} = the model shipped in models/ (its card: models/README.md), "
+                        "trained longer on the release recipe." if any(SHIPPED_LABEL in m for m in metrics.values())
+                        else "")),
         "## 1. Scenes", "",
         markdown_table(["scene", "kind", "registered / images", "reprojection px", "centre error (% of path)",
                         "rotation error deg", "NeRF held-out PSNR dB", "NeRF fit s"],
