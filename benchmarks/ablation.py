@@ -8,7 +8,9 @@ Middlebury 2001-2006 when ../shared/data exists), at `--eval-scale` of their res
 - C: triplet photometric (per-pixel min over the left and right reconstructions);
 - F: NeRF disparity, AO-thresholded (no photometric term);
 - I: the full NS loss (AO-weighted NeRF disparity + complementary triplet photometric).
-The untrained network (same seed) is the floor. The paper's ordering on real data is I best,
+`--confidence ao,warp` trains each row with a disparity term once per label confidence
+(learner.config.LossConfig.confidence; "ao" is the paper's), reported as ROW:CONFIDENCE for
+confidences other than "ao". The untrained network (same seed) is the floor. The paper's ordering on real data is I best,
 A worst; at this scale the ordering shows what a few CPU minutes give, not the paper's figures.
 
 Buffer: `--buffer PATH` copies an existing one (e.g. nsf-demo/workspace/buffers/demo, the
@@ -17,10 +19,11 @@ with `--renderer exact` and in `--quick` runs, their exact ray caster) and `--sa
 triplets are rendered from them.
 
 Prints a table (stderr) and one JSON line (stdout):
-    {"benchmark": "ablation", "steps", "buffer": {...}, "rows": {row: {dataset: {"bad2", "epe"},
-     "train_seconds"}}, "untrained": {...}, "ordering": {dataset: "I<F<C<A" (best first, by bad-2)}}
+    {"benchmark": "ablation", "steps", "confidences", "buffer": {...}, "rows": {row: {dataset:
+     {"bad2", "epe"}, "train_seconds"}}, "untrained": {...},
+     "ordering": {dataset: "I<F<C<A" (best first, by bad-2)}}
 
-    .venv/bin/python benchmarks/ablation.py [--steps 150] [--buffer PATH] [--quick]
+    .venv/bin/python benchmarks/ablation.py [--steps 150] [--buffer PATH] [--confidence ao,warp] [--quick]
 """
 from __future__ import annotations
 
@@ -31,6 +34,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import get_args
 
 import torch
 
@@ -38,7 +42,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from buffer import BufferConfig, Coordinator, Reader, Store, Writer  # noqa: E402
-from learner.config import AugmentConfig, TrainConfig  # noqa: E402
+from learner.config import LOSS_ROWS, AugmentConfig, Confidence, LossConfig, TrainConfig  # noqa: E402
 from learner.evaluate import evaluate, model_predictor  # noqa: E402
 from learner.models import build_model  # noqa: E402
 from learner.train import BufferSource, Learner  # noqa: E402
@@ -86,8 +90,9 @@ def copied_buffer(source: Path, work: Path) -> str:
     return url
 
 
-def train_row(row: str | None, url: str, run_dir: Path, args) -> tuple[torch.nn.Module, float]:
-    """The tiny network trained `args.steps` steps with loss row `row` (None: untrained)."""
+def train_row(row: str | None, confidence: str, url: str, run_dir: Path, args) -> tuple[torch.nn.Module, float]:
+    """The tiny network trained `args.steps` steps with loss row `row` and label confidence
+    `confidence` (row None: untrained)."""
     if row is None:
         torch.manual_seed(args.seed)                  # the Learner's seeding before it builds the model
         return build_model("tiny"), 0.0
@@ -95,7 +100,7 @@ def train_row(row: str | None, url: str, run_dir: Path, args) -> tuple[torch.nn.
     config = TrainConfig(model="tiny", iters=8, batch_size=2, crop=args.crop_hw, lr=args.lr,
                          steps=max(1, args.steps), checkpoint_every=max(1, args.steps),
                          log_every=max(1, args.steps // 20), image_every=0, seed=args.seed, loss_row=row,
-                         augment=AugmentConfig(eraser_size=eraser))
+                         loss=LossConfig(confidence=confidence), augment=AugmentConfig(eraser_size=eraser))
     store = Store.open(url)
     coordinator = Coordinator(BufferConfig(url=url, capacity=store.capacity, height=store.height,
                                            width=store.width, min_fill=config.batch_size, seed=args.seed), store)
@@ -128,6 +133,9 @@ def main() -> None:
                         help="peak learning rate (one-cycle schedule; the demo's 2e-3 suits >= 500 steps, "
                              "at 150 steps it overshoots: every row worse than untrained)")
     parser.add_argument("--rows", default=",".join(ROWS), help="comma-separated rows of learner.config.LOSS_ROWS")
+    parser.add_argument("--confidence", default="ao",
+                        help="comma-separated label confidences (LossConfig.confidence: ao, warp, ao-warp); "
+                             "rows without a disparity term (A, C) run once")
     parser.add_argument("--buffer", type=Path, default=None, help="copy this existing buffer instead of rendering one")
     parser.add_argument("--samples", type=int, default=32, help="triplets rendered into a new buffer")
     parser.add_argument("--views", type=int, default=12)
@@ -149,8 +157,14 @@ def main() -> None:
         args.disparity_range, args.eval_scale, args.middlebury_limit = [2.0, 12.0], 0.2, 2
         args.renderer = "exact"
     rows = [r.strip() for r in args.rows.split(",") if r.strip()]
+    confidences = [c.strip() for c in args.confidence.split(",") if c.strip()]
+    unknown = sorted(set(rows) - set(LOSS_ROWS)) + sorted(set(confidences) - set(get_args(Confidence)))
+    if unknown:
+        raise SystemExit(f"ablation: unknown row or confidence {', '.join(unknown)} (rows: {', '.join(LOSS_ROWS)}; "
+                         f"confidences: {', '.join(get_args(Confidence))})")
+    runs = [(row, c) for row in rows for c in confidences if c == "ao" or LOSS_ROWS[row].proxy is not None]
     datasets = eval_datasets(DemoConfig(middlebury_limit=args.middlebury_limit))
-    out = {"benchmark": "ablation", "steps": args.steps, "eval_scale": args.eval_scale,
+    out = {"benchmark": "ablation", "steps": args.steps, "confidences": confidences, "eval_scale": args.eval_scale,
            "torch_threads": torch.get_num_threads()}
     with tempfile.TemporaryDirectory(prefix="nsf-ablation-") as tmp:
         work = Path(tmp)
@@ -159,22 +173,23 @@ def main() -> None:
         out["buffer"] = dict(buffer_info(url), source=str(args.buffer) if args.buffer else f"procedural ({args.renderer})",
                              seconds=round(time.perf_counter() - start, 1))
         results: dict[str, dict] = {}
-        for row in [None] + rows:
-            model, seconds = train_row(row, url, work / f"run-{row}", args)
+        for row, confidence in [(None, "ao")] + runs:
+            key = row if confidence == "ao" else f"{row}:{confidence}"
+            model, seconds = train_row(row, confidence, url, work / f"run-{row}-{confidence}", args)
             predict = model_predictor(model, iters=model.config.test_iters)
             entry = {"train_seconds": round(seconds, 1)}
             for name, samples in datasets.items():
                 figures = evaluate(predict, samples, name=name, scale=args.eval_scale)["all"]
                 entry[name] = {"bad2": round(figures["bad2"], 2), "epe": round(figures["epe"], 3)}
-            results[row or "untrained"] = entry
+            results[key or "untrained"] = entry
     out["untrained"] = results.pop("untrained")
     out["rows"] = results
     out["ordering"] = {name: "<".join(sorted(results, key=lambda r: results[r][name]["bad2"])) for name in datasets}
-    header = f"{'row':<10}" + "".join(f"{name + ' bad-2 %':>30}{'EPE px':>9}" for name in datasets) + f"{'train s':>9}"
+    header = f"{'row':<14}" + "".join(f"{name + ' bad-2 %':>30}{'EPE px':>9}" for name in datasets) + f"{'train s':>9}"
     print(header, file=sys.stderr)
     for row, entry in [("untrained", out["untrained"])] + list(results.items()):
         cells = "".join(f"{entry[name]['bad2']:>30.2f}{entry[name]['epe']:>9.2f}" for name in datasets)
-        print(f"{row:<10}{cells}{entry['train_seconds']:>9.1f}", file=sys.stderr)
+        print(f"{row:<14}{cells}{entry['train_seconds']:>9.1f}", file=sys.stderr)
     print(json.dumps(out))
 
 

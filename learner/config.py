@@ -6,12 +6,13 @@ A field's ``range`` metadata is the interval of values the config loader accepts
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal, Optional
 
 Photometric = Literal["none", "pair", "triplet"]
 Proxy = Literal["nerf", "sgm", "sgm-triplet"]
 Eta = Literal["one", "threshold", "ao"]
+Confidence = Literal["ao", "warp", "ao-warp"]   # the per-pixel confidence of a label (LossConfig)
 SequenceWeights = Literal["raft", "halving"]  # how the predictions of one forward pass are weighted
 
 
@@ -30,6 +31,18 @@ class LossConfig:
       "sgm-triplet" (SGBM on both pairs of the triplet, merged), None = no disparity term.
     - eta: per-pixel weight of L_disp: "one" (every valid label), "threshold" (1 where the
       confidence > ao_threshold else 0), "ao" (the paper's eta_disp: 0 where AO <= th, else AO).
+    - confidence: the per-pixel confidence c in [0,1] that eta, ao_threshold and the complement
+      (1 - eta) use. "ao" (the paper's): the proxy's own, AO for "nerf", 1/0 label valid for the
+      SGM proxies. "warp": how well the label explains the center view, from the triplet itself:
+      c = clamp(1 - L_warp / (L_id + eps), 0, 1), eps = 0.01 (learner.losses.WARP_CONFIDENCE_EPS),
+      L_warp the photometric distance L_rho (same beta, ssim_window) to the center of the better
+      of the left and right views warped by the label, L_id the better of the two unwarped
+      (zero-disparity) distances, both dimensionless in [0,1] per pixel; c = 0 where neither
+      side view sees the pixel. A ratio, not exp(-L_warp / scale): it needs no scale of the
+      images' noise and contrast, and reads as the fraction of the no-shift error that the
+      label removes (1: the label reconstructs the center exactly; 0: no better than no shift).
+      eps keeps pixels too flat to judge (L_id ~ 0) near 1: the label stays trusted where the
+      photometric term cannot decide either. "ao-warp": the product of the two.
     - complement: weight the photometric term by (1 - eta) (the paper's L_NS, row I); otherwise the
       photometric term has weight 1 everywhere (rows G, H: the two terms simply added).
     - automask: Monodepth2's mu, keep pixels whose warped loss beats the unwarped one.
@@ -40,6 +53,7 @@ class LossConfig:
     photometric: Photometric = "triplet"
     proxy: Optional[Proxy] = "nerf"
     eta: Eta = "ao"
+    confidence: Confidence = "ao"
     complement: bool = True
     automask: bool = True
     gamma_3rho: float = field(default=0.1, metadata={"range": "[0, inf)"})
@@ -118,7 +132,8 @@ class TrainConfig:
     """One training run. Steps count optimizer attempts (skipped non-finite steps included).
 
     validation: "KIND:PATH" of a stereo set with ground truth (learner.datasets), evaluated every
-    validate_every steps (0 = never). loss_row: a row of Tab. 1 ("A".."I") replacing ``loss``.
+    validate_every steps (0 = never). loss_row: a row of Tab. 1 ("A".."I") replacing ``loss``;
+    ``loss.confidence`` (not a column of Tab. 1) still applies on top of the row.
     """
 
     model: str = "tiny"
@@ -152,9 +167,11 @@ class TrainConfig:
         if self.loss_row is not None:
             if self.loss_row not in LOSS_ROWS:
                 raise ValueError(f"loss_row {self.loss_row!r} unknown (rows: {', '.join(LOSS_ROWS)})")
-            if self.loss != LossConfig() and self.loss != LOSS_ROWS[self.loss_row]:
-                raise ValueError("set either loss_row or loss, not both")
-            object.__setattr__(self, "loss", LOSS_ROWS[self.loss_row])
+            row = LOSS_ROWS[self.loss_row]
+            terms = replace(self.loss, confidence=row.confidence)       # the fields a row sets
+            if terms != LossConfig() and terms != row:
+                raise ValueError("set either loss_row or loss (other than loss.confidence), not both")
+            object.__setattr__(self, "loss", replace(row, confidence=self.loss.confidence))
         if self.validate_every and not self.validation:
             raise ValueError("validate_every is set but validation (KIND:PATH) is not")
 

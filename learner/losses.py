@@ -18,6 +18,7 @@ from learner.config import LossConfig
 
 SSIM_C1 = 0.01 ** 2
 SSIM_C2 = 0.03 ** 2
+WARP_CONFIDENCE_EPS = 0.01   # L_rho below which a pixel is too flat to judge a label by (warp_confidence)
 
 
 def _check(name: str, tensor: torch.Tensor, shape: tuple[int, ...]) -> None:
@@ -143,6 +144,29 @@ def _sample_mean(values: torch.Tensor, count: torch.Tensor | None = None) -> tor
     return total / count.clamp(min=1)
 
 
+def warp_confidence(left: torch.Tensor, center: torch.Tensor, right: torch.Tensor, labels: torch.Tensor,
+                    config: LossConfig, center_stats: tuple[torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
+    """How well labels [B,1,H,W] explain the center view: [B,1,H,W] in [0,1], no gradient.
+
+    clamp(1 - L_warp / (L_id + WARP_CONFIDENCE_EPS), 0, 1) per pixel (LossConfig.confidence
+    "warp"): L_warp the photometric distance to the center of the better of the left and right
+    views warped by the label, L_id the better of their unwarped distances. 0 where neither warp
+    is in view (a non-finite label included). center_stats: as in ``ssim_distance``.
+    """
+    with torch.no_grad():
+        stats = center_stats if center_stats is not None else window_stats(center, config.ssim_window)
+
+        def distance(view: torch.Tensor) -> torch.Tensor:
+            return photometric_distance(center, view, config.beta, config.ssim_window, stats)
+
+        identity = torch.minimum(distance(left), distance(right))
+        warped = torch.full_like(labels, float("inf"))                    # inf: no side view sees it
+        for view, side in ((left, "left"), (right, "right")):
+            reconstruction, valid = warp(view, labels, side)
+            warped = torch.where(valid, torch.minimum(warped, distance(reconstruction)), warped)
+        return (1 - warped / (identity + WARP_CONFIDENCE_EPS)).clamp(0, 1)   # 1 - inf -> 0
+
+
 def label_weight(labels: torch.Tensor, confidence: torch.Tensor, config: LossConfig) -> torch.Tensor:
     """eta [B,1,H,W]: the per-pixel weight of L_disp, 0 where the label is unusable.
 
@@ -199,7 +223,8 @@ def ns_loss(predictions: list[torch.Tensor], left: torch.Tensor, center: torch.T
     predictions: list of [B,1,H,W] disparities (last = final); left/center/right [B,3,H,W] in
     [0,1]; nerf_disparity [B,1,H,W] pixels and ao [B,1,H,W] in [0,1]: the labels and their
     confidence (NeRF disparity and AO, or SGM labels with confidence 1/0), None when
-    config.proxy is None. Per prediction:
+    config.proxy is None. config.confidence "warp" replaces that confidence by
+    ``warp_confidence`` of the labels, "ao-warp" multiplies it by that (once per call). Per prediction:
     gamma_disp * mean(eta |label - d|) + gamma_3rho * sum(mu * w * L_ph) / #valid, with w = 1 - eta
     when config.complement else 1, #valid the pixels seen by at least one side view.
     Figures: "loss", "photometric", "disparity" (unweighted final-prediction terms),
@@ -212,15 +237,21 @@ def ns_loss(predictions: list[torch.Tensor], left: torch.Tensor, center: torch.T
         _check(name, image, (b, 3, h, w))
     for i, pred in enumerate(predictions):
         _check(f"predictions[{i}]", pred, (b, 1, h, w))
+    photometric = _Photometric(left, center, right, config) if config.photometric != "none" else None
     eta = labels = None
     if config.proxy is not None:
         if nerf_disparity is None or ao is None:
             raise ValueError(f"ns_loss: proxy {config.proxy!r} needs labels and their confidence")
         _check("nerf_disparity", nerf_disparity, (b, 1, h, w))
         _check("ao", ao, (b, 1, h, w))
-        eta = label_weight(nerf_disparity, ao, config)
+        nerf_disparity, ao = nerf_disparity.detach(), ao.detach()          # targets: no gradient
+        confidence = ao
+        if config.confidence != "ao":
+            warped = warp_confidence(left, center, right, nerf_disparity, config,
+                                     photometric.center_stats if photometric is not None else None)
+            confidence = warped if config.confidence == "warp" else ao * warped
+        eta = label_weight(nerf_disparity, confidence, config)
         labels = torch.where(eta > 0, nerf_disparity, torch.zeros_like(nerf_disparity))
-    photometric = _Photometric(left, center, right, config) if config.photometric != "none" else None
     ph_weight = (1 - eta) if (eta is not None and config.complement) else None
 
     total = center.new_zeros(())

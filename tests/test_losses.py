@@ -1,6 +1,6 @@
 """The NS loss: warp convention, photometric distance, batch independence, the sign and shift of
 the true disparity on exact procedural triplets, out-of-view pixels, AO filtering, the
-sequence weights, every ablation row and the SGM proxy labels."""
+sequence weights, every ablation row, the SGM proxy labels and the warp confidence of labels."""
 from __future__ import annotations
 
 import dataclasses
@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 import torch
 
-from learner.config import LOSS_ROWS, LossConfig
-from learner.losses import ns_loss, photometric_distance, sequence_weights, warp, window_mean, window_stats
+from learner.config import LOSS_ROWS, LossConfig, TrainConfig
+from learner.losses import (ns_loss, photometric_distance, sequence_weights, warp, warp_confidence, window_mean,
+                            window_stats)
 
 H, W = 64, 128
 
@@ -236,3 +237,73 @@ def test_sgm_proxy_labels_match_the_exact_disparity(triplets):
         loss, _ = ns_loss([disparity], left, center, right, *source, LOSS_ROWS[row])
         wrong, _ = ns_loss([disparity + 3], left, center, right, *source, LOSS_ROWS[row])
         assert float(loss) < float(wrong)
+
+
+def half_wrong_triplet(shift: int = 6, error: float = 4.0):
+    """A textured center with exact left/right views shifted by `shift` px, its label exact on
+    the left half and `error` px too large on the right half; the two top rows' labels (200 px)
+    leave the image in both side views. -> (left, center, right, label, ao = 1)."""
+    g = torch.Generator().manual_seed(5)
+    height, width = 24, 80
+    wide = torch.rand(1, 3, height, width + 2 * shift, generator=g)
+    left, center, right = wide[..., :-2 * shift], wide[..., shift:-shift], wide[..., 2 * shift:]
+    label = torch.full((1, 1, height, width), float(shift))
+    label[..., width // 2:] += error
+    label[..., :2, :] = 200.0
+    return left, center, right, label, torch.ones(1, 1, height, width)
+
+
+def test_warp_confidence_is_high_where_the_label_explains_the_center_and_low_where_not():
+    left, center, right, label, _ = half_wrong_triplet()
+    c = warp_confidence(left, center, right, label, LossConfig())
+    assert c.shape == label.shape and (c >= 0).all() and (c <= 1).all()
+    seen = c[..., 5:, :]                # SSIM's 7x7 windows 3 rows clear of the rows out of view
+    assert seen[..., :36].min() > 0.95                         # exact label (4 px from the seam)
+    assert seen[..., 44:].max() < 0.3 and seen[..., 44:].mean() < 0.1    # 4 px wrong
+    assert c[..., :2, :].abs().max() == 0                      # neither side view sees it
+
+
+def test_confidence_option_replaces_ao_everywhere_it_acted_and_only_the_prediction_gets_gradient():
+    left, center, right, label, _ = half_wrong_triplet()
+    ao = torch.full_like(label, 0.9)
+    ao[..., :, :20] = 0.6
+    c = warp_confidence(left, center, right, label, LossConfig())
+    pred = label.clone()
+    pred[..., 2:, :] = float(6 + 1)                            # 1 px from the exact half's label
+
+    def run(config, confidence, inputs_need_grad=False):
+        tensors = [t.clone().requires_grad_(inputs_need_grad) for t in (left, center, right, label, confidence)]
+        d = pred.clone().requires_grad_(True)
+        loss, figures = ns_loss([d], *tensors, config)
+        loss.backward()
+        return loss.detach(), figures, d.grad, tensors
+
+    for row in ("F", "I"):
+        ao_config = dataclasses.replace(LOSS_ROWS[row], eta="ao")
+        paper = run(ao_config, ao)
+        for name, expected in (("warp", c), ("ao-warp", ao * c)):
+            option = run(dataclasses.replace(ao_config, confidence=name), ao)
+            reference = run(ao_config, expected)       # the same loss with that confidence as "AO"
+            assert torch.equal(option[0], reference[0]) and torch.equal(option[2], reference[2])
+            assert option[1] == reference[1]
+            assert not torch.equal(option[0], paper[0])
+    # L_disp alone: the wrong half (confidence below ao_threshold) gives no gradient, the exact one
+    # does; the views, labels and AO are constants of the loss
+    disparity_only = dataclasses.replace(LOSS_ROWS["F"], eta="ao", confidence="ao-warp")
+    _, _, grad, inputs = run(disparity_only, ao, inputs_need_grad=True)
+    assert grad[..., 5:, 44:].abs().max() == 0 and grad[..., 5:, :36].abs().min() > 0
+    assert all(t.grad is None for t in inputs)
+
+
+def test_confidence_is_set_in_configs_on_top_of_a_loss_row(tmp_path):
+    from nsf.config import ConfigError, load, resolve_preset
+    from nsf.jobconfig import load_job
+    job = load_job("configs/job-demo.yaml", tmp_path, ["learner.loss.confidence=warp"])
+    assert job.learner.loss_row == "I" and job.learner.loss == dataclasses.replace(LOSS_ROWS["I"], confidence="warp")
+    train = load(TrainConfig, resolve_preset("tiny", "train"), ["loss_row=F", "loss.confidence=ao-warp"])
+    assert train.loss == dataclasses.replace(LOSS_ROWS["F"], confidence="ao-warp")
+    assert load(TrainConfig, resolve_preset("tiny", "train")).loss.confidence == "ao"
+    with pytest.raises(ConfigError, match="confidence"):
+        load(TrainConfig, resolve_preset("tiny", "train"), ["loss.confidence=sharp"])
+    with pytest.raises(ValueError, match="not both"):
+        TrainConfig(loss_row="I", loss=LossConfig(confidence="warp", gamma_3rho=0.2))
