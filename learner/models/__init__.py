@@ -2,8 +2,9 @@
 
 ``model(left, right, iters=N)``: images [B,3,H,W] float 0..255 -> list of [B,1,H,W]
 full-resolution POSITIVE disparities (right pixel of x at x - d), the last the final one.
-RAFT-Stereo returns one per iteration; PSMNet (which ignores ``iters``) its three hourglass
-outputs in training mode and the final one in eval mode.
+RAFT-Stereo returns one per iteration; PSMNet and CFNet (which ignore ``iters``) their three
+hourglass (PSMNet) or stage (CFNet: 1/8, 1/4, 1/2) outputs in training mode and the final one in
+eval mode.
 """
 from __future__ import annotations
 
@@ -11,16 +12,17 @@ from torch import nn
 
 from common.config import from_dict, to_dict
 from learner.errors import LearnerError
+from learner.models.cfnet import CFNet, CFNetConfig
 from learner.models.checkpoint import load_checkpoint, save_checkpoint, weights_only
 from learner.models.presets import ARCHS, PRESETS, arch_of
 from learner.models.psmnet import PSMNet, PSMNetConfig
 from learner.models.raft_stereo import RAFTStereo, RAFTStereoConfig
 
-__all__ = ["ARCHS", "PRESETS", "PSMNet", "PSMNetConfig", "RAFTStereo", "RAFTStereoConfig", "build_model",
-           "describe", "load_checkpoint", "save_checkpoint", "weights_only"]
+__all__ = ["ARCHS", "CFNet", "CFNetConfig", "PRESETS", "PSMNet", "PSMNetConfig", "RAFTStereo", "RAFTStereoConfig",
+           "build_model", "describe", "load_checkpoint", "save_checkpoint", "weights_only"]
 
 
-def build_model(preset_or_config: str | RAFTStereoConfig | PSMNetConfig | dict = "raft-stereo",
+def build_model(preset_or_config: str | RAFTStereoConfig | PSMNetConfig | CFNetConfig | dict = "raft-stereo",
                 **overrides) -> nn.Module:
     """A fresh model from a preset name, a config, or a config dict (``{"arch": "psmnet", ...}``;
     RAFT-Stereo when it has no "arch"); ``overrides`` replace config fields, e.g.

@@ -1,6 +1,6 @@
 """Model checkpoints: plain dicts of tensors and primitives, read with ``torch.load(weights_only=True)``.
 
-Layout: ``{"format": FORMAT, "arch": "raft-stereo" | "psmnet", "preset": str | None, "model_config": dict,
+Layout: ``{"format": FORMAT, "arch": "raft-stereo" | "psmnet" | "cfnet", "preset": str | None, "model_config": dict,
 "state_dict": {...}, "info": dict}``; ``model_config`` is authoritative (``preset`` is the name the
 model was built from, a label). ``info`` is the caller's (step, metrics, optimizer state...), and must itself be
 plain (tensors, numbers, strings, lists, dicts) to load back.

@@ -8,9 +8,12 @@
   iterations, for CPU training in tests and on laptops (256x128 crops, batch 2).
 - ``psmnet``: PSMNet stacked hourglass with d_max 256 (~5.22M parameters), the paper's
   second backbone.
+- ``cfnet``: CFNet with d_max 256 (~22.24M parameters): fused 1/8-1/32 cost volume, then
+  uncertainty-guided cascade stages at 1/4 and 1/2 (14 and 10 samples), the paper's third backbone.
 """
 from __future__ import annotations
 
+from learner.models.cfnet import CFNet, CFNetConfig
 from learner.models.psmnet import PSMNet, PSMNetConfig
 from learner.models.raft_stereo import RAFTStereo, RAFTStereoConfig
 
@@ -18,9 +21,10 @@ from learner.models.raft_stereo import RAFTStereo, RAFTStereoConfig
 ARCHS: dict[str, tuple[type, type]] = {
     RAFTStereo.arch: (RAFTStereo, RAFTStereoConfig),
     PSMNet.arch: (PSMNet, PSMNetConfig),
+    CFNet.arch: (CFNet, CFNetConfig),
 }
 
-PRESETS: dict[str, RAFTStereoConfig | PSMNetConfig] = {
+PRESETS: dict[str, RAFTStereoConfig | PSMNetConfig | CFNetConfig] = {
     "raft-stereo": RAFTStereoConfig(),
     "raft-stereo-realtime": RAFTStereoConfig(
         n_downsample=3, n_gru_layers=2, shared_backbone=True, slow_fast_gru=True,
@@ -29,10 +33,11 @@ PRESETS: dict[str, RAFTStereoConfig | PSMNetConfig] = {
         n_downsample=3, n_gru_layers=2, hidden_dim=32, encoder_dims=(16, 24, 32), feature_dim=64,
         motion_dim=32, motion_width=32, head_dim=64, train_iters=8, test_iters=12),
     "psmnet": PSMNetConfig(max_disparity=256),
+    "cfnet": CFNetConfig(max_disparity=256),
 }
 
 
-def arch_of(config: RAFTStereoConfig | PSMNetConfig) -> str:
+def arch_of(config: RAFTStereoConfig | PSMNetConfig | CFNetConfig) -> str:
     for name, (_, config_cls) in ARCHS.items():
         if isinstance(config, config_cls):
             return name

@@ -11,6 +11,8 @@ eval mode returns only the final one. H, W and d_max must be multiples of 16.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
+from typing import Callable
 
 import torch
 import torch.nn.functional as F
@@ -39,11 +41,13 @@ def conv_bn_3d(c_in: int, c_out: int, stride: int = 1) -> nn.Sequential:
 
 
 class BasicBlock(nn.Module):
-    """Two 3x3 conv+BN (ReLU between) plus a skip; no ReLU after the sum (as in PSMNet)."""
+    """Two 3x3 conv+BN (``act()``, ReLU by default, between) plus a skip; no activation after the sum
+    (as in PSMNet; CFNet uses the block with Mish)."""
 
-    def __init__(self, c_in: int, c_out: int, stride: int = 1, dilation: int = 1):
+    def __init__(self, c_in: int, c_out: int, stride: int = 1, dilation: int = 1,
+                 act: Callable[[], nn.Module] = partial(nn.ReLU, inplace=True)):
         super().__init__()
-        self.body = nn.Sequential(conv_bn(c_in, c_out, stride, dilation), nn.ReLU(inplace=True),
+        self.body = nn.Sequential(conv_bn(c_in, c_out, stride, dilation), act(),
                                   conv_bn(c_out, c_out, 1, dilation))
         self.skip = nn.Identity() if stride == 1 and c_in == c_out else conv_bn(c_in, c_out, stride, kernel=1)
 
