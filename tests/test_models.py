@@ -128,7 +128,8 @@ def test_lean_and_all_pairs_models_agree():
     assert (a - b).abs().max() < 1e-4
 
 
-@pytest.mark.parametrize("preset, overrides", [("tiny", {}), ("psmnet", {"max_disparity": 16})])
+@pytest.mark.parametrize("preset, overrides", [("tiny", {}), ("psmnet", {"max_disparity": 16}),
+                                              ("cfnet", {"max_disparity": 32, "channels": 8, "samples": (2, 2)})])
 def test_frozen_batchnorm_stays_frozen_in_train_mode(preset, overrides):
     def batchnorms(model):
         return [m for m in model.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]

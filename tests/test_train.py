@@ -173,9 +173,11 @@ def test_describe_lists_the_paper_model_size(capsys):
     sizes = {row["preset"]: row["params"] for row in describe_presets()}
     assert abs(sizes["raft-stereo"] - 11.1e6) / 11.1e6 < 0.05
     assert sizes["tiny"] < sizes["raft-stereo-realtime"] < sizes["raft-stereo"]
+    assert abs(sizes["cfnet"] - 22.24e6) / 22.24e6 < 0.01
     assert main(["train", "--describe"]) == 0
     out = capsys.readouterr().out
     assert "raft-stereo" in out and f"{sizes['raft-stereo']:,}" in out
+    assert "cfnet" in out and f"{sizes['cfnet']:,}" in out
 
 
 def test_nsf_train_on_a_zarr_buffer(records, tmp_path, capsys):
