@@ -35,7 +35,7 @@ loss:
   ssim_window: 7
   max_disparity: 512.0
   sequence_gamma: 0.9
-  sequence: raft          # "halving" (1/2^i) for PSMNet
+  sequence: raft          # "halving" (1/2^i) for PSMNet and CFNet
 augment:
   enabled: true
   scale_min: -0.2

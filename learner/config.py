@@ -22,7 +22,7 @@ class LossConfig:
 
     L = gamma_disp * eta * L_disp + mu * gamma_3rho * w_ph * L_ph, summed over the network's
     predictions with the sequence weights: "raft" gamma_adj^(N-i-1), gamma_adj =
-    sequence_gamma^(15/(N-1)) (RAFT-Stereo's iterations); "halving" 1/2^(N-i-1) (PSMNet's outputs).
+    sequence_gamma^(15/(N-1)) (RAFT-Stereo's iterations); "halving" 1/2^(N-i-1) (PSMNet's and CFNet's outputs).
 
     - photometric: "triplet" = L_3rho (per-pixel min of the left and right reconstructions of the
       center), "pair" = 2-view L_rho (right only), "none" = no photometric term.
