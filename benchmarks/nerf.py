@@ -9,12 +9,24 @@
 - triplets/s at 512x256 and 768x384 through factory.triplets when it exists;
 - peak memory (process RSS; CUDA allocator peak when on a GPU).
 
+--real instead fits each of the six real captures of ../shared/data/scenes (or --scenes) for a
+wall budget: the capture added as `nsf scene add` adds it (factory.scene_import; the Strecha
+scenes are posed by SfM from their photos), the cpu preset with fit.max_seconds = --budget, then
+per scene the capture kind and space, fit seconds and steps, the held-out PSNR (every 8th view),
+triplets/s at 256x512 from ONE gated triplet (default triplet settings, rejected renders
+included: a rough figure) and the max(right, left) warp ratio of every triplet rendered; with
+--sheets DIR also 4 triplets at 192x96 drawn as one contact sheet per scene (DIR/SCENE.png).
+
 Usage: python benchmarks/nerf.py [--device cpu|cuda] [--steps N] [--quick]
+       python benchmarks/nerf.py --real [--budget SECONDS] [--scenes a,b] [--sheets DIR]
 """
 from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
+import platform
 import resource
 import sys
 import tempfile
@@ -30,10 +42,14 @@ DATA = ROOT.parent / "shared" / "data"
 
 from common.device import resolve_device  # noqa: E402
 from factory.nerf import NerfConfig, fit_scene, load_nerf  # noqa: E402
+from factory.consistency import warp_ratios  # noqa: E402
+from factory.errors import FactoryError  # noqa: E402
 from factory.nerf.render import image_rays, march_rays, render_rays  # noqa: E402
 from factory.scene import Scene  # noqa: E402
+from factory.scene_import import add_scene  # noqa: E402
 from factory.synth import make_scene  # noqa: E402
-from factory.triplets import training_view_ratios  # noqa: E402
+from factory.triplets import TripletConfig, training_view_ratios  # noqa: E402
+from factory.worker import SceneWorker  # noqa: E402
 from nsf.config import load, resolve_preset  # noqa: E402
 from nsf.sizes import format_size  # noqa: E402
 
@@ -82,25 +98,120 @@ def rays_per_second(renderer, scene: Scene, device: str) -> dict:
     return out
 
 
+REAL_SCENES = ("fern", "fox", "fountain-P11", "entry-P10", "castle-P19", "castle-P30")
+SHEET_TRIPLETS, SHEET_HW = 4, (96, 192)      # (height, width): 4 small triplets a sheet
+SHEET_MAX_BYTES = 300_000       # a contact sheet above this is re-encoded with a 256-colour palette
+
+
+def add_real(name: str, work: Path) -> tuple[Path | None, dict]:
+    """Add the capture ../shared/data/scenes/NAME into work/scenes as `nsf scene add` does ->
+    (scene root, {"source": llff | transforms | images, "add_seconds"}), or (None, {"skipped"})."""
+    src = DATA / "scenes" / name
+    if not src.exists():
+        return None, {"skipped": f"{src} missing"}
+    start = time.perf_counter()
+    added = add_scene(src, work / "scenes", name)
+    return added.root, {"source": added.kind, "add_seconds": round(time.perf_counter() - start, 2)}
+
+
 def real_scene(kind: str, work: Path, steps: int, device: str) -> dict:
-    from factory import importers
-    root = work / kind
-    if kind == "fern":
-        src = DATA / "scenes" / "fern"
-        if not src.exists():
-            return {"skipped": f"{src} missing"}
-        importers.import_llff(src, root, "fern")
-    else:
-        src = DATA / "scenes" / "fox" / "transforms.json"
-        if not src.exists():
-            return {"skipped": f"{src} missing"}
-        importers.import_transforms(src, root, "fox")
+    root, added = add_real(kind, work)
+    if root is None:
+        return added
     cfg = preset("cpu", [f"fit.steps={steps}"])      # space model: the capture's kind (auto)
     report = fit_scene(root, cfg, progress=False, device=device)
     return {"steps": steps, "seconds": report["seconds"], "heldout_psnr": report["heldout_psnr"],
             "heldout_views": len(report["heldout_views"]),
             "warp_ratios": [[round(r, 3) for r in pair]
                             for pair in training_view_ratios(load_nerf(root, device), Scene.load(root))]}
+
+
+def max_warp_ratio(record: dict) -> float | None:
+    """max(right, left) warp ratio of a triplet (factory.consistency); None when no center pixel
+    has AO >= 0.5 (the ratio is undefined)."""
+    worst = max(warp_ratios(record))
+    return round(worst, 3) if math.isfinite(worst) else None
+
+
+def gated_triplets(root: Path, renderer, height: int, width: int, count: int, seed: int) -> tuple[list[dict], dict]:
+    """`count` triplets of the scene at root that pass the default quality gate, rendered as a
+    scene worker renders them (default triplet settings at height x width) -> (records, figures
+    {"triplets", "rejected", "seconds_per_triplet", "error"}); error: the worker's one line when
+    max_attempts renders in a row failed the gate (records then holds those made before)."""
+    worker = SceneWorker(root, TripletConfig(height=height, width=width), seed=seed, renderer=renderer)
+    records, error = [], None
+    try:
+        for _ in range(count):
+            records.append(worker.next_triplet())
+    except FactoryError as e:
+        error = str(e)
+    stats = worker.stats()
+    return records, {"triplets": stats["rendered"], "rejected": stats["rejected"],
+                     "seconds_per_triplet": stats["seconds_per_triplet"] and round(stats["seconds_per_triplet"], 2),
+                     "error": error}
+
+
+def contact_sheet(name: str, records: list[dict], folder: Path) -> dict:
+    """One PNG of the triplets (nsf.report.triplet_figure: a row per triplet of left, center,
+    right, disparity, AO) at folder/NAME.png, re-encoded with a 256-colour palette when larger
+    than SHEET_MAX_BYTES -> {"path", "bytes"}."""
+    from PIL import Image
+    from nsf.report import triplet_figure
+    folder.mkdir(parents=True, exist_ok=True)
+    path = triplet_figure({f"{name} #{i + 1}": [r] for i, r in enumerate(records)}, folder / f"{name}.png")
+    if path.stat().st_size > SHEET_MAX_BYTES:
+        with Image.open(path) as image:
+            small = image.convert("RGB").quantize(256)
+        small.save(path, optimize=True)
+    return {"path": str(path), "bytes": path.stat().st_size}
+
+
+def budget_scene(name: str, work: Path, budget: float, device: str, sheets: Path | None) -> dict:
+    """Add, fit for `budget` wall seconds (cpu preset, fit.max_seconds), time one 256x512
+    triplet, optionally draw a sheet of 4 small triplets -> the scene's figures."""
+    print(f"nerf.py: {name}: adding", file=sys.stderr, flush=True)
+    root, out = add_real(name, work)
+    if root is None:
+        return out
+    print(f"nerf.py: {name}: fitting for {budget:g} s", file=sys.stderr, flush=True)
+    report = fit_scene(root, preset("cpu", [f"fit.max_seconds={budget}"]), progress=False, device=device)
+    space = report["space"]
+    held = report["heldout"] or {}
+    out.update(capture_kind=space["kind"], view_spread_deg=space.get("view_spread_deg"),
+               space={key: space[key] for key in ("contraction", "bound", "background")},
+               views=report["train_views"] + len(report["heldout_views"]), fit_status=report["status"],
+               fit_wall_seconds=report["wall_seconds"], fit_seconds=report["seconds"], steps=report["steps"],
+               target_steps=report["target_steps"], heldout_psnr=report["heldout_psnr"],
+               heldout_views=len(report["heldout_views"]), heldout_pixels_evaluated=held.get("pixels_evaluated"),
+               heldout_pixels_total=held.get("pixels_total"))
+    print(f"nerf.py: {name}: {report['steps']} steps, held-out {report['heldout_psnr']} dB; rendering",
+          file=sys.stderr, flush=True)
+    renderer = load_nerf(root, device)
+    records, timed = gated_triplets(root, renderer, 256, 512, 1, seed=0)
+    out["triplet_256x512"] = {**timed, "triplets_per_s": timed["seconds_per_triplet"] and round(1 / timed["seconds_per_triplet"], 4),
+                              "warp_ratio": [max_warp_ratio(r) for r in records]}
+    if sheets is not None:
+        records, made = gated_triplets(root, renderer, *SHEET_HW, SHEET_TRIPLETS, seed=1)
+        out["sheet"] = {**made, "size": format_size(SHEET_HW), "warp_ratios": [max_warp_ratio(r) for r in records],
+                        **(contact_sheet(name, records, sheets) if records else {})}
+    return out
+
+
+def real_budget(args) -> dict:
+    """The --real mode's JSON figures."""
+    result = {"benchmark": "nerf", "mode": "real", "device": args.device, "torch_threads": torch.get_num_threads(),
+              "machine": {"cpu": platform.processor() or platform.machine(), "cores": os.cpu_count()},
+              "budget_s": args.budget, "preset": "cpu", "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+              "load_before": [round(x, 2) for x in os.getloadavg()], "scenes": {}}
+    sheets = Path(args.sheets) if args.sheets else None
+    start = time.perf_counter()
+    with tempfile.TemporaryDirectory() as tmp:
+        for name in args.scenes:
+            result["scenes"][name] = budget_scene(name, Path(tmp), args.budget, args.device, sheets)
+            print(f"nerf.py: {name}: {json.dumps(result['scenes'][name])}", file=sys.stderr, flush=True)
+    result["wall_seconds"] = round(time.perf_counter() - start, 1)
+    result["load_after"] = [round(x, 2) for x in os.getloadavg()]
+    return result
 
 
 def triplets_per_second(renderer, scene: Scene, sizes_hw, count: int) -> dict:
@@ -120,7 +231,7 @@ def triplets_per_second(renderer, scene: Scene, sizes_hw, count: int) -> dict:
     return out
 
 
-def main() -> int:
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--device", default="auto", help="torch device: auto (cuda if present), cpu, cuda, cuda:1 ...")
     ap.add_argument("--steps", type=int, default=400, help="fixed step budget for fern and fox")
@@ -128,8 +239,22 @@ def main() -> int:
     ap.add_argument("--eval-every", type=int, default=50)
     ap.add_argument("--triplets", type=int, default=2, help="triplets rendered per size")
     ap.add_argument("--quick", action="store_true", help="synthetic scene only")
-    args = ap.parse_args()
-    args.device = resolve_device(args.device)
+    ap.add_argument("--real", action="store_true", help="the real captures for a wall budget each, instead of the rest")
+    ap.add_argument("--budget", type=float, default=300.0, help="--real: fit wall seconds per scene (fit.max_seconds)")
+    ap.add_argument("--scenes", default=",".join(REAL_SCENES), help="--real: comma-separated scenes (default: all six)")
+    ap.add_argument("--sheets", default=None, help="--real: folder for one contact sheet PNG per scene")
+    args = ap.parse_args(argv)
+    args.scenes = [n for n in args.scenes.split(",") if n]
+    unknown = [n for n in args.scenes if n not in REAL_SCENES]
+    if unknown or not args.scenes:
+        ap.error(f"--scenes {','.join(unknown)}: use some of {','.join(REAL_SCENES)}")
+    if args.budget <= 0:
+        ap.error(f"--budget {args.budget:g}: give a positive number of seconds")
+    return args
+
+
+def fixed_steps(args) -> dict:
+    """The default mode's JSON figures: the procedural room, then fern and fox unless --quick."""
     result = {"benchmark": "nerf", "device": args.device, "torch_threads": torch.get_num_threads()}
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
@@ -146,6 +271,13 @@ def main() -> int:
         if not args.quick:
             for kind in ("fern", "fox"):
                 result[kind] = real_scene(kind, work, args.steps, args.device)
+    return result
+
+
+def main() -> int:
+    args = parse_args()
+    args.device = resolve_device(args.device)
+    result = real_budget(args) if args.real else fixed_steps(args)
     result["peak_rss_mb"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
     if args.device.startswith("cuda"):
         result["peak_cuda_mb"] = round(torch.cuda.max_memory_allocated() / 2 ** 20, 1)

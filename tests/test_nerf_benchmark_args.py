@@ -1,0 +1,31 @@
+"""benchmarks/nerf.py's --real command line: the scenes it fits and its one-line refusals."""
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+SCRIPT = Path(__file__).resolve().parent.parent / "benchmarks" / "nerf.py"
+
+
+def _nerf_benchmark():
+    spec = importlib.util.spec_from_file_location("nerf_benchmark", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_real_mode_takes_all_six_captures_or_a_subset_and_refuses_unknown_ones(capsys):
+    bench = _nerf_benchmark()
+    args = bench.parse_args(["--real"])
+    assert args.scenes == ["fern", "fox", "fountain-P11", "entry-P10", "castle-P19", "castle-P30"]
+    assert (args.budget, args.sheets) == (300.0, None)
+    args = bench.parse_args(["--real", "--scenes", "fox,castle-P19", "--budget", "5", "--sheets", "out"])
+    assert (args.scenes, args.budget, args.sheets) == (["fox", "castle-P19"], 5.0, "out")
+    for argv, message in ((["--real", "--scenes", "fern,ferns"], "--scenes ferns: use some of fern,fox,"),
+                          (["--real", "--budget", "0"], "--budget 0: give a positive number of seconds")):
+        with pytest.raises(SystemExit) as usage:
+            bench.parse_args(argv)
+        last = capsys.readouterr().err.strip().splitlines()[-1]                # argparse's usage, then one line
+        assert usage.value.code == 2 and "error: " + message in last
