@@ -26,6 +26,7 @@ loss:
   photometric: triplet
   proxy: nerf
   eta: ao
+  confidence: ao          # the label confidence eta uses: "warp" / "ao-warp" judge labels by the triplet
   complement: true
   automask: true
   gamma_3rho: 0.1
