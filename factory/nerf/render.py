@@ -107,10 +107,20 @@ def distortion_loss(weights: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
     return (pairwise + (weights ** 2).sum(1) / (3 * weights.shape[1])).mean()
 
 
-@torch.no_grad()
+def _in_batches(fn, batch: int, *xs: torch.Tensor):
+    """fn applied to `batch` rows of xs [P,...] at a time -> its outputs concatenated (a tuple
+    when fn returns one): the field's intermediates ([batch, hidden]) then stay in the CPU's
+    cache, which made a 262144-point evaluation twice as fast per point in 32768-point batches."""
+    parts = [fn(*rows) for rows in zip(*(x.split(batch) for x in xs))]
+    if isinstance(parts[0], tuple):
+        return tuple(torch.cat(p) for p in zip(*parts))
+    return torch.cat(parts)
+
+
+@torch.inference_mode()
 def march_rays(model, origins: torch.Tensor, dirs: torch.Tensor, near: float, far: float,
                use_grid: bool = True, segment: int = 32, min_transmittance: float = 1e-4,
-               min_weight: float = 1e-5) -> dict:
+               min_weight: float = 1e-5, batch: int = 32768) -> dict:
     """Inference rendering (no grad) with early ray termination: the bin-centre samples and
     quadrature of render_rays(perturb=False), evaluated front to back `segment` samples at a
     time, only for rays whose transmittance is still above `min_transmittance`; the colour
@@ -137,7 +147,7 @@ def march_rays(model, origins: torch.Tensor, dirs: torch.Tensor, near: float, fa
         if not len(flat):
             continue
         evaluated += len(flat)
-        sigma_s, features = model.field.geometry(g.view(-1, 3).index_select(0, flat))
+        sigma_s, features = _in_batches(model.field.geometry, batch, g.view(-1, 3).index_select(0, flat))
         tau = torch.zeros(mask.numel(), device=dev, dtype=sigma_s.dtype).index_copy_(0, flat, sigma_s)
         tau = tau.view(mask.shape) * dts * ln[:, None]                  # [A,s] optical depth per sample
         before = tau.cumsum(1)                                          # [A,s] up to and including i
@@ -146,7 +156,8 @@ def march_rays(model, origins: torch.Tensor, dirs: torch.Tensor, near: float, fa
         w_s = w.view(-1).index_select(0, flat)
         shade = (w_s > min_weight).nonzero().squeeze(1)
         ray_shade = ray_s.index_select(0, shade)
-        rgb = model.field.color(features.index_select(0, shade), unit.index_select(0, alive.index_select(0, ray_shade)))
+        rgb = _in_batches(model.field.color, batch, features.index_select(0, shade),
+                          unit.index_select(0, alive.index_select(0, ray_shade)))
         color.index_add_(0, alive.index_select(0, ray_shade), w_s.index_select(0, shade)[:, None] * rgb)
         ao.index_add_(0, alive, w.sum(1))
         depth.index_add_(0, alive, (w * ts).sum(1))
@@ -161,7 +172,7 @@ def march_rays(model, origins: torch.Tensor, dirs: torch.Tensor, near: float, fa
     return {"rgb": color, "depth": depth, "ao": ao, "evaluated": evaluated}
 
 
-@torch.no_grad()
+@torch.inference_mode()
 def render_image(model, K: torch.Tensor, cam_from_world: torch.Tensor, height: int, width: int,
                  near: float, far: float, use_grid: bool = True) -> dict:
     """One full view -> rgb [H,W,3], depth [H,W] (z-depth), ao [H,W] (march_rays in chunks of
