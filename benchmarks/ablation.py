@@ -101,11 +101,20 @@ def train_row(row: str | None, confidence: str, url: str, run_dir: Path, args) -
                          steps=max(1, args.steps), checkpoint_every=max(1, args.steps),
                          log_every=max(1, args.steps // 20), image_every=0, seed=args.seed, loss_row=row,
                          loss=LossConfig(confidence=confidence), augment=AugmentConfig(eraser_size=eraser))
+    learner, seconds = train_on_buffer(config, url, run_dir)
+    return learner.model, seconds
+
+
+def train_on_buffer(config: TrainConfig, url: str, run_dir: Path,
+                    budget_seconds: float | None = None) -> tuple[Learner, float]:
+    """A Learner run to config.steps (or to `budget_seconds` of steps, the one-cycle spanning
+    whichever ends first) on the fixed buffer at `url`, sampled from config.seed -> (the
+    finished Learner, wall seconds of its run)."""
     store = Store.open(url)
     coordinator = Coordinator(BufferConfig(url=url, capacity=store.capacity, height=store.height,
-                                           width=store.width, min_fill=config.batch_size, seed=args.seed), store)
+                                           width=store.width, min_fill=config.batch_size, seed=config.seed), store)
     reader = Reader(store, coordinator, config.batch_size, prefetch=1)
-    learner = Learner(config, BufferSource(reader, coordinator), run_dir)
+    learner = Learner(config, BufferSource(reader, coordinator), run_dir, budget_seconds=budget_seconds)
     start = time.perf_counter()
     try:
         learner.run()
@@ -114,7 +123,18 @@ def train_row(row: str | None, confidence: str, url: str, run_dir: Path, args) -
         reader.close()
         learner.close()
         coordinator.close()
-    return learner.model, seconds
+    return learner, seconds
+
+
+def scores(model: torch.nn.Module, datasets: dict, scale: float) -> dict[str, dict[str, float]]:
+    """{dataset: {"bad2" (%), "epe" (px)}} of `model` at its test iterations, on each of
+    `datasets` (name -> samples) at `scale` of their resolution."""
+    predict = model_predictor(model, iters=model.config.test_iters)
+    out = {}
+    for name, samples in datasets.items():
+        figures = evaluate(predict, samples, name=name, scale=scale)["all"]
+        out[name] = {"bad2": round(figures["bad2"], 2), "epe": round(figures["epe"], 3)}
+    return out
 
 
 def buffer_info(url: str) -> dict:
@@ -176,12 +196,7 @@ def main() -> None:
         for row, confidence in [(None, "ao")] + runs:
             key = row if confidence == "ao" else f"{row}:{confidence}"
             model, seconds = train_row(row, confidence, url, work / f"run-{row}-{confidence}", args)
-            predict = model_predictor(model, iters=model.config.test_iters)
-            entry = {"train_seconds": round(seconds, 1)}
-            for name, samples in datasets.items():
-                figures = evaluate(predict, samples, name=name, scale=args.eval_scale)["all"]
-                entry[name] = {"bad2": round(figures["bad2"], 2), "epe": round(figures["epe"], 3)}
-            results[key or "untrained"] = entry
+            results[key or "untrained"] = {"train_seconds": round(seconds, 1)} | scores(model, datasets, args.eval_scale)
     out["untrained"] = results.pop("untrained")
     out["rows"] = results
     out["ordering"] = {name: "<".join(sorted(results, key=lambda r: results[r][name]["bad2"])) for name in datasets}
