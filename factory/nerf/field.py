@@ -40,20 +40,24 @@ class RadianceField(nn.Module):
         super().__init__()
         self.cfg = cfg
         self.encoder = build_encoder(encoder_cfg)
-        self.density_mlp = nn.Sequential(nn.Linear(self.encoder.out_dim, cfg.hidden), nn.ReLU(),
+        # ReLUs in place (autograd keeps what it needs: a Linear's backward reads its input, the
+        # ReLU's its output): an inference batch then allocates one fewer [P, hidden] tensor per
+        # layer, which made field evaluation 1.6x faster on CPU (benchmarks/README.md)
+        self.density_mlp = nn.Sequential(nn.Linear(self.encoder.out_dim, cfg.hidden), nn.ReLU(inplace=True),
                                          nn.Linear(cfg.hidden, 1 + cfg.geo_features))
         with torch.no_grad():
             self.density_mlp[-1].bias[0] = cfg.density_bias
         dir_dim = 3 + 6 * cfg.dir_frequencies
         view_dim = dir_dim if cfg.dir_frequencies > 0 else 0          # 0 frequencies: Lambertian colour
-        self.color_mlp = nn.Sequential(nn.Linear(cfg.geo_features + view_dim, cfg.color_hidden), nn.ReLU(),
-                                       nn.Linear(cfg.color_hidden, cfg.color_hidden), nn.ReLU(),
+        self.color_mlp = nn.Sequential(nn.Linear(cfg.geo_features + view_dim, cfg.color_hidden),
+                                       nn.ReLU(inplace=True),
+                                       nn.Linear(cfg.color_hidden, cfg.color_hidden), nn.ReLU(inplace=True),
                                        nn.Linear(cfg.color_hidden, 3))
         self.background = render_cfg.background
         if self.background == "color":
             self.bg_color = nn.Parameter(torch.zeros(3))
         elif self.background == "dir":
-            self.bg_mlp = nn.Sequential(nn.Linear(dir_dim, 32), nn.ReLU(), nn.Linear(32, 3))
+            self.bg_mlp = nn.Sequential(nn.Linear(dir_dim, 32), nn.ReLU(inplace=True), nn.Linear(32, 3))
 
     def mlp_parameters(self):
         return [p for n, p in self.named_parameters() if not n.startswith("encoder.")]
@@ -67,16 +71,24 @@ class RadianceField(nn.Module):
         """g [P,3] grid coords -> sigma [P] (1/scene units)."""
         return self.geometry(g)[0]
 
-    def color(self, features: torch.Tensor, d: torch.Tensor) -> torch.Tensor:
-        """Geometry features [P,geo] and unit directions d [P,3] -> rgb [P,3] in [0,1]."""
+    def view_encoding(self, d: torch.Tensor) -> torch.Tensor:
+        """Unit directions d [R,3] -> the colour MLP's view input [R, view_dim] (encode_direction;
+        [R,0] with 0 frequencies). One per ray: the samples of a ray share it."""
         if self.cfg.dir_frequencies > 0:
-            features = torch.cat([features, encode_direction(d, self.cfg.dir_frequencies)], -1)
+            return encode_direction(d, self.cfg.dir_frequencies)
+        return d[:, :0]
+
+    def color(self, features: torch.Tensor, view: torch.Tensor) -> torch.Tensor:
+        """Geometry features [P,geo] and view encodings [P,view_dim] (view_encoding of the unit
+        directions) -> rgb [P,3] in [0,1]."""
+        if view.shape[1]:
+            features = torch.cat([features, view], -1)
         return torch.sigmoid(self.color_mlp(features))
 
-    def forward(self, g: torch.Tensor, d: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """g [P,3] grid coords, d [P,3] unit directions -> (sigma [P], rgb [P,3])."""
+    def forward(self, g: torch.Tensor, view: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """g [P,3] grid coords, view [P,view_dim] view encodings -> (sigma [P], rgb [P,3])."""
         sigma, features = self.geometry(g)
-        return sigma, self.color(features, d)
+        return sigma, self.color(features, view)
 
     def background_rgb(self, d: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
         """Colour [R,3] of what lies beyond the field along unit directions d [R,3]; with

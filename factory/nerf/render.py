@@ -83,7 +83,8 @@ def render_rays(model, origins: torch.Tensor, dirs: torch.Tensor, near: float, f
         mask = model.grid.occupied(g)                                # [R,S]
     else:
         mask = (g.abs() <= 1).all(-1)
-    sigma_s, rgb_s = model.field(g[mask], unit[:, None].expand_as(g)[mask])
+    view = model.field.view_encoding(unit)                           # [R,V]
+    sigma_s, rgb_s = model.field(g[mask], view[:, None].expand(-1, mask.shape[1], -1)[mask])
     sigma = torch.zeros(mask.shape, device=g.device, dtype=sigma_s.dtype).masked_scatter(mask, sigma_s)
     rgb = torch.zeros((*mask.shape, 3), device=g.device, dtype=rgb_s.dtype).masked_scatter(mask[..., None], rgb_s)
     alpha = 1 - torch.exp(-sigma * dt * length)                      # [R,S]
@@ -110,7 +111,7 @@ def distortion_loss(weights: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
 def _in_batches(fn, batch: int, *xs: torch.Tensor):
     """fn applied to `batch` rows of xs [P,...] at a time -> its outputs concatenated (a tuple
     when fn returns one): the field's intermediates ([batch, hidden]) then stay in the CPU's
-    cache, which made a 262144-point evaluation twice as fast per point in 32768-point batches."""
+    cache (per point, 262144-point batches took 1.5-2x as long as 8192-32768-point ones)."""
     parts = [fn(*rows) for rows in zip(*(x.split(batch) for x in xs))]
     if isinstance(parts[0], tuple):
         return tuple(torch.cat(p) for p in zip(*parts))
@@ -119,28 +120,34 @@ def _in_batches(fn, batch: int, *xs: torch.Tensor):
 
 @torch.inference_mode()
 def march_rays(model, origins: torch.Tensor, dirs: torch.Tensor, near: float, far: float,
-               use_grid: bool = True, segment: int = 32, min_transmittance: float = 1e-4,
-               min_weight: float = 1e-5, batch: int = 32768) -> dict:
+               use_grid: bool = True, segment: int = 8, block: int = 32768, min_transmittance: float = 1e-4,
+               min_weight: float = 1e-5, batch: int = 16384) -> dict:
     """Inference rendering (no grad) with early ray termination: the bin-centre samples and
-    quadrature of render_rays(perturb=False), evaluated front to back `segment` samples at a
-    time, only for rays whose transmittance is still above `min_transmittance`; the colour
-    MLP runs only at samples of weight above `min_weight`. So the result equals render_rays up
-    to the skipped weight (< min_transmittance + S * min_weight per ray). origins, dirs [R,3]
-    (dirs with camera z = 1) -> rgb [R,3], depth [R] (z-depth), ao [R], "evaluated" (density
-    evaluations)."""
+    quadrature of render_rays(perturb=False), evaluated front to back a few samples per ray at a
+    time, only for rays whose transmittance is still above `min_transmittance`; the colour MLP
+    runs only at samples of weight above `min_weight`. So the result equals render_rays up to
+    the skipped weight (< min_transmittance + S * min_weight per ray). A step takes `segment`
+    samples of every marching ray, or more once few rays remain, so that it covers at least
+    `block` samples: short steps waste few evaluations behind a ray's last visible sample, and
+    the per-step overhead stays small next to the step. origins, dirs [R,3] (dirs with camera
+    z = 1) -> rgb [R,3], depth [R] (z-depth), ao [R], "evaluated" (density evaluations)."""
     cfg = model.config.render
     t_far = far_bound(far, cfg)
     n, dev = len(origins), origins.device
     t, dt, _ = sample_depths(1, near, t_far, cfg, False, dev)          # [1,S]: the same for every ray
     length = dirs.norm(dim=-1)                                         # [R]
     unit = dirs / length[:, None]
+    view = model.field.view_encoding(unit)                             # [R,V]
     ao, depth, color = torch.zeros(n, device=dev), torch.zeros(n, device=dev), torch.zeros(n, 3, device=dev)
     # the rays still marching, compacted: their index, origin, direction, length, transmittance
     alive, o, d, ln, trans = torch.arange(n, device=dev), origins, dirs, length, torch.ones(n, device=dev)
     evaluated = 0
     with_grid = use_grid and model.config.occupancy.enabled
-    for s0 in range(0, t.shape[1], segment):
-        ts, dts = t[:, s0:s0 + segment], dt[:, s0:s0 + segment]        # [1,s]
+    s0 = 0
+    while s0 < t.shape[1]:
+        s1 = min(t.shape[1], s0 + max(segment, -(-block // len(alive))))
+        ts, dts = t[:, s0:s1], dt[:, s0:s1]                            # [1,s]
+        s0 = s1
         g = to_grid(o[:, None] + ts[..., None] * d[:, None], cfg.bound, cfg.contraction)   # [A,s,3]
         mask = model.grid.occupied(g) if with_grid else (g.abs() <= 1).all(-1)            # [A,s]
         flat = mask.view(-1).nonzero().squeeze(1)                      # [M] evaluated samples
@@ -155,10 +162,9 @@ def march_rays(model, origins: torch.Tensor, dirs: torch.Tensor, near: float, fa
         ray_s = flat // mask.shape[1]                                   # [M] ray (index into alive)
         w_s = w.view(-1).index_select(0, flat)
         shade = (w_s > min_weight).nonzero().squeeze(1)
-        ray_shade = ray_s.index_select(0, shade)
-        rgb = _in_batches(model.field.color, batch, features.index_select(0, shade),
-                          unit.index_select(0, alive.index_select(0, ray_shade)))
-        color.index_add_(0, alive.index_select(0, ray_shade), w_s.index_select(0, shade)[:, None] * rgb)
+        ray_shade = alive.index_select(0, ray_s.index_select(0, shade))  # [m] ray (index into the input)
+        rgb = _in_batches(model.field.color, batch, features.index_select(0, shade), view.index_select(0, ray_shade))
+        color.index_add_(0, ray_shade, w_s.index_select(0, shade)[:, None] * rgb)
         ao.index_add_(0, alive, w.sum(1))
         depth.index_add_(0, alive, (w * ts).sum(1))
         trans = trans * torch.exp(-before[:, -1])
