@@ -22,8 +22,8 @@ end]}), first the untrained network (the floor); a markdown table of every run o
 end, with the baseline's spread over its seeds.
 
     OMP_NUM_THREADS=1 NSF_TORCH_THREADS=1 .venv/bin/python benchmarks/recipe.py \\
-        --buffer nsf-demo/workspace/buffers/demo [--seconds 150] [--seeds 0,1] [--vary lr=1e-3 ...] \\
-        [--subsets 16,48,117]
+        [--buffer nsf-demo/workspace/buffers/demo] [--seconds 150] [--seeds 0,1] [--vary lr=1e-3 ...] \\
+        [--subsets 16,48,117] [--quick]
 """
 from __future__ import annotations
 
@@ -133,8 +133,8 @@ def table(entries: list[dict], datasets: list[str]) -> str:
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--buffer", type=Path, required=True,
-                        help="the fixed buffer (copied; e.g. WORKSPACE/buffers/demo)")
+    parser.add_argument("--buffer", type=Path, default=ROOT / "nsf-demo" / "workspace" / "buffers" / "demo",
+                        help="the fixed buffer, copied (default: the one `make demo` leaves)")
     parser.add_argument("--job", type=Path, default=ROOT / "configs" / "job-demo.yaml",
                         help="job YAML whose learner section is the baseline")
     parser.add_argument("--seconds", type=float, default=150.0, help="training budget per run (seconds of steps)")
@@ -148,7 +148,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         help="steps of each subset run (0: as many as the first baseline run did)")
     parser.add_argument("--eval-scale", type=float, default=0.5)
     parser.add_argument("--middlebury-limit", type=int, default=10, help="first N Middlebury pairs")
+    parser.add_argument("--quick", action="store_true",
+                        help="a smoke run: 3 s budgets, one seed, one change, a subset of 4, tiny evaluation")
     args = parser.parse_args(argv)
+    if args.quick:
+        args.seconds, args.seeds, args.vary, args.subsets = 3.0, [0], ["crop=[64,128]"], [4]
+        args.eval_scale, args.middlebury_limit = 0.2, 1
     if args.vary is None:
         args.vary = list(VARY)
     if not args.seeds or any(n < 1 for n in args.subsets) or args.subset_steps < 0 or args.seconds <= 0:
