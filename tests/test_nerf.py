@@ -209,6 +209,33 @@ def test_early_ray_termination_matches_the_full_quadrature(fitted_room):
     assert marched["evaluated"] < 0.8 * full["evaluated"]             # a closed room: rays stop at the walls
 
 
+@pytest.mark.parametrize("space", ["procedural", "forward"])
+def test_marching_matches_the_full_quadrature_within_its_tolerance(space):
+    """march_rays, in steps that lengthen as rays stop, against render_rays on every sample: an
+    unfitted field dense enough (density_bias 3) to stop a ray within a few tenths of a scene
+    unit, with a view-dependent colour, behind an occupancy grid holding a ball, so that the
+    rays through the ball stop and the others march on; contracted space (forward) and a
+    bounded cube (procedural)."""
+    torch.manual_seed(0)
+    model = NerfModel(resolve_space(tiny("mlp.density_bias=3.0", "mlp.dir_frequencies=2"), space)[0], 0.5, 4.0)
+    model.grid.refresh(lambda g: torch.where(g.norm(dim=-1) < 0.5, 100.0, 0.0), model.render_step())
+    K = torch.tensor([[40.0, 0, 16.0], [0, 40.0, 12.0], [0, 0, 1]])
+    cfw = torch.tensor([[1.0, 0, 0, 0.1], [0, 1, 0, -0.05], [0, 0, 1, 2.5]])
+    o, d = image_rays(K, cfw, 24, 32)
+    with torch.no_grad():
+        full = render_rays(model, o, d, 0.5, 4.0)
+    marched = march_rays(model, o, d, 0.5, 4.0, segment=4, block=512)
+    samples = full["weights"].shape[1]
+    tolerance = 1e-4 + samples * 1e-5                            # min_transmittance + S * min_weight
+    assert (marched["rgb"] - full["rgb"]).abs().max() < tolerance
+    assert (marched["ao"] - full["ao"]).abs().max() < tolerance
+    t_far = 1000.0 if space == "forward" else 4.0
+    assert (marched["depth"] - full["depth"]).abs().max() < tolerance * t_far
+    stops = (full["weights"].cumsum(1) < 1 - 1e-4).sum(1)         # samples before each ray is opaque
+    assert (stops < samples).float().mean() > 0.05 and (stops == samples).float().mean() > 0.05
+    assert marched["evaluated"] < 0.8 * full["evaluated"]
+
+
 def test_occupancy_grid_forgets_density_that_is_gone():
     """Every update decays all cells, so cells whose density vanished become empty; refresh
     marks exactly the cells that hold density now."""
