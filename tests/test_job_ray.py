@@ -27,6 +27,7 @@ from pathlib import Path
 
 import pytest
 
+from conftest import REAL, REAL_SMALL, require_data, sets
 from nsf.cli import main
 
 pytestmark = [pytest.mark.ray, pytest.mark.slow]
@@ -42,10 +43,6 @@ SMALL = ["synth.width=64", "synth.height=48", "synth.views=6", f"buffer.capacity
          "workers.num_cpus=0.25", "workers.resources.head=1", "learner.crop=[48,64]", "learner.steps=1000",
          "learner.checkpoint_every=10", "learner.image_every=0", "runtime.learner_num_cpus=0.5",
          "runtime.status_every=2", "runtime.verify_batches=true"]
-
-
-def sets(items: list[str]) -> list[str]:
-    return [arg for item in items for arg in ("--set", item)]
 
 
 def free_port() -> int:
@@ -323,6 +320,27 @@ def test_ray_job_submit_runs_the_job(cluster, namespace, tmp_path):
     assert "nsf run: finished at step 6/6" in out
     assert any(line.startswith("nsf run: step ") for line in out.splitlines())   # learner steps in the job logs
     assert (ws / "runs" / "tiny" / "checkpoints" / "step_0000006.pt").is_file()
+
+
+@pytest.mark.timeout(2400)
+def test_the_real_job_trains_on_real_captures_on_ray(cluster, namespace, tmp_path, capsys):
+    """configs/job-real.yaml made small (conftest.REAL_SMALL: fern and fountain-P11, tiny NeRFs)
+    on the cluster: the driver adds and fits both captures, a worker actor per capture renders
+    them, the learner actor trains on both."""
+    for name in ("fern", "fountain-P11"):
+        require_data("scenes", name)
+    ws = tmp_path / "ws"
+    result = subprocess.run([sys.executable, "-m", "nsf", "run", str(REAL), "--address", cluster["address"],
+                             "--workspace", str(ws), *sets(REAL_SMALL), "--set", f"runtime.namespace={namespace}",
+                             "--set", "workers.num_cpus=0.5", "--set", "runtime.learner_num_cpus=0.5"],
+                            cwd=ROOT, capture_output=True, text=True, timeout=2000,
+                            env=dict(os.environ, OMP_NUM_THREADS="1"))
+    out = result.stdout + result.stderr
+    assert result.returncode == 0, out[-3000:]
+    assert "nsf run: finished at step 3/3" in out, out[-3000:]
+    assert main(["stats", str(ws / "buffers" / "real"), "--json"]) == 0
+    scenes = json.loads(capsys.readouterr().out)["scenes"]
+    assert set(scenes) == {"fern", "fountain-P11"} and all(s["count"] >= 1 for s in scenes.values()), scenes
 
 
 def test_a_wrong_token_is_refused_with_a_one_line_error(cluster):

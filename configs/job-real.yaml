@@ -1,0 +1,50 @@
+# The streaming job on the six real captures of ../shared/data/scenes (paths relative to the
+# folder `nsf run` is started in: the repository root): fern (LLFF, forward-facing), fox (video
+# frames with transforms.json) and four Strecha scenes with their ground-truth cameras. Each is
+# added (`nsf scene add`: the capture kind is read off its poses) and fitted (cpu preset; the
+# space model follows the kind) on first use, then rendered into one buffer for the tiny
+# RAFT-Stereo with the full NS loss. `nsf run configs/job-real.yaml --local` in one process;
+# without --local on Ray (one scene worker per capture). Sizes in pixels; crop is (height, width).
+name: real
+scenes: ["fern=../shared/data/scenes/fern", "fox=../shared/data/scenes/fox",
+         "fountain-P11=../shared/data/scenes/fountain-P11", "entry-P10=../shared/data/scenes/entry-P10",
+         "castle-P19=../shared/data/scenes/castle-P19", "castle-P30=../shared/data/scenes/castle-P30"]
+nerf:
+  preset: cpu
+  fit: {steps: 3000, max_seconds: 300.0, samples_per_batch: 32768}
+  render: {samples: 64, render_samples: 128}
+buffer:
+  capacity: 240
+  height: 112
+  width: 224
+  min_fill: 12
+  sampler: scene_balanced
+  samples_per_insert: 16.0
+  spi_error_margin: 64.0
+  lease_seconds: 300.0
+  snapshot_seconds: 30.0
+workers:
+  per_scene: 1
+  num_cpus: 1.0
+  renderer: nerf
+  seed: 0
+  triplets:
+    preset: default
+    disparity_range: [3.0, 28.0]
+    min_ao_fraction: 0.3
+learner:
+  preset: tiny
+  crop: [96, 192]
+  steps: 100000        # a cap: runtime.max_seconds ends the run
+  lr: 2.0e-3
+  seed: 0
+  checkpoint_every: 180
+  log_every: 10
+  image_every: 200
+  loss_row: I
+  augment: {eraser_size: [12, 24]}
+runtime:
+  mode: local
+  render_per_step: 0
+  max_seconds: 1800.0
+  status_every: 60.0
