@@ -165,6 +165,11 @@ def test_bad_model_inputs_are_one_line_errors():
         model(*_pair(b=1, h=60, w=128))
     with pytest.raises(LearnerError, match=r"\[B,3,H,W\]"):
         model(torch.zeros(1, 3, 64, 128), torch.zeros(1, 3, 64, 136))
+    # 1/8 grid, 4 correlation levels: 56 px leave the last level no column, 64 px are enough
+    with pytest.raises(LearnerError, match="width 56 px is too small for this network: its 4-level correlation "
+                                           "pyramid needs at least 64 px"):
+        model(*_pair(b=1, h=32, w=56))
+    assert model(*_pair(b=1, h=32, w=64))[-1].shape == (1, 1, 32, 64)
 
 
 def test_checkpoint_round_trip_gives_identical_outputs(tmp_path):

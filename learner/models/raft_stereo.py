@@ -105,6 +105,11 @@ class RAFTStereo(FreezableBatchNorm, nn.Module):
         if h % self.factor or w % self.factor:
             raise LearnerError(f"image size {w}x{h} (WIDTHxHEIGHT) is not a multiple of {self.factor}: pad the pair "
                                f"(e.g. to a multiple of 32) before calling the model")
+        # the correlation pyramid halves the coarse grid's width per level: its last level needs a column
+        narrowest = 2 ** self.config.n_downsample * 2 ** (self.config.corr_levels - 1)
+        if w < narrowest:
+            raise LearnerError(f"image width {w} px is too small for this network: its {self.config.corr_levels}-level "
+                               f"correlation pyramid needs at least {narrowest} px; use a wider crop or input")
 
     def _encode(self, left: torch.Tensor, right: torch.Tensor):
         """Normalised images -> (fmap1, fmap2, hidden list, context-gate list)."""
