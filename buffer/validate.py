@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from common.images import one_colour
+
 _AO_ONE = np.float16(1.0).view(np.uint16)  # bit patterns 0..0x3C00 are the float16 values 0..1
 _AO_NEGATIVE_ZERO = np.float16(-0.0).view(np.uint16)
 
@@ -37,14 +39,6 @@ def _pixels(count: int, what: str) -> str:
     return f"{count} {what} pixel{'' if count == 1 else 's'}"
 
 
-def _flat(image: np.ndarray) -> bool:
-    """Every pixel of `image` (uint8 [H,W,3]) the same colour; the first row decides most."""
-    if not (image[0] == image[0, 0]).all():
-        return False
-    flat = image.reshape(-1)  # [H*W*3]
-    return bool((flat[3:] == flat[:-3]).all())
-
-
 def content_problem(arrays: dict) -> tuple[str, str] | None:
     """(reason, detail) of the first bad value in a record of the buffer's layout, else None."""
     disparity = arrays["disparity"]
@@ -62,6 +56,6 @@ def content_problem(arrays: dict) -> tuple[str, str] | None:
         if bad.any():
             return "ao_out_of_range", f"ao has {_pixels(np.count_nonzero(bad), 'out-of-range')} (outside [0, 1], or NaN)"
     for name in ("left", "center", "right"):
-        if _flat(arrays[name]):
+        if one_colour(arrays[name]):
             return "flat_image", f"image '{name}' is all one colour {arrays[name][0, 0].tolist()}"
     return None

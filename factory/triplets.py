@@ -23,11 +23,13 @@ import cv2
 import numpy as np
 import torch
 
+from common.images import one_colour
 from factory.scene import Scene
 
 REJECT_NON_FINITE = "non_finite"
 REJECT_LOW_AO = "low_ao"
 REJECT_PHOTOMETRIC = "photometric"
+REJECT_FLAT = "flat_image"          # a view all one colour (the buffer refuses those too)
 
 
 @dataclass
@@ -59,7 +61,8 @@ class TripletConfig:
     random_crop: the height x width window is placed uniformly in the scaled frame (whole
       pixels); otherwise centred.
     ao_threshold, min_ao_fraction: the quality gate keeps a triplet only when all values are
-      finite and at least ``min_ao_fraction`` of the center pixels have AO >= ``ao_threshold``.
+      finite, no view is all one colour (an unfitted NeRF's; the buffer would refuse it), and
+      at least ``min_ao_fraction`` of the center pixels have AO >= ``ao_threshold``.
     max_warp_ratio: and only when each side view, warped to the center by the rendered
       disparity, explains the center: its warp error on those pixels is at most this fraction
       of the error without any shift (factory.consistency.warp_ratios; 0, the default, = no
@@ -308,6 +311,8 @@ def sample_triplet(renderer, scene: Scene, rng: np.random.Generator,
     if reason:
         return None, reason
     record = triplet_record(views, K, pose, baseline, scene.name, renderer.version, time.perf_counter() - start)
+    if any(one_colour(record[view]) for view in ("left", "center", "right")):
+        return None, REJECT_FLAT
     return (None, REJECT_PHOTOMETRIC) if photometric_reject(record, config) else (record, None)
 
 

@@ -11,7 +11,7 @@ from buffer import BufferConfig, Coordinator, CoordinatorClient, CoordinatorServ
 from buffer.check import token_record
 from buffer.reader import read_valid
 from buffer.store import ARRAYS, checksum, decode_row, encode_row
-from factory.synth import SynthRenderer, make_scene
+from factory.synth import make_scene
 from factory.triplets import TripletConfig
 from factory.worker import SceneWorker
 from nsf.cli import main
@@ -112,35 +112,37 @@ def test_rejections_counted_per_scene_and_reason_across_a_served_coordinator(tmp
     assert {("hall", "flat_image", "2"), ("hall", "nan_disparity", "1"), ("yard", "ao_out_of_range", "1")} <= rows
 
 
-class _BlankingRenderer:
-    """The real exact renderer of a scene, whose renders on the chosen calls see one flat grey
-    (a NeRF looking at nothing): the factory's gate passes them, the buffer must not."""
+class _BlankingWorker:
+    """A real scene worker whose triplets on the chosen calls have their left view blanked to
+    one grey after the factory's gate passed them (damage between render and write): the
+    buffer must refuse those."""
 
-    def __init__(self, root, blank_calls: set[int]) -> None:
-        self.inner = SynthRenderer.from_scene(root)
-        self.version = "blanking"
+    def __init__(self, worker: SceneWorker, blank_calls: set[int]) -> None:
+        self.worker = worker
         self.blank_calls = blank_calls
         self.calls = 0
 
-    def render_views(self, K, cam_from_world, height, width):
-        out = self.inner.render_views(K, cam_from_world, height, width)
+    def next_triplet(self) -> dict:
+        record = self.worker.next_triplet()
         if self.calls in self.blank_calls:
-            out["rgb"][:] = 0.5
+            record["left"][:] = 128
         self.calls += 1
-        return out
+        return record
+
+    def stats(self) -> dict:
+        return self.worker.stats()
 
 
 def test_the_job_producer_drops_a_rejected_triplet_and_goes_on(tmp_path, capsys):
     root = tmp_path / "scenes" / "fwd"
     make_scene(root, "fwd", layout="forward", n_views=5, width=40, height=32, seed=1)
     triplets = TripletConfig(height=24, width=32, disparity_range=(2.0, 6.0))
-    renderer = _BlankingRenderer(root, blank_calls={2, 3})  # center, then the sides, of the 2nd triplet
-    worker = SceneWorker(root, triplets, renderer=renderer, seed=0)
+    worker = _BlankingWorker(SceneWorker(root, triplets, seed=0, renderer="exact"), blank_calls={1})   # the 2nd
     hub = JobHub(BufferConfig(url=str(tmp_path / "buf"), capacity=6, height=24, width=32, min_fill=1), {})
     try:
         hub.register_worker("fwd#0", "fwd", {})
         producer = Producer(hub, {"fwd#0": worker})
-        assert producer.produce(3) == 2 and producer.pending is None and renderer.calls == 6
+        assert producer.produce(3) == 2 and producer.pending is None and worker.calls == 3
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and "flat_image" in err[0] and "'fwd'" in err[0]
         stats = hub.buffer.stats()

@@ -21,7 +21,8 @@ def scene_root(tmp_path_factory):
 
 class FaultyRenderer:
     """The real exact renderer whose outputs are damaged on chosen calls (a NeRF that
-    diverged to NaN, or looks at empty space): call index -> "nan" | "empty"."""
+    diverged to NaN, looks at empty space, or is not fitted yet and renders one grey colour):
+    call index -> "nan" | "empty" | "flat"."""
 
     def __init__(self, root, faults: dict[int, str]):
         self.inner = SynthRenderer.from_scene(root)
@@ -37,6 +38,8 @@ class FaultyRenderer:
             out["depth"][0, 0, 0] = float("nan")
         elif fault == "empty":
             out["ao"][:] = 0.0
+        elif fault == "flat":
+            out["rgb"][:] = 0.5
         return out
 
 
@@ -118,6 +121,11 @@ def test_a_renderer_that_always_fails_the_gate_is_an_error(scene_root):
     with pytest.raises(FactoryError, match=r"4 renders in a row failed the quality gate \(low_ao: 4\)"):
         worker.next_triplet()
     assert worker.stats()["rejected"] == {"low_ao": 4} and worker.stats()["rendered"] == 0
+    # a NeRF that renders one colour everywhere stops its worker too (the buffer refuses such views)
+    config = TripletConfig(height=16, width=20, max_attempts=4, baseline_mode="paper", baselines=[0.05])
+    worker = SceneWorker(scene_root, config, renderer=FaultyRenderer(scene_root, {"always": "flat"}))
+    with pytest.raises(FactoryError, match=r"4 renders in a row failed the quality gate \(flat_image: 4\)"):
+        worker.next_triplet()
 
 
 def test_unknown_renderer_and_missing_scene_are_clear_errors(scene_root, tmp_path):
