@@ -124,6 +124,8 @@ class LocalRuntime:
 
     def report(self, figures: dict, wait: bool = False) -> None:  # noqa: ARG002 - a plain call: always waits
         self.hub.report_learner(figures)
+        for worker_id, worker in self.workers.items():   # idle between renders in this process, not gone
+            self.hub.heartbeat(worker_id, worker.stats())
 
     def job_stats(self) -> dict:
         return self.hub.job_stats()
