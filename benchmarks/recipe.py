@@ -7,8 +7,8 @@ scratch on a copy of `--buffer`, then scores it on Motorcycle and the first `--m
 Middlebury 2001-2006 pairs at `--eval-scale` of their resolution (ablation.scores). The runs:
 - baseline: the job's learner as it is, once per `--seeds` (their spread is the seed noise);
 - one row per `--vary KEY=VALUE` (a TrainConfig key, `nsf train --set` syntax, e.g.
-  lr=1e-3, crop=[64,128], iters=12, batch_size=4): the baseline at the first seed with that
-  one value changed.
+  lr=0.001, crop=[64,128], iters=12, batch_size=4; YAML reads 1e-3 as a string, write 0.001
+  or 1.0e-3): the baseline at the first seed with that one value changed.
   These train for `--seconds` of steps, the one-cycle lr spanning that budget (as the demo's
   runtime.max_seconds does), so a cheaper step buys more steps;
 - subset=N per `--subsets`: the baseline on a fixed set of N of the buffer's triplets (taken
@@ -22,7 +22,7 @@ end]}), first the untrained network (the floor); a markdown table of every run o
 end, with the baseline's spread over its seeds.
 
     OMP_NUM_THREADS=1 NSF_TORCH_THREADS=1 .venv/bin/python benchmarks/recipe.py \\
-        [--buffer nsf-demo/workspace/buffers/demo] [--seconds 150] [--seeds 0,1] [--vary lr=1e-3 ...] \\
+        [--buffer nsf-demo/workspace/buffers/demo] [--seconds 150] [--seeds 0,1] [--vary lr=0.001 ...] \\
         [--subsets 16,48,117] [--quick]
 """
 from __future__ import annotations
@@ -48,7 +48,7 @@ from learner.models import build_model  # noqa: E402
 from nsf.demo import DemoConfig, eval_datasets  # noqa: E402
 from nsf.jobconfig import load_job  # noqa: E402
 
-VARY = ("lr=1e-3", "lr=4e-3", "crop=[64,128]", "iters=6", "iters=12", "batch_size=1", "batch_size=4")
+VARY = ("lr=0.001", "lr=0.004", "crop=[64,128]", "iters=6", "iters=12", "batch_size=1", "batch_size=4")
 
 
 @dataclass(frozen=True)
@@ -167,6 +167,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 def main() -> None:
     args = parse_args()
+    for run in args.runs:                                     # a bad override fails here, before any training
+        learner_config(args.job, run.overrides, None)
     datasets = eval_datasets(DemoConfig(middlebury_limit=args.middlebury_limit))
     entries = []
     with tempfile.TemporaryDirectory(prefix="nsf-recipe-") as tmp:

@@ -22,8 +22,8 @@ def _recipe():
 def test_default_grid_is_a_baseline_per_seed_then_one_change_each_then_the_subsets():
     recipe = _recipe()
     args = recipe.parse_args(["--buffer", "b"])
-    assert [r.name for r in args.runs] == ["baseline seed 0", "baseline seed 1", "lr=1e-3", "lr=4e-3", "crop=[64,128]",
-                                           "iters=6", "iters=12", "batch_size=1", "batch_size=4",
+    assert [r.name for r in args.runs] == ["baseline seed 0", "baseline seed 1", "lr=0.001", "lr=0.004",
+                                           "crop=[64,128]", "iters=6", "iters=12", "batch_size=1", "batch_size=4",
                                            "subset=16", "subset=48", "subset=117"]
     assert args.runs[1].overrides == ("seed=1",) and args.runs[4].overrides == ("seed=0", "crop=[64,128]")
     assert [r.subset for r in args.runs[-3:]] == [16, 48, 117] and args.runs[0].subset is None
@@ -46,6 +46,9 @@ def test_a_run_is_the_demo_learner_with_its_overrides_and_logging_trimmed():
     assert (changed.seed, changed.crop, changed.batch_size) == (1, (64, 128), 4)
     assert (changed.steps, changed.checkpoint_every) == (150, 150)
     assert changed.lr == base.lr and changed.iters == base.iters
+    configs = [recipe.learner_config(job, run.overrides, None) for run in recipe.parse_args([]).runs]
+    assert [c.lr for c in configs[2:4]] == [0.001, 0.004]                  # every default change is a valid config
+    assert [(c.iters, c.batch_size) for c in configs[5:9]] == [(6, 2), (12, 2), (8, 1), (8, 4)]
 
 
 @pytest.mark.parametrize("argv, message", [
