@@ -100,7 +100,7 @@ def rays_per_second(renderer, scene: Scene, device: str) -> dict:
 
 REAL_SCENES = ("fern", "fox", "fountain-P11", "entry-P10", "castle-P19", "castle-P30")
 SHEET_TRIPLETS, SHEET_HW = 4, (96, 192)      # (height, width): 4 small triplets a sheet
-SHEET_MAX_BYTES = 300_000       # a contact sheet above this is re-encoded with a 256-colour palette
+SHEET_MAX_BYTES = 300_000       # a contact sheet above this is re-encoded with a 256-colour palette, dithered
 
 
 def add_real(name: str, work: Path) -> tuple[Path | None, dict]:
@@ -154,15 +154,16 @@ def gated_triplets(root: Path, renderer, height: int, width: int, count: int, se
 def contact_sheet(name: str, records: list[dict], folder: Path) -> dict:
     """One PNG of the triplets (nsf.report.triplet_figure: a row per triplet of left, center,
     right, disparity, AO) at folder/NAME.png, re-encoded with a 256-colour palette when larger
-    than SHEET_MAX_BYTES -> {"path", "bytes"}."""
+    than SHEET_MAX_BYTES -> {"path", "bytes"}. The palette is dithered (Floyd-Steinberg): a plain
+    palette turns smooth disparity ramps into bands that look like depth edges."""
     from PIL import Image
     from nsf.report import triplet_figure
     folder.mkdir(parents=True, exist_ok=True)
     path = triplet_figure({f"{name} #{i + 1}": [r] for i, r in enumerate(records)}, folder / f"{name}.png")
     if path.stat().st_size > SHEET_MAX_BYTES:
         with Image.open(path) as image:
-            small = image.convert("RGB").quantize(256)
-        small.save(path, optimize=True)
+            rgb = image.convert("RGB")
+        rgb.quantize(palette=rgb.quantize(256), dither=Image.Dither.FLOYDSTEINBERG).save(path, optimize=True)
     return {"path": str(path), "bytes": path.stat().st_size}
 
 
