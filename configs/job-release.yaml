@@ -1,5 +1,5 @@
 # The recipe of the shipped model (models/ns-tiny.pt, card in models/README.md): the demo's job
-# (configs/job-demo.yaml) on six procedural scenes (each layout with two seeds) for 80 minutes of
+# (configs/job-demo.yaml) on six procedural scenes (each layout with two seeds) for 50 minutes of
 # training, within 2 hours of wall time on 2 CPU cores. Resumable: after any interruption,
 # `nsf run configs/job-release.yaml --local --resume` continues from the newest checkpoint with the
 # same buffer, and the time budget (runtime.max_seconds, summed step time) and its one-cycle lr
@@ -48,5 +48,5 @@ learner:
 runtime:
   mode: local
   render_per_step: 0
-  max_seconds: 4800.0
+  max_seconds: 3000.0
   status_every: 60.0
