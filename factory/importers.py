@@ -1,4 +1,5 @@
-"""Posed captures -> Scene: COLMAP models (also SfM's output), transforms.json and LLFF folders.
+"""Posed captures -> Scene: COLMAP models (also SfM's output), transforms.json, LLFF folders and
+cameras.json folders of known cameras.
 
 Every importer writes ``root/images/`` (PINHOLE: distortion removed) and ``root/scene.json``
 with OpenCV ``cam_from_world`` in normalized scene units (see factory.scene). Source axis
@@ -9,6 +10,10 @@ conventions are converted here and nowhere else:
 - LLFF ``poses_bounds.npy`` [N,17]: ``[R | t | hwf]`` (3x5, row-major) + (near, far); R's
   columns are the camera's down, right, back axes, so OpenCV camera-to-world is
   ``[R[:,1], R[:,0], -R[:,2]]``; hwf is for the full-resolution photos.
+- cameras.json (known cameras, e.g. the Strecha benchmark's ground truth): per image ``K``,
+  ``R_cam_to_world`` (its columns are the camera's x right, y down, z forward axes in the
+  world) and the centre ``C``, in pixels of the stored image with the origin at its top-left
+  corner; ``x_cam = R^T (X - C)``, so ``cam_from_world = [R^T | -R^T C]``.
 """
 from __future__ import annotations
 
@@ -24,6 +29,7 @@ import pycolmap
 from factory.errors import FactoryError
 from factory.images import IMAGE_SUFFIXES, downscale_image, evenly_spaced, read_image, store_image
 from factory.scene import Frame, Scene, normalize
+from factory.triangulate import triangulate_views
 
 PINHOLE_MODELS = ("PINHOLE", "SIMPLE_PINHOLE")
 MODEL_FILES = ("cameras", "images")
@@ -253,3 +259,60 @@ def import_llff(folder: Path, root: Path, name: str, downscale: int = 1, max_ima
     bounds = data[:, 15:17]
     return assemble_scene(root, name, views, downscale=downscale,
                           depth_range=(float(bounds[:, 0].min()), float(bounds[:, 1].max())))
+
+
+# -- cameras.json -------------------------------------------------------------------------------
+CAMERA_KEYS = ("image", "K", "R_cam_to_world", "C", "width", "height")
+
+
+def _known_camera(json_path: Path, i: int, cam) -> tuple[Path, np.ndarray, np.ndarray, tuple[int, int]]:
+    """cameras[i] of cameras.json -> (image path, K [3,3], cam_from_world [3,4], (width, height))."""
+    where = f"{json_path}: cameras[{i}]"
+    missing = [k for k in CAMERA_KEYS if k not in cam] if isinstance(cam, dict) else list(CAMERA_KEYS)
+    if missing:
+        raise FactoryError(f"{where} lacks {', '.join(missing)}; each camera needs {', '.join(CAMERA_KEYS)}")
+    try:
+        K = np.asarray(cam["K"], dtype=np.float64)
+        R = np.asarray(cam["R_cam_to_world"], dtype=np.float64)
+        C = np.asarray(cam["C"], dtype=np.float64)
+        size = (int(cam["width"]), int(cam["height"]))
+    except (TypeError, ValueError):
+        raise FactoryError(f"{where}: K, R_cam_to_world, C, width and height must be numbers") from None
+    if K.shape != (3, 3) or R.shape != (3, 3) or C.shape != (3,):
+        raise FactoryError(f"{where}: K {K.shape}, R_cam_to_world {R.shape}, C {C.shape}; expected 3x3, 3x3, 3")
+    if not (np.isfinite(K).all() and np.isfinite(R).all() and np.isfinite(C).all()):
+        raise FactoryError(f"{where}: K, R_cam_to_world or C holds a non-finite number")
+    if not np.allclose(R.T @ R, np.eye(3), atol=1e-3) or np.linalg.det(R) < 0:
+        raise FactoryError(f"{where}: R_cam_to_world is not a rotation (R^T R != I or det < 0)")
+    return json_path.parent / str(cam["image"]), K, np.concatenate([R.T, -(R.T @ C)[:, None]], axis=1), size
+
+
+def import_cameras(json_path: Path, root: Path, name: str, downscale: int = 1,
+                   max_images: int | None = None) -> Scene:
+    """Scene of a cameras.json of known cameras (module docstring); its sparse points, which
+    centre and scale the scene and set near/far, are triangulated from the images."""
+    try:
+        meta = json.loads(json_path.read_text())
+    except json.JSONDecodeError as e:
+        raise FactoryError(f"{json_path}: not valid JSON ({e.msg} at line {e.lineno})") from None
+    cameras = meta.get("cameras") if isinstance(meta, dict) else None
+    if not isinstance(cameras, list) or not cameras:
+        raise FactoryError(f"{json_path}: no \"cameras\" list of {{{', '.join(CAMERA_KEYS)}}} per image")
+    known = sorted((_known_camera(json_path, i, c) for i, c in enumerate(cameras)), key=lambda k: k[0].name)
+    missing = [k[0] for k in known if not k[0].is_file()]
+    if missing:
+        raise FactoryError(f"{json_path}: {len(missing)} of {len(known)} images missing (first: {missing[0]}); "
+                           f"\"image\" is relative to the folder of cameras.json")
+    views, grays = [], []
+    for i in evenly_spaced(len(known), max_images):
+        path, K, cam_from_world, (w, h) = known[i]
+        rgb = read_image(path)
+        if rgb is None:
+            raise FactoryError(f"{path}: cannot read image of {json_path.name} (missing or corrupt)")
+        if rgb.shape[:2] != (h, w):
+            raise FactoryError(f"{json_path}: {path.name} is {rgb.shape[1]}x{rgb.shape[0]} but its camera says "
+                               f"{w}x{h}; K must be in pixels of the stored image")
+        views.append(PosedImage(path=path, K=K, cam_from_world=cam_from_world))
+        grays.append(cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY))
+    points = triangulate_views(grays, np.stack([v.K for v in views]), np.stack([v.cam_from_world for v in views]))
+    return assemble_scene(root, name, views, downscale=downscale, points=points)

@@ -1,5 +1,6 @@
-"""A capture (image folder, video, transforms.json, LLFF folder or COLMAP model) -> a posed scene
-in a scenes folder, the one code path of `nsf scene add`, the job's capture entries and the demo.
+"""A capture (image folder, video, transforms.json, LLFF folder, cameras.json of known cameras or
+COLMAP model) -> a posed scene in a scenes folder, the one code path of `nsf scene add`, the
+job's capture entries and the demo.
 
 The scene is built in a hidden temporary folder next to the others (``.tmp-NAME-*``) and moved
 into ``SCENES/NAME`` only when complete, so a failed import leaves an existing scene as it was.
@@ -50,20 +51,24 @@ class AddedScene:
 
 
 def detect_kind(source: Path) -> str:
-    """Which kind of capture source is: images, video, transforms, llff or colmap."""
+    """Which kind of capture source is: images, video, transforms, llff, cameras or colmap."""
     if not source.exists():
         raise FactoryError(f"{source}: no such file or folder")
     if source.is_file():
+        if source.name == "cameras.json":
+            return "cameras"
         if source.suffix.lower() == ".json":
             return "transforms"
         if source.suffix.lower() in VIDEO_SUFFIXES:
             return "video"
-        raise FactoryError(f"{source}: not a video ({', '.join(VIDEO_SUFFIXES)}) nor a transforms.json; "
+        raise FactoryError(f"{source}: not a video ({', '.join(VIDEO_SUFFIXES)}), transforms.json or cameras.json; "
                            f"give a folder of images instead")
     if (source / "poses_bounds.npy").is_file():
         return "llff"
     if (source / "transforms.json").is_file():
         return "transforms"
+    if (source / "cameras.json").is_file():
+        return "cameras"
     if importers.find_model(source) is not None:
         return "colmap"
     return "images"
@@ -97,6 +102,9 @@ def _build(kind: str, source: Path, root: Path, name: str, options: ImportOption
         return importers.import_transforms(path, root, name, options.downscale, options.max_images), []
     if kind == "llff":
         return importers.import_llff(source, root, name, options.downscale, options.max_images), []
+    if kind == "cameras":
+        path = source if source.is_file() else source / "cameras.json"
+        return importers.import_cameras(path, root, name, options.downscale, options.max_images), []
     return importers.import_colmap(source, root, name, work, options.downscale), []
 
 

@@ -98,6 +98,22 @@ def test_transforms_with_missing_files(tmp_path, capsys):
     assert "57 of 67 frame images missing" in line
 
 
+def test_cameras_json_capture_and_its_errors(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        main(["scene", "add", "--help"])
+    assert "cameras.json of known cameras" in " ".join(capsys.readouterr().out.split())   # argparse wraps lines
+    fountain = require_data("scenes", "fountain-P11")
+    code, out, _ = _add(capsys, tmp_path / "ws", fountain, "--name", "f", "--max-images", 3)
+    assert code == 0 and "from cameras" in out and "3 images 768x512" in out
+    capture = tmp_path / "fountain"
+    shutil.copytree(fountain / "images", capture / "images")
+    meta = json.loads((fountain / "cameras.json").read_text())
+    del meta["cameras"][4]["R_cam_to_world"]
+    (capture / "cameras.json").write_text(json.dumps(meta))
+    line = _one_line_error(capsys, tmp_path / "ws", capture, "--name", "bad")
+    assert f"{capture / 'cameras.json'}: cameras[4] lacks R_cam_to_world" in line
+
+
 @pytest.mark.slow
 def test_image_folder_with_corrupt_non_image_and_unregistrable_files(tmp_path, capsys):
     fountain = require_data("scenes", "fountain-P11", "images")

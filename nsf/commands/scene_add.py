@@ -1,4 +1,5 @@
-"""`nsf scene add`: add a capture (image folder, video, transforms.json, LLFF folder or COLMAP model) as a posed scene.
+"""`nsf scene add`: add a capture (image folder, video, transforms.json, LLFF folder, cameras.json of
+known cameras or COLMAP model) as a posed scene.
 
 The work is `factory.scene_import.add_scene`: the scene is built in a hidden temporary folder
 next to the others and moved into ``WORKSPACE/scenes/NAME`` only when complete, so a failed add
@@ -8,13 +9,15 @@ from __future__ import annotations
 
 from pathlib import Path
 
-HELP = "add a capture (image folder, video, transforms.json, LLFF folder or COLMAP model) as a posed scene"
+HELP = ("add a capture (image folder, video, transforms.json, LLFF folder, cameras.json or COLMAP model) "
+        "as a posed scene")
 
 
 def add_arguments(parser) -> None:
     parser.add_argument("source", type=Path,
                         help="image folder, video file, transforms.json (or its folder), LLFF folder "
-                             "(poses_bounds.npy) or COLMAP sparse model folder")
+                             "(poses_bounds.npy), cameras.json of known cameras (or its folder: per image "
+                             "K, R_cam_to_world, C, width, height, OpenCV axes) or COLMAP sparse model folder")
     parser.add_argument("--name", required=True, help="scene name (folder WORKSPACE/scenes/NAME)")
     parser.add_argument("--downscale", type=int, metavar="K", help="divide image width and height by K (default 1)")
     parser.add_argument("--max-images", type=int, default=None, metavar="M",
