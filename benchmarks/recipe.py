@@ -141,7 +141,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--seeds", type=lambda s: [int(v) for v in s.split(",")], default=[0, 1],
                         help="comma-separated seeds of the baseline runs; the other runs use the first")
     parser.add_argument("--vary", action="append", default=None, metavar="KEY=VALUE",
-                        help=f"one run per change, repeatable (default: {' '.join(VARY)})")
+                        help=f"one run per change, repeatable; '' for none (default: {' '.join(VARY)})")
     parser.add_argument("--subsets", type=lambda s: [int(v) for v in s.split(",") if v], default=[16, 48, 117],
                         help="comma-separated triplet counts of the fixed-subset runs ('' for none)")
     parser.add_argument("--subset-steps", type=int, default=0,
@@ -154,8 +154,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     if args.quick:
         args.seconds, args.seeds, args.vary, args.subsets = 3.0, [0], ["crop=[64,128]"], [4]
         args.eval_scale, args.middlebury_limit = 0.2, 1
-    if args.vary is None:
-        args.vary = list(VARY)
+    args.vary = list(VARY) if args.vary is None else [v for v in args.vary if v]      # --vary '': none
     if not args.seeds or any(n < 1 for n in args.subsets) or args.subset_steps < 0 or args.seconds <= 0:
         parser.error("need a seed, subsets >= 1, --subset-steps >= 0 and --seconds > 0")
     try:

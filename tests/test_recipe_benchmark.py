@@ -30,6 +30,8 @@ def test_default_grid_is_a_baseline_per_seed_then_one_change_each_then_the_subse
     args = recipe.parse_args(["--buffer", "b", "--seeds", "3", "--vary", "iters=4", "--subsets", ""])
     assert [(r.name, r.overrides) for r in args.runs] == [("baseline seed 3", ("seed=3",)),
                                                           ("iters=4", ("seed=3", "iters=4"))]
+    args = recipe.parse_args(["--seeds", "0,1", "--vary", "", "--subsets", ""])     # the baselines alone
+    assert [r.name for r in args.runs] == ["baseline seed 0", "baseline seed 1"]
     args = recipe.parse_args(["--quick"])                                   # run_all.py --quick's smoke run
     assert [r.name for r in args.runs] == ["baseline seed 0", "crop=[64,128]", "subset=4"] and args.seconds == 3.0
     assert args.buffer.parts[-4:] == ("nsf-demo", "workspace", "buffers", "demo")
