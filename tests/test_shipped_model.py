@@ -1,0 +1,38 @@
+"""The shipped model (models/ns-tiny.pt, card models/README.md): weights only and small, named by
+`--model ns-tiny` in nsf eval / predict / export, and better than the untrained network of its
+preset on the real Motorcycle pair."""
+from __future__ import annotations
+
+import json
+
+import torch
+
+from learner.datasets import open_dataset
+from learner.evaluate import evaluate, make_predictor
+from learner.models import build_model, load_checkpoint, save_checkpoint
+from nsf.cli import main
+from nsf.modelref import SHIPPED, resolve_model
+
+SCALE = 0.25      # Motorcycle at 185x125: a fast test
+
+
+def test_the_shipped_model_is_weights_only_small_and_has_a_card(tmp_path):
+    path = resolve_model("ns-tiny", tmp_path)
+    assert path == SHIPPED / "ns-tiny.pt" and path.stat().st_size <= 5_000_000
+    info = torch.load(path, weights_only=True)["info"]
+    assert not {"optimizer", "scheduler", "rng"} & set(info), sorted(info)
+    model, _ = load_checkpoint(path)
+    assert model.preset == "tiny"
+    assert "ns-tiny" in (SHIPPED / "README.md").read_text()
+
+
+def test_nsf_eval_by_name_beats_the_untrained_network_on_motorcycle(tmp_path, capsys):
+    out = tmp_path / "shipped.json"
+    assert main(["eval", "--model", "ns-tiny", "--dataset", "motorcycle", "--scale", str(SCALE),
+                 "--json", str(out)]) == 0
+    shipped = json.loads(out.read_text())["all"]
+    torch.manual_seed(0)                               # the untrained network the Learner would start from
+    untrained_path = save_checkpoint(tmp_path / "untrained.pt", build_model("tiny"))
+    untrained = evaluate(make_predictor(model_path=untrained_path)[0], open_dataset("motorcycle"),
+                         scale=SCALE)["all"]
+    assert shipped["bad2"] < untrained["bad2"] - 20 and shipped["epe"] < untrained["epe"] / 2, (shipped, untrained)
