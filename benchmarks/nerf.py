@@ -11,7 +11,7 @@
 
 --real instead fits each of the six real captures of ../shared/data/scenes (or --scenes) for a
 wall budget: the capture added as `nsf scene add` adds it (factory.scene_import; the Strecha
-scenes are posed by SfM from their photos), the cpu preset with fit.max_seconds = --budget, then
+scenes from their ground-truth cameras.json), the cpu preset with fit.max_seconds = --budget, then
 per scene the capture kind and space, fit seconds and steps, the held-out PSNR (every 8th view),
 triplets/s at 256x512 from ONE gated triplet (default triplet settings, rejected renders
 included: a rough figure) and the max(right, left) warp ratio of every triplet rendered; with
@@ -105,7 +105,7 @@ SHEET_MAX_BYTES = 300_000       # a contact sheet above this is re-encoded with 
 
 def add_real(name: str, work: Path) -> tuple[Path | None, dict]:
     """Add the capture ../shared/data/scenes/NAME into work/scenes as `nsf scene add` does ->
-    (scene root, {"source": llff | transforms | images, "add_seconds"}), or (None, {"skipped"})."""
+    (scene root, {"source": llff | transforms | cameras | images, "add_seconds"}), or (None, {"skipped"})."""
     src = DATA / "scenes" / name
     if not src.exists():
         return None, {"skipped": f"{src} missing"}
