@@ -10,16 +10,18 @@ Middlebury 2001-2006 pairs at `--eval-scale` of their resolution (ablation.score
   lr=0.001, crop=[64,128], iters=12, batch_size=4; YAML reads 1e-3 as a string, write 0.001
   or 1.0e-3): the baseline at the first seed with that one value changed.
   These train for `--seconds` of steps, the one-cycle lr spanning that budget (as the demo's
-  runtime.max_seconds does), so a cheaper step buys more steps;
+  runtime.max_seconds does), so a cheaper step buys more steps; or, with `--steps N`, exactly
+  N steps each (on a loaded machine a time budget buys whatever steps the load leaves);
 - subset=N per `--subsets`: the baseline on a fixed set of N of the buffer's triplets (taken
-  scene by scene in turn) at equal learner steps: `--subset-steps` steps (0: the steps the
-  first baseline run did), the one-cycle spanning them; a value at or above the buffer's size
+  scene by scene in turn) at equal learner steps: `--subset-steps` steps (0: --steps, else
+  the steps the first baseline run did), the one-cycle spanning them; a value at or above the buffer's size
   trains on all of it.
 
 One JSON line per run on stdout ({"run", "overrides", "subset", "steps", "trained_seconds",
-"wall_seconds", "samples_per_s", dataset: {"bad2", "epe"}, "load": [1, 5, 15 min averages at its
-end]}), first the untrained network (the floor); a markdown table of every run on stderr at the
-end, with the baseline's spread over its seeds.
+"cpu_seconds" (this process's, training only), "wall_seconds", "samples_per_s", dataset:
+{"bad2", "epe"}, "load": [1, 5, 15 min averages at its end]}), first the untrained network
+(the floor); a markdown table of every run on stderr at the end, with the baseline's spread
+over its seeds.
 
     OMP_NUM_THREADS=1 NSF_TORCH_THREADS=1 .venv/bin/python benchmarks/recipe.py \\
         [--buffer nsf-demo/workspace/buffers/demo] [--seconds 150] [--seeds 0,1] [--vary lr=0.001 ...] \\
@@ -102,14 +104,15 @@ def subset_buffer(source: str, n: int, url: str) -> str:
 
 def run_one(run: Run, args, url: str, work: Path, datasets: dict, subset_steps: int) -> dict:
     """Train and score one run on the buffer at `url` (its subset copied under `work`) -> its JSON entry."""
-    steps = subset_steps if run.subset is not None else None
+    steps = subset_steps if run.subset is not None else args.steps
     config = learner_config(args.job, run.overrides, steps)
     if run.subset is not None:
         url = subset_buffer(url, run.subset, str(work / f"subset-{run.subset}"))
+    cpu = time.process_time()
     learner, _ = train_on_buffer(config, url, work / f"run-{len(list(work.glob('run-*')))}",
                                  budget_seconds=None if steps else args.seconds)
     entry = {"run": run.name, "overrides": list(run.overrides), "subset": run.subset, "steps": learner.steps_done,
-             "trained_seconds": round(learner.trained_seconds, 1),
+             "trained_seconds": round(learner.trained_seconds, 1), "cpu_seconds": round(time.process_time() - cpu, 1),
              "samples_per_s": round(learner.steps_done * config.batch_size / max(learner.trained_seconds, 1e-9), 2)}
     return entry | scores(learner.model, datasets, args.eval_scale) | {"load": [round(v, 2) for v in os.getloadavg()]}
 
@@ -144,6 +147,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         help=f"one run per change, repeatable; '' for none (default: {' '.join(VARY)})")
     parser.add_argument("--subsets", type=lambda s: [int(v) for v in s.split(",") if v], default=[16, 48, 117],
                         help="comma-separated triplet counts of the fixed-subset runs ('' for none)")
+    parser.add_argument("--steps", type=int, default=None,
+                        help="train every baseline and change run exactly this many steps instead of --seconds "
+                             "(a budget the machine's load cannot move)")
     parser.add_argument("--subset-steps", type=int, default=0,
                         help="steps of each subset run (0: as many as the first baseline run did)")
     parser.add_argument("--eval-scale", type=float, default=0.5)
@@ -155,8 +161,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         args.seconds, args.seeds, args.vary, args.subsets = 3.0, [0], ["crop=[64,128]"], [4]
         args.eval_scale, args.middlebury_limit = 0.2, 1
     args.vary = list(VARY) if args.vary is None else [v for v in args.vary if v]      # --vary '': none
-    if not args.seeds or any(n < 1 for n in args.subsets) or args.subset_steps < 0 or args.seconds <= 0:
-        parser.error("need a seed, subsets >= 1, --subset-steps >= 0 and --seconds > 0")
+    if (not args.seeds or any(n < 1 for n in args.subsets) or args.subset_steps < 0 or args.seconds <= 0
+            or (args.steps is not None and args.steps < 1)):
+        parser.error("need a seed, subsets >= 1, --subset-steps >= 0, --seconds > 0 and --steps >= 1")
     try:
         args.runs = grid(args.seeds, args.vary, args.subsets)
     except ValueError as e:
@@ -175,11 +182,11 @@ def main() -> None:
         url = copied_buffer(args.buffer, work)
         torch.manual_seed(args.seeds[0])                      # the Learner's seeding before it builds the model
         floor = {"run": "untrained", "overrides": [], "subset": None, "steps": 0, "trained_seconds": 0.0,
-                 "wall_seconds": 0.0, "samples_per_s": 0.0}
+                 "cpu_seconds": 0.0, "wall_seconds": 0.0, "samples_per_s": 0.0}
         entries.append(floor | scores(build_model("tiny"), datasets, args.eval_scale)
                        | {"load": [round(v, 2) for v in os.getloadavg()]})
         print(json.dumps(entries[-1]), flush=True)
-        subset_steps = args.subset_steps
+        subset_steps = args.subset_steps or args.steps
         for run in args.runs:
             start = time.perf_counter()
             entries.append(run_one(run, args, url, work, datasets, subset_steps))

@@ -32,6 +32,7 @@ def test_default_grid_is_a_baseline_per_seed_then_one_change_each_then_the_subse
                                                           ("iters=4", ("seed=3", "iters=4"))]
     args = recipe.parse_args(["--seeds", "0,1", "--vary", "", "--subsets", ""])     # the baselines alone
     assert [r.name for r in args.runs] == ["baseline seed 0", "baseline seed 1"]
+    assert recipe.parse_args([]).steps is None and recipe.parse_args(["--steps", "200"]).steps == 200
     args = recipe.parse_args(["--quick"])                                   # run_all.py --quick's smoke run
     assert [r.name for r in args.runs] == ["baseline seed 0", "crop=[64,128]", "subset=4"] and args.seconds == 3.0
     assert args.buffer.parts[-4:] == ("nsf-demo", "workspace", "buffers", "demo")
@@ -57,6 +58,7 @@ def test_a_run_is_the_demo_learner_with_its_overrides_and_logging_trimmed():
     (["--vary", "seed=3"], "--vary 'seed=3': expected KEY=VALUE of a TrainConfig key other than seed"),
     (["--vary", "lr"], "--vary 'lr': expected KEY=VALUE"),
     (["--subsets", "0,16"], "need a seed, subsets >= 1"),
+    (["--steps", "0"], "--seconds > 0 and --steps >= 1"),
 ])
 def test_refuses_a_bad_grid_in_one_line(argv, message, capsys):
     recipe = _recipe()
