@@ -237,6 +237,23 @@ def to_dict(obj: Any) -> Any:
     return obj
 
 
+class _Loader(yaml.SafeLoader):
+    """SafeLoader reading floats as YAML 1.2 does: ``1e-3`` is a number (YAML 1.1, PyYAML's
+    default, needs a dot: ``1.0e-3``, and reads ``1e-3`` as a string)."""
+
+
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?|[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)"
+               r"|\.[0-9_]+(?:[eE][-+]?[0-9]+)?|[-+]?\.(?:inf|Inf|INF)|\.(?:nan|NaN|NAN))$"),
+    list("-+0123456789."))
+
+
+def load_yaml(text: str):
+    """YAML text -> plain values (safe: no objects), floats as YAML 1.2 reads them."""
+    return yaml.load(text, Loader=_Loader)  # noqa: S506 - _Loader is a SafeLoader
+
+
 def apply_overrides(data: dict, overrides: list[Override] | None, source: str = "--set") -> dict:
     """Apply ``section.key=value`` overrides to a nested dict (values parsed as YAML)."""
     data = dict(data or {})
@@ -249,7 +266,7 @@ def apply_overrides(data: dict, overrides: list[Override] | None, source: str = 
             node[k] = child
             node = child
         try:
-            node[keys[-1]] = yaml.safe_load(raw)
+            node[keys[-1]] = load_yaml(raw)
         except yaml.YAMLError as e:
             raise ConfigError(f"{shown}: the value is not valid YAML ({getattr(e, 'problem', e)})") from None
     return data

@@ -11,7 +11,7 @@ from typing import TypeVar
 
 import yaml
 
-from common.config import ConfigError, Override, apply_overrides, from_dict, to_dict
+from common.config import ConfigError, Override, apply_overrides, from_dict, load_yaml, to_dict
 
 __all__ = ["CONFIG_DIR", "ConfigError", "Override", "apply_overrides", "from_dict", "load", "read_yaml",
            "resolve_preset", "to_dict"]
@@ -43,7 +43,7 @@ def read_yaml(path: str | Path) -> dict:
     except FileNotFoundError:
         raise ConfigError(f"{path}: config file not found") from None
     try:
-        data = yaml.safe_load(text)
+        data = load_yaml(text)
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
         at = f" (line {mark.line + 1})" if mark else ""

@@ -13,6 +13,8 @@ import argparse
 
 import yaml
 
+from common.config import load_yaml
+
 
 def parse_option(text: str) -> tuple[str, object]:
     """An argparse type: 'KEY=VALUE' -> (key, value parsed as YAML)."""
@@ -20,7 +22,7 @@ def parse_option(text: str) -> tuple[str, object]:
     if not sep or not key.strip():
         raise argparse.ArgumentTypeError(f"{text!r}: expected KEY=VALUE, e.g. endpoint_url=http://127.0.0.1:9000")
     try:
-        return key.strip(), yaml.safe_load(value)
+        return key.strip(), load_yaml(value)
     except yaml.YAMLError:
         raise argparse.ArgumentTypeError(f"{text!r}: the value is not valid YAML; quote it") from None
 

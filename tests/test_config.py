@@ -66,6 +66,16 @@ def test_overrides_parse_yaml_values():
     assert "inner.nope" in str(e.value)
 
 
+def test_exponent_floats_without_a_dot_are_numbers_in_files_and_overrides(tmp_path):
+    # YAML 1.1 (PyYAML's default) reads 1e-3 as a string, which the float fields would refuse
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("inner: {lr: 2e-3}\nextra: -1E+2\nname: 1e3x\n")
+    out = load(Outer, cfg)
+    assert (out.inner.lr, out.extra, out.name) == (0.002, -100.0, "1e3x")
+    out = from_dict(Outer, apply_overrides({}, ["inner.lr=1e-3", "extra=5e0"]))
+    assert (out.inner.lr, out.extra) == (0.001, 5.0)
+
+
 def test_invalid_yaml_and_missing_file(tmp_path):
     cfg = tmp_path / "broken.yaml"
     cfg.write_text("a: [1, 2\n")
