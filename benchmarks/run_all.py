@@ -28,11 +28,13 @@ QUICK_ARGS = {"buffer": ["--samples", "4", "--repeats", "1"], "models": ["--repe
               "learner": ["--steps", "2", "--blocks", "1"], "job": ["--steps", "5"],
               "threads": ["--seconds", "5", "--repeats", "1"]}
 SELF = Path(__file__).stem
+SOAKS = {"chaos"}     # runs for minutes with its own Ray instance: by hand only
 
 
 def scripts(only: list[str] | None) -> list[Path]:
-    """Benchmark scripts in ORDER first, then any other benchmarks/*.py (not this one)."""
-    found = {p.stem: p for p in HERE.glob("*.py") if p.stem != SELF and not p.stem.startswith("_")}
+    """Benchmark scripts in ORDER first, then any other benchmarks/*.py (not this one, not the soaks)."""
+    found = {p.stem: p for p in HERE.glob("*.py")
+             if p.stem != SELF and p.stem not in SOAKS and not p.stem.startswith("_")}
     names = [n for n in ORDER if n in found] + sorted(set(found) - set(ORDER))
     if only:
         missing = sorted(set(only) - set(found))

@@ -16,3 +16,14 @@ def test_benchmark_script_parses_its_arguments(script):
     run = subprocess.run([sys.executable, str(script), "--help"], capture_output=True, text=True, timeout=120)
     assert run.returncode == 0, run.stderr[-2000:]
     assert "usage:" in run.stdout
+
+
+def test_run_all_runs_every_benchmark_but_the_soak():
+    sys.path.insert(0, str(BENCHMARKS[0].parent))
+    try:
+        import run_all
+    finally:
+        sys.path.pop(0)
+    names = [p.stem for p in run_all.scripts(None)]
+    assert set(names) == {p.stem for p in BENCHMARKS} - {"run_all", "chaos"}
+    assert names[:len(run_all.ORDER)] == list(run_all.ORDER)
