@@ -10,6 +10,7 @@ from conftest import require_data
 
 from learner.models import load_checkpoint
 from nsf.cli import main
+from nsf.modelref import SHIPPED_LABEL
 
 
 @pytest.mark.slow
@@ -30,15 +31,18 @@ def test_fast_demo_writes_a_complete_report(tmp_path, capsys):
         assert image is not None and image.shape[0] > 100 and image.shape[1] > 100, rel
 
     metrics = json.loads((out / "metrics.json").read_text())
-    assert set(metrics["motorcycle"]) == {"trained", "untrained", "sgbm"}
+    assert set(metrics["motorcycle"]) == {"trained", "untrained", "sgbm", SHIPPED_LABEL}   # models/ns-tiny.pt's row
     for result in metrics["motorcycle"].values():
         assert result["n_images"] == 1 and 0.0 <= result["all"]["bad2"] <= 100.0
     # the trained and untrained networks are different weights, so their errors differ
     assert metrics["motorcycle"]["trained"]["all"]["epe"] != metrics["motorcycle"]["untrained"]["all"]["epe"]
+    assert metrics["motorcycle"][SHIPPED_LABEL]["all"]["epe"] < metrics["motorcycle"]["untrained"]["all"]["epe"]
+    assert f"{SHIPPED_LABEL} = the model shipped in models/" in report
+    summary = json.loads((out / "demo.json").read_text())
+    assert "nsf eval --model ns-tiny --dataset motorcycle" in summary["eval_commands"]["motorcycle"][SHIPPED_LABEL]
 
     model, info = load_checkpoint(out / "model.pt")
     assert model.preset == "tiny" and info["step"] >= 1
-    summary = json.loads((out / "demo.json").read_text())
     assert [s["registered"] for s in summary["scenes"]] == [s["total"] for s in summary["scenes"]]
     assert all(s["rotation_error_deg"] < 5.0 for s in summary["scenes"])
     assert set(summary["stage_seconds"]) == {"scenes", "nerf", "train", "eval", "report"}
