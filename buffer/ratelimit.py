@@ -12,14 +12,17 @@ from __future__ import annotations
 
 
 class RateLimiter:
-    """`inserted`: inserts counted from the start (a reopened buffer's ready slots)."""
+    """`inserted`: a reopened buffer's ready slots. They count as inserted and, beyond
+    `min_fill`, as already sampled at the target ratio, so a resumed run stands where a fresh
+    run stands once filled (D = spi * min_fill): counting them as never sampled would let the
+    learner take spi * inserted items before the writers could insert again."""
 
     def __init__(self, min_fill: int, samples_per_insert: float, error_margin: float, inserted: int = 0) -> None:
         self.min_fill = min_fill
         self.spi = samples_per_insert
         self.margin = error_margin
         self.inserts = int(inserted)  # read-only outside: `on_insert` / `on_sample` count
-        self.samples = 0
+        self.samples = int(samples_per_insert * max(0, self.inserts - min_fill))
 
     def on_insert(self) -> None:
         """Count one committed insert (its lease was allowed by `can_insert`)."""

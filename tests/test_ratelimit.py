@@ -73,13 +73,26 @@ def test_samples_per_insert_blocks_samples_at_the_lower_edge():
     assert not limiter.can_sample(3, 1)  # and never below min_fill ready slots
 
 
-def test_inserted_counts_a_reopened_buffer_and_the_counts_are_its_own():
+def test_a_reopened_buffer_resumes_at_the_target_ratio_and_the_counts_are_its_own():
+    # 10 ready slots, min_fill 2, spi 1: counted as 10 inserts and 8 samples, D = 2 = spi * min_fill,
+    # where a fresh run stands once filled: both sides may go on, neither runs ahead
     limiter = RateLimiter(min_fill=2, samples_per_insert=1.0, error_margin=2.0, inserted=10)
-    assert (limiter.inserts, limiter.samples) == (10, 0)
-    assert not limiter.can_insert(10, 0)  # D = 11 > 1 * 2 + 2: the readers are 10 samples behind
-    limiter.on_sample(7)
-    assert limiter.can_insert(10, 0) and not limiter.can_insert(10, 1)
-    assert (limiter.inserts, limiter.samples) == (10, 7)
+    assert (limiter.inserts, limiter.samples) == (10, 8)
+    assert limiter.can_insert(10, 0) and limiter.can_insert(10, 1) and not limiter.can_insert(10, 2)
+    assert limiter.can_sample(10, 2) and not limiter.can_sample(10, 3)
+    limiter.on_sample(2)
+    assert (limiter.inserts, limiter.samples) == (10, 10)
+    # the release job's buffer (480 slots, spi 32, min_fill 12, margin 128) reopened full: had its
+    # content counted as never sampled, the learner could take 32 * 480 items (7680 batches of
+    # 2) of the old triplets while every writer stayed blocked
+    full = RateLimiter(min_fill=12, samples_per_insert=32.0, error_margin=128.0, inserted=480)
+    assert full.can_insert(480, 0)
+    batches = 0
+    while full.can_sample(480, 2):
+        full.on_sample(2)
+        batches += 1
+    assert batches == 64  # the margin's 128 items without an insert, then the learner waits
+    assert full.can_insert(480, 0)
 
 
 def test_ratio_holds_within_the_error_buffer_and_nothing_stalls():
