@@ -24,7 +24,8 @@ def _shifted_texture_pair(shift: int, h=64, w=128, seed=0):
     return texture[..., 32:32 + w], texture[..., 32 + shift:32 + shift + w]
 
 
-@pytest.mark.parametrize("preset, b, h, w, iters", [("tiny", 2, 64, 128, 3), ("raft-stereo-realtime", 1, 32, 64, 2),
+@pytest.mark.parametrize("preset, b, h, w, iters", [("tiny", 2, 64, 128, 3), ("tiny-quarter", 1, 32, 64, 2),
+                                                    ("raft-stereo-realtime", 1, 32, 64, 2),
                                                     ("raft-stereo", 1, 32, 64, 2)])
 def test_forward_returns_one_full_resolution_map_per_iteration(preset, b, h, w, iters):
     torch.manual_seed(0)
@@ -153,6 +154,7 @@ def test_presets_parameter_counts_and_description():
     assert (rt["n_downsample"], rt["n_gru_layers"], rt["shared_backbone"], rt["slow_fast_gru"], rt["test_iters"]) == (
         3, 2, True, True, 7)
     assert describe("tiny")["params"] < paper["params"] / 10
+    assert describe("tiny-quarter")["n_downsample"] == 2
 
 
 def test_bad_model_inputs_are_one_line_errors():

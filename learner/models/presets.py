@@ -6,12 +6,16 @@
   1/8 resolution, 2 GRU levels, slow-fast GRU, 7 test iterations.
 - ``tiny``: ~0.6M-parameter RAFT-Stereo at 1/8 resolution with 2 GRU levels and 8/12
   iterations, for CPU training in tests and on laptops (256x128 crops, batch 2).
+- ``tiny-quarter``: ``tiny`` at 1/4 resolution (its correlation and GRUs on 4x the pixels):
+  finer output for small inputs, at about 3x the forward-backward time.
 - ``psmnet``: PSMNet stacked hourglass with d_max 256 (~5.22M parameters), the paper's
   second backbone.
 - ``cfnet``: CFNet with d_max 256 (~22.24M parameters): fused 1/8-1/32 cost volume, then
   uncertainty-guided cascade stages at 1/4 and 1/2 (14 and 10 samples), the paper's third backbone.
 """
 from __future__ import annotations
+
+from dataclasses import replace
 
 from learner.models.cfnet import CFNet, CFNetConfig
 from learner.models.psmnet import PSMNet, PSMNetConfig
@@ -24,14 +28,17 @@ ARCHS: dict[str, tuple[type, type]] = {
     CFNet.arch: (CFNet, CFNetConfig),
 }
 
+TINY = RAFTStereoConfig(
+    n_downsample=3, n_gru_layers=2, hidden_dim=32, encoder_dims=(16, 24, 32), feature_dim=64,
+    motion_dim=32, motion_width=32, head_dim=64, train_iters=8, test_iters=12)
+
 PRESETS: dict[str, RAFTStereoConfig | PSMNetConfig | CFNetConfig] = {
     "raft-stereo": RAFTStereoConfig(),
     "raft-stereo-realtime": RAFTStereoConfig(
         n_downsample=3, n_gru_layers=2, shared_backbone=True, slow_fast_gru=True,
         train_iters=22, test_iters=7),
-    "tiny": RAFTStereoConfig(
-        n_downsample=3, n_gru_layers=2, hidden_dim=32, encoder_dims=(16, 24, 32), feature_dim=64,
-        motion_dim=32, motion_width=32, head_dim=64, train_iters=8, test_iters=12),
+    "tiny": TINY,
+    "tiny-quarter": replace(TINY, n_downsample=2),
     "psmnet": PSMNetConfig(max_disparity=256),
     "cfnet": CFNetConfig(max_disparity=256),
 }
