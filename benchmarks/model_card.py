@@ -33,14 +33,6 @@ DATASETS = {
 COLUMNS = ("bad1", "bad2", "bad3", "epe")
 
 
-def untrained(preset: str, seed: int, out: Path) -> Path:
-    import torch
-
-    from learner.models import build_model, save_checkpoint
-    torch.manual_seed(seed)
-    return save_checkpoint(out / f"untrained-{preset}.pt", build_model(preset), {"step": 0, "seed": seed})
-
-
 def evaluate(method: list[str], dataset: str, scale: float, json_path: Path) -> tuple[str, dict]:
     """Run one `nsf eval` -> (its command line, its result JSON)."""
     command = ["nsf", "eval", *method, "--dataset", DATASETS[dataset], "--scale", f"{scale:g}", "--threads", "1",
@@ -73,7 +65,9 @@ def main() -> None:
     args.out.mkdir(parents=True, exist_ok=True)
     methods = {label: ["--model", ref] for label, ref in (m.split("=", 1) for m in args.model or ["ns-tiny=ns-tiny"])}
     if args.untrained:
-        methods["untrained"] = ["--model", str(untrained(args.untrained, args.seed, args.out))]
+        from learner.models import save_untrained
+        path = save_untrained(args.out / f"untrained-{args.untrained}.pt", args.untrained, args.seed)
+        methods["untrained"] = ["--model", str(path)]
     methods["SGBM"] = ["--method", "sgbm"]
     figures, lines = {}, []
     header = ["dataset", "method", "images"] + [f"{c} all" for c in COLUMNS] + [f"{c} noc" for c in COLUMNS]

@@ -273,12 +273,9 @@ def export_model(checkpoint: str, path: Path, summary: dict) -> Path:
 def untrained_checkpoint(seed: int, model_path: Path, path: Path) -> Path:
     """The untrained network (the trained one's preset, built after seeding torch as the Learner
     does) as a checkpoint, so `nsf eval --model` reproduces its rows of the report too."""
-    import torch
-
-    from learner.models import build_model, load_checkpoint, save_checkpoint
+    from learner.models import load_checkpoint, save_untrained
     trained, _ = load_checkpoint(model_path)
-    torch.manual_seed(seed)
-    return save_checkpoint(path, build_model(trained.preset or "tiny"), {"step": 0, "made_by": "nsf demo"})
+    return save_untrained(path, trained.preset or "tiny", seed, {"made_by": "nsf demo"})
 
 
 def eval_specs() -> dict[str, str]:

@@ -9,7 +9,7 @@ import torch
 
 from learner.datasets import open_dataset
 from learner.evaluate import evaluate, make_predictor
-from learner.models import build_model, load_checkpoint, save_checkpoint
+from learner.models import load_checkpoint, save_untrained
 from nsf.cli import main
 from nsf.modelref import SHIPPED, resolve_model
 
@@ -31,8 +31,7 @@ def test_nsf_eval_by_name_beats_the_untrained_network_on_motorcycle(tmp_path, ca
     assert main(["eval", "--model", "ns-tiny", "--dataset", "motorcycle", "--scale", str(SCALE),
                  "--json", str(out)]) == 0
     shipped = json.loads(out.read_text())["all"]
-    torch.manual_seed(0)                               # the untrained network the Learner would start from
-    untrained_path = save_checkpoint(tmp_path / "untrained.pt", build_model("tiny"))
+    untrained_path = save_untrained(tmp_path / "untrained.pt", "tiny", seed=0)  # as the Learner starts it
     untrained = evaluate(make_predictor(model_path=untrained_path)[0], open_dataset("motorcycle"),
                          scale=SCALE)["all"]
     assert shipped["bad2"] < untrained["bad2"] - 20 and shipped["epe"] < untrained["epe"] / 2, (shipped, untrained)

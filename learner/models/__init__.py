@@ -8,6 +8,9 @@ eval mode.
 """
 from __future__ import annotations
 
+from pathlib import Path
+
+import torch
 from torch import nn
 
 from common.config import from_dict, to_dict
@@ -19,7 +22,7 @@ from learner.models.psmnet import PSMNet, PSMNetConfig
 from learner.models.raft_stereo import RAFTStereo, RAFTStereoConfig
 
 __all__ = ["ARCHS", "CFNet", "CFNetConfig", "PRESETS", "PSMNet", "PSMNetConfig", "RAFTStereo", "RAFTStereoConfig",
-           "build_model", "describe", "load_checkpoint", "save_checkpoint", "weights_only"]
+           "build_model", "describe", "load_checkpoint", "save_checkpoint", "save_untrained", "weights_only"]
 
 
 def build_model(preset_or_config: str | RAFTStereoConfig | PSMNetConfig | CFNetConfig | dict = "raft-stereo",
@@ -44,6 +47,13 @@ def build_model(preset_or_config: str | RAFTStereoConfig | PSMNetConfig | CFNetC
     if overrides:
         config = from_dict(config_cls, {**to_dict(config), **overrides}, source=f"{arch_of(config)} model options")
     return model_cls(config, preset=preset)
+
+
+def save_untrained(path: str | Path, preset: str, seed: int, info: dict | None = None) -> Path:
+    """The network of ``preset`` as a training run starts it (built after ``torch.manual_seed(seed)``,
+    as the Learner does), saved as a checkpoint: the floor a trained model is scored against."""
+    torch.manual_seed(seed)
+    return save_checkpoint(path, build_model(preset), {"step": 0, "seed": seed, **(info or {})})
 
 
 def describe(preset: str) -> dict:
