@@ -4,7 +4,8 @@ torch (and OpenCV) start one thread per core of the machine, however many of tho
 process may use or other jobs keep busy; on cores that other jobs keep busy, extra threads make
 a local job's learner step several times slower than one (benchmarks/README.md, "Threads"). The verbs
 therefore set the thread count themselves: ``--threads N``, else ``$OMP_NUM_THREADS`` when set
-(the user's standing choice), else the cores this process may run on (its affinity mask).
+(the user's standing choice), else the cores this process may run on (its affinity mask) that
+other work is not keeping busy as the verb starts (the 1-minute load average), at least one.
 
 In local mode the learner and the scene renderers take turns on the one thread of the loop,
 so each uses all N in its turn. On Ray every actor is its own process and sets its threads
@@ -24,11 +25,22 @@ def available_cores() -> int:
         return os.cpu_count() or 1
 
 
+def idle_cores() -> int:
+    """`available_cores()` less the cores the 1-minute load average says are busy (rounded), at
+    least one: a busy core would deschedule one of torch's threads, and every parallel region
+    then waits for it."""
+    try:
+        busy = round(os.getloadavg()[0])
+    except OSError:  # no load average on this platform
+        busy = 0
+    return max(1, available_cores() - busy)
+
+
 def default_threads() -> int:
     """Threads a verb uses without --threads: $OMP_NUM_THREADS when it is a positive integer,
-    else `available_cores()`."""
+    else `idle_cores()`."""
     env = os.environ.get("OMP_NUM_THREADS", "").strip()
-    return int(env) if env.isdigit() and int(env) > 0 else available_cores()
+    return int(env) if env.isdigit() and int(env) > 0 else idle_cores()
 
 
 def actor_threads(num_cpus: float) -> int:
@@ -49,7 +61,8 @@ def _positive(text: str) -> int:
 def add_threads_argument(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threads", type=_positive, default=None, metavar="N",
                         help="CPU threads for torch and OpenCV in this process (default: $OMP_NUM_THREADS "
-                             f"if set, else the cores this process may use: {available_cores()} here)")
+                             f"if set, else the cores this process may use that the load average says are "
+                             f"idle: {idle_cores()} of {available_cores()} here now)")
 
 
 def apply_threads(threads: int | None) -> int:

@@ -51,14 +51,19 @@ def test_threads_reach_torch_in_the_verbs_process(verb, tmp_path, restore_thread
     assert "nsf: error:" in capsys.readouterr().err
 
 
-def test_default_follows_omp_num_threads_else_the_affinity(monkeypatch, restore_threads):
+def test_default_follows_omp_num_threads_else_the_idle_cores(monkeypatch, restore_threads):
     monkeypatch.setenv("OMP_NUM_THREADS", "3")
-    assert default_threads() == 3
+    monkeypatch.setattr(os, "getloadavg", lambda: (5.0, 5.0, 5.0))
+    assert default_threads() == 3                                   # the user's choice, whatever the load
     assert main(["train", "tiny", "--buffer", "no-such-buffer"]) == 2 and torch.get_num_threads() == 3
     monkeypatch.delenv("OMP_NUM_THREADS")
-    assert default_threads() == available_cores() == len(os.sched_getaffinity(0))
-    assert main(["train", "tiny", "--buffer", "no-such-buffer"]) == 2
-    assert torch.get_num_threads() == available_cores()
+    cores = available_cores()
+    assert cores == len(os.sched_getaffinity(0))
+    for load, threads in ((0.0, cores), (0.4, cores), (0.6, max(1, cores - 1)), (cores + 3.0, 1)):
+        monkeypatch.setattr(os, "getloadavg", lambda load=load: (load, 0.0, 0.0))
+        assert default_threads() == threads, load
+        assert main(["train", "tiny", "--buffer", "no-such-buffer"]) == 2
+        assert torch.get_num_threads() == threads, load
 
 
 def test_default_is_the_cores_the_process_may_use(tmp_path):
