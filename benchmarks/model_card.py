@@ -1,5 +1,5 @@
 """The evaluation table of a model card: `nsf eval` of each model and SGBM on Motorcycle,
-Middlebury 2001-2006 (35 pairs) and Teddy-H at one input scale.
+Middlebury 2001-2006 (35 pairs) and Teddy-H at one or more input scales.
 
 Each row is one `nsf eval ... --json` command (printed, so the card can list it and a fresh clone
 rerun it); the table is markdown on stderr, the figures one JSON line on stdout. Models are
@@ -9,7 +9,7 @@ rerun it); the table is markdown on stderr, the figures one JSON line on stdout.
 ns-tiny. `--quick`: Motorcycle only (a smoke run).
 
   OMP_NUM_THREADS=1 .venv/bin/python benchmarks/model_card.py --model ns-tiny=ns-tiny \\
-      --model demo=/tmp/nsf-demo/model.pt --untrained tiny --scale 0.5 --out /tmp/nsf-card
+      --model demo=/tmp/nsf-demo/model.pt --untrained tiny --scale 0.5,1 --out /tmp/nsf-card
 """
 from __future__ import annotations
 
@@ -56,7 +56,8 @@ def main() -> None:
                              "ns-tiny=ns-tiny)")
     parser.add_argument("--untrained", metavar="PRESET", help="add the untrained network of this preset")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--scale", type=float, default=0.5)
+    parser.add_argument("--scale", type=lambda text: [float(v) for v in text.split(",")], default=[0.5],
+                        help="input scales, comma-separated (default 0.5): one table row per scale")
     parser.add_argument("--out", type=Path, default=None, help="folder for the result JSONs (default: a new "
                                                                       "temporary folder)")
     parser.add_argument("--quick", action="store_true", help="Motorcycle only")
@@ -70,19 +71,20 @@ def main() -> None:
         methods["untrained"] = ["--model", str(path)]
     methods["SGBM"] = ["--method", "sgbm"]
     figures, lines = {}, []
-    header = ["dataset", "method", "images"] + [f"{c} all" for c in COLUMNS] + [f"{c} noc" for c in COLUMNS]
+    header = ["dataset", "scale", "method", "images"] + [f"{c} all" for c in COLUMNS] + [f"{c} noc" for c in COLUMNS]
     lines.append("| " + " | ".join(header) + " |")
     lines.append("|" + "---|" * len(header))
     for dataset in list(DATASETS)[:1] if args.quick else DATASETS:
-        for label, method in methods.items():
-            command, result = evaluate(method, dataset, args.scale, args.out / f"{dataset}-{label}.json")
-            print(command, file=sys.stderr, flush=True)
-            figures.setdefault(dataset, {})[label] = {"command": command, "all": result["all"],
-                                                     "noc": result["noc"], "images": result["n_images"]}
-            lines.append("| " + " | ".join([dataset, label, str(result["n_images"])] + cells(result["all"])
-                                           + cells(result["noc"])) + " |")
+        for scale in args.scale:
+            for label, method in methods.items():
+                command, result = evaluate(method, dataset, scale, args.out / f"{dataset}-{scale:g}-{label}.json")
+                print(command, file=sys.stderr, flush=True)
+                figures.setdefault(f"{scale:g}", {}).setdefault(dataset, {})[label] = {
+                    "command": command, "all": result["all"], "noc": result["noc"], "images": result["n_images"]}
+                lines.append("| " + " | ".join([dataset, f"{scale:g}", label, str(result["n_images"])]
+                                               + cells(result["all"]) + cells(result["noc"])) + " |")
     print("\n".join(lines), file=sys.stderr)
-    print(json.dumps({"scale": args.scale, "results": figures}))
+    print(json.dumps({"scales": args.scale, "results": figures}))
 
 
 if __name__ == "__main__":
