@@ -1,10 +1,12 @@
 # The recipe of the shipped model (models/ns-tiny.pt, card in models/README.md): the demo's job
 # (configs/job-demo.yaml) on six procedural scenes (each layout with two seeds) for 50 minutes of
-# training, within 2 hours of wall time on 2 CPU cores. Resumable: after any interruption,
-# `nsf run configs/job-release.yaml --local --resume` continues from the newest checkpoint with the
-# same buffer, and the time budget (runtime.max_seconds, summed step time) and its one-cycle lr
-# go on where they stopped, so the model may be trained in pieces. Sizes in pixels; crop is
-# (height, width). Scenes are made with exact poses and fitted on first use (cpu NeRF preset).
+# training, within 2 hours of wall time on 2 CPU cores, with the tiny network at 1/4 resolution
+# (`tiny-quarter`; at 1/8 its output was too coarse for the evaluation pairs). Resumable: after
+# any interruption, `nsf run configs/job-release.yaml --local --resume` continues from the
+# newest checkpoint with the same buffer, and the time budget (runtime.max_seconds, summed step
+# time) and its one-cycle lr go on where they stopped, so the model may be trained in pieces.
+# Sizes in pixels; crop is (height, width). Scenes are made with exact poses and fitted on first
+# use (cpu NeRF preset).
 name: release
 scenes: ["synth:demo-room:room", "synth:demo-objects:objects", "synth:demo-forward:forward",
          "synth:room-1:room:1", "synth:objects-1:objects:1", "synth:forward-1:forward:1"]
@@ -36,6 +38,7 @@ workers:
     min_ao_fraction: 0.3
 learner:
   preset: tiny
+  model: tiny-quarter
   crop: [96, 192]
   steps: 1000000      # a cap: runtime.max_seconds ends the run and its lr schedule spans that
   lr: 2.0e-3
