@@ -7,7 +7,8 @@
 - ``tiny``: ~0.6M-parameter RAFT-Stereo at 1/8 resolution with 2 GRU levels and 8/12
   iterations, for CPU training in tests and on laptops (256x128 crops, batch 2).
 - ``tiny-quarter``: ``tiny`` at 1/4 resolution (its correlation and GRUs on 4x the pixels):
-  finer output for small inputs, at about 3x the forward-backward time.
+  finer output for small inputs, at a higher cost per step (benchmarks/README.md, "Figures
+  behind the code").
 - ``psmnet``: PSMNet stacked hourglass with d_max 256 (~5.22M parameters), the paper's
   second backbone.
 - ``cfnet``: CFNet with d_max 256 (~22.24M parameters): fused 1/8-1/32 cost volume, then
