@@ -10,11 +10,12 @@ Capture kinds (recorded in scene.json's ``capture`` by `nsf scene add`, or read 
 A NeRF config whose ``render.contraction``, ``render.bound`` or ``render.background`` is
 ``auto`` (the tiny and cpu presets) takes that setting from SPACE of the scene's kind at fit
 time; any other value (a preset's or the user's ``--set``) is kept. Real captures are
-unbounded (their background reaches far beyond the cameras): L-inf contraction beyond a unit
-cube and a background that depends on the view direction. Procedural rooms are closed: no
-contraction, a slightly larger cube, and a random background colour while fitting so that
-every surface becomes opaque. Forward-facing and inward captures get the same space today (no
-NDC parametrisation yet); the kind is recorded so that the choice can differ later.
+unbounded (their background reaches far beyond the cameras) and get a background that depends
+on the view direction. An inward capture gets the L-inf contraction beyond a unit cube; a
+forward-facing one the normalized device coordinates of its mean camera (factory/nerf/space.py),
+which spend the field's cells on what the cameras see instead of on space around and behind
+them. Procedural rooms are closed: no contraction, a slightly larger cube, and a random
+background colour while fitting so that every surface becomes opaque.
 """
 from __future__ import annotations
 
@@ -30,7 +31,7 @@ FORWARD_SPREAD_DEG = 50.0      # largest angle of a camera's viewing direction f
 AUTO = "auto"
 SPACE = {
     "procedural": {"contraction": False, "bound": 1.1, "background": "random"},
-    "forward": {"contraction": True, "bound": 1.0, "background": "dir"},
+    "forward": {"contraction": "ndc", "bound": 1.0, "background": "dir"},
     "inward": {"contraction": True, "bound": 1.0, "background": "dir"},
 }
 

@@ -15,7 +15,7 @@ from factory.nerf.encoding import HashGrid, TensorVM
 from factory.nerf.model import NerfModel, checkpoint_path, save_checkpoint
 from factory.nerf.occupancy import OccupancyGrid
 from factory.nerf.render import distortion_loss, image_rays, march_rays, render_rays
-from factory.nerf.space import from_grid, inverse_spacing, spacing, to_grid
+from factory.nerf.space import from_grid, inverse_spacing, ndc_frame, ndc_from_grid, ndc_to_grid, spacing, to_grid
 from factory.space_model import resolve_space
 from factory.synth import load_depth, make_scene
 from nsf.cli import main
@@ -57,6 +57,59 @@ def test_contraction_fills_the_cube_and_inverts():
     assert torch.allclose(from_grid(g, 1.0, True), x, rtol=1e-4)
     t = torch.tensor([0.5, 1.0, 3.0, 100.0])
     assert torch.allclose(inverse_spacing(spacing(t, 1.0), 1.0), t, rtol=1e-5)
+
+
+def _facing_row(n: int = 5) -> np.ndarray:
+    """cam_from_world [n,3,4]: a row of cameras along x, turned a little apart, looking along +z."""
+    out = []
+    for i, x in enumerate(np.linspace(-0.2, 0.2, n)):
+        a = np.radians(4.0 * (i - n // 2))
+        R = np.array([[np.cos(a), 0, -np.sin(a)], [0, 1, 0], [np.sin(a), 0, np.cos(a)]])
+        out.append(np.concatenate([R, (-R @ np.array([x, 0.05 * i, 0.0]))[:, None]], 1))
+    return np.stack(out)
+
+
+def test_ndc_holds_every_view_and_inverts():
+    """A forward-facing row of cameras: every point their pixels see from the near depth to
+    far beyond the far one lands inside the NDC cube, grid z grows with depth (-1 at the near
+    plane, towards 1 at infinity, linear in disparity along the reference axis), the map
+    inverts, and points behind the cameras or before the near plane are outside."""
+    cfw = _facing_row()
+    K = np.array([[50.0, 0, 32.0], [0, 50.0, 24.0], [0, 0, 1]])
+    Ks, hw = np.stack([K] * len(cfw)), np.array([[48, 64]] * len(cfw))
+    ref, scale = (torch.tensor(a) for a in ndc_frame(cfw, Ks, hw, 0.5, 3.0))
+    assert 0 < scale[2] <= 0.5                                        # the near plane before every camera's near
+    for k in range(len(cfw)):
+        o, d = image_rays(torch.tensor(K, dtype=torch.float32), torch.tensor(cfw[k], dtype=torch.float32), 48, 64)
+        depths = torch.tensor([0.5, 0.8, 1.5, 3.0, 30.0, 1000.0])
+        p = o[:, None] + depths[:, None] * d[:, None]                  # [P,6,3]
+        g = ndc_to_grid(p, ref, scale)
+        assert (g.abs() < 1).all()
+        assert (g[..., 2].diff(dim=1) > 0).all()                       # deeper is further along grid z
+        assert torch.allclose(ndc_from_grid(g[:, :4], ref, scale), p[:, :4], atol=1e-4)
+    axis = ref[2, :3]                                                  # the reference camera's viewing direction
+    centre = -ref[:, :3].T @ ref[:, 3]
+    z = torch.tensor([scale[2], 2 * scale[2], 4 * scale[2]])
+    g = ndc_to_grid(centre + z[:, None] * axis, ref, scale)
+    assert torch.allclose(g[:, 2], torch.tensor([-1.0, 0.0, 0.5]), atol=1e-5)
+    outside = ndc_to_grid(torch.stack([centre - axis, centre + 0.5 * scale[2] * axis]), ref, scale)
+    assert (outside.abs() > 1).any(-1).all()
+
+
+def test_an_ndc_checkpoint_carries_its_reference_and_renders_the_same(tmp_path):
+    cfw = _facing_row()
+    K = np.array([[50.0, 0, 32.0], [0, 50.0, 24.0], [0, 0, 1]])
+    ndc = ndc_frame(cfw, np.stack([K] * 5), np.array([[48, 64]] * 5), 0.5, 3.0)
+    torch.manual_seed(0)
+    model = NerfModel(resolve_space(tiny("mlp.density_bias=1.0"), "forward")[0], 0.5, 3.0, ndc).eval()
+    save_checkpoint(model, tmp_path, steps=1)
+    again = load_nerf(tmp_path).model
+    assert torch.equal(again.ndc_from_world, torch.tensor(ndc[0])) and torch.equal(again.ndc_scale, torch.tensor(ndc[1]))
+    o, d = image_rays(torch.tensor(K, dtype=torch.float32), torch.tensor(cfw[2], dtype=torch.float32), 12, 16)
+    a, b = march_rays(model, o, d, 0.5, 3.0), march_rays(again, o, d, 0.5, 3.0)
+    assert torch.equal(a["rgb"], b["rgb"]) and torch.equal(a["depth"], b["depth"]) and a["ao"].min() > 0.5
+    with pytest.raises(FactoryError, match="reference camera"):
+        NerfModel(model.config, 0.5, 3.0)
 
 
 def test_encoders_are_continuous_and_differentiable():
@@ -209,18 +262,20 @@ def test_early_ray_termination_matches_the_full_quadrature(fitted_room):
     assert marched["evaluated"] < 0.8 * full["evaluated"]             # a closed room: rays stop at the walls
 
 
-@pytest.mark.parametrize("space", ["procedural", "forward"])
+@pytest.mark.parametrize("space", ["procedural", "inward", "forward"])
 def test_marching_matches_the_full_quadrature_within_its_tolerance(space):
     """march_rays, in steps that lengthen as rays stop, against render_rays on every sample: an
     unfitted field dense enough (density_bias 3) to stop a ray within a few tenths of a scene
     unit, with a view-dependent colour, behind an occupancy grid holding a ball, so that the
-    rays through the ball stop and the others march on; contracted space (forward) and a
-    bounded cube (procedural)."""
+    rays through the ball stop and the others march on; contracted space (inward), the
+    camera's NDC (forward) and a bounded cube (procedural)."""
     torch.manual_seed(0)
-    model = NerfModel(resolve_space(tiny("mlp.density_bias=3.0", "mlp.dir_frequencies=2"), space)[0], 0.5, 4.0)
-    model.grid.refresh(lambda g: torch.where(g.norm(dim=-1) < 0.5, 100.0, 0.0), model.render_step())
     K = torch.tensor([[40.0, 0, 16.0], [0, 40.0, 12.0], [0, 0, 1]])
     cfw = torch.tensor([[1.0, 0, 0, 0.1], [0, 1, 0, -0.05], [0, 0, 1, 2.5]])
+    config = resolve_space(tiny("mlp.density_bias=3.0", "mlp.dir_frequencies=2"), space)[0]
+    ndc = ndc_frame(cfw[None].numpy(), K[None].numpy(), np.array([[24, 32]]), 0.5, 4.0) if space == "forward" else None
+    model = NerfModel(config, 0.5, 4.0, ndc)
+    model.grid.refresh(lambda g: torch.where(g.norm(dim=-1) < 0.5, 100.0, 0.0), model.render_step())
     o, d = image_rays(K, cfw, 24, 32)
     with torch.no_grad():
         full = render_rays(model, o, d, 0.5, 4.0)
@@ -229,7 +284,7 @@ def test_marching_matches_the_full_quadrature_within_its_tolerance(space):
     tolerance = 1e-4 + samples * 1e-5                            # min_transmittance + S * min_weight
     assert (marched["rgb"] - full["rgb"]).abs().max() < tolerance
     assert (marched["ao"] - full["ao"]).abs().max() < tolerance
-    t_far = 1000.0 if space == "forward" else 4.0
+    t_far = 4.0 if space == "procedural" else 1000.0
     assert (marched["depth"] - full["depth"]).abs().max() < tolerance * t_far
     stops = (full["weights"].cumsum(1) < 1 - 1e-4).sum(1)         # samples before each ray is opaque
     assert (stops < samples).float().mean() > 0.05 and (stops == samples).float().mean() > 0.05

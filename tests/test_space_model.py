@@ -86,14 +86,16 @@ def test_a_synth_scene_is_procedural_and_an_added_one_records_its_kind(tmp_path,
 def test_scene_add_and_fit_pick_the_space_of_real_captures_and_a_set_wins(tmp_path, capsys):
     ws = str(tmp_path / "ws")
     fit = ["--preset", "tiny", "--steps", "2"]
-    for name in ("fern", "fountain-P11"):
+    expect = {"fern": ("forward", "ndc", "NDC space"), "fountain-P11": ("inward", True, "contracted space, bound 1")}
+    for name, (kind, contraction, text) in expect.items():
         assert main(["--workspace", ws, "scene", "add", str(require_data("scenes", name)), "--name", name]) == 0
         assert main(["--workspace", ws, "scene", "fit", name, *fit]) == 0
-        assert "capture (contracted space, bound 1, dir background)" in capsys.readouterr().out
+        assert f"{kind} capture ({text}, dir background)" in capsys.readouterr().out
         space = json.loads((tmp_path / "ws" / "scenes" / name / "fit.json").read_text())["space"]
-        assert space["kind"] == {"fern": "forward", "fountain-P11": "inward"}[name]
-        assert (space["contraction"], space["bound"], space["background"]) == (True, 1.0, "dir")
+        assert space["kind"] == kind
+        assert (space["contraction"], space["bound"], space["background"]) == (contraction, 1.0, "dir")
         assert space["auto"] == ["contraction", "bound", "background"] and space["decided_by"] == "scene.json"
+        assert ("ndc" in space) == (contraction == "ndc")
     # the user's --set wins over the kind; the NeRF renders with what fit.json says
     assert main(["--workspace", ws, "scene", "fit", "fern", *fit, "--set", "render.contraction=false"]) == 0
     space = json.loads((tmp_path / "ws" / "scenes" / "fern" / "fit.json").read_text())["space"]

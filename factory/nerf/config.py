@@ -62,8 +62,11 @@ class RenderConfig:
     samples: int = field(default=256, metadata={"range": "[1, inf)"})
     # samples per ray when rendering images (0: same as samples)
     render_samples: int = field(default=0, metadata={"range": "[0, inf)"})
-    contraction: bool | Literal["auto"] = "auto"   # mip-NeRF 360 style (L-inf) contraction beyond `bound`
-    # far z-depth when contraction is on (scene units)
+    # space model (factory/nerf/space.py): false bounded by `bound`; true mip-NeRF 360 style
+    # (L-inf) contraction beyond `bound`; "ndc" a forward-facing capture's normalized device
+    # coordinates (its mean camera's; `bound` unused)
+    contraction: bool | Literal["auto", "ndc"] = "auto"
+    # far z-depth when contraction is on or ndc (scene units)
     unbounded_far: float = field(default=1000.0, metadata={"range": "(0, inf)"})
     # what rays see beyond the field: a fixed colour, a learned colour, a learned environment
     # (MLP of the direction), or "random": a random colour per ray while fitting (black when

@@ -20,7 +20,7 @@ seconds}, psnr_curve rows {step, seconds, train_psnr, heldout_psnr|null,
 heldout_pixels|null}, heldout_psnr (dB | null), heldout (the held-out result, see heldout.py |
 null), heldout_views, train_views, occupied_fraction, device, space (the scene's capture kind,
 what decided it, and the contraction, bound and background fitted with; "auto": those taken
-from the kind, factory/space_model.py), config (as fitted, "auto" resolved)}.
+from the kind, factory/space_model.py; with contraction "ndc" also ndc {ref_from_world, scale}), config (as fitted, "auto" resolved)}.
 
 A set `stop` (an Event: a signal handler's) ends the call early and keeps what was done: during
 fitting, the model of the steps done so far is saved (no grid refresh, no held-out PSNR) and
@@ -33,6 +33,7 @@ import math
 import time
 from pathlib import Path
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 
@@ -43,6 +44,7 @@ from factory.nerf.heldout import heldout_psnr, psnr
 from factory.nerf.model import NerfModel, save_checkpoint
 from factory.nerf.occupancy import REFRESH_POINTS_PER_SIDE
 from factory.nerf.render import distortion_loss, render_rays
+from factory.nerf.space import ndc_frame
 from factory.space_model import capture_kind, resolve_space
 from factory.nerf.views import RayBatches, split_views
 from factory.scene import Scene
@@ -88,7 +90,13 @@ def fit_scene(scene_root: str | Path, config: NerfConfig, progress: bool = True,
         fit_end, deadline = started + fc.max_seconds - finish, started + fc.max_seconds
     torch.manual_seed(fc.seed)
     gen = torch.Generator(device=device).manual_seed(fc.seed)
-    model = NerfModel(config, scene.near, scene.far).to(device)
+    ndc = None
+    if config.render.contraction == "ndc":                     # the reference camera of the training views
+        views = [scene.frames[i] for i in train_ids]
+        ndc = ndc_frame(np.stack([f.cam_from_world for f in views]), np.stack([f.K for f in views]),
+                        np.array([(f.height, f.width) for f in views]), scene.near, scene.far)
+        space["ndc"] = {"ref_from_world": ndc[0].tolist(), "scale": ndc[1].tolist()}
+    model = NerfModel(config, scene.near, scene.far, ndc).to(device)
     data = RayBatches(scene, train_ids, device)
     held = RayBatches(scene, held_ids, device) if held_ids else None
     opt = torch.optim.Adam([{"params": model.field.encoder.parameters(), "lr": fc.lr},

@@ -14,13 +14,19 @@ from factory.errors import FactoryError
 from factory.nerf.config import NerfConfig
 from factory.nerf.field import RadianceField
 from factory.nerf.occupancy import REFRESH_POINTS_PER_SIDE, OccupancyGrid
+from factory.nerf.space import ndc_to_grid, to_grid
 from factory.space_model import unresolved
 
 CHECKPOINT_FORMAT = "nsf-nerf/1"
 
 
 class NerfModel(nn.Module):
-    def __init__(self, config: NerfConfig, near: float, far: float):
+    """The field, its occupancy grid and where world points land in the field's cube.
+    near, far: the scene's z-depth bounds (scene units). ndc: with render.contraction "ndc",
+    the reference (ref_from_world [3,4], scale [3]) of factory.nerf.space.ndc_frame (kept in
+    the state dict, so a checkpoint carries it)."""
+
+    def __init__(self, config: NerfConfig, near: float, far: float, ndc=None):
         super().__init__()
         left = unresolved(config.render)
         if left:
@@ -30,6 +36,18 @@ class NerfModel(nn.Module):
         self.near, self.far = float(near), float(far)
         self.field = RadianceField(config.encoder, config.mlp, config.render)
         self.grid = OccupancyGrid(config.occupancy)
+        if config.render.contraction == "ndc":
+            if ndc is None:
+                raise FactoryError("render.contraction=ndc needs the capture's reference camera (factory.nerf.space.ndc_frame)")
+            self.register_buffer("ndc_from_world", torch.as_tensor(ndc[0], dtype=torch.float32).clone())
+            self.register_buffer("ndc_scale", torch.as_tensor(ndc[1], dtype=torch.float32).clone())
+
+    def to_grid(self, x: torch.Tensor) -> torch.Tensor:
+        """World points [...,3] (scene units) -> the field's grid coordinates [...,3]."""
+        r = self.config.render
+        if r.contraction == "ndc":
+            return ndc_to_grid(x, self.ndc_from_world, self.ndc_scale)
+        return to_grid(x, r.bound, r.contraction)
 
     def render_step(self) -> float:
         """Typical metric distance between samples (scene units), for the occupancy threshold."""
@@ -79,10 +97,12 @@ def load_checkpoint(scene_root: str | Path, device: str = "cpu") -> tuple[NerfMo
         config = from_dict(NerfConfig, ckpt["config"], source="its config", stored=True)
     except ConfigError as e:                                       # keys or values this version does not know
         raise FactoryError(f"{path}: NeRF checkpoint from another NS-Factory version ({e}); refit with `nsf scene fit`") from None
-    model = NerfModel(config, ckpt["near"], ckpt["far"])
+    state = ckpt["state"]
+    ndc = (state["ndc_from_world"], state["ndc_scale"]) if "ndc_scale" in state else None
     try:
+        model = NerfModel(config, ckpt["near"], ckpt["far"], ndc)
         model.load_state_dict(ckpt["state"])
-    except (RuntimeError, KeyError, TypeError) as e:                # weights that do not fit their config
+    except (RuntimeError, KeyError, TypeError, FactoryError) as e:  # weights that do not fit their config
         first = str(e).strip().splitlines()
         raise FactoryError(f"{path}: its weights do not match its own config ({first[0][:160] if first else type(e).__name__}); "
                            f"the file is damaged or was edited: refit with `nsf scene fit`") from None

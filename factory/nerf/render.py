@@ -17,7 +17,7 @@ from __future__ import annotations
 import torch
 
 from factory.nerf.config import RenderConfig
-from factory.nerf.space import inverse_spacing, spacing, to_grid
+from factory.nerf.space import inverse_spacing, knee_of, spacing
 
 
 def pixel_rays(K: torch.Tensor, cam_from_world: torch.Tensor, u: torch.Tensor, v: torch.Tensor):
@@ -51,7 +51,7 @@ def sample_depths(n_rays: int, near: float, far: float, cfg: RenderConfig, pertu
     factory/nerf/space.py. Fitting (perturb): cfg.samples per ray, jittered within each bin;
     rendering: cfg.render_samples (or cfg.samples) at the bin centres."""
     n = cfg.samples if perturb or not cfg.render_samples else cfg.render_samples
-    knee = cfg.bound if cfg.contraction else None
+    knee = knee_of(cfg.contraction, cfg.bound, near)
     s0, s1 = spacing(torch.tensor(near), knee), spacing(torch.tensor(far), knee)
     edges = inverse_spacing(s0 + (s1 - s0) * torch.linspace(0, 1, n + 1), knee).to(device)  # [S+1]
     if perturb:
@@ -78,7 +78,7 @@ def render_rays(model, origins: torch.Tensor, dirs: torch.Tensor, near: float, f
     t, dt, u = sample_depths(len(origins), near, t_far, cfg, perturb, origins.device, generator)   # [R,S]
     length = dirs.norm(dim=-1, keepdim=True)                         # [R,1]
     unit = dirs / length
-    g = to_grid(origins[:, None] + t[..., None] * dirs[:, None], cfg.bound, cfg.contraction)  # [R,S,3]
+    g = model.to_grid(origins[:, None] + t[..., None] * dirs[:, None])  # [R,S,3]
     if use_grid and model.config.occupancy.enabled:
         mask = model.grid.occupied(g)                                # [R,S]
     else:
@@ -148,7 +148,7 @@ def march_rays(model, origins: torch.Tensor, dirs: torch.Tensor, near: float, fa
         s1 = min(t.shape[1], s0 + max(segment, -(-block // len(alive))))
         ts, dts = t[:, s0:s1], dt[:, s0:s1]                            # [1,s]
         s0 = s1
-        g = to_grid(o[:, None] + ts[..., None] * d[:, None], cfg.bound, cfg.contraction)   # [A,s,3]
+        g = model.to_grid(o[:, None] + ts[..., None] * d[:, None])   # [A,s,3]
         mask = model.grid.occupied(g) if with_grid else (g.abs() <= 1).all(-1)            # [A,s]
         flat = mask.view(-1).nonzero().squeeze(1)                      # [M] evaluated samples
         if not len(flat):

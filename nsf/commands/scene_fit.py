@@ -11,6 +11,13 @@ import sys
 HELP = "fit the scene's NeRF; prints PSNR as it goes, writes a checkpoint and fit.json"
 
 
+def space_text(space: dict) -> str:
+    """fit.json's space record in words: "NDC space", or "contracted|bounded space, bound B"."""
+    if space["contraction"] == "ndc":
+        return "NDC space"
+    return f"{'contracted' if space['contraction'] else 'bounded'} space, bound {space['bound']:g}"
+
+
 def add_arguments(parser) -> None:
     parser.add_argument("name", help="scene name (WORKSPACE/scenes/NAME)")
     parser.add_argument("--preset", default="cpu", help="NeRF preset tiny|cpu|gpu or a YAML path (default cpu)")
@@ -55,7 +62,7 @@ def run(args) -> int:
     budget = f", budget {report['budget']['max_seconds']:g} s" if report["budget"] else ""
     space = report["space"]
     print(f"fit: scene {args.name!r}, preset {config.preset}, {space['kind']} capture "
-          f"({'contracted' if space['contraction'] else 'bounded'} space, bound {space['bound']:g}, "
+          f"({space_text(space)}, "
           f"{space['background']} background), {report['steps']} steps in {report['seconds']:.1f} s "
           f"({report['wall_seconds']:.1f} s in all{budget}), {held_text} -> {checkpoint}")
     return 0
