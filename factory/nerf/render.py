@@ -9,8 +9,11 @@ along the ray is t * |d|. Samples lie on a padded [rays, samples] layout between
 Quadrature: alpha_i = 1 - exp(-sigma_i * delta_i) with delta_i the metric length of sample i's
 interval, T_i = prod_{j<i} (1 - alpha_j), w_i = T_i alpha_i. Returned per ray:
 rgb = sum w_i c_i + (1 - AO) * background, AO = sum w_i (accumulated opacity, in [0,1]),
-depth = sum w_i t_i + (1 - AO) * t_far: the expected z-depth, with the missing opacity
-placed at the far bound.
+depth = 1 / (sum w_i / t_i + (1 - AO) / t_far): the z-depth of the expected inverse depth
+(disparity), with the missing opacity placed at the far bound. Averaged in disparity, a ray
+whose weight spreads over a fuzzy surface gets the disparity a stereo label needs; the
+expected z-depth is pulled far by the far samples' long intervals (fern: warp ratios of its
+triplets 0.21-0.29 with this depth against 0.29-0.41, benchmarks/README.md).
 """
 from __future__ import annotations
 
@@ -92,7 +95,7 @@ def render_rays(model, origins: torch.Tensor, dirs: torch.Tensor, near: float, f
     w = trans * alpha                                                # [R,S]
     ao = w.sum(1)
     color = (w[..., None] * rgb).sum(1) + (1 - ao)[:, None] * model.field.background_rgb(unit, generator if perturb else None)
-    depth = (w * t).sum(1) + (1 - ao) * t_far
+    depth = 1 / ((w / t).sum(1) + (1 - ao) / t_far)
     return {"rgb": color, "depth": depth, "ao": ao, "evaluated": int(mask.sum()), "weights": w, "u": u}
 
 
@@ -138,7 +141,7 @@ def march_rays(model, origins: torch.Tensor, dirs: torch.Tensor, near: float, fa
     length = dirs.norm(dim=-1)                                         # [R]
     unit = dirs / length[:, None]
     view = model.field.view_encoding(unit)                             # [R,V]
-    ao, depth, color = torch.zeros(n, device=dev), torch.zeros(n, device=dev), torch.zeros(n, 3, device=dev)
+    ao, disparity, color = torch.zeros(n, device=dev), torch.zeros(n, device=dev), torch.zeros(n, 3, device=dev)   # disparity: sum w / t
     # the rays still marching, compacted: their index, origin, direction, length, transmittance
     alive, o, d, ln, trans = torch.arange(n, device=dev), origins, dirs, length, torch.ones(n, device=dev)
     evaluated = 0
@@ -166,7 +169,7 @@ def march_rays(model, origins: torch.Tensor, dirs: torch.Tensor, near: float, fa
         rgb = _in_batches(model.field.color, batch, features.index_select(0, shade), view.index_select(0, ray_shade))
         color.index_add_(0, ray_shade, w_s.index_select(0, shade)[:, None] * rgb)
         ao.index_add_(0, alive, w.sum(1))
-        depth.index_add_(0, alive, (w * ts).sum(1))
+        disparity.index_add_(0, alive, (w / ts).sum(1))
         trans = trans * torch.exp(-before[:, -1])
         keep = (trans > min_transmittance).nonzero().squeeze(1)
         if len(keep) < len(alive):
@@ -174,7 +177,7 @@ def march_rays(model, origins: torch.Tensor, dirs: torch.Tensor, near: float, fa
                 break
             alive, o, d, ln, trans = (x.index_select(0, keep) for x in (alive, o, d, ln, trans))
     color += (1 - ao)[:, None] * model.field.background_rgb(unit)
-    depth += (1 - ao) * t_far
+    depth = 1 / (disparity + (1 - ao) / t_far)
     return {"rgb": color, "depth": depth, "ao": ao, "evaluated": evaluated}
 
 
