@@ -48,7 +48,7 @@ from factory.nerf.render import image_rays, march_rays, render_rays  # noqa: E40
 from factory.scene import Scene  # noqa: E402
 from factory.scene_import import add_scene  # noqa: E402
 from factory.synth import make_scene  # noqa: E402
-from factory.triplets import TripletConfig, training_view_ratios  # noqa: E402
+from factory.triplets import TripletConfig, warp_ratio_check  # noqa: E402
 from factory.worker import SceneWorker  # noqa: E402
 from nsf.config import load, resolve_preset  # noqa: E402
 from nsf.sizes import format_size  # noqa: E402
@@ -123,7 +123,7 @@ def real_scene(kind: str, work: Path, steps: int, device: str) -> dict:
     return {"steps": steps, "seconds": report["seconds"], "heldout_psnr": report["heldout_psnr"],
             "heldout_views": len(report["heldout_views"]),
             "warp_ratios": [[round(r, 3) for r in pair]
-                            for pair in training_view_ratios(load_nerf(root, device), Scene.load(root))]}
+                            for pair in warp_ratio_check(load_nerf(root, device), Scene.load(root))]}
 
 
 def max_warp_ratio(record: dict) -> float | None:

@@ -326,17 +326,22 @@ def photometric_reject(record: dict, config: TripletConfig) -> bool:
     return max(warp_ratios(record, config.ao_threshold)) > config.max_warp_ratio
 
 
-def training_view_ratios(renderer, scene, count: int = 3, height: int = 64,
-                         disparity_range: tuple[float, float] = (3.0, 6.0), seed: int = 0) -> list[tuple[float, float]]:
-    """warp_ratios of `count` triplets rendered by `renderer` at training viewpoints of `scene`
-    (the paper's poses), `height` pixels high at the frames' aspect ratio, uncropped, with a
+TRAINING_VIEWPOINTS = PoseMix(train=1, jitter=0, interpolate=0)     # the paper's poses
+
+
+def warp_ratio_check(renderer, scene, count: int = 3, height: int = 64,
+                     disparity_range: tuple[float, float] = (3.0, 6.0), poses: PoseMix = TRAINING_VIEWPOINTS,
+                     seed: int = 0) -> list[tuple[float, float]]:
+    """warp_ratios of `count` triplets rendered by `renderer` at `poses` of `scene` (default:
+    its training viewpoints; PoseMix() for the default mix of training, jittered and
+    interpolated poses), `height` pixels high at the frames' aspect ratio, uncropped, with a
     median disparity drawn in `disparity_range` pixels, photometric check off: the check of a
-    NeRF fitted on a real capture (its triplets pass with ratios <= 1/3)."""
+    NeRF fitted on a real capture (its triplets pass with ratios <= 0.3)."""
     from factory.consistency import warp_ratios
     f = scene.frames[0]
-    config = TripletConfig(height=height, width=round(height * f.width / f.height),
-                           poses=PoseMix(train=1, jitter=0, interpolate=0), disparity_range=disparity_range,
-                           focal_scale=(1.0, 1.0), random_crop=False, max_warp_ratio=0.0)
+    config = TripletConfig(height=height, width=round(height * f.width / f.height), poses=poses,
+                           disparity_range=disparity_range, focal_scale=(1.0, 1.0), random_crop=False,
+                           max_warp_ratio=0.0)
     rng = np.random.default_rng(seed)
     out = []
     for _ in range(count):

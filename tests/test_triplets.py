@@ -10,13 +10,13 @@ import torch
 from conftest import require_data
 
 from factory.consistency import warp_error, warp_ratios
-from factory.importers import import_llff
 from factory.nerf import NerfConfig, fit_scene, load_nerf
 from factory.scene import Scene
+from factory.scene_import import add_scene
 from factory.synth import SynthRenderer, make_scene
-from factory.triplets import (PoseMix, TripletConfig, interpolate_pose, jitter_pose, quality_reason,
+from factory.triplets import (TRAINING_VIEWPOINTS, PoseMix, TripletConfig, interpolate_pose, jitter_pose, quality_reason,
                               photometric_reject, render_intrinsics, render_stereo_views, render_triplet,
-                              sample_pose, sample_triplet, stereo_poses, training_view_ratios)
+                              sample_pose, sample_triplet, stereo_poses, warp_ratio_check)
 from nsf.config import load, resolve_preset
 
 
@@ -260,7 +260,9 @@ def test_scene_worker_renders_with_the_fitted_nerf(fitted_room):
     assert worker.stats()["rendered"] == 1
 
 
-FERN_STEPS = 400      # of the cpu preset's 1500: enough for the ratio (benchmarks/nerf.py, the same fit: <= 0.25), ~1.5 min on 2 cores
+# of the cpu preset's 1500: enough for the ratio (fern <= 0.26, fountain-P11 <= 0.14 at training
+# viewpoints; benchmarks/README.md), about 2 minutes each on one core
+REAL_STEPS = 400
 
 
 
@@ -289,14 +291,18 @@ def test_the_photometric_gate_rejects_a_label_its_views_do_not_explain(room):
 
 @pytest.mark.slow
 @pytest.mark.timeout(1800)
-def test_fern_triplets_are_explained_by_their_disparity(tmp_path):
-    """The real-scene check: the cpu preset fitted on fern (LLFF, 20 photos), triplets at its
-    training viewpoints; warping right by -d (left by +d) to the center leaves at most a third
-    of the error of no warp, over AO >= 0.5 pixels."""
-    root = tmp_path / "fern"
-    import_llff(require_data("scenes", "fern"), root, "fern")
-    config = load(NerfConfig, resolve_preset("cpu", "nerf"), [f"fit.steps={FERN_STEPS}"])   # space: auto
+@pytest.mark.parametrize("capture", ["fern", "fountain-P11"])
+def test_real_triplets_are_explained_by_their_disparity(tmp_path, capture):
+    """The real-scene check: the cpu preset fitted on a real capture as `nsf scene add` adds it
+    (fern: LLFF, forward-facing, NDC; fountain-P11: a Strecha scene from its ground-truth
+    cameras, contracted space), triplets at its training viewpoints and at the default mix of
+    sampled poses; warping right by -d (left by +d) to the center leaves at most 0.3 of the
+    error of no warp, over AO >= 0.5 pixels."""
+    root = add_scene(require_data("scenes", capture), tmp_path / "scenes", capture).root
+    config = load(NerfConfig, resolve_preset("cpu", "nerf"), [f"fit.steps={REAL_STEPS}"])   # space: auto
     fit_scene(root, config, progress=False)
-    ratios = training_view_ratios(load_nerf(root), Scene.load(root), count=3)
-    assert len(ratios) == 3
-    assert max(max(pair) for pair in ratios) <= 1 / 3, ratios
+    renderer, scene = load_nerf(root), Scene.load(root)
+    for poses in (TRAINING_VIEWPOINTS, PoseMix()):
+        ratios = warp_ratio_check(renderer, scene, count=3, poses=poses)
+        assert len(ratios) == 3
+        assert max(max(pair) for pair in ratios) <= 0.3, (poses, ratios)
