@@ -64,7 +64,7 @@ class RenderConfig:
     render_samples: int = field(default=0, metadata={"range": "[0, inf)"})
     # space model (factory/nerf/space.py): false bounded by `bound`; true mip-NeRF 360 style
     # (L-inf) contraction beyond `bound`; "ndc" a forward-facing capture's normalized device
-    # coordinates (its mean camera's; `bound` unused)
+    # coordinates (its mean camera's; `bound` then only sizes the occupancy threshold's step)
     contraction: bool | Literal["auto", "ndc"] = "auto"
     # far z-depth when contraction is on or ndc (scene units)
     unbounded_far: float = field(default=1000.0, metadata={"range": "(0, inf)"})

@@ -101,7 +101,7 @@ def load_checkpoint(scene_root: str | Path, device: str = "cpu") -> tuple[NerfMo
     ndc = (state["ndc_from_world"], state["ndc_scale"]) if "ndc_scale" in state else None
     try:
         model = NerfModel(config, ckpt["near"], ckpt["far"], ndc)
-        model.load_state_dict(ckpt["state"])
+        model.load_state_dict(state)
     except (RuntimeError, KeyError, TypeError, FactoryError) as e:  # weights that do not fit their config
         first = str(e).strip().splitlines()
         raise FactoryError(f"{path}: its weights do not match its own config ({first[0][:160] if first else type(e).__name__}); "

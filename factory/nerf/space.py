@@ -77,9 +77,9 @@ def ndc_frame(cam_from_world: np.ndarray, K: np.ndarray, hw: np.ndarray, near: f
     center = centers.mean(0)
     ref = np.concatenate([rot, (-rot @ center)[:, None]], 1)           # [3,4]
     points, directions = [], []
+    edge = np.linspace(0, 1, 9)                                        # 9 points along each image border
     for k in range(len(cfw)):
         h, w = hw[k]
-        edge = np.linspace(0, 1, 9)
         u = np.concatenate([edge * w, edge * w, np.zeros(9), np.full(9, w)])
         v = np.concatenate([np.zeros(9), np.full(9, h), edge * h, edge * h])
         rays = np.linalg.solve(K[k], np.stack([u, v, np.ones_like(u)]))    # [3,36] camera z = 1
