@@ -15,10 +15,11 @@ scenes from their ground-truth cameras.json), the cpu preset with fit.max_second
 per scene the capture kind and space, fit seconds and steps, the held-out PSNR (every 8th view),
 triplets/s at 256x512 from ONE gated triplet (default triplet settings, rejected renders
 included: a rough figure) and the max(right, left) warp ratio of every triplet rendered; with
---sheets DIR also 4 triplets at 192x96 drawn as one contact sheet per scene (DIR/SCENE.png).
+--sheets DIR also 4 triplets at 192x96 drawn as one contact sheet per scene (DIR/SCENE.png);
+--set KEY=VALUE (repeatable) changes the cpu preset for every scene and is recorded.
 
 Usage: python benchmarks/nerf.py [--device cpu|cuda] [--steps N] [--quick]
-       python benchmarks/nerf.py --real [--budget SECONDS] [--scenes a,b] [--sheets DIR]
+       python benchmarks/nerf.py --real [--budget SECONDS] [--scenes a,b] [--sheets DIR] [--set KEY=VALUE]
 """
 from __future__ import annotations
 
@@ -50,7 +51,7 @@ from factory.scene_import import add_scene  # noqa: E402
 from factory.synth import make_scene  # noqa: E402
 from factory.triplets import TripletConfig, warp_ratio_check  # noqa: E402
 from factory.worker import SceneWorker  # noqa: E402
-from nsf.config import load, resolve_preset  # noqa: E402
+from nsf.config import ConfigError, load, resolve_preset  # noqa: E402
 from nsf.sizes import format_size  # noqa: E402
 
 
@@ -167,15 +168,16 @@ def contact_sheet(name: str, records: list[dict], folder: Path) -> dict:
     return {"path": str(path), "bytes": path.stat().st_size}
 
 
-def budget_scene(name: str, work: Path, budget: float, device: str, sheets: Path | None) -> dict:
-    """Add, fit for `budget` wall seconds (cpu preset, fit.max_seconds), time one 256x512
+def budget_scene(name: str, work: Path, budget: float, device: str, sheets: Path | None,
+                 overrides: list[str]) -> dict:
+    """Add, fit for `budget` wall seconds (cpu preset + overrides, fit.max_seconds), time one 256x512
     triplet, optionally draw a sheet of 4 small triplets -> the scene's figures."""
     print(f"nerf.py: {name}: adding", file=sys.stderr, flush=True)
     root, out = add_real(name, work)
     if root is None:
         return out
     print(f"nerf.py: {name}: fitting for {budget:g} s", file=sys.stderr, flush=True)
-    report = fit_scene(root, preset("cpu", [f"fit.max_seconds={budget}"]), progress=False, device=device)
+    report = fit_scene(root, preset("cpu", [*overrides, f"fit.max_seconds={budget}"]), progress=False, device=device)
     space = report["space"]
     held = report["heldout"] or {}
     out.update(capture_kind=space["kind"], view_spread_deg=space.get("view_spread_deg"),
@@ -202,13 +204,13 @@ def real_budget(args) -> dict:
     """The --real mode's JSON figures."""
     result = {"benchmark": "nerf", "mode": "real", "device": args.device, "torch_threads": torch.get_num_threads(),
               "machine": {"cpu": platform.processor() or platform.machine(), "cores": os.cpu_count()},
-              "budget_s": args.budget, "preset": "cpu", "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+              "budget_s": args.budget, "preset": "cpu", "overrides": args.set, "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
               "load_before": [round(x, 2) for x in os.getloadavg()], "scenes": {}}
     sheets = Path(args.sheets) if args.sheets else None
     start = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
         for name in args.scenes:
-            result["scenes"][name] = budget_scene(name, Path(tmp), args.budget, args.device, sheets)
+            result["scenes"][name] = budget_scene(name, Path(tmp), args.budget, args.device, sheets, args.set)
             print(f"nerf.py: {name}: {json.dumps(result['scenes'][name])}", file=sys.stderr, flush=True)
     result["wall_seconds"] = round(time.perf_counter() - start, 1)
     result["load_after"] = [round(x, 2) for x in os.getloadavg()]
@@ -244,6 +246,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--budget", type=float, default=300.0, help="--real: fit wall seconds per scene (fit.max_seconds)")
     ap.add_argument("--scenes", default=",".join(REAL_SCENES), help="--real: comma-separated scenes (default: all six)")
     ap.add_argument("--sheets", default=None, help="--real: folder for one contact sheet PNG per scene")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="--real: change the cpu preset (repeatable), e.g. --set encoder.resolution=256")
     args = ap.parse_args(argv)
     args.scenes = [n for n in args.scenes.split(",") if n]
     unknown = [n for n in args.scenes if n not in REAL_SCENES]
@@ -251,6 +255,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         ap.error(f"--scenes {','.join(unknown)}: use some of {','.join(REAL_SCENES)}")
     if args.budget <= 0:
         ap.error(f"--budget {args.budget:g}: give a positive number of seconds")
+    try:
+        preset("cpu", args.set)
+    except ConfigError as e:
+        ap.error(str(e))
     return args
 
 

@@ -73,7 +73,8 @@ def assemble_scene(root: Path, name: str, views: list[PosedImage], downscale: in
         store_image(rgb, images / file, v.path)
         frames.append(Frame(file=f"images/{file}", source_name=v.path.name, width=w, height=h,
                             K=K, cam_from_world=np.asarray(v.cam_from_world, dtype=np.float64)))
-    cfw, to_source, near, far = normalize(np.stack([f.cam_from_world for f in frames]), points, depth_range)
+    cfw, to_source, near, far = normalize(np.stack([f.cam_from_world for f in frames]), np.stack([f.K for f in frames]),
+                                          np.array([(f.height, f.width) for f in frames]), points, depth_range)
     for f, pose in zip(frames, cfw):
         f.cam_from_world = pose
     scene = Scene(name=name, root=root, frames=frames, near=near, far=far, to_source=to_source, sfm=sfm)

@@ -159,15 +159,33 @@ def look_at_point(cam_from_world: np.ndarray) -> np.ndarray | None:
     return np.linalg.solve(A, b)
 
 
-def normalize(cam_from_world: np.ndarray, points: np.ndarray | None = None,
+def visible_depths(cam_from_world: np.ndarray, K: np.ndarray, hw: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """cam_from_world [N,3,4], K [N,3,3], hw [N,2] (height, width), points [P,3] -> [M] z-depths
+    of the (view, point) pairs whose point projects inside the view's image, in front of it.
+    One view at a time, so memory stays O(P) for large captures."""
+    depths = []
+    for pose, k, (h, w) in zip(cam_from_world, K, hw):
+        cam = points @ pose[:, :3].T + pose[:, 3]                      # [P,3] camera coordinates
+        z = cam[:, 2]
+        front = z > 0
+        uv = cam[front] @ np.asarray(k, dtype=np.float64).T            # [F,3]
+        u, v = uv[:, 0] / uv[:, 2], uv[:, 1] / uv[:, 2]
+        depths.append(z[front][(u >= 0) & (u <= w) & (v >= 0) & (v <= h)])
+    return np.concatenate(depths)
+
+
+def normalize(cam_from_world: np.ndarray, K: np.ndarray, hw: np.ndarray, points: np.ndarray | None = None,
               depth_range: tuple[float, float] | None = None):
     """Centre and scale source poses into normalized scene units.
 
-    cam_from_world: [N,3,4] in source units. points: optional [P,3] sparse scene points (source
-    units). depth_range: optional (near, far) z-depths in source units (e.g. LLFF bounds).
+    cam_from_world: [N,3,4] in source units; K: [N,3,3] pixels; hw: [N,2] (height, width) of
+    each view. points: optional [P,3] sparse scene points (source units). depth_range:
+    optional (near, far) z-depths in source units (e.g. LLFF bounds).
     The centre is the median of the robust (2-98 percentile) points, else the look-at point of
     the optical axes, else the mean camera centre. The scale makes the cameras and the robust
-    points fit in the unit sphere. Returns (cam_from_world_normalized [N,3,4], to_source dict,
+    points fit in the unit sphere. near/far come from the points' z-depths in the views that
+    see them (inside the image): a point seen by no view, or one beside a camera that looks
+    away from it, bounds nothing. Returns (cam_from_world_normalized [N,3,4], to_source dict,
     near, far) with near/far as z-depth bounds in normalized units.
     """
     cfw = np.asarray(cam_from_world, dtype=np.float64)
@@ -197,8 +215,7 @@ def normalize(cam_from_world: np.ndarray, points: np.ndarray | None = None,
     out = np.concatenate([R, t_new[:, :, None]], axis=2)           # [N,3,4]
     if pts is not None and len(pts):
         pn = (pts - center) / scale
-        z = np.einsum("nij,pj->npi", R, pn)[..., 2] + t_new[:, None, 2]   # [N,P] z-depth per camera
-        z = z[z > 0]
+        z = visible_depths(out, K, hw, pn)
         near = float(np.percentile(z, 1)) * 0.8 if z.size else 0.05
         far = float(np.percentile(z, 99)) * 1.2 if z.size else 2.5
     else:

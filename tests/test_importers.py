@@ -208,3 +208,13 @@ def test_malformed_cameras_json_is_a_one_line_error(tmp_path, edit, problem):
     with pytest.raises(FactoryError, match=problem) as e:
         import_cameras(folder / "cameras.json", tmp_path / "s", "bad")
     assert "\n" not in str(e.value) and "cameras.json" in str(e.value)
+
+
+def test_the_near_bound_counts_a_point_only_in_the_views_that_see_it(tmp_path):
+    """castle-P19's courtyard: a few triangulated points lie next to a camera that looks away
+    from them. Counted in every view, they put the near bound at 0.006 scene units and the
+    NeRF's first samples at the lens, where floaters grew; counted only where a view sees them,
+    near is the courtyard's nearest wall."""
+    castle = require_data("scenes", "castle-P19")
+    scene = import_cameras(castle / "cameras.json", tmp_path / "s", "castle", downscale=4)
+    assert 0.2 < scene.near < 0.5 < 1.0 < scene.far < 3.0
