@@ -16,10 +16,13 @@ per scene the capture kind and space, fit seconds and steps, the held-out PSNR (
 triplets/s at 256x512 from ONE gated triplet (default triplet settings, rejected renders
 included: a rough figure) and the max(right, left) warp ratio of every triplet rendered; with
 --sheets DIR also 4 triplets at 192x96 drawn as one contact sheet per scene (DIR/SCENE.png);
---set KEY=VALUE (repeatable) changes the cpu preset for every scene and is recorded.
+--set KEY=VALUE (repeatable) changes the cpu preset for every scene and is recorded;
+--workspace DIR keeps the added and fitted scenes in DIR/scenes (else a temporary folder), where
+`nsf run configs/job-real.yaml --workspace DIR` finds them fitted.
 
 Usage: python benchmarks/nerf.py [--device cpu|cuda] [--steps N] [--quick]
        python benchmarks/nerf.py --real [--budget SECONDS] [--scenes a,b] [--sheets DIR] [--set KEY=VALUE]
+                                    [--workspace DIR]
 """
 from __future__ import annotations
 
@@ -181,7 +184,7 @@ def budget_scene(name: str, work: Path, budget: float, device: str, sheets: Path
     space = report["space"]
     held = report["heldout"] or {}
     out.update(capture_kind=space["kind"], view_spread_deg=space.get("view_spread_deg"),
-               space={key: space[key] for key in ("contraction", "bound", "background")},
+               space={key: space[key] for key in ("contraction", "bound", "background", "resolution")},
                views=report["train_views"] + len(report["heldout_views"]), fit_status=report["status"],
                fit_wall_seconds=report["wall_seconds"], fit_seconds=report["seconds"], steps=report["steps"],
                target_steps=report["target_steps"], heldout_psnr=report["heldout_psnr"],
@@ -209,8 +212,9 @@ def real_budget(args) -> dict:
     sheets = Path(args.sheets) if args.sheets else None
     start = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
+        work = Path(args.workspace) if args.workspace else Path(tmp)
         for name in args.scenes:
-            result["scenes"][name] = budget_scene(name, Path(tmp), args.budget, args.device, sheets, args.set)
+            result["scenes"][name] = budget_scene(name, work, args.budget, args.device, sheets, args.set)
             print(f"nerf.py: {name}: {json.dumps(result['scenes'][name])}", file=sys.stderr, flush=True)
     result["wall_seconds"] = round(time.perf_counter() - start, 1)
     result["load_after"] = [round(x, 2) for x in os.getloadavg()]
@@ -246,6 +250,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--budget", type=float, default=300.0, help="--real: fit wall seconds per scene (fit.max_seconds)")
     ap.add_argument("--scenes", default=",".join(REAL_SCENES), help="--real: comma-separated scenes (default: all six)")
     ap.add_argument("--sheets", default=None, help="--real: folder for one contact sheet PNG per scene")
+    ap.add_argument("--workspace", default=None, help="--real: keep the fitted scenes in DIR/scenes")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="--real: change the cpu preset (repeatable), e.g. --set encoder.resolution=256")
     args = ap.parse_args(argv)

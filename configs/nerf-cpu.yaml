@@ -1,7 +1,8 @@
 # CPU, minutes per scene: a tensorial (VM) NeRF for the demo's procedural scenes and small captures.
-# render bound/contraction/background auto: from the scene's capture kind (factory/space_model.py).
+# render bound/contraction/background and the grid's resolution auto: from the scene's capture
+# kind (factory/space_model.py): 256 cells across for an inward capture, 128 for the others.
 preset: cpu
-encoder: {kind: tensorf, resolution: 128, components: 12, vm: true}
+encoder: {kind: tensorf, resolution: auto, components: 12, vm: true}
 mlp: {hidden: 48, geo_features: 15, color_hidden: 48, dir_frequencies: 2, density_bias: -1.0}
 occupancy: {enabled: true, resolution: 64, threshold: 0.005, update_every: 16, warmup_steps: 64, ema: 0.9, cells_per_update: 0.25}
 render: {bound: auto, samples: 96, render_samples: 0, contraction: auto, background: auto, chunk: 8192}

@@ -7,15 +7,20 @@ Capture kinds (recorded in scene.json's ``capture`` by `nsf scene add`, or read 
 - ``inward``: cameras that look from many directions (around an object, along a facade
   turning, a 360 walk), e.g. the Strecha scenes.
 
-A NeRF config whose ``render.contraction``, ``render.bound`` or ``render.background`` is
-``auto`` (the tiny and cpu presets) takes that setting from SPACE of the scene's kind at fit
-time; any other value (a preset's or the user's ``--set``) is kept. Real captures are
-unbounded (their background reaches far beyond the cameras) and get a background that depends
-on the view direction. An inward capture gets the L-inf contraction beyond a unit cube; a
-forward-facing one the normalized device coordinates of its mean camera (factory/nerf/space.py),
-which spend the field's cells on what the cameras see instead of on space around and behind
-them. Procedural rooms are closed: no contraction, a slightly larger cube, and a random
-background colour while fitting so that every surface becomes opaque.
+A NeRF config whose ``render.contraction``, ``render.bound``, ``render.background`` or
+``encoder.resolution`` is ``auto`` (the tiny and cpu presets' render settings, the cpu preset's
+resolution) takes that setting from SPACE of the scene's kind at fit time; any other value (a
+preset's or the user's ``--set``) is kept. Real captures are unbounded (their background
+reaches far beyond the cameras) and get a background that depends on the view direction. An
+inward capture gets the L-inf contraction beyond a unit cube; a forward-facing one the
+normalized device coordinates of its mean camera (factory/nerf/space.py), which spend the
+field's cells on what the cameras see instead of on space around and behind them. The
+contracted cube gives the region the cameras circle only its inner half, so an inward capture
+gets twice the grid cells across (256). In NDC 128 cells already hold a few pixels each: 256
+sharpened fern's views a little but made its labels worse. Procedural rooms are closed: no
+contraction, a slightly larger cube, 128 cells (256 cost a third of the steps and bought
+nothing), and a random background colour while fitting so that every surface becomes opaque.
+Figures: benchmarks/README.md.
 """
 from __future__ import annotations
 
@@ -30,10 +35,11 @@ KINDS = ("procedural", "forward", "inward")
 FORWARD_SPREAD_DEG = 50.0      # largest angle of a camera's viewing direction from the mean one
 AUTO = "auto"
 SPACE = {
-    "procedural": {"contraction": False, "bound": 1.1, "background": "random"},
-    "forward": {"contraction": "ndc", "bound": 1.0, "background": "dir"},
-    "inward": {"contraction": True, "bound": 1.0, "background": "dir"},
+    "procedural": {"contraction": False, "bound": 1.1, "background": "random", "resolution": 128},
+    "forward": {"contraction": "ndc", "bound": 1.0, "background": "dir", "resolution": 128},
+    "inward": {"contraction": True, "bound": 1.0, "background": "dir", "resolution": 256},
 }
+SECTION = {"contraction": "render", "bound": "render", "background": "render", "resolution": "encoder"}
 
 
 def view_spread_deg(cam_from_world: np.ndarray) -> float:
@@ -77,12 +83,15 @@ def resolve_space(config, kind: str):
     """A NerfConfig with its ``auto`` space settings taken from SPACE[kind] -> (config, record
     {"kind", setting: value, "auto": [the settings taken from the kind]})."""
     chosen = SPACE[check_kind(kind)]
-    auto = [key for key in chosen if getattr(config.render, key) == AUTO]
-    render = dataclasses.replace(config.render, **{key: chosen[key] for key in auto})
-    record = {"kind": kind, **{key: getattr(render, key) for key in chosen}, "auto": auto}
-    return dataclasses.replace(config, render=render), record
+    auto = unresolved(config)
+    sections = {name: dataclasses.replace(getattr(config, name), **{key: chosen[key] for key in auto
+                                                                      if SECTION[key] == name})
+                for name in set(SECTION.values())}
+    resolved = dataclasses.replace(config, **sections)
+    record = {"kind": kind, **{key: getattr(getattr(resolved, SECTION[key]), key) for key in chosen}, "auto": auto}
+    return resolved, record
 
 
-def unresolved(render) -> list[str]:
-    """The space settings of a RenderConfig still ``auto`` (a model cannot be built with them)."""
-    return [key for key in SPACE["procedural"] if getattr(render, key) == AUTO]
+def unresolved(config) -> list[str]:
+    """The space settings of a NerfConfig still ``auto`` (a model cannot be built with them)."""
+    return [key for key, section in SECTION.items() if getattr(getattr(config, section), key) == AUTO]

@@ -20,7 +20,7 @@ def test_real_mode_takes_all_six_captures_or_a_subset_and_refuses_unknown_ones(c
     bench = _nerf_benchmark()
     args = bench.parse_args(["--real"])
     assert args.scenes == ["fern", "fox", "fountain-P11", "entry-P10", "castle-P19", "castle-P30"]
-    assert (args.budget, args.sheets, args.set) == (300.0, None, [])
+    assert (args.budget, args.sheets, args.set, args.workspace) == (300.0, None, [], None)
     args = bench.parse_args(["--real", "--set", "encoder.resolution=256", "--set", "fit.tv=0.05"])
     assert args.set == ["encoder.resolution=256", "fit.tv=0.05"]
     args = bench.parse_args(["--real", "--scenes", "fox,castle-P19", "--budget", "5", "--sheets", "out"])

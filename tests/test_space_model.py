@@ -49,7 +49,12 @@ def test_auto_settings_take_the_kinds_space_and_explicit_ones_stay():
         config, record = resolve_space(tiny, kind)
         assert (config.render.contraction, config.render.bound, config.render.background) == (
             space["contraction"], space["bound"], space["background"])
-        assert record == {"kind": kind, **space, "auto": ["contraction", "bound", "background"]}
+        assert config.encoder.resolution == 96                             # tiny's own grid is kept
+        assert record == {"kind": kind, **space, "resolution": 96, "auto": ["contraction", "bound", "background"]}
+    cpu = load(NerfConfig, resolve_preset("cpu", "nerf"))                # its grid follows the kind too
+    for kind, cells in (("procedural", 128), ("forward", 128), ("inward", 256)):
+        config, record = resolve_space(cpu, kind)
+        assert config.encoder.resolution == record["resolution"] == cells and "resolution" in record["auto"]
     mine = load(NerfConfig, resolve_preset("tiny", "nerf"), ["render.contraction=false"])
     config, record = resolve_space(mine, "forward")
     assert (config.render.contraction, config.render.bound, config.render.background) == (False, 1.0, "dir")

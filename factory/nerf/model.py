@@ -15,7 +15,7 @@ from factory.nerf.config import NerfConfig
 from factory.nerf.field import RadianceField
 from factory.nerf.occupancy import REFRESH_POINTS_PER_SIDE, OccupancyGrid
 from factory.nerf.space import ndc_to_grid, to_grid
-from factory.space_model import unresolved
+from factory.space_model import SECTION, unresolved
 
 CHECKPOINT_FORMAT = "nsf-nerf/1"
 
@@ -28,9 +28,9 @@ class NerfModel(nn.Module):
 
     def __init__(self, config: NerfConfig, near: float, far: float, ndc=None):
         super().__init__()
-        left = unresolved(config.render)
+        left = unresolved(config)
         if left:
-            raise FactoryError(f"render {', '.join(left)}: auto is decided per scene; fit the scene (nsf scene fit) or "
+            raise FactoryError(f"{', '.join(f'{SECTION[key]}.{key}' for key in left)}: auto is decided per scene; fit the scene (nsf scene fit) or "
                                f"resolve it with factory.space_model.resolve_space")
         self.config = config
         self.near, self.far = float(near), float(far)
