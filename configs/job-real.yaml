@@ -9,10 +9,9 @@ name: real
 scenes: ["fern=../shared/data/scenes/fern", "fox=../shared/data/scenes/fox",
          "fountain-P11=../shared/data/scenes/fountain-P11", "entry-P10=../shared/data/scenes/entry-P10",
          "castle-P19=../shared/data/scenes/castle-P19", "castle-P30=../shared/data/scenes/castle-P30"]
-nerf:
+nerf:                  # as benchmarks/nerf.py --real fits them: the cpu preset for 5 minutes each
   preset: cpu
-  fit: {steps: 3000, max_seconds: 300.0, samples_per_batch: 32768}
-  render: {samples: 64, render_samples: 128}
+  fit: {steps: 100000, max_seconds: 300.0}
 buffer:
   capacity: 240
   height: 112
