@@ -21,7 +21,7 @@ class EncoderConfig:
     finest_resolution: int = field(default=2048, metadata={"range": "[1, inf)"})
     # tensorial encoder: VM (planes x lines, TensoRF) or tri-plane (planes only);
     # resolution: grid side (cells across the field's cube); "auto": chosen at fit time from
-    # the scene's capture kind (factory.space_model), finer for real captures
+    # the scene's capture kind (factory.space_model), finer for inward captures
     resolution: int | Literal["auto"] = field(default=128, metadata={"range": "[1, inf)"})
     components: int = field(default=16, metadata={"range": "[1, inf)"})  # feature channels per plane
     vm: bool = True                  # False: tri-plane features
