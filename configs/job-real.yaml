@@ -31,6 +31,7 @@ workers:
     preset: default
     disparity_range: [3.0, 28.0]
     min_ao_fraction: 0.3
+    max_warp_ratio: 0.3      # the photometric gate: a label its own side views do not explain is rejected
 learner:
   preset: tiny
   crop: [96, 192]

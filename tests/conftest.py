@@ -26,14 +26,16 @@ def sets(items: list[str]) -> list[str]:
 
 
 # configs/job-real.yaml made small for tests: two of its captures (fern, forward-facing; fountain-P11,
-# inward), tiny NeRFs of 150 steps without held-out views (enough to render non-flat images), a
-# 12-slot buffer of 96x64 samples, 3 learner steps. Paths relative to the repository root.
+# inward), tiny NeRFs of 150 steps without held-out views (enough to render non-flat images, not
+# labels that pass the job's photometric gate, so it is off), a 12-slot buffer of 96x64 samples,
+# 3 learner steps. Paths relative to the repository root.
 REAL = ROOT / "configs" / "job-real.yaml"
 REAL_SMALL = ['scenes=["fern=../shared/data/scenes/fern","fountain-P11=../shared/data/scenes/fountain-P11"]',
               "nerf.preset=tiny", "nerf.fit.steps=150", "nerf.fit.max_seconds=0", "nerf.fit.heldout_every=0",
               "buffer.height=64", "buffer.width=96", "buffer.min_fill=4", "buffer.capacity=12",
               "buffer.samples_per_insert=2", "buffer.spi_error_margin=8", "learner.crop=[64,96]", "learner.steps=3",
-              "learner.checkpoint_every=3", "workers.triplets.disparity_range=[1,8]"]
+              "learner.checkpoint_every=3", "workers.triplets.disparity_range=[1,8]",
+              "workers.triplets.max_warp_ratio=0"]
 
 
 @pytest.fixture
