@@ -46,8 +46,11 @@ class PosedImage:
 
 def assemble_scene(root: Path, name: str, views: list[PosedImage], downscale: int = 1,
                    points: np.ndarray | None = None, depth_range: tuple[float, float] | None = None,
-                   sfm: dict | None = None) -> Scene:
-    """Write the views' images (undistorted, downscaled) into root/images and save scene.json."""
+                   sfm: dict | None = None, triangulate: bool = False) -> Scene:
+    """Write the views' images (undistorted, downscaled) into root/images and save scene.json.
+    triangulate: the source has cameras but no points; sparse points are triangulated from the
+    stored images (factory.triangulate), so that near/far and the scene's centre and scale come
+    from its content as for an SfM model."""
     if len(views) < 3:
         raise FactoryError(f"{name}: only {len(views)} posed image(s); at least 3 are needed")
     files = [v.path.name if v.path.suffix.lower() in IMAGE_SUFFIXES else v.path.stem + ".png" for v in views]
@@ -55,7 +58,7 @@ def assemble_scene(root: Path, name: str, views: list[PosedImage], downscale: in
         raise FactoryError(f"{name}: two source images share the file name; rename them so names are unique")
     images = root / "images"
     images.mkdir(parents=True, exist_ok=True)
-    frames = []
+    frames, grays = [], []
     for v, file in zip(views, files):
         rgb = read_image(v.path)
         if rgb is None:
@@ -71,10 +74,14 @@ def assemble_scene(root: Path, name: str, views: list[PosedImage], downscale: in
         K[0] *= w / w0                                          # pixel edges scale exactly
         K[1] *= h / h0
         store_image(rgb, images / file, v.path)
+        if triangulate:
+            grays.append(cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY))
         frames.append(Frame(file=f"images/{file}", source_name=v.path.name, width=w, height=h,
                             K=K, cam_from_world=np.asarray(v.cam_from_world, dtype=np.float64)))
-    cfw, to_source, near, far = normalize(np.stack([f.cam_from_world for f in frames]), np.stack([f.K for f in frames]),
-                                          np.array([(f.height, f.width) for f in frames]), points, depth_range)
+    K, cfw = np.stack([f.K for f in frames]), np.stack([f.cam_from_world for f in frames])
+    if triangulate:
+        points = triangulate_views(grays, K, cfw)
+    cfw, to_source, near, far = normalize(cfw, K, np.array([(f.height, f.width) for f in frames]), points, depth_range)
     for f, pose in zip(frames, cfw):
         f.cam_from_world = pose
     scene = Scene(name=name, root=root, frames=frames, near=near, far=far, to_source=to_source, sfm=sfm)
@@ -219,7 +226,7 @@ def import_transforms(json_path: Path, root: Path, name: str, downscale: int = 1
         K, dist = _intrinsics(meta, frames[i], paths[i])
         views.append(PosedImage(path=paths[i], K=K, cam_from_world=np.concatenate([R, -R @ c2w[:, 3:]], axis=1),
                                 distortion=dist if np.any(dist != 0) else None))
-    return assemble_scene(root, name, views, downscale=downscale)
+    return assemble_scene(root, name, views, downscale=downscale, triangulate=True)
 
 
 # -- LLFF ---------------------------------------------------------------------------------------
@@ -304,7 +311,7 @@ def import_cameras(json_path: Path, root: Path, name: str, downscale: int = 1,
     if missing:
         raise FactoryError(f"{json_path}: {len(missing)} of {len(known)} images missing (first: {missing[0]}); "
                            f"\"image\" is relative to the folder of cameras.json")
-    views, grays = [], []
+    views = []
     for i in evenly_spaced(len(known), max_images):
         path, K, cam_from_world, (w, h) = known[i]
         rgb = read_image(path)
@@ -314,6 +321,4 @@ def import_cameras(json_path: Path, root: Path, name: str, downscale: int = 1,
             raise FactoryError(f"{json_path}: {path.name} is {rgb.shape[1]}x{rgb.shape[0]} but its camera says "
                                f"{w}x{h}; K must be in pixels of the stored image")
         views.append(PosedImage(path=path, K=K, cam_from_world=cam_from_world))
-        grays.append(cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY))
-    points = triangulate_views(grays, np.stack([v.K for v in views]), np.stack([v.cam_from_world for v in views]))
-    return assemble_scene(root, name, views, downscale=downscale, points=points)
+    return assemble_scene(root, name, views, downscale=downscale, triangulate=True)

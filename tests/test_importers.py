@@ -65,6 +65,18 @@ def test_transforms_import_reads_intrinsics_and_undistorts(tmp_path):
     assert np.allclose(half.frames[0].K[:2], f.K[:2] / 2)
 
 
+def test_a_transforms_import_takes_its_bounds_and_centre_from_triangulated_points(tmp_path):
+    """transforms.json gives cameras but no points: the importer triangulates the images, so
+    near/far are the fox's depths (without points they were the defaults 0.05 / 2.5) and the
+    scene's origin is the fox, which every frame shows."""
+    scene = import_transforms(require_data("scenes", "fox") / "transforms.json", tmp_path / "t", "fox")
+    assert 0.2 < scene.near < 0.6 < 1.0 < scene.far < 2.0
+    centre = np.array([[f.K @ f.cam_from_world[:, 3], [f.width, f.height, 0]] for f in scene.frames])   # [N,2,3]
+    inside = (centre[:, 0, 2] > 0) & np.all((centre[:, 0, :2] / centre[:, 0, 2:] >= 0)
+                                            & (centre[:, 0, :2] / centre[:, 0, 2:] <= centre[:, 1, :2]), axis=1)
+    assert inside.mean() >= 0.9
+
+
 @pytest.mark.slow
 def test_fern_llff_import_matches_sfm(tmp_path):
     fern = require_data("scenes", "fern")
