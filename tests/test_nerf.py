@@ -3,6 +3,7 @@ disparity accuracy, checkpoints, occupancy-grid rendering, and `nsf scene fit`."
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -380,3 +381,49 @@ def test_a_config_with_the_old_field_section_names_the_new_one(tmp_path):
 def test_model_state_is_plain_tensors():
     model = NerfModel(room_tiny(), 0.1, 2.0)
     assert all(isinstance(v, torch.Tensor) for v in model.state_dict().values())
+
+
+def test_resampling_the_tensorial_grid_keeps_its_function():
+    g = torch.rand(256, 3) * 2 - 1
+    for vm in (True, False):
+        enc = TensorVM(EncoderConfig(resolution=8, components=3, vm=vm))
+        before = enc(g)
+        enc.resample(15)                       # 7 -> 14 intervals: every old cell split in two
+        assert enc.resolution == 15 and enc.planes.shape == (3, 3, 15, 15)
+        assert enc.planes.is_contiguous(memory_format=torch.channels_last)
+        assert torch.allclose(enc(g), before, atol=1e-5)
+        assert all(isinstance(p, torch.nn.Parameter) for p in enc.parameters())
+
+
+def test_a_coarse_to_fine_fit_grows_its_grid_on_schedule(tmp_path):
+    make_scene(tmp_path / "s", "s", layout="room", n_views=4, width=16, height=12, texture_size=8)
+    report = fit_scene(tmp_path / "s", tiny("fit.steps=10", "fit.grow_from=24", "fit.grow_at=[0.3,0.6]"), progress=False)
+    assert report["grid_growth"] == [{"step": 0, "resolution": 24}, {"step": 3, "resolution": 48},
+                                     {"step": 6, "resolution": 96}]
+    model = load_nerf(tmp_path / "s").model
+    assert model.field.encoder.resolution == model.config.encoder.resolution == 96
+    assert np.isfinite(report["psnr_curve"][-1]["train_psnr"])
+
+
+def test_a_fit_that_ends_before_its_last_growth_saves_the_full_grid(tmp_path):
+    make_scene(tmp_path / "s", "s", layout="room", n_views=4, width=16, height=12, texture_size=8)
+    # a wall budget: fitting stops one mean step before the budget's end, short of 0.999 of it
+    report = fit_scene(tmp_path / "s", tiny("fit.steps=1000000", "fit.max_seconds=3", "fit.grow_from=32",
+                                            "fit.grow_at=[0.999]"), progress=False)
+    assert report["grid_growth"] == [{"step": 0, "resolution": 32}, {"step": report["steps"], "resolution": 96}]
+    state = torch.load(checkpoint_path(tmp_path / "s"), weights_only=True)["state"]
+    assert state["field.encoder.planes"].shape[-2:] == (96, 96)
+    assert load_nerf(tmp_path / "s").model.field.encoder.resolution == 96
+
+
+@pytest.mark.parametrize("overrides, named", [
+    (("fit.grow_from=96", "fit.grow_at=[0.5]"), "below encoder.resolution=96"),
+    (("fit.grow_from=24",), "fit.grow_at=[]"),
+    (("fit.grow_from=24", "fit.grow_at=[0.5,0.2]"), "increasing fractions"),
+    (("fit.grow_from=24", "fit.grow_at=[0.5]", "encoder.kind=hash", "fit.tv=0"), "encoder.kind=tensorf"),
+])
+def test_a_bad_growth_schedule_is_a_factory_error(tmp_path, overrides, named):
+    make_scene(tmp_path / "s", "s", layout="room", n_views=4, width=16, height=12, texture_size=8)
+    with pytest.raises(FactoryError, match=re.escape(named)):
+        fit_scene(tmp_path / "s", tiny("fit.steps=1", *overrides), progress=False)
+    assert not checkpoint_path(tmp_path / "s").exists()

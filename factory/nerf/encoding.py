@@ -6,7 +6,8 @@
   (x*1 xor y*2654435761 xor z*805459861) mod T. Trilinear interpolation of the 8 corners.
 - TensorVM: TensoRF's vector-matrix decomposition, features = concat over the three axes of
   plane_m(two coords) * line_m(third coord), sampled with grid_sample (bilinear); with
-  vm=False it is a tri-plane (planes only).
+  vm=False it is a tri-plane (planes only). `resample` moves it to a finer grid (TensoRF's
+  coarse-to-fine fitting: factory/nerf/fit.py).
 """
 from __future__ import annotations
 
@@ -87,6 +88,21 @@ class TensorVM(nn.Module):
                                    for _, _, c in self._MODES]).unsqueeze(2)             # [3,P,1,2]
             feats = feats * F.grid_sample(self.lines, line_xy, mode="bilinear", align_corners=True)[..., 0]
         return feats.permute(2, 0, 1).reshape(g.shape[0], self.out_dim)   # [P,3C]
+
+    @property
+    def resolution(self) -> int:
+        return self.planes.shape[-1]
+
+    @torch.no_grad()
+    def resample(self, resolution: int) -> None:
+        """Resample the planes and lines to `resolution` cells across (bilinear, corners kept:
+        the field is the same function of the grid coordinates, now with finer cells to fit).
+        The parameters are new objects: an optimizer holding the old ones must be given these."""
+        planes = F.interpolate(self.planes.data, size=(resolution, resolution), mode="bilinear", align_corners=True)
+        self.planes = nn.Parameter(planes.contiguous(memory_format=torch.channels_last))   # [3,C,R,R]
+        if self.vm:
+            self.lines = nn.Parameter(F.interpolate(self.lines.data, size=(resolution, 1), mode="bilinear",
+                                                    align_corners=True))                   # [3,C,R,1]
 
     def total_variation(self) -> torch.Tensor:
         """Mean squared difference of neighbouring cells of the planes (both axes) and lines:

@@ -4,6 +4,12 @@ Every `heldout_every`-th image (index 0, k, 2k, ...) is held out and only used f
 number of rays per step adapts so that about `samples_per_batch` samples are evaluated (few
 rays while the occupancy grid is still full, more once empty space is skipped).
 
+With `fit.grow_from` the tensorial grid is fitted coarse to fine (TensoRF): it starts that many
+cells across and is resampled to a finer grid at each fraction of the budget in `fit.grow_at`
+(the same share of the budget the lr schedule follows), reaching encoder.resolution at the
+last; a fit that ends earlier is resampled to encoder.resolution before it is saved, so the
+checkpoint always matches its config. Adam's moments of the resampled tensors start afresh.
+
 `fit.max_seconds`, when set, bounds the whole call (wall clock, from `started`): fitting stops
 when one more step (at the mean step time so far) would overrun the budget less its
 `finish_share`; the rest goes to the occupancy grid's refresh (as many lattice points per cell
@@ -13,7 +19,8 @@ as fit in half of the time left, cut short at that half) and the held-out PSNR
 Writes ``SCENE/nerf/model.pt`` and ``SCENE/fit.json`` once fitting ends, then fit.json again
 with the held-out result. fit.json: {status ("evaluating" | "done" | "interrupted"),
 interrupted_during (null | "fitting" | "grid refresh" | "held-out evaluation"), preset, steps
-(done), target_steps, seconds (the fitting steps only), wall_seconds (the call so far), budget
+(done), target_steps, grid_growth rows {step, resolution} (the tensorial grid's side from
+that step on; [] without fit.grow_from), seconds (the fitting steps only), wall_seconds (the call so far), budget
 (null | {max_seconds, fit_seconds, finish_seconds}), grid_refresh {points_per_side, points
 (lattice points done of points_per_side^3; 0: the grid of the last training update kept),
 seconds}, psnr_curve rows {step, seconds, train_psnr, heldout_psnr|null,
@@ -62,6 +69,38 @@ def _write_report(scene_root: Path, report: dict) -> None:
     tmp.replace(path)
 
 
+def grid_sides(grow_from: int, final: int, growths: int) -> list[int]:
+    """The grid's side after each of `growths` resamplings: geometric from grow_from to final."""
+    return [round(grow_from * (final / grow_from) ** (k / growths)) for k in range(1, growths + 1)]
+
+
+def _check_growth(config: NerfConfig) -> None:
+    fc, final = config.fit, config.encoder.resolution
+    if not fc.grow_from:
+        return
+    if config.encoder.kind != "tensorf":
+        raise FactoryError(f"fit.grow_from={fc.grow_from}: coarse-to-fine growth is defined for encoder.kind=tensorf only; "
+                           f"set fit.grow_from=0")
+    if fc.grow_from >= final:
+        raise FactoryError(f"fit.grow_from={fc.grow_from}: must be below encoder.resolution={final}, the side it grows to; "
+                           f"lower it or set fit.grow_from=0")
+    if not fc.grow_at or any(b <= a for a, b in zip(fc.grow_at, fc.grow_at[1:])):
+        raise FactoryError(f"fit.grow_at={list(fc.grow_at)}: give the increasing fractions of the budget at which the grid "
+                           f"grows, e.g. fit.grow_at=[0.1,0.2,0.35]")
+
+
+def _resample(model: NerfModel, resolution: int, opt: torch.optim.Optimizer | None = None) -> None:
+    """Resample the field's tensorial grid; the optimizer's encoder group (the first) then holds
+    the new tensors, with no moments yet."""
+    encoder = model.field.encoder
+    old = list(encoder.parameters())
+    encoder.resample(resolution)
+    if opt is not None:
+        for p in old:
+            opt.state.pop(p, None)
+        opt.param_groups[0]["params"] = list(encoder.parameters())
+
+
 def fit_scene(scene_root: str | Path, config: NerfConfig, progress: bool = True, device: str = "cpu",
               stop=None, started: float | None = None) -> dict:
     """Fit the NeRF of the scene at `scene_root`; writes the checkpoint and fit.json -> the
@@ -78,6 +117,7 @@ def fit_scene(scene_root: str | Path, config: NerfConfig, progress: bool = True,
     train_ids, held_ids = split_views(len(scene.frames), fc.heldout_every)
     if fc.tv > 0 and config.encoder.kind != "tensorf":
         raise FactoryError(f"fit.tv={fc.tv}: total variation is defined for encoder.kind=tensorf only; set fit.tv=0")
+    _check_growth(config)
     if len(train_ids) < 2:
         raise FactoryError(f"{scene_root}: {len(scene.frames)} images; a NeRF needs at least 3")
     if fc.steps < 1:
@@ -97,6 +137,11 @@ def fit_scene(scene_root: str | Path, config: NerfConfig, progress: bool = True,
                         np.array([(f.height, f.width) for f in views]), scene.near, scene.far)
         space["ndc"] = {"ref_from_world": ndc[0].tolist(), "scale": ndc[1].tolist()}
     model = NerfModel(config, scene.near, scene.far, ndc).to(device)
+    sides, growth = [], []
+    if fc.grow_from:
+        sides = grid_sides(fc.grow_from, config.encoder.resolution, len(fc.grow_at))
+        _resample(model, fc.grow_from)
+        growth.append({"step": 0, "resolution": fc.grow_from})
     data = RayBatches(scene, train_ids, device)
     held = RayBatches(scene, held_ids, device) if held_ids else None
     opt = torch.optim.Adam([{"params": model.field.encoder.parameters(), "lr": fc.lr},
@@ -111,6 +156,9 @@ def fit_scene(scene_root: str | Path, config: NerfConfig, progress: bool = True,
         t0 = time.perf_counter()
         # share of the budget used: of the steps, or of the fitting time
         spent = max(step / fc.steps, (time.monotonic() - loop_start) / max(fit_end - loop_start, 1e-9))
+        while growth and len(growth) <= len(sides) and spent >= fc.grow_at[len(growth) - 1]:
+            growth.append({"step": step, "resolution": sides[len(growth) - 1]})
+            _resample(model, growth[-1]["resolution"], opt)
         decay = fc.lr_decay ** min(spent, 1.0)
         for g, lr in zip(opt.param_groups, base_lrs):
             g["lr"] = lr * decay
@@ -149,6 +197,9 @@ def fit_scene(scene_root: str | Path, config: NerfConfig, progress: bool = True,
     interrupted = "fitting" if _is_set(stop) else None
     if step == 0:
         return {"status": "interrupted", "interrupted_during": interrupted, "steps": 0, "target_steps": fc.steps}
+    if growth and growth[-1]["resolution"] != config.encoder.resolution:     # ended before its last growth
+        growth.append({"step": step, "resolution": config.encoder.resolution})
+        _resample(model, config.encoder.resolution)
     refresh = {"points_per_side": 0, "points": 0, "seconds": 0.0}
     if config.occupancy.enabled and not interrupted:
         began = time.monotonic()
@@ -162,7 +213,7 @@ def fit_scene(scene_root: str | Path, config: NerfConfig, progress: bool = True,
     save_checkpoint(model, scene.root, step)
     report = {"status": "interrupted" if interrupted else "evaluating" if held is not None else "done",
               "interrupted_during": interrupted, "preset": config.preset, "steps": step, "target_steps": fc.steps,
-              "seconds": round(seconds, 3), "wall_seconds": round(time.monotonic() - started, 3), "budget": budget,
+              "grid_growth": growth, "seconds": round(seconds, 3), "wall_seconds": round(time.monotonic() - started, 3), "budget": budget,
               "grid_refresh": refresh, "psnr_curve": curve, "heldout_psnr": None, "heldout": None,
               "heldout_views": held_ids, "train_views": len(train_ids), "occupied_fraction": round(occupied, 4),
               "device": str(device), "space": space, "config": to_dict(config)}
