@@ -13,8 +13,9 @@
 wall budget: the capture added as `nsf scene add` adds it (factory.scene_import; the Strecha
 scenes from their ground-truth cameras.json), the cpu preset with fit.max_seconds = --budget, then
 per scene the capture kind and space, fit seconds and steps, the held-out PSNR (every 8th view),
-triplets/s at 256x512 from ONE gated triplet (default triplet settings, rejected renders
-included: a rough figure) and the max(right, left) warp ratio of every triplet rendered; with
+triplets/s at 256x512 from ONE gated triplet (default triplet settings, the disparity range
+scaled to the width; rejected renders included: a rough figure) and the max(right, left) warp
+ratio of every triplet rendered; with
 --sheets DIR also 4 triplets at 192x96 drawn as one contact sheet per scene (DIR/SCENE.png);
 --set KEY=VALUE (repeatable) changes the cpu preset for every scene and is recorded;
 --workspace DIR keeps the added and fitted scenes in DIR/scenes (else a temporary folder), where
@@ -137,12 +138,22 @@ def max_warp_ratio(record: dict) -> float | None:
     return round(worst, 3) if math.isfinite(worst) else None
 
 
+def triplet_config(height: int, width: int) -> TripletConfig:
+    """The default triplet settings at height x width, with the disparity range (pixels of the
+    default width) scaled to this width, as configs/triplets-default.yaml asks: the same stereo
+    geometry at every size (unscaled, a 192-wide sheet got median disparities up to a third of
+    its width)."""
+    default = TripletConfig()
+    scale = width / default.width
+    return TripletConfig(height=height, width=width, disparity_range=tuple(d * scale for d in default.disparity_range))
+
+
 def gated_triplets(root: Path, renderer, height: int, width: int, count: int, seed: int) -> tuple[list[dict], dict]:
     """`count` triplets of the scene at root that pass the default quality gate, rendered as a
-    scene worker renders them (default triplet settings at height x width) -> (records, figures
+    scene worker renders them (triplet_config at height x width) -> (records, figures
     {"triplets", "rejected", "seconds_per_triplet", "error"}); error: the worker's one line when
     max_attempts renders in a row failed the gate (records then holds those made before)."""
-    worker = SceneWorker(root, TripletConfig(height=height, width=width), seed=seed, renderer=renderer)
+    worker = SceneWorker(root, triplet_config(height, width), seed=seed, renderer=renderer)
     records, error = [], None
     try:
         for _ in range(count):
@@ -229,7 +240,7 @@ def triplets_per_second(renderer, scene: Scene, sizes_hw, count: int) -> dict:
     out = {}
     rng = np.random.default_rng(0)
     for h, w in sizes_hw:
-        cfg = TripletConfig(height=h, width=w)
+        cfg = triplet_config(h, w)
         start, made = time.perf_counter(), 0
         for _ in range(count):
             record, _reason = sample_triplet(renderer, scene, rng, cfg)
