@@ -20,6 +20,10 @@ interpolate_neighbours: 2
 baseline_mode: disparity
 disparity_range: [2.0, 60.0]
 baselines: [0.5, 0.3, 0.1]
+# In disparity mode the baseline is then capped so that each side camera stays within 2 camera
+# spacings (the median distance between neighbouring training cameras) of a training camera:
+# views a NeRF renders beyond where the photos were taken are guesses. 0: no cap.
+max_reach: 2.0
 # Scale augmentation as a focal change: the frame is scaled by s_min * U(1.0, 1.25), s_min being
 # the scale at which it just covers 320x256; a random 320x256 window (principal-point shift).
 focal_scale: [1.0, 1.25]

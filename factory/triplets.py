@@ -56,6 +56,11 @@ class TripletConfig:
     baseline_mode: "paper" draws b from ``baselines`` (scene units); "disparity" draws a target
       median disparity uniform in ``disparity_range`` (pixels at the rendered size) and sets
       b = d_target * median(z) / fx from the center depth (rendered first).
+    max_reach: in disparity mode b is then capped (capped_baseline) so that the left and the
+      right camera each lie within this many of the capture's camera spacings (the median
+      distance of a training camera to its nearest one) of some training camera: a NeRF's views
+      beyond where the photos were taken are guesses whose labels its own views do not explain
+      (fern's cameras span 0.2 scene units, and a 60 px target asked for b up to 0.2). 0: no cap.
     focal_scale: (lo, hi) with 1 <= lo <= hi; the frame is scaled by s_min * U(lo, hi), where
       s_min is the smallest scale at which the scaled frame covers height x width.
     random_crop: the height x width window is placed uniformly in the scaled frame (whole
@@ -84,6 +89,7 @@ class TripletConfig:
     ao_threshold: float = field(default=0.5, metadata={"range": "[0, 1]"})
     min_ao_fraction: float = field(default=0.5, metadata={"range": "[0, 1]"})
     max_warp_ratio: float = field(default=0.0, metadata={"range": "[0, inf)"})
+    max_reach: float = field(default=2.0, metadata={"range": "[0, inf)"})
     max_attempts: int = field(default=20, metadata={"range": "[1, inf)"})
 
     def __post_init__(self):
@@ -204,6 +210,29 @@ def sample_baseline(rng: np.random.Generator, config: TripletConfig, fx: float |
     return float(d_target * z_median / fx)
 
 
+REACH_STEPS = 64       # capped_baseline tries b * (1 - k / REACH_STEPS), k = 0, 1, ...
+
+
+def camera_spacing(centers: np.ndarray) -> float:
+    """Median distance of a camera centre [N,3] to its nearest other one (scene units)."""
+    gaps = np.linalg.norm(centers[:, None] - centers[None], axis=-1)          # [N,N]
+    np.fill_diagonal(gaps, np.inf)
+    return float(np.median(gaps.min(axis=1)))
+
+
+def capped_baseline(baseline: float, cam_from_world: np.ndarray, centers: np.ndarray, max_reach: float) -> float:
+    """The largest of b * (1 - k / REACH_STEPS) whose left and right camera centres (the center
+    camera's moved by -b and +b along its x axis) each lie within max_reach * camera_spacing of
+    one of the training camera centres [N,3]; the smallest of them when none does."""
+    R, t = cam_from_world[:, :3], cam_from_world[:, 3]
+    center = -R.T @ t
+    b = baseline * (1 - np.arange(REACH_STEPS) / REACH_STEPS)                 # [S] candidates, largest first
+    sides = center + np.array([-1.0, 1.0])[:, None, None] * b[None, :, None] * R[0]   # [2,S,3]
+    nearest = np.linalg.norm(sides[:, :, None] - centers, axis=-1).min(axis=-1)        # [2,S]
+    within = (nearest <= max_reach * camera_spacing(centers)).all(axis=0)               # [S]
+    return float(b[np.argmax(within)] if within.any() else b[-1])
+
+
 # -- rendering --------------------------------------------------------------------------------
 
 CENTER = 1  # index of the center view in a (left, center, right) render
@@ -304,6 +333,9 @@ def sample_triplet(renderer, scene: Scene, rng: np.random.Generator,
             return None, reason
         baseline = sample_baseline(rng, config, fx=float(K[0, 0]), center_depth=center["depth"][0],
                                    center_ao=center["ao"][0])
+        if config.max_reach:
+            baseline = capped_baseline(baseline, pose, np.stack([f.camera_center for f in scene.frames]),
+                                       config.max_reach)
     else:
         baseline = sample_baseline(rng, config)
     views = render_stereo_views(renderer, K, pose, baseline, H, W, center=center)

@@ -14,7 +14,8 @@ from factory.nerf import NerfConfig, fit_scene, load_nerf
 from factory.scene import Scene
 from factory.scene_import import add_scene
 from factory.synth import SynthRenderer, make_scene
-from factory.triplets import (TRAINING_VIEWPOINTS, PoseMix, TripletConfig, interpolate_pose, jitter_pose, quality_reason,
+from factory.triplets import (REACH_STEPS, TRAINING_VIEWPOINTS, PoseMix, TripletConfig, camera_spacing, capped_baseline,
+                              interpolate_pose, jitter_pose, quality_reason,
                               photometric_reject, render_intrinsics, render_stereo_views, render_triplet,
                               sample_pose, sample_triplet, stereo_poses, warp_ratio_check)
 from nsf.config import load, resolve_preset
@@ -306,3 +307,18 @@ def test_real_triplets_are_explained_by_their_disparity(tmp_path, capture):
         ratios = warp_ratio_check(renderer, scene, count=3, poses=poses)
         assert len(ratios) == 3
         assert max(max(pair) for pair in ratios) <= 0.3, (poses, ratios)
+
+
+def test_the_baseline_is_capped_where_a_side_camera_would_leave_the_capture():
+    # five cameras on a line along x, 0.1 apart, all looking along +z: reach 2 = 0.2 scene units
+    centers = np.stack([[0.1 * i, 0.0, 0.0] for i in range(5)])
+    assert camera_spacing(centers) == pytest.approx(0.1)
+    at = lambda x: np.concatenate([np.eye(3), [[-x], [0.0], [0.0]]], axis=1)    # cam_from_world [3,4]
+    # in the middle: either side camera within 0.2 of a camera for any b up to 0.4
+    assert capped_baseline(0.35, at(0.2), centers, 2.0) == pytest.approx(0.35)
+    # at the end camera: the right camera may go 0.2 beyond it, no further
+    b = capped_baseline(0.5, at(0.4), centers, 2.0)
+    assert 0.2 - 0.5 / REACH_STEPS < b <= 0.2
+    assert capped_baseline(0.5, at(0.4), centers, 4.0) == pytest.approx(0.4, abs=0.5 / REACH_STEPS)
+    # a center far outside the capture: nothing fits, the smallest candidate is kept
+    assert capped_baseline(0.5, at(3.0), centers, 2.0) == pytest.approx(0.5 / REACH_STEPS)
