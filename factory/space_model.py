@@ -7,19 +7,21 @@ Capture kinds (recorded in scene.json's ``capture`` by `nsf scene add`, or read 
 - ``inward``: cameras that look from many directions (around an object, along a facade
   turning, a 360 walk), e.g. the Strecha scenes.
 
-A NeRF config whose ``render.contraction``, ``render.bound``, ``render.background`` or
-``encoder.resolution`` is ``auto`` (the tiny and cpu presets' render settings, the cpu preset's
-resolution) takes that setting from SPACE of the scene's kind at fit time; any other value (a
+A NeRF config whose ``render.contraction``, ``render.bound``, ``render.background``,
+``encoder.resolution`` or ``fit.grow_from`` is ``auto`` (the tiny and cpu presets' render
+settings, the cpu preset's grid) takes that setting from SPACE of the scene's kind at fit time; any other value (a
 preset's or the user's ``--set``) is kept. Real captures are unbounded (their background
 reaches far beyond the cameras) and get a background that depends on the view direction. An
 inward capture gets the L-inf contraction beyond a unit cube; a forward-facing one the
 normalized device coordinates of its mean camera (factory/nerf/space.py), which spend the
-field's cells on what the cameras see instead of on space around and behind them. The
-contracted cube gives the region the cameras circle only its inner half, so an inward capture
-gets twice the grid cells across (256). In NDC 128 cells already hold a few pixels each: 256
-sharpened fern's views a little but made its labels worse. Procedural rooms are closed: no
-contraction, a slightly larger cube, 128 cells (256 cost a third of the steps and bought
-nothing), and a random background colour while fitting so that every surface becomes opaque.
+field's cells on what the cameras see instead of on space around and behind them. Real
+captures get a grid of 256 cells across, fitted coarse to fine from 64 (fit.grow_at): the
+contracted cube gives the region the cameras circle only its inner half, and in NDC 256 cells
+sharpen fern's fronds; started fine, 256 cells fit fewer steps and fern's labels got worse, and
+started coarse they gained 0.3-0.5 dB more. Procedural rooms are closed: no contraction, a
+slightly larger cube, 128 cells from the start (256 cost a third of the steps and bought
+nothing; growing to 128 lost 0.5 dB), and a random background colour while fitting so that
+every surface becomes opaque.
 Figures: benchmarks/README.md.
 """
 from __future__ import annotations
@@ -35,11 +37,12 @@ KINDS = ("procedural", "forward", "inward")
 FORWARD_SPREAD_DEG = 50.0      # largest angle of a camera's viewing direction from the mean one
 AUTO = "auto"
 SPACE = {
-    "procedural": {"contraction": False, "bound": 1.1, "background": "random", "resolution": 128},
-    "forward": {"contraction": "ndc", "bound": 1.0, "background": "dir", "resolution": 128},
-    "inward": {"contraction": True, "bound": 1.0, "background": "dir", "resolution": 256},
+    "procedural": {"contraction": False, "bound": 1.1, "background": "random", "resolution": 128, "grow_from": 0},
+    "forward": {"contraction": "ndc", "bound": 1.0, "background": "dir", "resolution": 256, "grow_from": 64},
+    "inward": {"contraction": True, "bound": 1.0, "background": "dir", "resolution": 256, "grow_from": 64},
 }
-SECTION = {"contraction": "render", "bound": "render", "background": "render", "resolution": "encoder"}
+SECTION = {"contraction": "render", "bound": "render", "background": "render", "resolution": "encoder",
+           "grow_from": "fit"}
 
 
 def view_spread_deg(cam_from_world: np.ndarray) -> float:
