@@ -1,7 +1,7 @@
 # CPU, minutes per scene: a tensorial (VM) NeRF for the demo's procedural scenes and small captures.
 # render bound/contraction/background and the grid auto: from the scene's capture kind
-# (factory/space_model.py): real captures 256 cells across, grown from 64 at 20, 40 and 60 % of
-# the budget; procedural scenes 128 from the start.
+# (factory/space_model.py): real captures 256 cells across (a forward capture's grown from 64
+# at 20, 40 and 60 % of the budget), procedural scenes 128 from the start.
 preset: cpu
 encoder: {kind: tensorf, resolution: auto, components: 12, vm: true}
 mlp: {hidden: 48, geo_features: 15, color_hidden: 48, dir_frequencies: 2, density_bias: -1.0}

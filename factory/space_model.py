@@ -15,10 +15,11 @@ reaches far beyond the cameras) and get a background that depends on the view di
 inward capture gets the L-inf contraction beyond a unit cube; a forward-facing one the
 normalized device coordinates of its mean camera (factory/nerf/space.py), which spend the
 field's cells on what the cameras see instead of on space around and behind them. Real
-captures get a grid of 256 cells across, fitted coarse to fine from 64 (fit.grow_at): the
-contracted cube gives the region the cameras circle only its inner half, and in NDC 256 cells
-sharpen fern's fronds; started fine, 256 cells fit fewer steps and fern's labels got worse, and
-started coarse they gained 0.3-0.5 dB more. Procedural rooms are closed: no contraction, a
+captures get a grid of 256 cells across: the contracted cube gives the region the cameras
+circle only its inner half, and in NDC 256 cells sharpen fern's fronds. A forward capture's grid
+is fitted coarse to fine from 64 (fit.grow_at): started at 256, fern's labels got worse and its
+PSNR gained 0.5 dB less; the inward Strecha scenes lost 1-1.6 dB grown that way, so inward
+captures start at 256. Procedural rooms are closed: no contraction, a
 slightly larger cube, 128 cells from the start (256 cost a third of the steps and bought
 nothing; growing to 128 lost 0.5 dB), and a random background colour while fitting so that
 every surface becomes opaque.
@@ -39,7 +40,7 @@ AUTO = "auto"
 SPACE = {
     "procedural": {"contraction": False, "bound": 1.1, "background": "random", "resolution": 128, "grow_from": 0},
     "forward": {"contraction": "ndc", "bound": 1.0, "background": "dir", "resolution": 256, "grow_from": 64},
-    "inward": {"contraction": True, "bound": 1.0, "background": "dir", "resolution": 256, "grow_from": 64},
+    "inward": {"contraction": True, "bound": 1.0, "background": "dir", "resolution": 256, "grow_from": 0},
 }
 SECTION = {"contraction": "render", "bound": "render", "background": "render", "resolution": "encoder",
            "grow_from": "fit"}

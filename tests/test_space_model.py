@@ -53,7 +53,7 @@ def test_auto_settings_take_the_kinds_space_and_explicit_ones_stay():
         assert record == {"kind": kind, **space, "resolution": 96, "grow_from": 0,
                           "auto": ["contraction", "bound", "background"]}
     cpu = load(NerfConfig, resolve_preset("cpu", "nerf"))                # its grid follows the kind too
-    for kind, cells, coarse in (("procedural", 128, 0), ("forward", 256, 64), ("inward", 256, 64)):
+    for kind, cells, coarse in (("procedural", 128, 0), ("forward", 256, 64), ("inward", 256, 0)):
         config, record = resolve_space(cpu, kind)
         assert config.encoder.resolution == record["resolution"] == cells and "resolution" in record["auto"]
         assert config.fit.grow_from == record["grow_from"] == coarse and "grow_from" in record["auto"]
