@@ -32,3 +32,16 @@ def test_real_mode_takes_all_six_captures_or_a_subset_and_refuses_unknown_ones(c
             bench.parse_args(argv)
         last = capsys.readouterr().err.strip().splitlines()[-1]                # argparse's usage, then one line
         assert usage.value.code == 2 and "error: " + message in last
+
+
+def test_its_triplets_keep_the_default_geometry_at_every_size():
+    """configs/triplets-default.yaml's disparities are pixels of a 320-wide render: a 192-wide
+    sheet asks for 0.6x of them, a 512-wide triplet 1.6x."""
+    bench = _nerf_benchmark()
+    default = bench.TripletConfig()
+    assert default.width == 320
+    for (h, w), scale in (((96, 192), 0.6), ((256, 512), 1.6), ((256, 320), 1.0)):
+        config = bench.triplet_config(h, w)
+        assert (config.height, config.width) == (h, w)
+        assert config.disparity_range == pytest.approx(tuple(d * scale for d in default.disparity_range))
+        assert config.max_reach == default.max_reach and config.poses == default.poses
