@@ -95,8 +95,9 @@ class TensorVM(nn.Module):
 
     @torch.no_grad()
     def resample(self, resolution: int) -> None:
-        """Resample the planes and lines to `resolution` cells across (bilinear, corners kept:
-        the field is the same function of the grid coordinates, now with finer cells to fit).
+        """Resample the planes and lines to `resolution` cells across (bilinear, corners kept).
+        To a finer grid the field stays the same function of the grid coordinates, now with finer
+        cells to fit; fitting also uses it once to start coarse from the random initialisation.
         The parameters are new objects: an optimizer holding the old ones must be given these."""
         planes = F.interpolate(self.planes.data, size=(resolution, resolution), mode="bilinear", align_corners=True)
         self.planes = nn.Parameter(planes.contiguous(memory_format=torch.channels_last))   # [3,C,R,R]
