@@ -7,7 +7,8 @@ training). Per mode: triplets/s produced (buffer inserts / job seconds), learner
 data-wait fraction (time the learner waited for batches / its step time), job seconds and the
 seconds until the first learner step. ray_init_s is the cost of starting Ray itself; the Ray
 mode's first_step_s adds starting the actors (processes importing torch, opening the store).
-ratios: ray / local. Usage: python benchmarks/job.py [--config C] [--steps N] [--cpus C] [--set k=v ...]
+ratios: ray / local (both modes only). Usage: python benchmarks/job.py [--config C] [--steps N]
+[--cpus C] [--modes local,ray] [--set k=v ...]
 """
 from __future__ import annotations
 
@@ -43,8 +44,12 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=40)
     parser.add_argument("--cpus", type=int, default=2, help="CPUs of the Ray instance started here")
     parser.add_argument("--workspace", type=Path, help="default: a temporary folder")
+    parser.add_argument("--modes", default="local,ray", help="comma-separated: local, ray or both")
     parser.add_argument("--set", dest="overrides", action="append", default=[])
     args = parser.parse_args()
+    args.modes = [m for m in args.modes.split(",") if m]
+    if not args.modes or set(args.modes) - {"local", "ray"}:
+        parser.error(f"--modes {','.join(args.modes)}: choose local, ray or local,ray")
     workspace = args.workspace or Path(tempfile.mkdtemp(prefix="nsf-bench-job-"))
     overrides = args.overrides + [f"learner.steps={args.steps}", f"learner.checkpoint_every={args.steps}",
                                   "learner.image_every=0", "runtime.status_every=1000", "runtime.dashboard=false",
@@ -61,10 +66,12 @@ def measure(args, workspace: Path, overrides: list[str]) -> dict:
     prepare_scenes(base, workspace)
     out = {"config": str(args.config), "steps": args.steps, "cpus": args.cpus, "scenes": len(base.scenes),
            "sample": [base.buffer.height, base.buffer.width], "renderer": base.workers.renderer}
-    from nsf.job.local import run_local
-    local = load_job(args.config, workspace, overrides + ["name=bench-local"])
-    out["local"] = figures(run_local(local, workspace))
-
+    if "local" in args.modes:
+        from nsf.job.local import run_local
+        local = load_job(args.config, workspace, overrides + ["name=bench-local"])
+        out["local"] = figures(run_local(local, workspace))
+    if "ray" not in args.modes:
+        return out
     import ray
     from nsf.job.cluster import run_ray
     remote = load_job(args.config, workspace, overrides + ["name=bench-ray"])
@@ -74,6 +81,8 @@ def measure(args, workspace: Path, overrides: list[str]) -> dict:
     out["ray_init_s"] = time.perf_counter() - t0
     out["ray"] = figures(run_ray(remote, workspace))
     ray.shutdown()
+    if "local" not in out:
+        return out
     out["ratios"] = {key: out["ray"][key] / out["local"][key] if out["local"][key] else None
                      for key in ("triplets_per_s", "steps_per_s", "first_step_s")}
     return out

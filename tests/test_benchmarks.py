@@ -27,3 +27,11 @@ def test_run_all_runs_every_benchmark_but_the_soak():
     names = [p.stem for p in run_all.scripts(None)]
     assert set(names) == {p.stem for p in BENCHMARKS} - {"run_all", "chaos"}
     assert names[:len(run_all.ORDER)] == list(run_all.ORDER)
+
+
+def test_the_gpu_script_is_valid_bash_and_names_scripts_that_exist():
+    script = BENCHMARKS[0].parent / "gpu.sh"
+    check = subprocess.run(["bash", "-n", str(script)], capture_output=True, text=True, timeout=30)
+    assert check.returncode == 0, check.stderr
+    called = {p.name for p in BENCHMARKS if f"benchmarks/{p.name}" in script.read_text()}
+    assert called == {"learner.py", "job.py"}
