@@ -20,8 +20,8 @@ Middlebury 2001-2006 pairs at `--eval-scale` of their resolution (ablation.score
 One JSON line per run on stdout ({"run", "overrides", "subset", "steps", "trained_seconds",
 "cpu_seconds" (this process's, training only), "wall_seconds", "samples_per_s", dataset:
 {"bad2", "epe"}, "load": [1, 5, 15 min averages at its end]}), first the untrained network
-(the floor); a markdown table of every run on stderr at the end, with the baseline's spread
-over its seeds.
+(the floor: the job's network as the first seed builds it); a markdown table of every run on
+stderr at the end, with the baseline's spread over its seeds.
 
     OMP_NUM_THREADS=1 NSF_TORCH_THREADS=1 .venv/bin/python benchmarks/recipe.py \\
         [--buffer nsf-demo/workspace/buffers/demo] [--seconds 150] [--seeds 0,1] [--vary lr=0.001 ...] \\
@@ -183,7 +183,7 @@ def main() -> None:
         torch.manual_seed(args.seeds[0])                      # the Learner's seeding before it builds the model
         floor = {"run": "untrained", "overrides": [], "subset": None, "steps": 0, "trained_seconds": 0.0,
                  "cpu_seconds": 0.0, "wall_seconds": 0.0, "samples_per_s": 0.0}
-        entries.append(floor | scores(build_model("tiny"), datasets, args.eval_scale)
+        entries.append(floor | scores(build_model(learner_config(args.job, (), None).model), datasets, args.eval_scale)
                        | {"load": [round(v, 2) for v in os.getloadavg()]})
         print(json.dumps(entries[-1]), flush=True)
         subset_steps = args.subset_steps or args.steps
