@@ -2,7 +2,8 @@
 fixed buffer.
 
 Every run trains the network of `--job`'s learner section (configs/job-demo.yaml: the `tiny`
-RAFT-Stereo, row I, lr 2e-3, crop [96, 192] (height, width), batch 2, 8 GRU iterations) from
+RAFT-Stereo at 1/4 resolution (`tiny-quarter`), row I, lr 2e-3 after a warm-up over a tenth of
+the budget, crop [96, 192] (height, width), batch 2, 8 GRU iterations) from
 scratch on a copy of `--buffer`, then scores it on Motorcycle and the first `--middlebury-limit`
 Middlebury 2001-2006 pairs at `--eval-scale` of their resolution (ablation.scores). The runs:
 - baseline: the job's learner as it is, once per `--seeds` (their spread is the seed noise);

@@ -2,9 +2,9 @@
 # changes only what its command line asks (--minutes: runtime.max_seconds; --fast: merges
 # configs/demo-fast.yaml over it; --set KEY=VALUE). Three procedural scenes (the demo poses their
 # images by SfM; `nsf run` makes them with exact poses), NeRFs of the cpu preset with fewer
-# samples per ray (faster triplets on a CPU), the tiny RAFT-Stereo with the full NS loss (row I),
-# for runtime.max_seconds of training (the one-cycle lr spans that budget, so the run anneals on
-# any machine's speed). Sizes in pixels; crop is (height, width).
+# samples per ray (faster triplets on a CPU), the tiny RAFT-Stereo at 1/4 resolution
+# (`tiny-quarter`) with the full NS loss (row I), for runtime.max_seconds of training (the
+# one-cycle lr spans that budget, so the run anneals on any machine's speed). Sizes in pixels; crop is (height, width).
 # `nsf run configs/job-demo.yaml --local` runs the same job on its own.
 name: demo
 scenes: ["synth:demo-room:room", "synth:demo-objects:objects", "synth:demo-forward:forward"]
@@ -34,9 +34,11 @@ workers:
     min_ao_fraction: 0.3
 learner:
   preset: tiny
-  crop: [96, 192]
+  model: tiny-quarter  # the tiny network at 1/4 resolution: its 1/8 output is too coarse at 0.5x
+  crop: [96, 192]      # 64x128 crops bought twice the steps and lost 18-38 points of bad-2
   steps: 100000        # a cap: runtime.max_seconds ends the run and its lr schedule spans that
   lr: 2.0e-3           # over ~500+ steps 2e-3 trains much further than the preset's 4e-4
+  pct_start: 0.1       # warm up over a tenth of the budget: with 0.01 (7 steps) some seeds diverge
   seed: 0
   checkpoint_every: 180
   log_every: 3

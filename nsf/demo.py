@@ -7,7 +7,7 @@ estimate that is rescaled by how fast the finished stages ran on this machine):
    the `nsf scene add` code path, and compared with their exact poses; or the user's captures;
 2. NeRFs: one fit per scene (the job's ``nerf`` section), held-out PSNR;
 3. training: the streaming job (`nsf.job.run_local` in local mode, as the file says) with the
-   ``tiny`` stereo preset and the full NS loss (row I) for runtime.max_seconds of training;
+   job's network (``tiny-quarter``) and the full NS loss (row I) for runtime.max_seconds of training;
 4. evaluation: the real Middlebury Motorcycle pair (scikit-image) and, when present, the
    Middlebury 2001-2006 pairs of ../shared/data, for the trained network, the untrained one
    (same preset and seed), the shipped model (models/ns-tiny.pt, when present) and SGBM, all at ``eval_scale`` of the pair's resolution (each

@@ -42,7 +42,8 @@ def test_a_run_is_the_demo_learner_with_its_overrides_and_logging_trimmed():
     recipe = _recipe()
     job = SCRIPT.parent.parent / "configs" / "job-demo.yaml"
     base = recipe.learner_config(job, ("seed=0",), None)
-    assert (base.model, base.lr, base.crop, base.batch_size, base.iters) == ("tiny", 2e-3, (96, 192), 2, 8)
+    assert (base.model, base.lr, base.pct_start, base.crop, base.batch_size, base.iters) == \
+        ("tiny-quarter", 2e-3, 0.1, (96, 192), 2, 8)
     assert base.loss_row == "I"
     assert (base.steps, base.checkpoint_every, base.image_every) == (100000, 100000, 0)   # the budget ends it
     changed = recipe.learner_config(job, ("seed=1", "crop=[64,128]", "batch_size=4"), 150)
