@@ -65,7 +65,6 @@ import sys
 from pathlib import Path
 
 
-
 def figures(path: Path) -> dict:
     try:
         return json.loads(path.read_text())

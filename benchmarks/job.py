@@ -81,10 +81,9 @@ def measure(args, workspace: Path, overrides: list[str]) -> dict:
     out["ray_init_s"] = time.perf_counter() - t0
     out["ray"] = figures(run_ray(remote, workspace))
     ray.shutdown()
-    if "local" not in out:
-        return out
-    out["ratios"] = {key: out["ray"][key] / out["local"][key] if out["local"][key] else None
-                     for key in ("triplets_per_s", "steps_per_s", "first_step_s")}
+    if "local" in out:
+        out["ratios"] = {key: out["ray"][key] / out["local"][key] if out["local"][key] else None
+                         for key in ("triplets_per_s", "steps_per_s", "first_step_s")}
     return out
 
 
