@@ -17,13 +17,16 @@ triplets/s at 256x512 from ONE gated triplet (default triplet settings, the disp
 scaled to the width; rejected renders included: a rough figure) and the max(right, left) warp
 ratio of every triplet rendered; with
 --sheets DIR also 4 triplets at 192x96 drawn as one contact sheet per scene (DIR/SCENE.png);
+--labels N also N triplets rendered at configs/job-real.yaml's triplet settings (its quality
+gate, photometric check included), counted as kept or rejected by reason: the share of a real
+job's renders that become labels;
 --set KEY=VALUE (repeatable) changes the cpu preset for every scene and is recorded;
 --workspace DIR keeps the added and fitted scenes in DIR/scenes (else a temporary folder), where
 `nsf run configs/job-real.yaml --workspace DIR` finds them fitted.
 
 Usage: python benchmarks/nerf.py [--device cpu|cuda] [--steps N] [--quick]
        python benchmarks/nerf.py --real [--budget SECONDS] [--scenes a,b] [--sheets DIR] [--set KEY=VALUE]
-                                    [--workspace DIR]
+                                    [--labels N] [--workspace DIR]
 """
 from __future__ import annotations
 
@@ -44,6 +47,7 @@ import torch
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 DATA = ROOT.parent / "shared" / "data"
+JOB_REAL = ROOT / "configs" / "job-real.yaml"
 
 from common.device import resolve_device  # noqa: E402
 from factory.nerf import NerfConfig, fit_scene, load_nerf  # noqa: E402
@@ -53,9 +57,10 @@ from factory.nerf.render import image_rays, march_rays, render_rays  # noqa: E40
 from factory.scene import Scene  # noqa: E402
 from factory.scene_import import add_scene  # noqa: E402
 from factory.synth import make_scene  # noqa: E402
-from factory.triplets import TripletConfig, warp_ratio_check  # noqa: E402
+from factory.triplets import TripletConfig, sample_triplet, warp_ratio_check  # noqa: E402
 from factory.worker import SceneWorker  # noqa: E402
 from nsf.config import ConfigError, load, resolve_preset  # noqa: E402
+from nsf.jobconfig import load_job  # noqa: E402
 from nsf.sizes import format_size  # noqa: E402
 
 
@@ -166,6 +171,24 @@ def gated_triplets(root: Path, renderer, height: int, width: int, count: int, se
                      "error": error}
 
 
+def job_labels(root: Path, renderer, count: int, seed: int) -> dict:
+    """`count` renders of the scene at root at configs/job-real.yaml's triplet settings (size,
+    disparity range, quality gate with its photometric check) -> {"kept", "rejected": {reason:
+    n}}: how many of a real job's renders become labels, and why the others do not."""
+    with tempfile.TemporaryDirectory() as tmp:
+        config = load_job(JOB_REAL, tmp).workers.triplets
+    scene, rng = Scene.load(root), np.random.default_rng(seed)
+    kept, rejected = 0, {}
+    for _ in range(count):
+        record, reason = sample_triplet(renderer, scene, rng, config)
+        if record is None:
+            rejected[reason] = rejected.get(reason, 0) + 1
+        else:
+            kept += 1
+    return {"job": str(JOB_REAL.relative_to(ROOT)), "size": format_size((config.height, config.width)),
+            "max_warp_ratio": config.max_warp_ratio, "kept": kept, "rejected": rejected}
+
+
 def contact_sheet(name: str, records: list[dict], folder: Path) -> dict:
     """One PNG of the triplets (nsf.report.triplet_figure: a row per triplet of left, center,
     right, disparity, AO) at folder/NAME.png, re-encoded with a 256-colour palette when larger
@@ -183,9 +206,10 @@ def contact_sheet(name: str, records: list[dict], folder: Path) -> dict:
 
 
 def budget_scene(name: str, work: Path, budget: float, device: str, sheets: Path | None,
-                 overrides: list[str]) -> dict:
+                 overrides: list[str], labels: int = 0) -> dict:
     """Add, fit for `budget` wall seconds (cpu preset + overrides, fit.max_seconds), time one 256x512
-    triplet, optionally draw a sheet of 4 small triplets -> the scene's figures."""
+    triplet, optionally draw a sheet of 4 small triplets and count `labels` renders at the real
+    job's settings -> the scene's figures."""
     print(f"nerf.py: {name}: adding", file=sys.stderr, flush=True)
     root, out = add_real(name, work)
     if root is None:
@@ -211,6 +235,8 @@ def budget_scene(name: str, work: Path, budget: float, device: str, sheets: Path
         records, made = gated_triplets(root, renderer, *SHEET_HW, SHEET_TRIPLETS, seed=1)
         out["sheet"] = {**made, "size": format_size(SHEET_HW), "warp_ratios": [max_warp_ratio(r) for r in records],
                         **(contact_sheet(name, records, sheets) if records else {})}
+    if labels:
+        out["labels"] = job_labels(root, renderer, labels, seed=2)
     return out
 
 
@@ -225,7 +251,7 @@ def real_budget(args) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(args.workspace) if args.workspace else Path(tmp)
         for name in args.scenes:
-            result["scenes"][name] = budget_scene(name, work, args.budget, args.device, sheets, args.set)
+            result["scenes"][name] = budget_scene(name, work, args.budget, args.device, sheets, args.set, args.labels)
             print(f"nerf.py: {name}: {json.dumps(result['scenes'][name])}", file=sys.stderr, flush=True)
     result["wall_seconds"] = round(time.perf_counter() - start, 1)
     result["load_after"] = [round(x, 2) for x in os.getloadavg()]
@@ -261,6 +287,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--budget", type=float, default=300.0, help="--real: fit wall seconds per scene (fit.max_seconds)")
     ap.add_argument("--scenes", default=",".join(REAL_SCENES), help="--real: comma-separated scenes (default: all six)")
     ap.add_argument("--sheets", default=None, help="--real: folder for one contact sheet PNG per scene")
+    ap.add_argument("--labels", type=int, default=0, metavar="N",
+                    help="--real: count N renders per scene at configs/job-real.yaml's triplet settings (kept, rejected by reason)")
     ap.add_argument("--workspace", default=None, help="--real: keep the fitted scenes in DIR/scenes")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="--real: change the cpu preset (repeatable), e.g. --set encoder.resolution=256")
@@ -269,6 +297,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     unknown = [n for n in args.scenes if n not in REAL_SCENES]
     if unknown or not args.scenes:
         ap.error(f"--scenes {','.join(unknown)}: use some of {','.join(REAL_SCENES)}")
+    if args.labels < 0:
+        ap.error(f"--labels {args.labels}: give a number of renders, 0 or more")
     if args.budget <= 0:
         ap.error(f"--budget {args.budget:g}: give a positive number of seconds")
     try:

@@ -45,3 +45,16 @@ def test_its_triplets_keep_the_default_geometry_at_every_size():
         assert (config.height, config.width) == (h, w)
         assert config.disparity_range == pytest.approx(tuple(d * scale for d in default.disparity_range))
         assert config.max_reach == default.max_reach and config.poses == default.poses
+
+
+def test_its_label_count_renders_at_the_real_jobs_settings_and_counts_every_render(fitted_room):
+    from factory.nerf import load_nerf
+    bench = _nerf_benchmark()
+    scene, _report = fitted_room
+    counted = bench.job_labels(scene.root, load_nerf(scene.root, "cpu"), 3, seed=0)
+    assert (counted["job"], counted["size"], counted["max_warp_ratio"]) == ("configs/job-real.yaml", "224x112", 0.3)
+    assert counted["kept"] + sum(counted["rejected"].values()) == 3
+    assert set(counted["rejected"]) <= {"non_finite", "low_ao", "flat_image", "photometric"}
+    assert bench.parse_args(["--real", "--labels", "30"]).labels == 30
+    with pytest.raises(SystemExit):
+        bench.parse_args(["--real", "--labels", "-1"])
