@@ -32,11 +32,13 @@ workers:
     disparity_range: [3.0, 28.0]
     min_ao_fraction: 0.3
     max_warp_ratio: 0.3      # the photometric gate: a label its own side views do not explain is rejected
-learner:
+learner:              # the demo's learner (configs/job-demo.yaml says why each setting)
   preset: tiny
+  model: tiny-quarter
   crop: [96, 192]
-  steps: 100000        # a cap: runtime.max_seconds ends the run
+  steps: 100000        # a cap: runtime.max_seconds ends the run and its lr schedule spans that
   lr: 2.0e-3
+  pct_start: 0.1
   seed: 0
   checkpoint_every: 180
   log_every: 10
