@@ -7,23 +7,23 @@ Capture kinds (recorded in scene.json's ``capture`` by `nsf scene add`, or read 
 - ``inward``: cameras that look from many directions (around an object, along a facade
   turning, a 360 walk), e.g. the Strecha scenes.
 
-A NeRF config whose ``render.contraction``, ``render.bound``, ``render.background`` or
-``encoder.resolution`` is ``auto`` (the tiny and cpu presets' render settings, the cpu preset's
-resolution) takes that setting from SPACE of the scene's kind at fit time; any other value (a
+A NeRF config whose ``render.contraction``, ``render.bound``, ``render.background``,
+``encoder.resolution`` or ``fit.grow_from`` is ``auto`` (the tiny and cpu presets' render
+settings, the cpu preset's grid) takes that setting from SPACE of the scene's kind at fit time; any other value (a
 preset's or the user's ``--set``) is kept. Real captures are unbounded (their background
-reaches far beyond the cameras) and get a background that depends on the view direction. An
-inward capture gets the L-inf contraction beyond a unit cube; a forward-facing one the
-normalized device coordinates of its mean camera (factory/nerf/space.py), which spend the
-field's cells on what the cameras see instead of on space around and behind them. An
-inward capture gets a grid of 256 cells across: the contracted cube gives the region the
-cameras circle only its inner half (grown coarse to fine from 64, fit.grow_from, the Strecha
-scenes lost 1-1.6 dB). In NDC 128 cells already hold a few pixels each:
-256, grown from 64, lifted fern's held-out PSNR from 22.2 to 23.1 dB in 5 minutes but half of
-its triplets at the job's settings then failed the photometric gate (a tenth at 128), so a
-forward capture keeps 128. Procedural rooms are closed: no contraction, a
-slightly larger cube, 128 cells from the start (256 cost a third of the steps and bought
-nothing; growing to 128 lost 0.5 dB), and a random background colour while fitting so that
-every surface becomes opaque.
+reaches far beyond the cameras). An inward capture gets the L-inf contraction beyond a unit
+cube and a background that depends on the view direction; a forward-facing one the normalized
+device coordinates of its mean camera (factory/nerf/space.py), which spend the field's cells on
+what the cameras see instead of on space around and behind them, and a black background: NDC
+already reaches infinity, so whatever a ray sees must be in the field, and with a learnt
+background fern's far wall stayed half transparent, painted by the background, with streaky
+depth. Real captures get a grid of 256 cells across: the contracted cube gives the region the
+cameras circle only its inner half, and in NDC 256 cells sharpen fern's fronds. A forward
+capture's grid is fitted coarse to fine from 64 (fit.grow_at; +0.5 dB on fern over 256 from
+the start); the inward Strecha scenes lost 1-1.6 dB grown that way, so inward captures start at
+256. Procedural rooms are closed: no contraction, a slightly larger cube, 128 cells from the
+start (256 cost a third of the steps and bought nothing; growing to 128 lost 0.5 dB), and a
+random background colour while fitting so that every surface becomes opaque.
 Figures: benchmarks/README.md.
 """
 from __future__ import annotations
@@ -39,11 +39,12 @@ KINDS = ("procedural", "forward", "inward")
 FORWARD_SPREAD_DEG = 50.0      # largest angle of a camera's viewing direction from the mean one
 AUTO = "auto"
 SPACE = {
-    "procedural": {"contraction": False, "bound": 1.1, "background": "random", "resolution": 128},
-    "forward": {"contraction": "ndc", "bound": 1.0, "background": "dir", "resolution": 128},
-    "inward": {"contraction": True, "bound": 1.0, "background": "dir", "resolution": 256},
+    "procedural": {"contraction": False, "bound": 1.1, "background": "random", "resolution": 128, "grow_from": 0},
+    "forward": {"contraction": "ndc", "bound": 1.0, "background": "black", "resolution": 256, "grow_from": 64},
+    "inward": {"contraction": True, "bound": 1.0, "background": "dir", "resolution": 256, "grow_from": 0},
 }
-SECTION = {"contraction": "render", "bound": "render", "background": "render", "resolution": "encoder"}
+SECTION = {"contraction": "render", "bound": "render", "background": "render", "resolution": "encoder",
+           "grow_from": "fit"}
 
 
 def view_spread_deg(cam_from_world: np.ndarray) -> float:

@@ -50,14 +50,16 @@ def test_auto_settings_take_the_kinds_space_and_explicit_ones_stay():
         assert (config.render.contraction, config.render.bound, config.render.background) == (
             space["contraction"], space["bound"], space["background"])
         assert config.encoder.resolution == 96                             # tiny's own grid is kept
-        assert record == {"kind": kind, **space, "resolution": 96, "auto": ["contraction", "bound", "background"]}
+        assert record == {"kind": kind, **space, "resolution": 96, "grow_from": 0,
+                          "auto": ["contraction", "bound", "background"]}
     cpu = load(NerfConfig, resolve_preset("cpu", "nerf"))                # its grid follows the kind too
-    for kind, cells in (("procedural", 128), ("forward", 128), ("inward", 256)):
+    for kind, cells, coarse in (("procedural", 128, 0), ("forward", 256, 64), ("inward", 256, 0)):
         config, record = resolve_space(cpu, kind)
         assert config.encoder.resolution == record["resolution"] == cells and "resolution" in record["auto"]
+        assert config.fit.grow_from == record["grow_from"] == coarse and "grow_from" in record["auto"]
     mine = load(NerfConfig, resolve_preset("tiny", "nerf"), ["render.contraction=false"])
     config, record = resolve_space(mine, "forward")
-    assert (config.render.contraction, config.render.bound, config.render.background) == (False, 1.0, "dir")
+    assert (config.render.contraction, config.render.bound, config.render.background) == (False, 1.0, "black")
     assert record["auto"] == ["bound", "background"]
     gpu = load(NerfConfig, resolve_preset("gpu", "nerf"))                # a preset's own choice is kept
     assert resolve_space(gpu, "procedural")[0].render == gpu.render
@@ -91,14 +93,15 @@ def test_a_synth_scene_is_procedural_and_an_added_one_records_its_kind(tmp_path,
 def test_scene_add_and_fit_pick_the_space_of_real_captures_and_a_set_wins(tmp_path, capsys):
     ws = str(tmp_path / "ws")
     fit = ["--preset", "tiny", "--steps", "2"]
-    expect = {"fern": ("forward", "ndc", "NDC space"), "fountain-P11": ("inward", True, "contracted space, bound 1")}
-    for name, (kind, contraction, text) in expect.items():
+    expect = {"fern": ("forward", "ndc", "NDC space", "black"),
+              "fountain-P11": ("inward", True, "contracted space, bound 1", "dir")}
+    for name, (kind, contraction, text, background) in expect.items():
         assert main(["--workspace", ws, "scene", "add", str(require_data("scenes", name)), "--name", name]) == 0
         assert main(["--workspace", ws, "scene", "fit", name, *fit]) == 0
-        assert f"{kind} capture ({text}, dir background)" in capsys.readouterr().out
+        assert f"{kind} capture ({text}, {background} background)" in capsys.readouterr().out
         space = json.loads((tmp_path / "ws" / "scenes" / name / "fit.json").read_text())["space"]
         assert space["kind"] == kind
-        assert (space["contraction"], space["bound"], space["background"]) == (contraction, 1.0, "dir")
+        assert (space["contraction"], space["bound"], space["background"]) == (contraction, 1.0, background)
         assert space["auto"] == ["contraction", "bound", "background"] and space["decided_by"] == "scene.json"
         assert ("ndc" in space) == (contraction == "ndc")
     # the user's --set wins over the kind; the NeRF renders with what fit.json says

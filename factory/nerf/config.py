@@ -105,9 +105,10 @@ class FitConfig:
     # weight of the tensorial encoder's total variation (0: off)
     tv: float = field(default=0.0, metadata={"range": "[0, inf)"})
     # coarse-to-fine (TensoRF): the tensorial grid starts `grow_from` cells across (0: at
-    # encoder.resolution throughout) and grows at each fraction of the budget in `grow_at`, the
-    # sides spaced geometrically up to encoder.resolution at the last one
-    grow_from: int = field(default=0, metadata={"range": "[0, inf)"})
+    # encoder.resolution throughout; "auto": from the scene's capture kind, factory.space_model)
+    # and grows at each fraction of the budget in `grow_at`, the sides spaced geometrically up
+    # to encoder.resolution at the last one
+    grow_from: int | Literal["auto"] = field(default=0, metadata={"range": "[0, inf)"})
     grow_at: list[float] = field(default_factory=list, metadata={"range": "(0, 1)"})
     # every 8th image (0, 8, 16, ...) is held out; 0: none
     heldout_every: int = field(default=8, metadata={"range": "[0, inf)"})
