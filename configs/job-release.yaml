@@ -42,6 +42,7 @@ learner:
   crop: [96, 192]
   steps: 1000000      # a cap: runtime.max_seconds ends the run and its lr schedule spans that
   lr: 2.0e-3
+  pct_start: 0.1      # warm up over a tenth of the budget, as the demo: with 0.01 some seeds diverge
   seed: 0
   checkpoint_every: 300
   log_every: 10
