@@ -14,19 +14,21 @@ wall budget: the capture added as `nsf scene add` adds it (factory.scene_import;
 scenes from their ground-truth cameras.json), the cpu preset with fit.max_seconds = --budget, then
 per scene the capture kind and space, fit seconds and steps, the held-out PSNR (every 8th view),
 triplets/s at 256x512 from ONE gated triplet (default triplet settings, the disparity range
-scaled to the width; rejected renders included: a rough figure) and the max(right, left) warp
-ratio of every triplet rendered; with
+scaled to the width; rejected renders included: a rough figure) and the warp
+ratio (factory.consistency.warp_ratio) of every triplet rendered; with
 --sheets DIR also 4 triplets at 192x96 drawn as one contact sheet per scene (DIR/SCENE.png);
 --labels N also N triplets rendered at configs/job-real.yaml's triplet settings (its quality
 gate, photometric check included), counted as kept or rejected by reason: the share of a real
 job's renders that become labels;
 --set KEY=VALUE (repeatable) changes the cpu preset for every scene and is recorded;
 --workspace DIR keeps the added and fitted scenes in DIR/scenes (else a temporary folder), where
-`nsf run configs/job-real.yaml --workspace DIR` finds them fitted.
+`nsf run configs/job-real.yaml --workspace DIR` finds them fitted;
+--jobs N fits N scenes at a time, each in a child process, and still prints one JSON line (the
+six captures at 20 minutes take an hour with --jobs 2 on 2 cores instead of two).
 
 Usage: python benchmarks/nerf.py [--device cpu|cuda] [--steps N] [--quick]
        python benchmarks/nerf.py --real [--budget SECONDS] [--scenes a,b] [--sheets DIR] [--set KEY=VALUE]
-                                    [--labels N] [--workspace DIR]
+                                    [--labels N] [--workspace DIR] [--jobs N]
 """
 from __future__ import annotations
 
@@ -36,6 +38,7 @@ import math
 import os
 import platform
 import resource
+import subprocess
 import sys
 import tempfile
 import time
@@ -51,7 +54,7 @@ JOB_REAL = ROOT / "configs" / "job-real.yaml"
 
 from common.device import resolve_device  # noqa: E402
 from factory.nerf import NerfConfig, fit_scene, load_nerf  # noqa: E402
-from factory.consistency import warp_ratios  # noqa: E402
+from factory.consistency import warp_ratio  # noqa: E402
 from factory.errors import FactoryError  # noqa: E402
 from factory.nerf.render import image_rays, march_rays, render_rays  # noqa: E402
 from factory.scene import Scene  # noqa: E402
@@ -132,15 +135,13 @@ def real_scene(kind: str, work: Path, steps: int, device: str) -> dict:
     report = fit_scene(root, cfg, progress=False, device=device)
     return {"steps": steps, "seconds": report["seconds"], "heldout_psnr": report["heldout_psnr"],
             "heldout_views": len(report["heldout_views"]),
-            "warp_ratios": [[round(r, 3) for r in pair]
-                            for pair in warp_ratio_check(load_nerf(root, device), Scene.load(root))]}
+            "warp_ratios": [rounded_ratio(r) for r in warp_ratio_check(load_nerf(root, device), Scene.load(root))]}
 
 
-def max_warp_ratio(record: dict) -> float | None:
-    """max(right, left) warp ratio of a triplet (factory.consistency); None when no center pixel
-    has AO >= 0.5 (the ratio is undefined)."""
-    worst = max(warp_ratios(record))
-    return round(worst, 3) if math.isfinite(worst) else None
+def rounded_ratio(ratio: float) -> float | None:
+    """A warp ratio (factory.consistency.warp_ratio) for the JSON line: 3 decimals; None when
+    undefined (no AO-confident center pixel seen by a warped side view)."""
+    return round(ratio, 3) if math.isfinite(ratio) else None
 
 
 def triplet_config(height: int, width: int) -> TripletConfig:
@@ -230,10 +231,10 @@ def budget_scene(name: str, work: Path, budget: float, device: str, sheets: Path
     renderer = load_nerf(root, device)
     records, timed = gated_triplets(root, renderer, 256, 512, 1, seed=0)
     out["triplet_256x512"] = {**timed, "triplets_per_s": timed["seconds_per_triplet"] and round(1 / timed["seconds_per_triplet"], 4),
-                              "warp_ratio": [max_warp_ratio(r) for r in records]}
+                              "warp_ratio": [rounded_ratio(warp_ratio(r)) for r in records]}
     if sheets is not None:
         records, made = gated_triplets(root, renderer, *SHEET_HW, SHEET_TRIPLETS, seed=1)
-        out["sheet"] = {**made, "size": format_size(SHEET_HW), "warp_ratios": [max_warp_ratio(r) for r in records],
+        out["sheet"] = {**made, "size": format_size(SHEET_HW), "warp_ratios": [rounded_ratio(warp_ratio(r)) for r in records],
                         **(contact_sheet(name, records, sheets) if records else {})}
     if labels:
         out["labels"] = job_labels(root, renderer, labels, seed=2)
@@ -248,14 +249,45 @@ def real_budget(args) -> dict:
               "load_before": [round(x, 2) for x in os.getloadavg()], "scenes": {}}
     sheets = Path(args.sheets) if args.sheets else None
     start = time.perf_counter()
-    with tempfile.TemporaryDirectory() as tmp:
-        work = Path(args.workspace) if args.workspace else Path(tmp)
-        for name in args.scenes:
-            result["scenes"][name] = budget_scene(name, work, args.budget, args.device, sheets, args.set, args.labels)
-            print(f"nerf.py: {name}: {json.dumps(result['scenes'][name])}", file=sys.stderr, flush=True)
+    if args.jobs > 1:
+        result["jobs"] = args.jobs
+        result["scenes"] = scenes_in_parallel(args)
+    else:
+        with tempfile.TemporaryDirectory() as tmp:
+            work = Path(args.workspace) if args.workspace else Path(tmp)
+            for name in args.scenes:
+                result["scenes"][name] = budget_scene(name, work, args.budget, args.device, sheets, args.set, args.labels)
+                print(f"nerf.py: {name}: {json.dumps(result['scenes'][name])}", file=sys.stderr, flush=True)
     result["wall_seconds"] = round(time.perf_counter() - start, 1)
     result["load_after"] = [round(x, 2) for x in os.getloadavg()]
     return result
+
+
+def scenes_in_parallel(args) -> dict:
+    """--jobs N: each scene by a child `nerf.py --real --scenes NAME` (the same settings, its
+    own process and thread settings from the environment; its stderr passes through), N at a
+    time, in the order given -> {scene: its figures}; {"error"} for a child that failed."""
+    common = ["--real", "--budget", str(args.budget), "--device", args.device, "--labels", str(args.labels)]
+    common += [f"--set={kv}" for kv in args.set]
+    common += ["--sheets", args.sheets] if args.sheets else []
+    common += ["--workspace", args.workspace] if args.workspace else []
+    waiting, running, out = list(args.scenes), {}, {}
+    while waiting or running:
+        while waiting and len(running) < args.jobs:
+            name = waiting.pop(0)
+            running[name] = subprocess.Popen([sys.executable, str(Path(__file__).resolve()), *common, "--scenes", name],
+                                             stdout=subprocess.PIPE, text=True)     # stderr: its progress, live
+        time.sleep(1.0)
+        for name, child in list(running.items()):
+            if child.poll() is None:
+                continue
+            lines = child.communicate()[0].strip().splitlines()
+            if child.returncode == 0 and lines:
+                out[name] = json.loads(lines[-1])["scenes"][name]
+            else:
+                out[name] = {"error": f"nerf.py --scenes {name} exited with {child.returncode} (its stderr above)"}
+            del running[name]
+    return {name: out[name] for name in args.scenes}
 
 
 def triplets_per_second(renderer, scene: Scene, sizes_hw, count: int) -> dict:
@@ -290,6 +322,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--labels", type=int, default=0, metavar="N",
                     help="--real: count N renders per scene at configs/job-real.yaml's triplet settings (kept, rejected by reason)")
     ap.add_argument("--workspace", default=None, help="--real: keep the fitted scenes in DIR/scenes")
+    ap.add_argument("--jobs", type=int, default=1, metavar="N",
+                    help="--real: fit N scenes at a time, each in its own process (give each one thread: OMP_NUM_THREADS=1)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="--real: change the cpu preset (repeatable), e.g. --set encoder.resolution=256")
     args = ap.parse_args(argv)
@@ -299,6 +333,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         ap.error(f"--scenes {','.join(unknown)}: use some of {','.join(REAL_SCENES)}")
     if args.labels < 0:
         ap.error(f"--labels {args.labels}: give a number of renders, 0 or more")
+    if args.jobs < 1:
+        ap.error(f"--jobs {args.jobs}: give a number of processes, 1 or more")
     if args.budget <= 0:
         ap.error(f"--budget {args.budget:g}: give a positive number of seconds")
     try:

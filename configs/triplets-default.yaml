@@ -30,8 +30,8 @@ focal_scale: [1.0, 1.25]
 random_crop: true
 # Quality gate: keep a triplet when all values are finite and >= 50% of the center pixels
 # have AO >= 0.5 (the NS loss's confidence threshold). max_warp_ratio R > 0 also asks that on
-# those pixels each side view warped by the rendered disparity leaves at most R of the error of
-# no warp (off here: a 2-minute CPU NeRF of fern gives 0.50 to 0.97, an exact render <= 0.33).
+# those pixels the better of the two side views warped by the rendered disparity leaves at most
+# R of the error of the better unwarped one (factory/consistency.py; off here, as in the paper).
 ao_threshold: 0.5
 min_ao_fraction: 0.5
 max_warp_ratio: 0.0

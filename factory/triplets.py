@@ -68,10 +68,10 @@ class TripletConfig:
     ao_threshold, min_ao_fraction: the quality gate keeps a triplet only when all values are
       finite, no view is all one colour (an unfitted NeRF's; the buffer would refuse it), and
       at least ``min_ao_fraction`` of the center pixels have AO >= ``ao_threshold``.
-    max_warp_ratio: and only when each side view, warped to the center by the rendered
-      disparity, explains the center: its warp error on those pixels is at most this fraction
-      of the error without any shift (factory.consistency.warp_ratios; 0, the default, = no
-      such check: a 2-minute CPU NeRF of fern gives ratios of 0.50 to 0.97, median 0.66).
+    max_warp_ratio: and only when the side views, warped to the center by the rendered
+      disparity, explain the center: on those pixels the error of the better warped side view
+      is at most this fraction of the better unwarped one's (factory.consistency.warp_ratio;
+      0, the default, = no such check).
     max_attempts: a worker gives up after this many rejected renders in a row.
     A field's ``range`` metadata is the interval of values the config loader accepts.
     """
@@ -349,13 +349,13 @@ def sample_triplet(renderer, scene: Scene, rng: np.random.Generator,
 
 
 def photometric_reject(record: dict, config: TripletConfig) -> bool:
-    """True when a side view of the triplet, warped to the center by its disparity, does not
+    """True when the side views of the triplet, warped to the center by its disparity, do not
     explain the center (a warp ratio above max_warp_ratio on AO-confident pixels): a label
     that disagrees with its own views, e.g. a NeRF floater or a wrong depth."""
     if not config.max_warp_ratio:
         return False
-    from factory.consistency import warp_ratios
-    return max(warp_ratios(record, config.ao_threshold)) > config.max_warp_ratio
+    from factory.consistency import warp_ratio
+    return warp_ratio(record, config.ao_threshold) > config.max_warp_ratio
 
 
 TRAINING_VIEWPOINTS = PoseMix(train=1, jitter=0, interpolate=0)     # the paper's poses
@@ -363,13 +363,13 @@ TRAINING_VIEWPOINTS = PoseMix(train=1, jitter=0, interpolate=0)     # the paper'
 
 def warp_ratio_check(renderer, scene, count: int = 3, height: int = 64,
                      disparity_range: tuple[float, float] = (3.0, 6.0), poses: PoseMix = TRAINING_VIEWPOINTS,
-                     seed: int = 0) -> list[tuple[float, float]]:
-    """warp_ratios of `count` triplets rendered by `renderer` at `poses` of `scene` (default:
+                     seed: int = 0) -> list[float]:
+    """warp_ratio of `count` triplets rendered by `renderer` at `poses` of `scene` (default:
     its training viewpoints; PoseMix() for the default mix of training, jittered and
     interpolated poses), `height` pixels high at the frames' aspect ratio, uncropped, with a
     median disparity drawn in `disparity_range` pixels, photometric check off: the check of a
     NeRF fitted on a real capture (its triplets pass with ratios <= 0.3)."""
-    from factory.consistency import warp_ratios
+    from factory.consistency import warp_ratio
     f = scene.frames[0]
     config = TripletConfig(height=height, width=round(height * f.width / f.height), poses=poses,
                            disparity_range=disparity_range, focal_scale=(1.0, 1.0), random_crop=False,
@@ -379,5 +379,5 @@ def warp_ratio_check(renderer, scene, count: int = 3, height: int = 64,
     for _ in range(count):
         record, _reason = sample_triplet(renderer, scene, rng, config)
         if record is not None:
-            out.append(warp_ratios(record))
+            out.append(warp_ratio(record))
     return out

@@ -20,13 +20,15 @@ def test_real_mode_takes_all_six_captures_or_a_subset_and_refuses_unknown_ones(c
     bench = _nerf_benchmark()
     args = bench.parse_args(["--real"])
     assert args.scenes == ["fern", "fox", "fountain-P11", "entry-P10", "castle-P19", "castle-P30"]
-    assert (args.budget, args.sheets, args.set, args.workspace) == (300.0, None, [], None)
+    assert (args.budget, args.sheets, args.set, args.workspace, args.jobs) == (300.0, None, [], None, 1)
+    assert bench.parse_args(["--real", "--jobs", "2"]).jobs == 2
     args = bench.parse_args(["--real", "--set", "encoder.resolution=256", "--set", "fit.tv=0.05"])
     assert args.set == ["encoder.resolution=256", "fit.tv=0.05"]
     args = bench.parse_args(["--real", "--scenes", "fox,castle-P19", "--budget", "5", "--sheets", "out"])
     assert (args.scenes, args.budget, args.sheets) == (["fox", "castle-P19"], 5.0, "out")
     for argv, message in ((["--real", "--scenes", "fern,ferns"], "--scenes ferns: use some of fern,fox,"),
                           (["--real", "--budget", "0"], "--budget 0: give a positive number of seconds"),
+                          (["--real", "--jobs", "0"], "--jobs 0: give a number of processes, 1 or more"),
                           (["--real", "--set", "encoder.resolutoin=256"], "--set encoder.resolutoin=256: unknown key")):
         with pytest.raises(SystemExit) as usage:
             bench.parse_args(argv)

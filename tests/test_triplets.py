@@ -9,7 +9,7 @@ import pytest
 import torch
 from conftest import require_data
 
-from factory.consistency import warp_error, warp_ratios
+from factory.consistency import warp_error, warp_ratio
 from factory.nerf import NerfConfig, fit_scene, load_nerf
 from factory.scene import Scene
 from factory.scene_import import add_scene
@@ -92,11 +92,37 @@ def test_warping_with_the_rendered_disparity_explains_left_and_right(room, mode)
     for _ in range(4):
         rec, reason = sample_triplet(renderer, scene, rng, config)
         assert reason is None
-        assert max(warp_ratios(rec)) <= 1 / 3                         # right at x - d, left at x + d
+        assert warp_ratio(rec) <= 1 / 3
         d = rec["disparity"].astype(np.float64)
         mask = rec["ao"].astype(np.float32) >= 0.5
-        # The wrong sign is no better than no warp at all.
-        assert warp_error(rec["center"], rec["right"], d, mask) > 3 * warp_error(rec["center"], rec["right"], -d, mask)
+        zero = np.zeros_like(d)
+        # Each side on its own: right at x - d, left at x + d; the wrong sign is no better than no warp.
+        for view, sign in (("right", -1.0), ("left", 1.0)):
+            explained = warp_error(rec["center"], rec[view], sign * d, mask)
+            assert explained <= warp_error(rec["center"], rec[view], zero, mask) / 3
+            assert warp_error(rec["center"], rec[view], -sign * d, mask) > 3 * explained
+
+
+def test_the_warp_ratio_judges_each_pixel_by_the_side_view_that_sees_it():
+    """A textured plane at 4 px disparity; one side view has a block the center cannot see in
+    it (an occluder). Per pixel the better side view explains the center, so the occluded
+    block costs nothing; garbage in both side views at the same pixels does."""
+    rng = np.random.default_rng(0)
+    H, W, d = 32, 64, 4
+    texture = rng.integers(0, 256, (H, W + 2 * d, 3)).astype(np.uint8)     # [H,W+2d,3]
+    center = texture[:, d:d + W]
+    right, left = texture[:, 2 * d:], texture[:, :W]        # right(x - d) = center(x) = left(x + d)
+    record = {"center": center, "right": right.copy(), "left": left.copy(),
+              "disparity": np.full((H, W), d, np.float32), "ao": np.ones((H, W), np.float32)}
+    assert warp_ratio(record) < 0.01
+    block = (slice(8, 24), slice(20, 40))                    # in center columns 24-43 for right, 16-35 for left
+    record["right"][block] = 255 - record["right"][block]
+    assert warp_ratio(record) < 0.01                         # the left view sees those pixels
+    mask = np.ones((H, W), bool)
+    assert warp_error(center, record["right"], np.full((H, W), -d), mask) > 10     # the right view alone fails
+    record["left"][block] = 255 - record["left"][block]      # now columns 24-35 are seen by neither
+    assert warp_ratio(record) > 0.05
+    assert np.isnan(warp_ratio(dict(record, ao=np.zeros((H, W), np.float32))))   # no confident pixel
 
 
 def test_disparity_targeted_medians_cover_the_range(room):
@@ -298,7 +324,7 @@ def test_real_triplets_are_explained_by_their_disparity(tmp_path, capture):
     (fern: LLFF, forward-facing, NDC; fountain-P11: a Strecha scene from its ground-truth
     cameras, contracted space), triplets at its training viewpoints and at the default mix of
     sampled poses; warping right by -d (left by +d) to the center leaves at most 0.3 of the
-    error of no warp, over AO >= 0.5 pixels."""
+    error of no warp (factory.consistency.warp_ratio), over AO >= 0.5 pixels."""
     root = add_scene(require_data("scenes", capture), tmp_path / "scenes", capture).root
     config = load(NerfConfig, resolve_preset("cpu", "nerf"), [f"fit.steps={REAL_STEPS}"])   # space: auto
     fit_scene(root, config, progress=False)
@@ -306,7 +332,7 @@ def test_real_triplets_are_explained_by_their_disparity(tmp_path, capture):
     for poses in (TRAINING_VIEWPOINTS, PoseMix()):
         ratios = warp_ratio_check(renderer, scene, count=3, poses=poses)
         assert len(ratios) == 3
-        assert max(max(pair) for pair in ratios) <= 0.3, (poses, ratios)
+        assert max(ratios) <= 0.3, (poses, ratios)
 
 
 def test_the_baseline_is_capped_where_a_side_camera_would_leave_the_capture():
