@@ -41,13 +41,12 @@ def warp_ratio(record: dict, ao_threshold: float = 0.5) -> float:
     d = record["disparity"].astype(np.float64)
     mask = record["ao"].astype(np.float32) >= ao_threshold
     zero = np.zeros_like(d)
-    warped, seen, unwarped = np.full(d.shape, np.inf), np.zeros(d.shape, bool), np.full(d.shape, np.inf)
+    warped, unwarped = np.full(d.shape, np.inf), np.full(d.shape, np.inf)     # inf: no side view sees it
     for view, sign in (("right", -1.0), ("left", 1.0)):
         error, inside = pixel_warp_error(record["center"], record[view], sign * d)
         warped = np.where(inside, np.minimum(warped, error), warped)
-        seen |= inside
         unwarped = np.minimum(unwarped, pixel_warp_error(record["center"], record[view], zero)[0])
-    pixels = mask & seen
+    pixels = mask & np.isfinite(warped)
     if not pixels.any():
         return float("nan")
     return float(warped[pixels].mean() / max(unwarped[pixels].mean(), 1e-9))

@@ -323,8 +323,8 @@ def test_real_triplets_are_explained_by_their_disparity(tmp_path, capture):
     """The real-scene check: the cpu preset fitted on a real capture as `nsf scene add` adds it
     (fern: LLFF, forward-facing, NDC; fountain-P11: a Strecha scene from its ground-truth
     cameras, contracted space), triplets at its training viewpoints and at the default mix of
-    sampled poses; warping right by -d (left by +d) to the center leaves at most 0.3 of the
-    error of no warp (factory.consistency.warp_ratio), over AO >= 0.5 pixels."""
+    sampled poses; per pixel the better of right warped by -d and left by +d leaves at most 0.3
+    of the better unwarped error (factory.consistency.warp_ratio), over AO >= 0.5 pixels."""
     root = add_scene(require_data("scenes", capture), tmp_path / "scenes", capture).root
     config = load(NerfConfig, resolve_preset("cpu", "nerf"), [f"fit.steps={REAL_STEPS}"])   # space: auto
     fit_scene(root, config, progress=False)
