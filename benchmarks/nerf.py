@@ -220,7 +220,7 @@ def budget_scene(name: str, work: Path, budget: float, device: str, sheets: Path
     space = report["space"]
     held = report["heldout"] or {}
     out.update(capture_kind=space["kind"], view_spread_deg=space.get("view_spread_deg"),
-               space={key: space[key] for key in ("contraction", "bound", "background", "resolution", "grow_from")},
+               space={key: space[key] for key in ("contraction", "bound", "background", "resolution", "grow_from", "distortion")},
                views=report["train_views"] + len(report["heldout_views"]), fit_status=report["status"],
                fit_wall_seconds=report["wall_seconds"], fit_seconds=report["seconds"], steps=report["steps"],
                target_steps=report["target_steps"], heldout_psnr=report["heldout_psnr"],

@@ -8,7 +8,7 @@ Capture kinds (recorded in scene.json's ``capture`` by `nsf scene add`, or read 
   turning, a 360 walk), e.g. the Strecha scenes.
 
 A NeRF config whose ``render.contraction``, ``render.bound``, ``render.background``,
-``encoder.resolution`` or ``fit.grow_from`` is ``auto`` (the tiny and cpu presets' render
+``encoder.resolution``, ``fit.grow_from`` or ``fit.distortion`` is ``auto`` (the tiny and cpu presets' render
 settings, the cpu preset's grid) takes that setting from SPACE of the scene's kind at fit time; any other value (a
 preset's or the user's ``--set``) is kept. Real captures are unbounded (their background
 reaches far beyond the cameras). An inward capture gets the L-inf contraction beyond a unit
@@ -21,7 +21,10 @@ depth. Real captures get a grid of 256 cells across: the contracted cube gives t
 cameras circle only its inner half, and in NDC 256 cells sharpen fern's fronds. A forward
 capture's grid is fitted coarse to fine from 64 (fit.grow_at; +0.5 dB on fern over 256 from
 the start); the inward Strecha scenes lost 1-1.6 dB grown that way, so inward captures start at
-256. Procedural rooms are closed: no contraction, a slightly larger cube, 128 cells from the
+256. An inward capture's distortion loss is 5x the others' (0.05): on entry-P10 it made the
+window panes, which rendered as holes behind the facade that its own side views did not
+explain, pass the photometric gate (20 of 20 job renders kept, 11 before, for the same held-out
+PSNR); on fern (forward) it lost 0.45 dB. Procedural rooms are closed: no contraction, a slightly larger cube, 128 cells from the
 start (256 cost a third of the steps and bought nothing; growing to 128 lost 0.5 dB), and a
 random background colour while fitting so that every surface becomes opaque.
 Figures: benchmarks/README.md.
@@ -39,12 +42,15 @@ KINDS = ("procedural", "forward", "inward")
 FORWARD_SPREAD_DEG = 50.0      # largest angle of a camera's viewing direction from the mean one
 AUTO = "auto"
 SPACE = {
-    "procedural": {"contraction": False, "bound": 1.1, "background": "random", "resolution": 128, "grow_from": 0},
-    "forward": {"contraction": "ndc", "bound": 1.0, "background": "black", "resolution": 256, "grow_from": 64},
-    "inward": {"contraction": True, "bound": 1.0, "background": "dir", "resolution": 256, "grow_from": 0},
+    "procedural": {"contraction": False, "bound": 1.1, "background": "random", "resolution": 128, "grow_from": 0,
+                   "distortion": 0.01},
+    "forward": {"contraction": "ndc", "bound": 1.0, "background": "black", "resolution": 256, "grow_from": 64,
+                "distortion": 0.01},
+    "inward": {"contraction": True, "bound": 1.0, "background": "dir", "resolution": 256, "grow_from": 0,
+               "distortion": 0.05},
 }
 SECTION = {"contraction": "render", "bound": "render", "background": "render", "resolution": "encoder",
-           "grow_from": "fit"}
+           "grow_from": "fit", "distortion": "fit"}
 
 
 def view_spread_deg(cam_from_world: np.ndarray) -> float:

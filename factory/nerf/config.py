@@ -96,8 +96,9 @@ class FitConfig:
     pixel_jitter: bool = True        # rays through a random point of their pixel (False: the centre)
     loss: Literal["l2", "huber"] = "l2"
     huber_delta: float = field(default=0.1, metadata={"range": "(0, inf)"})
-    # weight of mip-NeRF 360's distortion loss (0: off)
-    distortion: float = field(default=0.01, metadata={"range": "[0, inf)"})
+    # weight of mip-NeRF 360's distortion loss (0: off; "auto": from the scene's capture kind,
+    # factory.space_model)
+    distortion: float | Literal["auto"] = field(default=0.01, metadata={"range": "[0, inf)"})
     # fraction of the budget after which the distortion loss applies:
     # on from the start it pulls far surfaces towards the cameras
     # before they form; late, it only sharpens formed surfaces
