@@ -21,10 +21,12 @@ depth. Real captures get a grid of 256 cells across: the contracted cube gives t
 cameras circle only its inner half, and in NDC 256 cells sharpen fern's fronds. A forward
 capture's grid is fitted coarse to fine from 64 (fit.grow_at; +0.5 dB on fern over 256 from
 the start); the inward Strecha scenes lost 1-1.6 dB grown that way, so inward captures start at
-256. An inward capture's distortion loss is 5x the others' (0.05): on entry-P10 it made the
-window panes, which rendered as holes behind the facade that its own side views did not
-explain, pass the photometric gate (20 of 20 job renders kept, 11 before, for the same held-out
-PSNR); on fern (forward) it lost 0.45 dB. Procedural rooms are closed: no contraction, a slightly larger cube, 128 cells from the
+256. An inward capture's distortion loss weighs 5x the others' (0.05): it concentrates each
+ray's weight, so entry-P10's window panes, rendered as holes behind the facade that its own side
+views did not explain, turn transparent (low AO) instead; paired with 0.01 on the five inward
+captures, the photometric gate kept 95 of 100 job renders against 85 (entry-P10 17 against 10),
+triplets rendered 1.3-2x faster, held-out PSNR moved -0.3 to +0.2 dB; on fern (forward) it
+lost 0.45 dB. Procedural rooms are closed: no contraction, a slightly larger cube, 128 cells from the
 start (256 cost a third of the steps and bought nothing; growing to 128 lost 0.5 dB), and a
 random background colour while fitting so that every surface becomes opaque.
 Figures: benchmarks/README.md.
