@@ -59,6 +59,7 @@ from factory.errors import FactoryError  # noqa: E402
 from factory.nerf.render import image_rays, march_rays, render_rays  # noqa: E402
 from factory.scene import Scene  # noqa: E402
 from factory.scene_import import add_scene  # noqa: E402
+from factory.space_model import SECTION  # noqa: E402
 from factory.synth import make_scene  # noqa: E402
 from factory.triplets import TripletConfig, sample_triplet, warp_ratio_check  # noqa: E402
 from factory.worker import SceneWorker  # noqa: E402
@@ -220,7 +221,7 @@ def budget_scene(name: str, work: Path, budget: float, device: str, sheets: Path
     space = report["space"]
     held = report["heldout"] or {}
     out.update(capture_kind=space["kind"], view_spread_deg=space.get("view_spread_deg"),
-               space={key: space[key] for key in ("contraction", "bound", "background", "resolution", "grow_from", "distortion")},
+               space={key: space[key] for key in SECTION},
                views=report["train_views"] + len(report["heldout_views"]), fit_status=report["status"],
                fit_wall_seconds=report["wall_seconds"], fit_seconds=report["seconds"], steps=report["steps"],
                target_steps=report["target_steps"], heldout_psnr=report["heldout_psnr"],

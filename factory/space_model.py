@@ -8,9 +8,10 @@ Capture kinds (recorded in scene.json's ``capture`` by `nsf scene add`, or read 
   turning, a 360 walk), e.g. the Strecha scenes.
 
 A NeRF config whose ``render.contraction``, ``render.bound``, ``render.background``,
-``encoder.resolution``, ``fit.grow_from`` or ``fit.distortion`` is ``auto`` (the tiny and cpu presets' render
-settings, the cpu preset's grid) takes that setting from SPACE of the scene's kind at fit time; any other value (a
-preset's or the user's ``--set``) is kept. Real captures are unbounded (their background
+``encoder.resolution``, ``fit.grow_from`` or ``fit.distortion`` is ``auto`` (the tiny and
+cpu presets' render settings, the cpu preset's grid and distortion weight) takes that setting
+from SPACE of the scene's kind at fit time; any other value (a preset's or the user's
+``--set``) is kept. Real captures are unbounded (their background
 reaches far beyond the cameras). An inward capture gets the L-inf contraction beyond a unit
 cube and a background that depends on the view direction; a forward-facing one the normalized
 device coordinates of its mean camera (factory/nerf/space.py), which spend the field's cells on
