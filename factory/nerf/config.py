@@ -52,6 +52,10 @@ class OccupancyConfig:
     ema: float = field(default=0.95, metadata={"range": "[0, 1]"})
     # fraction of the cells re-evaluated per update
     cells_per_update: float = field(default=0.25, metadata={"range": "(0, 1]"})
+    # a finished fit empties the cells fewer than this many training views see (factory/nerf/visibility.py:
+    # density that fewer photos constrain is a floater's); 0: none; "auto": from the scene's capture
+    # kind (factory.space_model)
+    min_views: int | Literal["auto"] = field(default=0, metadata={"range": "[0, inf)"})
 
 
 @dataclass

@@ -10,6 +10,9 @@ cells across and is resampled to a finer grid at each fraction of the budget in 
 last; a fit that ends earlier is resampled to encoder.resolution before it is saved, so the
 checkpoint always matches its config. Adam's moments of the resampled tensors start afresh.
 
+With `occupancy.min_views` = k, once fitting ends the grid's cells fewer than k training views
+see are emptied (factory/nerf/visibility.py), before the refresh and the held-out PSNR.
+
 `fit.max_seconds`, when set, bounds the whole call (wall clock, from `started`): fitting stops
 when one more step (at the mean step time so far) would overrun the budget less its
 `finish_share`; the rest goes to the occupancy grid's refresh (as many lattice points per cell
@@ -25,7 +28,8 @@ that step on; [] without fit.grow_from), seconds (the fitting steps only), wall_
 (lattice points done of points_per_side^3; 0: the grid of the last training update kept),
 seconds}, psnr_curve rows {step, seconds, train_psnr, heldout_psnr|null,
 heldout_pixels|null}, heldout_psnr (dB | null), heldout (the held-out result, see heldout.py |
-null), heldout_views, train_views, occupied_fraction, device, space (the scene's capture kind,
+null), heldout_views, train_views, occupied_fraction, seen_fraction (of the grid's cells
+at least occupancy.min_views training views see; null when min_views is 0), device, space (the scene's capture kind,
 what decided it, and the contraction, bound and background fitted with; "auto": those taken
 from the kind, factory/space_model.py; with contraction "ndc" also ndc {ref_from_world, scale}), config (as fitted, "auto" resolved)}.
 
@@ -54,6 +58,7 @@ from factory.nerf.render import distortion_loss, render_rays
 from factory.nerf.space import ndc_frame
 from factory.space_model import capture_kind, resolve_space
 from factory.nerf.views import RayBatches, split_views
+from factory.nerf.visibility import cell_view_counts
 from factory.scene import Scene
 
 
@@ -200,6 +205,10 @@ def fit_scene(scene_root: str | Path, config: NerfConfig, progress: bool = True,
     if growth and growth[-1]["resolution"] != config.encoder.resolution:     # ended before its last growth
         growth.append({"step": step, "resolution": config.encoder.resolution})
         _resample(model, config.encoder.resolution)
+    seen = None
+    if config.occupancy.enabled and config.occupancy.min_views:       # before the refresh, so it keeps them empty
+        counts = cell_view_counts(model, data.K, data.pose, data.size)
+        seen = round(model.grid.restrict(counts >= config.occupancy.min_views), 4)
     refresh = {"points_per_side": 0, "points": 0, "seconds": 0.0}
     if config.occupancy.enabled and not interrupted:
         began = time.monotonic()
@@ -216,6 +225,7 @@ def fit_scene(scene_root: str | Path, config: NerfConfig, progress: bool = True,
               "grid_growth": growth, "seconds": round(seconds, 3), "wall_seconds": round(time.monotonic() - started, 3), "budget": budget,
               "grid_refresh": refresh, "psnr_curve": curve, "heldout_psnr": None, "heldout": None,
               "heldout_views": held_ids, "train_views": len(train_ids), "occupied_fraction": round(occupied, 4),
+              "seen_fraction": seen,
               "device": str(device), "space": space, "config": to_dict(config)}
     _write_report(scene.root, report)
     if report["status"] == "evaluating":

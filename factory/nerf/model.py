@@ -14,7 +14,7 @@ from factory.errors import FactoryError
 from factory.nerf.config import NerfConfig
 from factory.nerf.field import RadianceField
 from factory.nerf.occupancy import REFRESH_POINTS_PER_SIDE, OccupancyGrid
-from factory.nerf.space import ndc_to_grid, to_grid
+from factory.nerf.space import from_grid, ndc_from_grid, ndc_to_grid, to_grid
 from factory.space_model import SECTION, unresolved
 
 CHECKPOINT_FORMAT = "nsf-nerf/1"
@@ -48,6 +48,13 @@ class NerfModel(nn.Module):
         if r.contraction == "ndc":
             return ndc_to_grid(x, self.ndc_from_world, self.ndc_scale)
         return to_grid(x, r.bound, r.contraction)
+
+    def from_grid(self, g: torch.Tensor) -> torch.Tensor:
+        """Grid coordinates [...,3] strictly inside the cube -> world points [...,3] (inverse of to_grid)."""
+        r = self.config.render
+        if r.contraction == "ndc":
+            return ndc_from_grid(g, self.ndc_from_world, self.ndc_scale)
+        return from_grid(g, r.bound, r.contraction)
 
     def render_step(self) -> float:
         """Typical metric distance between samples (scene units), for the occupancy threshold."""

@@ -12,6 +12,9 @@ A cell is occupied when its density would make one render step opaque beyond `th
 sigma > -ln(1 - threshold) / step (step: the typical distance between samples, scene units),
 or exceeds the grid's mean density when that is lower (as Instant-NGP does), so an early grid
 never empties itself. Before the first update every cell is occupied.
+
+`restrict` (the end of fitting, factory/nerf/visibility.py) empties the cells too few training
+views see, and every later update or refresh keeps them empty; the saved grid carries it.
 """
 from __future__ import annotations
 
@@ -33,7 +36,15 @@ class OccupancyGrid(nn.Module):
         r = cfg.resolution
         self.register_buffer("density", torch.full((r, r, r), float("inf")))   # [X,Y,Z] EMA sigma
         self.register_buffer("sigma_threshold", torch.tensor(0.0))
+        self.register_buffer("allowed", torch.ones(r ** 3, dtype=torch.bool), persistent=False)   # [X*Y*Z]
         self.cells_per_second: float | None = None                     # measured by the last update
+
+    def restrict(self, allowed: torch.Tensor) -> float:
+        """Empty every cell not in bool [r^3] `allowed` (flat order) now and after every later
+        update or refresh -> the allowed fraction."""
+        self.allowed.copy_(allowed.to(self.allowed.device))
+        self.density.view(-1).masked_fill_(~self.allowed, 0.0)
+        return float(self.allowed.float().mean())
 
     def cell_index(self, g: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Grid coords [...,3] -> (flat cell index [...], inside-the-cube mask [...])."""
@@ -65,6 +76,7 @@ class OccupancyGrid(nn.Module):
             flat.zero_()
         flat.mul_(self.cfg.ema)
         flat[cells] = torch.maximum(flat[cells], sigma)
+        flat.masked_fill_(~self.allowed, 0.0)
         fraction = self._set_threshold(step_length)                    # (reads the grid: waits for the device)
         self.cells_per_second = n / max(time.perf_counter() - start, 1e-9)
         return fraction
@@ -105,7 +117,7 @@ class OccupancyGrid(nn.Module):
             done += 1
         if done < REFRESH_POINTS_PER_SIDE ** 3:
             best = torch.maximum(best, self.density.view(-1))
-        self.density.view(-1).copy_(best)
+        self.density.view(-1).copy_(best.masked_fill_(~self.allowed, 0.0))
         return self._set_threshold(step_length), done
 
     def _density_at(self, density_fn, cells: torch.Tensor, offset: torch.Tensor) -> torch.Tensor:
