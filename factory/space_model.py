@@ -32,7 +32,9 @@ lost 0.45 dB. A finished inward NeRF keeps the cells fewer than two training vie
 (occupancy.min_views, factory/nerf/visibility.py): on the same 5-minute fits and job poses this
 took entry-P10's three rejected renders (warp ratios 0.30-0.36, a floater in the sky among
 them) to 0.20-0.22 and moved every other render of the six captures by at most 0.006, fern's
-by at most 0.001: forward and procedural scenes keep every cell. Procedural rooms are closed: no contraction, a slightly larger cube, 128 cells from the
+by at most 0.001; it cost entry-P10 and fountain-P11 0.28 dB of held-out PSNR (8 and 9
+training views: the held-out end views' borders were seen by one of them) and the other inward
+captures under 0.01 dB. Forward and procedural scenes keep every cell. Procedural rooms are closed: no contraction, a slightly larger cube, 128 cells from the
 start (256 cost a third of the steps and bought nothing; growing to 128 lost 0.5 dB), and a
 random background colour while fitting so that every surface becomes opaque.
 Figures: benchmarks/README.md.
