@@ -2,8 +2,8 @@
 
 A NeRF's density where fewer than two photos look is unconstrained: one view's colour is
 explained by any depth along its ray, so the fit is free to put a floater there. With
-``occupancy.min_views`` = k the grid keeps such cells empty (as Instant-NGP empties the cells
-no training camera sees, with k = 1): fitting never samples them and renders see through
+``occupancy.min_views`` = k a finished fit empties such cells of its occupancy grid (as
+Instant-NGP keeps the cells no training camera sees empty, k = 1), so its renders see through
 them. A view sees a cell when its centre or one of eight points near its corners projects
 inside the image, in front of the camera. Occlusion is not considered: a cell behind a wall
 still counts as seen.
