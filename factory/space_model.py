@@ -8,9 +8,8 @@ Capture kinds (recorded in scene.json's ``capture`` by `nsf scene add`, or read 
   turning, a 360 walk), e.g. the Strecha scenes.
 
 A NeRF config whose ``render.contraction``, ``render.bound``, ``render.background``,
-``encoder.resolution``, ``fit.grow_from``, ``fit.distortion`` or ``occupancy.min_views`` is
-``auto`` (the tiny and cpu presets' render settings, the cpu preset's grid, distortion weight
-and occupancy mask) takes that setting
+``encoder.resolution``, ``fit.grow_from`` or ``fit.distortion`` is ``auto`` (the tiny and
+cpu presets' render settings, the cpu preset's grid and distortion weight) takes that setting
 from SPACE of the scene's kind at fit time; any other value (a preset's or the user's
 ``--set``) is kept. Real captures are unbounded (their background
 reaches far beyond the cameras). An inward capture gets the L-inf contraction beyond a unit
@@ -28,13 +27,7 @@ ray's weight, so entry-P10's window panes, rendered as holes behind the facade t
 views did not explain, turn transparent (low AO) instead; paired with 0.01 on the five inward
 captures, the photometric gate kept 95 of 100 job renders against 85 (entry-P10 17 against 10),
 triplets rendered 1.3-2x faster, held-out PSNR moved -0.3 to +0.2 dB; on fern (forward) it
-lost 0.45 dB. A finished inward NeRF keeps the cells fewer than two training views see empty
-(occupancy.min_views, factory/nerf/visibility.py): on the same 5-minute fits and job poses this
-took entry-P10's three rejected renders (warp ratios 0.30-0.36, a floater in the sky among
-them) to 0.20-0.22 and moved every other render of the six captures by at most 0.006, fern's
-by at most 0.001; it cost entry-P10 and fountain-P11 0.28 dB of held-out PSNR (8 and 9
-training views: the held-out end views' borders were seen by one of them) and the other inward
-captures under 0.01 dB. Forward and procedural scenes keep every cell. Procedural rooms are closed: no contraction, a slightly larger cube, 128 cells from the
+lost 0.45 dB. Procedural rooms are closed: no contraction, a slightly larger cube, 128 cells from the
 start (256 cost a third of the steps and bought nothing; growing to 128 lost 0.5 dB), and a
 random background colour while fitting so that every surface becomes opaque.
 Figures: benchmarks/README.md.
@@ -53,14 +46,14 @@ FORWARD_SPREAD_DEG = 50.0      # largest angle of a camera's viewing direction f
 AUTO = "auto"
 SPACE = {
     "procedural": {"contraction": False, "bound": 1.1, "background": "random", "resolution": 128, "grow_from": 0,
-                   "distortion": 0.01, "min_views": 0},
+                   "distortion": 0.01},
     "forward": {"contraction": "ndc", "bound": 1.0, "background": "black", "resolution": 256, "grow_from": 64,
-                "distortion": 0.01, "min_views": 0},
+                "distortion": 0.01},
     "inward": {"contraction": True, "bound": 1.0, "background": "dir", "resolution": 256, "grow_from": 0,
-               "distortion": 0.05, "min_views": 2},
+               "distortion": 0.05},
 }
 SECTION = {"contraction": "render", "bound": "render", "background": "render", "resolution": "encoder",
-           "grow_from": "fit", "distortion": "fit", "min_views": "occupancy"}
+           "grow_from": "fit", "distortion": "fit"}
 
 
 def view_spread_deg(cam_from_world: np.ndarray) -> float:

@@ -53,9 +53,9 @@ class OccupancyConfig:
     # fraction of the cells re-evaluated per update
     cells_per_update: float = field(default=0.25, metadata={"range": "(0, 1]"})
     # a finished fit empties the cells fewer than this many training views see (factory/nerf/visibility.py:
-    # density that fewer photos constrain is a floater's); 0: none; "auto": from the scene's capture
-    # kind (factory.space_model)
-    min_views: int | Literal["auto"] = field(default=0, metadata={"range": "[0, inf)"})
+    # density that fewer photos constrain is a floater's; it costs held-out PSNR where a capture has
+    # few views, see benchmarks/README.md); 0: none
+    min_views: int = field(default=0, metadata={"range": "[0, inf)"})
 
 
 @dataclass
