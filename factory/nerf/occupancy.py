@@ -14,7 +14,7 @@ or exceeds the grid's mean density when that is lower (as Instant-NGP does), so 
 never empties itself. Before the first update every cell is occupied.
 
 `restrict` (the end of fitting, factory/nerf/visibility.py) empties the cells too few training
-views see, and every later update or refresh keeps them empty; the saved grid carries it.
+views see, and every later refresh keeps them empty; the saved grid carries it.
 """
 from __future__ import annotations
 
@@ -41,7 +41,7 @@ class OccupancyGrid(nn.Module):
 
     def restrict(self, allowed: torch.Tensor) -> float:
         """Empty every cell not in bool [r^3] `allowed` (flat order) now and after every later
-        update or refresh -> the allowed fraction."""
+        refresh -> the allowed fraction."""
         self.allowed.copy_(allowed.to(self.allowed.device))
         self.density.view(-1).masked_fill_(~self.allowed, 0.0)
         return float(self.allowed.float().mean())
@@ -76,7 +76,6 @@ class OccupancyGrid(nn.Module):
             flat.zero_()
         flat.mul_(self.cfg.ema)
         flat[cells] = torch.maximum(flat[cells], sigma)
-        flat.masked_fill_(~self.allowed, 0.0)
         fraction = self._set_threshold(step_length)                    # (reads the grid: waits for the device)
         self.cells_per_second = n / max(time.perf_counter() - start, 1e-9)
         return fraction
@@ -120,11 +119,16 @@ class OccupancyGrid(nn.Module):
         self.density.view(-1).copy_(best.masked_fill_(~self.allowed, 0.0))
         return self._set_threshold(step_length), done
 
+    def points_in_cells(self, cells: torch.Tensor, offset: torch.Tensor) -> torch.Tensor:
+        """Grid coordinates [...,3] of the cell-local offsets [...,3] in [0,1) of flat cell
+        indices [...] (broadcast: cells [n,1] with offsets [Q,3] give [n,Q,3])."""
+        r = self.cfg.resolution
+        ijk = torch.stack([cells // (r * r), cells // r % r, cells % r], -1).float()   # [...,3]
+        return (ijk + offset) / r * 2 - 1
+
     def _density_at(self, density_fn, cells: torch.Tensor, offset: torch.Tensor) -> torch.Tensor:
         """sigma [n] at cell-local offsets [n,3] in [0,1) of flat cell indices [n]."""
-        r = self.cfg.resolution
-        ijk = torch.stack([cells // (r * r), cells // r % r, cells % r], -1).float()   # [n,3]
-        g = (ijk + offset) / r * 2 - 1
+        g = self.points_in_cells(cells, offset)
         return torch.cat([density_fn(part) for part in g.split(65536)])
 
     def _set_threshold(self, step_length: float) -> float:

@@ -39,13 +39,12 @@ def cell_view_counts(model, K: torch.Tensor, cam_from_world: torch.Tensor, size_
                      chunk: int = 16384) -> torch.Tensor:
     """int [r^3] (the grid's flat cell order): how many of the views see each cell of the
     model's occupancy grid (views_seeing), its cell points mapped to world by model.from_grid."""
-    r = model.grid.cfg.resolution
-    dev = model.grid.density.device
-    cells = torch.arange(r ** 3, device=dev)
-    ijk = torch.stack([cells // (r * r), cells // r % r, cells % r], -1).float()        # [r^3,3]
+    grid = model.grid
+    dev = grid.density.device
+    K, cam_from_world, size_hw = K.to(dev), cam_from_world.to(dev), size_hw.to(dev)
     offsets = CELL_POINTS.to(dev)                                                         # [Q,3]
     out = []
-    for part in ijk.split(chunk):
-        g = (part[:, None] + offsets[None]) / r * 2 - 1                                   # [p,Q,3] grid coords
-        out.append(views_seeing(model.from_grid(g), K.to(dev), cam_from_world.to(dev), size_hw.to(dev)))
+    for part in torch.arange(grid.cfg.resolution ** 3, device=dev).split(chunk):
+        g = grid.points_in_cells(part[:, None], offsets)                                  # [p,Q,3] grid coords
+        out.append(views_seeing(model.from_grid(g), K, cam_from_world, size_hw))
     return torch.cat(out)
