@@ -80,7 +80,7 @@ def assemble_scene(root: Path, name: str, views: list[PosedImage], downscale: in
                             K=K, cam_from_world=np.asarray(v.cam_from_world, dtype=np.float64)))
     K, cfw = np.stack([f.K for f in frames]), np.stack([f.cam_from_world for f in frames])
     if triangulate:
-        points = triangulate_views(grays, K, cfw)
+        points = triangulate_views(grays, K, cfw)[0]
     cfw, to_source, near, far = normalize(cfw, K, np.array([(f.height, f.width) for f in frames]), points, depth_range)
     for f, pose in zip(frames, cfw):
         f.cam_from_world = pose

@@ -6,6 +6,9 @@ For importers whose source gives cameras but no points: `factory.scene.normalize
 and scales the scene on its content and sets near/far from it, as for an SfM model. Cameras
 are OpenCV (x right, y down, z forward, ``x_cam = R x_world + t``) with K in pixels of the
 given images, pixel centres at ``u + 0.5``; points come back in the cameras' world units.
+
+The importers keep the points (scene centre, scale, near/far); a NeRF fit with ``fit.depth``
+also keeps which two views each point was triangulated from (factory/nerf/depth_prior.py).
 """
 from __future__ import annotations
 
@@ -31,13 +34,14 @@ def _project(P: np.ndarray, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return x[:, :2] / x[:, 2:3], x[:, 2]
 
 
-def triangulate_views(grays: list[np.ndarray], K: np.ndarray, cam_from_world: np.ndarray) -> np.ndarray:
-    """grays: N greyscale uint8 images; K [N,3,3]; cam_from_world [N,3,4] -> points [P,3]."""
+def triangulate_views(grays: list[np.ndarray], K: np.ndarray, cam_from_world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """grays: N greyscale uint8 images; K [N,3,3]; cam_from_world [N,3,4] -> (points [P,3],
+    views [P,2]: the indices of the two views each point was triangulated from)."""
     sift = cv2.SIFT_create(nfeatures=MAX_FEATURES)
     feats = [_features(g, sift) for g in grays]
     P = np.einsum("nij,njk->nik", K, cam_from_world)                     # [N,3,4]
     matcher = cv2.BFMatcher(cv2.NORM_L2)
-    points = []
+    points, views = [], []
     for i in range(len(grays)):
         for j in range(i + 1, min(i + 1 + NEIGHBOURS, len(grays))):
             (xy_i, d_i), (xy_j, d_j) = feats[i], feats[j]
@@ -56,4 +60,7 @@ def triangulate_views(grays: list[np.ndarray], K: np.ndarray, cam_from_world: np
                 px, z = _project(P[cam], X)
                 keep &= (z > 0) & (np.linalg.norm(px - obs, axis=1) < MAX_REPROJECTION_PX)
             points.append(X[keep])
-    return np.concatenate(points) if points else np.zeros((0, 3))
+            views.append(np.tile([i, j], (int(keep.sum()), 1)))
+    if not points:
+        return np.zeros((0, 3)), np.zeros((0, 2), np.int64)
+    return np.concatenate(points), np.concatenate(views).astype(np.int64)

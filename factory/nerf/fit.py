@@ -10,6 +10,10 @@ cells across and is resampled to a finer grid at each fraction of the budget in 
 last; a fit that ends earlier is resampled to encoder.resolution before it is saved, so the
 checkpoint always matches its config. Adam's moments of the resampled tensors start afresh.
 
+With `fit.depth` > 0 each step adds `fit.depth_rays` rays through sparse points triangulated
+from the training views, whose weights are pulled to the points' depths
+(factory/nerf/depth_prior.py; the triangulation counts against the budget).
+
 With `occupancy.min_views` = k, once fitting ends the grid's cells fewer than k training views
 see are emptied (factory/nerf/visibility.py), before the refresh and the held-out PSNR.
 
@@ -29,7 +33,8 @@ that step on; [] without fit.grow_from), seconds (the fitting steps only), wall_
 seconds}, psnr_curve rows {step, seconds, train_psnr, heldout_psnr|null,
 heldout_pixels|null}, heldout_psnr (dB | null), heldout (the held-out result, see heldout.py |
 null), heldout_views, train_views, occupied_fraction, seen_fraction (of the grid's cells
-at least occupancy.min_views training views see; null when min_views is 0), device, space (the scene's capture kind,
+at least occupancy.min_views training views see; null when min_views is 0), depth_points
+(with fit.depth: {points triangulated, rays kept, seconds}; else null), device, space (the scene's capture kind,
 what decided it, and the contraction, bound and background fitted with; "auto": those taken
 from the kind, factory/space_model.py; with contraction "ndc" also ndc {ref_from_world, scale}), config (as fitted, "auto" resolved)}.
 
@@ -51,10 +56,11 @@ import torch.nn.functional as F
 from common.config import to_dict
 from factory.errors import FactoryError
 from factory.nerf.config import NerfConfig
+from factory.nerf.depth_prior import DepthRays, depth_loss
 from factory.nerf.heldout import heldout_psnr, psnr
 from factory.nerf.model import NerfModel, save_checkpoint
 from factory.nerf.occupancy import REFRESH_POINTS_PER_SIDE
-from factory.nerf.render import distortion_loss, render_rays
+from factory.nerf.render import distortion_loss, far_bound, render_rays
 from factory.nerf.space import ndc_frame
 from factory.space_model import capture_kind, resolve_space
 from factory.nerf.views import RayBatches, split_views
@@ -149,6 +155,8 @@ def fit_scene(scene_root: str | Path, config: NerfConfig, progress: bool = True,
         growth.append({"step": 0, "resolution": fc.grow_from})
     data = RayBatches(scene, train_ids, device)
     held = RayBatches(scene, held_ids, device) if held_ids else None
+    depth = DepthRays(scene, train_ids, data.K, data.pose) if fc.depth > 0 else None
+    t_far = far_bound(scene.far, config.render)
     opt = torch.optim.Adam([{"params": model.field.encoder.parameters(), "lr": fc.lr},
                             {"params": model.field.mlp_parameters(), "lr": fc.mlp_lr}], betas=(0.9, 0.99), eps=1e-15)
     base_lrs = [g["lr"] for g in opt.param_groups]
@@ -175,6 +183,10 @@ def fit_scene(scene_root: str | Path, config: NerfConfig, progress: bool = True,
             loss = loss + fc.distortion * distortion_loss(out["weights"], out["u"])
         if fc.tv > 0:
             loss = loss + fc.tv * model.field.encoder.total_variation()
+        if depth is not None and len(depth):
+            po, pd, z = depth.sample(fc.depth_rays, gen)
+            along = render_rays(model, po, pd, scene.near, scene.far, perturb=True, generator=gen)
+            loss = loss + fc.depth * depth_loss(along["weights"], along["t"], along["ao"], t_far, z)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
@@ -225,7 +237,7 @@ def fit_scene(scene_root: str | Path, config: NerfConfig, progress: bool = True,
               "grid_growth": growth, "seconds": round(seconds, 3), "wall_seconds": round(time.monotonic() - started, 3), "budget": budget,
               "grid_refresh": refresh, "psnr_curve": curve, "heldout_psnr": None, "heldout": None,
               "heldout_views": held_ids, "train_views": len(train_ids), "occupied_fraction": round(occupied, 4),
-              "seen_fraction": seen,
+              "seen_fraction": seen, "depth_points": depth and depth.record,
               "device": str(device), "space": space, "config": to_dict(config)}
     _write_report(scene.root, report)
     if report["status"] == "evaluating":

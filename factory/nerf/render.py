@@ -74,8 +74,8 @@ def render_rays(model, origins: torch.Tensor, dirs: torch.Tensor, near: float, f
                 perturb: bool = False, use_grid: bool = True, generator=None) -> dict:
     """Volume-render rays (origins, dirs [R,3], dirs with camera z = 1) through `model`
     (a NerfModel). Returns rgb [R,3], depth [R] (z-depth), ao [R], and the number of
-    evaluated samples ("evaluated"); for the fitting losses, the weights [R,S] and the samples'
-    positions u [R,S] in the normalized spacing."""
+    evaluated samples ("evaluated"); for the fitting losses, the weights [R,S], the samples'
+    z-depths t [R,S] and their positions u [R,S] in the normalized spacing."""
     cfg = model.config.render
     t_far = far_bound(far, cfg)
     t, dt, u = sample_depths(len(origins), near, t_far, cfg, perturb, origins.device, generator)   # [R,S]
@@ -96,7 +96,7 @@ def render_rays(model, origins: torch.Tensor, dirs: torch.Tensor, near: float, f
     ao = w.sum(1)
     color = (w[..., None] * rgb).sum(1) + (1 - ao)[:, None] * model.field.background_rgb(unit, generator if perturb else None)
     depth = 1 / ((w / t).sum(1) + (1 - ao) / t_far)
-    return {"rgb": color, "depth": depth, "ao": ao, "evaluated": int(mask.sum()), "weights": w, "u": u}
+    return {"rgb": color, "depth": depth, "ao": ao, "evaluated": int(mask.sum()), "weights": w, "t": t, "u": u}
 
 
 def distortion_loss(weights: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
