@@ -13,10 +13,11 @@
 wall budget: the capture added as `nsf scene add` adds it (factory.scene_import; the Strecha
 scenes from their ground-truth cameras.json), the cpu preset with fit.max_seconds = --budget, then
 per scene the capture kind and space, fit seconds and steps, the held-out PSNR (every 8th view),
-triplets/s at 256x512 from ONE gated triplet (default triplet settings, the disparity range
-scaled to the width; rejected renders included: a rough figure) and the warp
+triplets/s at 256x512 from ONE gated triplet (configs/job-real.yaml's triplet settings with
+the disparity range scaled to the width and the photometric check off, so that its warp ratio
+is measured, not filtered; rejected renders included: a rough figure) and the warp
 ratio (factory.consistency.warp_ratio) of every triplet rendered; with
---sheets DIR also 4 triplets at 192x96 drawn as one contact sheet per scene (DIR/SCENE.png);
+--sheets DIR also 4 triplets at 192x96 (the same settings) drawn as one contact sheet per scene (DIR/SCENE.png);
 --labels N also N triplets rendered at configs/job-real.yaml's triplet settings (its quality
 gate, photometric check included), counted as kept or rejected by reason: the share of a real
 job's renders that become labels;
@@ -33,6 +34,7 @@ Usage: python benchmarks/nerf.py [--device cpu|cuda] [--steps N] [--quick]
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -145,22 +147,31 @@ def rounded_ratio(ratio: float) -> float | None:
     return round(ratio, 3) if math.isfinite(ratio) else None
 
 
-def triplet_config(height: int, width: int) -> TripletConfig:
-    """The default triplet settings at height x width, with the disparity range (pixels of the
-    default width) scaled to this width, as configs/triplets-default.yaml asks: the same stereo
-    geometry at every size (unscaled, a 192-wide sheet got median disparities up to a third of
-    its width)."""
-    default = TripletConfig()
-    scale = width / default.width
-    return TripletConfig(height=height, width=width, disparity_range=tuple(d * scale for d in default.disparity_range))
+def triplet_config(height: int, width: int, base: TripletConfig | None = None) -> TripletConfig:
+    """`base`'s triplet settings (default: the default ones) at height x width, with the disparity
+    range (pixels of base's width) scaled to this width, as configs/triplets-default.yaml asks:
+    the same stereo geometry at every size (unscaled, a 192-wide sheet got median disparities up
+    to a third of its width)."""
+    base = base or TripletConfig()
+    scale = width / base.width
+    return dataclasses.replace(base, height=height, width=width,
+                               disparity_range=tuple(d * scale for d in base.disparity_range))
 
 
-def gated_triplets(root: Path, renderer, height: int, width: int, count: int, seed: int) -> tuple[list[dict], dict]:
-    """`count` triplets of the scene at root that pass the default quality gate, rendered as a
-    scene worker renders them (triplet_config at height x width) -> (records, figures
+def job_triplets() -> TripletConfig:
+    """configs/job-real.yaml's triplet settings."""
+    with tempfile.TemporaryDirectory() as tmp:
+        return load_job(JOB_REAL, tmp).workers.triplets
+
+
+def gated_triplets(root: Path, renderer, height: int, width: int, count: int, seed: int,
+                   base: TripletConfig | None = None) -> tuple[list[dict], dict]:
+    """`count` triplets of the scene at root that pass the quality gate of `base` (default: the
+    default settings), rendered as a scene worker renders them (triplet_config at height x
+    width) -> (records, figures
     {"triplets", "rejected", "seconds_per_triplet", "error"}); error: the worker's one line when
     max_attempts renders in a row failed the gate (records then holds those made before)."""
-    worker = SceneWorker(root, triplet_config(height, width), seed=seed, renderer=renderer)
+    worker = SceneWorker(root, triplet_config(height, width, base), seed=seed, renderer=renderer)
     records, error = [], None
     try:
         for _ in range(count):
@@ -177,8 +188,7 @@ def job_labels(root: Path, renderer, count: int, seed: int) -> dict:
     """`count` renders of the scene at root at configs/job-real.yaml's triplet settings (size,
     disparity range, quality gate with its photometric check) -> {"kept", "rejected": {reason:
     n}}: how many of a real job's renders become labels, and why the others do not."""
-    with tempfile.TemporaryDirectory() as tmp:
-        config = load_job(JOB_REAL, tmp).workers.triplets
+    config = job_triplets()
     scene, rng = Scene.load(root), np.random.default_rng(seed)
     kept, rejected = 0, {}
     for _ in range(count):
@@ -230,11 +240,12 @@ def budget_scene(name: str, work: Path, budget: float, device: str, sheets: Path
     print(f"nerf.py: {name}: {report['steps']} steps, held-out {report['heldout_psnr']} dB; rendering",
           file=sys.stderr, flush=True)
     renderer = load_nerf(root, device)
-    records, timed = gated_triplets(root, renderer, 256, 512, 1, seed=0)
+    sampled = dataclasses.replace(job_triplets(), max_warp_ratio=0.0)   # the job's geometry; ratios measured, not gated
+    records, timed = gated_triplets(root, renderer, 256, 512, 1, seed=0, base=sampled)
     out["triplet_256x512"] = {**timed, "triplets_per_s": timed["seconds_per_triplet"] and round(1 / timed["seconds_per_triplet"], 4),
                               "warp_ratio": [rounded_ratio(warp_ratio(r)) for r in records]}
     if sheets is not None:
-        records, made = gated_triplets(root, renderer, *SHEET_HW, SHEET_TRIPLETS, seed=1)
+        records, made = gated_triplets(root, renderer, *SHEET_HW, SHEET_TRIPLETS, seed=1, base=sampled)
         out["sheet"] = {**made, "size": format_size(SHEET_HW), "warp_ratios": [rounded_ratio(warp_ratio(r)) for r in records],
                         **(contact_sheet(name, records, sheets) if records else {})}
     if labels:

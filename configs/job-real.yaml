@@ -29,7 +29,7 @@ workers:
   seed: 0
   triplets:
     preset: default
-    disparity_range: [3.0, 28.0]
+    disparity_range: [3.0, 20.0]   # median px at 224 wide; 3-28 trained worse on these captures (benchmarks/README)
     min_ao_fraction: 0.3
     max_warp_ratio: 0.3      # the photometric gate: a label its own side views do not explain is rejected
 learner:              # the demo's learner (configs/job-demo.yaml says why each setting)

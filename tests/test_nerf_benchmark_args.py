@@ -47,6 +47,12 @@ def test_its_triplets_keep_the_default_geometry_at_every_size():
         assert (config.height, config.width) == (h, w)
         assert config.disparity_range == pytest.approx(tuple(d * scale for d in default.disparity_range))
         assert config.max_reach == default.max_reach and config.poses == default.poses
+    # the real captures' triplets: the real job's settings at the benchmark's sizes
+    job = bench.job_triplets()
+    config = bench.triplet_config(256, 512, job)
+    assert (config.height, config.width, config.max_warp_ratio, config.min_ao_fraction) == (
+        256, 512, job.max_warp_ratio, job.min_ao_fraction)
+    assert config.disparity_range == pytest.approx(tuple(d * 512 / job.width for d in job.disparity_range))
 
 
 def test_its_label_count_renders_at_the_real_jobs_settings_and_counts_every_render(fitted_room):

@@ -50,13 +50,14 @@ def test_auto_settings_take_the_kinds_space_and_explicit_ones_stay():
         assert (config.render.contraction, config.render.bound, config.render.background) == (
             space["contraction"], space["bound"], space["background"])
         assert config.encoder.resolution == 96                             # tiny's own grid is kept
-        assert record == {"kind": kind, **space, "resolution": 96, "grow_from": 0, "distortion": 0.01,
+        assert record == {"kind": kind, **space, "resolution": 96, "grow_from": 0, "distortion": 0.01, "depth": 0.0,
                           "auto": ["contraction", "bound", "background"]}
     cpu = load(NerfConfig, resolve_preset("cpu", "nerf"))                # its grid follows the kind too
-    for kind, cells, coarse, distortion in (("procedural", 128, 0, 0.01), ("forward", 256, 64, 0.01),
-                                            ("inward", 256, 0, 0.05)):
+    for kind, cells, coarse, distortion, depth in (("procedural", 128, 0, 0.01, 0.0), ("forward", 256, 64, 0.01, 0.1),
+                                                   ("inward", 256, 0, 0.05, 0.1)):
         config, record = resolve_space(cpu, kind)
         assert config.fit.distortion == record["distortion"] == distortion and "distortion" in record["auto"]
+        assert config.fit.depth == record["depth"] == depth and "depth" in record["auto"]
         assert config.encoder.resolution == record["resolution"] == cells and "resolution" in record["auto"]
         assert config.fit.grow_from == record["grow_from"] == coarse and "grow_from" in record["auto"]
     mine = load(NerfConfig, resolve_preset("tiny", "nerf"), ["render.contraction=false"])

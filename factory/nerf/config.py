@@ -109,9 +109,10 @@ class FitConfig:
     distortion_from: float = field(default=0.0, metadata={"range": "[0, 1]"})
     # weight of the tensorial encoder's total variation (0: off)
     tv: float = field(default=0.0, metadata={"range": "[0, inf)"})
-    # weight of the sparse-point depth loss (0: off): rays through points triangulated from the
-    # training views should end at them (factory/nerf/depth_prior.py); depth_rays per step
-    depth: float = field(default=0.0, metadata={"range": "[0, inf)"})
+    # weight of the sparse-point depth loss (0: off; "auto": from the scene's capture kind,
+    # factory.space_model): rays through points triangulated from the training views should end
+    # at them (factory/nerf/depth_prior.py); depth_rays of them per step
+    depth: float | Literal["auto"] = field(default=0.0, metadata={"range": "[0, inf)"})
     depth_rays: int = field(default=512, metadata={"range": "[1, inf)"})
     # coarse-to-fine (TensoRF): the tensorial grid starts `grow_from` cells across (0: at
     # encoder.resolution throughout; "auto": from the scene's capture kind, factory.space_model)
