@@ -8,7 +8,7 @@ Capture kinds (recorded in scene.json's ``capture`` by `nsf scene add`, or read 
   turning, a 360 walk), e.g. the Strecha scenes.
 
 A NeRF config whose ``render.contraction``, ``render.bound``, ``render.background``,
-``encoder.resolution``, ``fit.grow_from`` or ``fit.distortion`` is ``auto`` (the tiny and
+``encoder.resolution``, ``fit.grow_from``, ``fit.distortion`` or ``fit.depth`` is ``auto`` (the tiny and
 cpu presets' render settings, the cpu preset's grid and distortion weight) takes that setting
 from SPACE of the scene's kind at fit time; any other value (a preset's or the user's
 ``--set``) is kept. Real captures are unbounded (their background
@@ -27,7 +27,11 @@ ray's weight, so entry-P10's window panes, rendered as holes behind the facade t
 views did not explain, turn transparent (low AO) instead; paired with 0.01 on the five inward
 captures, the photometric gate kept 95 of 100 job renders against 85 (entry-P10 17 against 10),
 triplets rendered 1.3-2x faster, held-out PSNR moved -0.3 to +0.2 dB; on fern (forward) it
-lost 0.45 dB. Procedural rooms are closed: no contraction, a slightly larger cube, 128 cells from the
+lost 0.45 dB. An inward capture's fit also follows the depth of its own sparse points
+(``fit.depth`` 0.1, factory/nerf/depth_prior.py): at 5 minutes entry-P10 gained 1.8 dB of
+held-out PSNR and kept all 20 job renders (its façade and glass pinned), castle-P19 0.4 dB, the
+others within 0.1 dB; fern lost 0.9 dB with it (a quarter fewer steps in the budget), so forward
+captures fit without. Procedural rooms are closed: no contraction, a slightly larger cube, 128 cells from the
 start (256 cost a third of the steps and bought nothing; growing to 128 lost 0.5 dB), and a
 random background colour while fitting so that every surface becomes opaque.
 Figures: benchmarks/README.md.
@@ -48,7 +52,7 @@ SPACE = {
     "procedural": {"contraction": False, "bound": 1.1, "background": "random", "resolution": 128, "grow_from": 0,
                    "distortion": 0.01, "depth": 0.0},
     "forward": {"contraction": "ndc", "bound": 1.0, "background": "black", "resolution": 256, "grow_from": 64,
-                "distortion": 0.01, "depth": 0.1},
+                "distortion": 0.01, "depth": 0.0},
     "inward": {"contraction": True, "bound": 1.0, "background": "dir", "resolution": 256, "grow_from": 0,
                "distortion": 0.05, "depth": 0.1},
 }

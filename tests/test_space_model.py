@@ -53,7 +53,7 @@ def test_auto_settings_take_the_kinds_space_and_explicit_ones_stay():
         assert record == {"kind": kind, **space, "resolution": 96, "grow_from": 0, "distortion": 0.01, "depth": 0.0,
                           "auto": ["contraction", "bound", "background"]}
     cpu = load(NerfConfig, resolve_preset("cpu", "nerf"))                # its grid follows the kind too
-    for kind, cells, coarse, distortion, depth in (("procedural", 128, 0, 0.01, 0.0), ("forward", 256, 64, 0.01, 0.1),
+    for kind, cells, coarse, distortion, depth in (("procedural", 128, 0, 0.01, 0.0), ("forward", 256, 64, 0.01, 0.0),
                                                    ("inward", 256, 0, 0.05, 0.1)):
         config, record = resolve_space(cpu, kind)
         assert config.fit.distortion == record["distortion"] == distortion and "distortion" in record["auto"]
