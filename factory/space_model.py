@@ -8,8 +8,8 @@ Capture kinds (recorded in scene.json's ``capture`` by `nsf scene add`, or read 
   turning, a 360 walk), e.g. the Strecha scenes.
 
 A NeRF config whose ``render.contraction``, ``render.bound``, ``render.background``,
-``encoder.resolution``, ``fit.grow_from``, ``fit.distortion`` or ``fit.depth`` is ``auto`` (the tiny and
-cpu presets' render settings, the cpu preset's grid and distortion weight) takes that setting
+``encoder.resolution``, ``fit.grow_from``, ``fit.distortion`` or ``fit.depth`` is ``auto``
+(the tiny and cpu presets' render settings, the cpu preset's grid and loss weights) takes that setting
 from SPACE of the scene's kind at fit time; any other value (a preset's or the user's
 ``--set``) is kept. Real captures are unbounded (their background
 reaches far beyond the cameras). An inward capture gets the L-inf contraction beyond a unit
