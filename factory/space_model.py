@@ -28,11 +28,12 @@ views did not explain, turn transparent (low AO) instead; paired with 0.01 on th
 captures, the photometric gate kept 95 of 100 job renders against 85 (entry-P10 17 against 10),
 triplets rendered 1.3-2x faster, held-out PSNR moved -0.3 to +0.2 dB; on fern (forward) it
 lost 0.45 dB. An inward capture's fit also follows the depth of its own sparse points
-(``fit.depth`` 0.1, factory/nerf/depth_prior.py): at 5 minutes entry-P10 gained 1.8 dB of
-held-out PSNR and kept all 20 job renders (its façade and glass pinned), castle-P19 0.4 dB, the
-others within 0.1 dB; fern lost 0.9 dB with it (a quarter fewer steps in the budget), so forward
-captures fit without. Procedural rooms are closed: no contraction, a slightly larger cube, 128 cells from the
-start (256 cost a third of the steps and bought nothing; growing to 128 lost 0.5 dB), and a
+(``fit.depth`` 0.1, factory/nerf/depth_prior.py): at 5 minutes entry-P10 gained 1.8-2.0 dB
+of held-out PSNR and kept all 20 job renders (its façade and glass pinned), the other inward
+captures moved -0.1 to +0.4 dB; fern lost 0.9 dB with it in one run (638 steps, against
+810-954 in runs without it; part of that was the machine's speed that run), so forward
+captures fit without. Procedural rooms are closed: no contraction, a slightly larger cube, 128
+cells from the start (256 cost a third of the steps and bought nothing; growing to 128 lost 0.5 dB), and a
 random background colour while fitting so that every surface becomes opaque.
 Figures: benchmarks/README.md.
 """
