@@ -87,3 +87,19 @@ def test_a_fit_with_the_depth_loss_ends_its_rays_nearer_the_points(room, tmp_pat
         losses[depth] = depth_loss(out["weights"], out["t"], out["ao"], far_bound(scene.far, model.config.render), z).item()
     assert json.loads((root / "fit.json").read_text())["depth_points"]["rays"] == len(rays)
     assert losses[1.0] < 0.8 * losses[0.0], losses
+
+
+def test_a_capture_without_features_fits_with_no_depth_rays(tmp_path):
+    """Blank images give SIFT nothing to match: the fit runs on the photometric loss alone and
+    says so (0 points, 0 rays)."""
+    from PIL import Image
+    root = tmp_path / "blank"
+    make_scene(root, "blank", layout="room", n_views=6, width=48, height=32, seed=2)
+    for image in (root / "images").iterdir():
+        Image.new("RGB", Image.open(image).size, (128, 128, 128)).save(image)
+    config = load(NerfConfig, resolve_preset("tiny", "nerf"),
+                  ["fit.steps=8", "fit.batch_rays=64", "fit.samples_per_batch=4096", "fit.depth=0.1"])
+    report = fit_scene(root, config, progress=False)
+    assert report["steps"] == 8
+    assert json.loads((root / "fit.json").read_text())["depth_points"] == {
+        "points": 0, "rays": 0, "seconds": report["depth_points"]["seconds"]}

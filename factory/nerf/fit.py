@@ -237,7 +237,7 @@ def fit_scene(scene_root: str | Path, config: NerfConfig, progress: bool = True,
               "grid_growth": growth, "seconds": round(seconds, 3), "wall_seconds": round(time.monotonic() - started, 3), "budget": budget,
               "grid_refresh": refresh, "psnr_curve": curve, "heldout_psnr": None, "heldout": None,
               "heldout_views": held_ids, "train_views": len(train_ids), "occupied_fraction": round(occupied, 4),
-              "seen_fraction": seen, "depth_points": depth and depth.record,
+              "seen_fraction": seen, "depth_points": None if depth is None else depth.record,
               "device": str(device), "space": space, "config": to_dict(config)}
     _write_report(scene.root, report)
     if report["status"] == "evaluating":
