@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from factory.nerf.render import pixel_rays
-from factory.scene import Scene
+from factory.scene import Scene, camera_centers
 from factory.triangulate import triangulate_views
 
 MIN_ANGLE_DEG = 1.0     # the smallest angle between a point's two viewing rays that is kept
@@ -41,8 +41,7 @@ class DepthRays:
         grays = [cv2.cvtColor(scene.load_image(i), cv2.COLOR_RGB2GRAY) for i in train_ids]
         Kn, Pn = K.double().cpu().numpy(), pose.double().cpu().numpy()
         points, pair = triangulate_views(grays, Kn, Pn)                      # [P,3], [P,2]
-        centers = -np.einsum("nji,nj->ni", Pn[:, :, :3], Pn[:, :, 3])        # [N,3] camera centres
-        rays = points[:, None] - centers[pair]                               # [P,2,3] centre -> point
+        rays = points[:, None] - camera_centers(Pn)[pair]                    # [P,2,3] centre -> point
         rays /= np.linalg.norm(rays, axis=-1, keepdims=True)
         angle = np.degrees(np.arccos(np.clip((rays[:, 0] * rays[:, 1]).sum(-1), -1.0, 1.0)))   # [P]
         view = pair.reshape(-1)                                              # [2P] one ray per view
