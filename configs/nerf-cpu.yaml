@@ -10,5 +10,5 @@ mlp: {hidden: 48, geo_features: 15, color_hidden: 48, dir_frequencies: 2, densit
 occupancy: {enabled: true, resolution: 64, threshold: 0.005, update_every: 16, warmup_steps: 64, ema: 0.9, cells_per_update: 0.25}
 render: {bound: auto, samples: 96, render_samples: 0, contraction: auto, background: auto, chunk: 8192}
 fit: {steps: 1500, batch_rays: 1024, samples_per_batch: 98304, max_batch_rays: 8192, lr: 0.1, mlp_lr: 0.01,
-      lr_decay: 0.1, loss: l2, distortion: auto, distortion_from: 0.5, tv: 0.1, depth: auto, grow_from: auto, grow_at: [0.2, 0.4, 0.6],
+      lr_decay: 0.1, loss: l2, distortion: auto, distortion_from: 0.5, tv: 0.1, depth: auto, exposure: auto, grow_from: auto, grow_at: [0.2, 0.4, 0.6],
       heldout_every: 8, eval_every: 0, log_every: 25, seed: 0}

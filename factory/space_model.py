@@ -51,14 +51,14 @@ FORWARD_SPREAD_DEG = 50.0      # largest angle of a camera's viewing direction f
 AUTO = "auto"
 SPACE = {
     "procedural": {"contraction": False, "bound": 1.1, "background": "random", "resolution": 128, "grow_from": 0,
-                   "distortion": 0.01, "depth": 0.0},
+                   "distortion": 0.01, "depth": 0.0, "exposure": False},
     "forward": {"contraction": "ndc", "bound": 1.0, "background": "black", "resolution": 256, "grow_from": 64,
-                "distortion": 0.01, "depth": 0.0},
+                "distortion": 0.01, "depth": 0.0, "exposure": False},
     "inward": {"contraction": True, "bound": 1.0, "background": "dir", "resolution": 256, "grow_from": 0,
-               "distortion": 0.05, "depth": 0.1},
+               "distortion": 0.05, "depth": 0.1, "exposure": True},
 }
 SECTION = {"contraction": "render", "bound": "render", "background": "render", "resolution": "encoder",
-           "grow_from": "fit", "distortion": "fit", "depth": "fit"}
+           "grow_from": "fit", "distortion": "fit", "depth": "fit", "exposure": "fit"}
 
 
 def view_spread_deg(cam_from_world: np.ndarray) -> float:

@@ -13,6 +13,7 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -40,17 +41,29 @@ def test_heldout_psnr_is_exact_without_a_budget_and_a_random_sample_within_one(t
                       scene.near, scene.far)
     ids = [0, 2]
     views = RayBatches(scene, ids, "cpu")
-    err = 0.0
+    err, matched = 0.0, 0.0
     for i in ids:                                                      # the whole views, rendered as images
         f = scene.frames[i]
         rgb = render_image(model, torch.tensor(f.K, dtype=torch.float32),
                            torch.tensor(f.cam_from_world, dtype=torch.float32), f.height, f.width,
                            scene.near, scene.far)["rgb"]
-        err += float(((rgb - torch.from_numpy(scene.load_image(i)).float() / 255) ** 2).sum())
+        photo = torch.from_numpy(scene.load_image(i)).float() / 255
+        err += float(((rgb - photo) ** 2).sum())
+        for c in range(3):                                             # the best gain and bias per channel
+            p, y = rgb[..., c].reshape(-1).double().numpy(), photo[..., c].reshape(-1).double().numpy()
+            design = np.stack([p, np.ones_like(p)], axis=1)
+            matched += float(((design @ np.linalg.lstsq(design, y, rcond=None)[0] - y) ** 2).sum())
     full = heldout_psnr(model, views, ids)
     assert full["pixels_evaluated"] == full["pixels_planned"] == full["pixels_total"] == 2 * 48 * 32
     assert not full["sampled"] and full["stopped"] is None
     assert full["psnr"] == pytest.approx(psnr(err / (3 * 2 * 48 * 32)), abs=2e-3)
+    assert full["psnr_exposure_matched"] == pytest.approx(psnr(matched / (3 * 2 * 48 * 32)), abs=2e-3)
+    assert full["psnr_exposure_matched"] > full["psnr"]
+    darker = RayBatches(scene, ids, "cpu")                             # photos taken at 0.7x the exposure
+    darker.pixels = (darker.pixels.float() * 0.7).round().to(torch.uint8)
+    dark = heldout_psnr(model, darker, ids)
+    # matched, only what a gain cannot explain is left, and it is 0.7x as large
+    assert dark["psnr_exposure_matched"] == pytest.approx(full["psnr_exposure_matched"] + 20 * np.log10(1 / 0.7), abs=0.3)
     assert describe(full) == "on 2 views (all 3,072 pixels)"
 
     none_left = heldout_psnr(model, views, ids, seconds=0.0)           # no time: the probe is the sample

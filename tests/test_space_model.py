@@ -51,11 +51,13 @@ def test_auto_settings_take_the_kinds_space_and_explicit_ones_stay():
             space["contraction"], space["bound"], space["background"])
         assert config.encoder.resolution == 96                             # tiny's own grid is kept
         assert record == {"kind": kind, **space, "resolution": 96, "grow_from": 0, "distortion": 0.01, "depth": 0.0,
-                          "auto": ["contraction", "bound", "background"]}
+                          "exposure": False, "auto": ["contraction", "bound", "background"]}
     cpu = load(NerfConfig, resolve_preset("cpu", "nerf"))                # its grid follows the kind too
-    for kind, cells, coarse, distortion, depth in (("procedural", 128, 0, 0.01, 0.0), ("forward", 256, 64, 0.01, 0.0),
-                                                   ("inward", 256, 0, 0.05, 0.1)):
+    for kind, cells, coarse, distortion, depth, exposure in (("procedural", 128, 0, 0.01, 0.0, False),
+                                                             ("forward", 256, 64, 0.01, 0.0, False),
+                                                             ("inward", 256, 0, 0.05, 0.1, True)):
         config, record = resolve_space(cpu, kind)
+        assert config.fit.exposure is record["exposure"] is exposure and "exposure" in record["auto"]
         assert config.fit.distortion == record["distortion"] == distortion and "distortion" in record["auto"]
         assert config.fit.depth == record["depth"] == depth and "depth" in record["auto"]
         assert config.encoder.resolution == record["resolution"] == cells and "resolution" in record["auto"]

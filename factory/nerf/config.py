@@ -114,6 +114,10 @@ class FitConfig:
     # at them (factory/nerf/depth_prior.py); depth_rays of them per step
     depth: float | Literal["auto"] = field(default=0.0, metadata={"range": "[0, inf)"})
     depth_rays: int = field(default=512, metadata={"range": "[1, inf)"})
+    # a per-channel gain and bias per training image while fitting (factory/nerf/exposure.py), so
+    # photos' exposure differences are not painted into the field as view-dependent colour; renders
+    # get the images' average exposure (False: off; "auto": from the scene's capture kind)
+    exposure: bool | Literal["auto"] = False
     # coarse-to-fine (TensoRF): the tensorial grid starts `grow_from` cells across (0: at
     # encoder.resolution throughout; "auto": from the scene's capture kind, factory.space_model)
     # and grows at each fraction of the budget in `grow_at`, the sides spaced geometrically up

@@ -34,7 +34,8 @@ seconds}, psnr_curve rows {step, seconds, train_psnr, heldout_psnr|null,
 heldout_pixels|null}, heldout_psnr (dB | null), heldout (the held-out result, see heldout.py |
 null), heldout_views, train_views, occupied_fraction, seen_fraction (of the grid's cells
 at least occupancy.min_views training views see; null when min_views is 0), depth_points
-(with fit.depth: {points triangulated, rays kept, seconds}; else null), device, space (the scene's capture kind,
+(with fit.depth: {points triangulated, rays kept, seconds}; else null), exposure (with
+fit.exposure: {gain, bias} per training view, factory/nerf/exposure.py; else null), device, space (the scene's capture kind,
 what decided it, and the contraction, bound and background fitted with; "auto": those taken
 from the kind, factory/space_model.py; with contraction "ndc" also ndc {ref_from_world, scale}), config (as fitted, "auto" resolved)}.
 
@@ -57,6 +58,7 @@ from common.config import to_dict
 from factory.errors import FactoryError
 from factory.nerf.config import NerfConfig
 from factory.nerf.depth_prior import DepthRays, depth_loss
+from factory.nerf.exposure import Exposure
 from factory.nerf.heldout import heldout_psnr, psnr
 from factory.nerf.model import NerfModel, save_checkpoint
 from factory.nerf.occupancy import REFRESH_POINTS_PER_SIDE
@@ -157,8 +159,12 @@ def fit_scene(scene_root: str | Path, config: NerfConfig, progress: bool = True,
     held = RayBatches(scene, held_ids, device) if held_ids else None
     depth = DepthRays(scene, train_ids, data.K, data.pose) if fc.depth > 0 else None
     t_far = far_bound(scene.far, config.render)
-    opt = torch.optim.Adam([{"params": model.field.encoder.parameters(), "lr": fc.lr},
-                            {"params": model.field.mlp_parameters(), "lr": fc.mlp_lr}], betas=(0.9, 0.99), eps=1e-15)
+    exposure = Exposure(len(train_ids)).to(device) if fc.exposure else None
+    groups = [{"params": model.field.encoder.parameters(), "lr": fc.lr},
+              {"params": model.field.mlp_parameters(), "lr": fc.mlp_lr}]
+    if exposure is not None:
+        groups.append({"params": exposure.parameters(), "lr": fc.mlp_lr})
+    opt = torch.optim.Adam(groups, betas=(0.9, 0.99), eps=1e-15)
     base_lrs = [g["lr"] for g in opt.param_groups]
     rays = fc.batch_rays
     curve, seconds, occupied, step = [], 0.0, 1.0, 0
@@ -175,10 +181,11 @@ def fit_scene(scene_root: str | Path, config: NerfConfig, progress: bool = True,
         decay = fc.lr_decay ** min(spent, 1.0)
         for g, lr in zip(opt.param_groups, base_lrs):
             g["lr"] = lr * decay
-        o, d, target = data.sample(rays, gen, fc.pixel_jitter)
+        o, d, target, image = data.sample(rays, gen, fc.pixel_jitter)
         out = render_rays(model, o, d, scene.near, scene.far, perturb=True, generator=gen)
-        mse = F.mse_loss(out["rgb"], target)
-        loss = mse if fc.loss == "l2" else F.huber_loss(out["rgb"], target, delta=fc.huber_delta)
+        rgb = out["rgb"] if exposure is None else exposure(out["rgb"], image)
+        mse = F.mse_loss(rgb, target)
+        loss = mse if fc.loss == "l2" else F.huber_loss(rgb, target, delta=fc.huber_delta)
         if fc.distortion > 0 and spent > fc.distortion_from:
             loss = loss + fc.distortion * distortion_loss(out["weights"], out["u"])
         if fc.tv > 0:
@@ -238,6 +245,7 @@ def fit_scene(scene_root: str | Path, config: NerfConfig, progress: bool = True,
               "grid_refresh": refresh, "psnr_curve": curve, "heldout_psnr": None, "heldout": None,
               "heldout_views": held_ids, "train_views": len(train_ids), "occupied_fraction": round(occupied, 4),
               "seen_fraction": seen, "depth_points": None if depth is None else depth.record,
+              "exposure": None if exposure is None else exposure.record(),
               "device": str(device), "space": space, "config": to_dict(config)}
     _write_report(scene.root, report)
     if report["status"] == "evaluating":

@@ -13,7 +13,16 @@ short, which would not be representative); the result says which and how many:
      "sampled": bool (planned < total), "random": bool (pixels in random order),
      "seconds_available": float|null, "seconds_planned": float|null (when the last plan expected
      to end), "seconds": float,
-     "psnr": float|null (dB), "stopped": null|"interrupted"|"out of time"}
+     "psnr": float|null (dB), "psnr_exposure_matched": float|null (dB), "stopped":
+     null|"interrupted"|"out of time"}
+
+psnr_exposure_matched is the PSNR after matching each held-out photo's exposure: per view and
+colour channel the gain and bias that map the rendered colours best onto the photo's (least
+squares over the pixels evaluated). A fit with fit.exposure renders at its training images'
+average exposure, which a held-out photo need not share; without it, the field's
+view-dependent colour may have learnt the exposures of the held-out views' neighbours. Matched,
+both are judged on what the field can know of a photo it never saw: its content, not its
+exposure.
 """
 from __future__ import annotations
 
@@ -47,9 +56,15 @@ def heldout_psnr(model, views: RayBatches, ids: list[int], seconds: float | None
     was_training = model.training
     model.eval()
 
+    # per held-out view and channel: count, sum of render p, photo y, p^2, p y, y^2 (float64)
+    moments = torch.zeros(6, len(ids), 3, dtype=torch.float64, device=dev)
+
     def squared_error(index: torch.Tensor) -> float:
-        o, d, rgb = views.at(index)
-        return float(((march_rays(model, o, d, model.near, model.far)["rgb"] - rgb) ** 2).sum())
+        o, d, rgb, image = views.at(index)
+        p, y = march_rays(model, o, d, model.near, model.far)["rgb"].double(), rgb.double()    # [n,3]
+        for k, term in enumerate((torch.ones_like(p), p, y, p * p, p * y, y * y)):
+            moments[k].index_add_(0, image, term)
+        return float(((p - y) ** 2).sum())
 
     def random_pixels(n: int) -> torch.Tensor:
         return torch.randint(views.total, (n,), device=dev, generator=gen)
@@ -98,7 +113,20 @@ def heldout_psnr(model, views: RayBatches, ids: list[int], seconds: float | None
             "sampled": sampled, "random": seconds is not None,
             "seconds_available": None if seconds is None else round(seconds, 3),
             "seconds_planned": seconds_planned, "seconds": round(time.monotonic() - start, 3),
-            "psnr": round(psnr(err / (3 * count)), 3) if representative else None, "stopped": stopped}
+            "psnr": round(psnr(err / (3 * count)), 3) if representative else None,
+            "psnr_exposure_matched": round(psnr(matched_error(moments) / (3 * count)), 3) if representative else None,
+            "stopped": stopped}
+
+
+def matched_error(moments: torch.Tensor) -> float:
+    """Sum of squared errors left after the least-squares gain and bias per (view, channel) of
+    the moments [6,V,C] (count, sum p, sum y, sum p^2, sum p y, sum y^2): the residual of the
+    regression of y on p, var_y - cov_py^2 / var_p (var_y alone where p is constant)."""
+    n, sp, sy, spp, spy, syy = moments
+    n = n.clamp_min(1)
+    var_p, cov, var_y = spp - sp * sp / n, spy - sp * sy / n, syy - sy * sy / n
+    explained = torch.where(var_p > 1e-12, cov * cov / var_p.clamp_min(1e-12), torch.zeros_like(var_p))
+    return float((var_y - explained).clamp_min(0).sum())
 
 
 def describe(result: dict) -> str:

@@ -34,7 +34,8 @@ class RayBatches:
                                  dtype=torch.float32, device=device)
 
     def sample(self, n: int, generator: torch.Generator, jitter: bool = True):
-        """n random training pixels -> (origins [n,3], dirs [n,3], rgb [n,3] in [0,1]). With
+        """n random training pixels -> (origins [n,3], dirs [n,3], rgb [n,3] in [0,1], image [n]:
+        each ray's index into this set's images). With
         `jitter` each ray passes through a uniform random point of its pixel instead of its
         centre, so the field is fitted to the pixel's footprint (what a camera pixel, and the
         synthetic box filter, integrate) rather than to one point of it."""
@@ -45,16 +46,16 @@ class RayBatches:
         u = (torch.rand(n, device=dev, generator=generator) * hw[:, 1]).long().clamp_max(hw[:, 1] - 1)
         du, dv = (torch.rand(2, n, device=dev, generator=generator) if jitter
                   else torch.full((2, n), 0.5, device=dev))
-        return self._rays(img, v, u, du, dv)
+        return (*self._rays(img, v, u, du, dv), img)
 
     def at(self, index: torch.Tensor):
         """Pixel-centre rays of flat pixel indices [n] in [0, total) -> (origins [n,3],
-        dirs [n,3], rgb [n,3] in [0,1])."""
+        dirs [n,3], rgb [n,3] in [0,1], image [n])."""
         img = torch.searchsorted(self.start, index, right=True) - 1          # [n] image of each index
         local = index - self.start[img]
         width = self.size[img, 1]
         half = torch.full((len(index),), 0.5, device=index.device)
-        return self._rays(img, local // width, local % width, half, half)
+        return (*self._rays(img, local // width, local % width, half, half), img)
 
     def _rays(self, img, v, u, du, dv):
         o, d = pixel_rays(self.K[img], self.pose[img], u.float() + du, v.float() + dv)
