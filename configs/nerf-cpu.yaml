@@ -3,7 +3,7 @@
 # (factory/space_model.py): real captures 256 cells across (a forward capture's grown from 64
 # at 20, 40 and 60 % of the budget, with a black background), procedural scenes 128 from the start;
 # the distortion loss's weight too (0.05 for inward captures, else 0.01), and the sparse-point
-# depth loss's (0.1 for inward captures, else off).
+# depth loss's (0.1 for inward captures, else off) and the per-image exposure (inward captures only).
 preset: cpu
 encoder: {kind: tensorf, resolution: auto, components: 12, vm: true}
 mlp: {hidden: 48, geo_features: 15, color_hidden: 48, dir_frequencies: 2, density_bias: -1.0}

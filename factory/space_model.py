@@ -8,7 +8,7 @@ Capture kinds (recorded in scene.json's ``capture`` by `nsf scene add`, or read 
   turning, a 360 walk), e.g. the Strecha scenes.
 
 A NeRF config whose ``render.contraction``, ``render.bound``, ``render.background``,
-``encoder.resolution``, ``fit.grow_from``, ``fit.distortion`` or ``fit.depth`` is ``auto``
+``encoder.resolution``, ``fit.grow_from``, ``fit.distortion``, ``fit.depth`` or ``fit.exposure`` is ``auto``
 (the tiny and cpu presets' render settings, the cpu preset's grid and loss weights) takes that setting
 from SPACE of the scene's kind at fit time; any other value (a preset's or the user's
 ``--set``) is kept. Real captures are unbounded (their background
@@ -32,7 +32,15 @@ lost 0.45 dB. An inward capture's fit also follows the depth of its own sparse p
 of held-out PSNR and kept all 20 job renders (its façade and glass pinned), the other inward
 captures moved -0.1 to +0.4 dB; fern lost 0.9 dB with it in one run (638 steps, against
 810-954 in runs without it; part of that was the machine's speed that run), so forward
-captures fit without. Procedural rooms are closed: no contraction, a slightly larger cube, 128
+captures fit without. An inward capture's photos each get their own exposure while fitting
+(``fit.exposure``, factory/nerf/exposure.py): Strecha's photos differ in exposure, and a field
+without it paints that into view-dependent colour, so that a side view rendered a baseline away
+came out up to 11 levels darker than its center (castle-P30); with it, castle-P30's job renders
+at 5 minutes fell from a median warp ratio of 0.118 (worst 0.252) to 0.081 (0.151). Its raw
+held-out PSNR falls (a held-out photo's exposure is no longer guessed from its neighbours'),
+the exposure-matched one does not. Forward captures fit without it: fern's photos differ
+little in brightness (means 127-136 levels, against castle-P30's 83-114), and it was not
+measured there. Procedural rooms are closed: no contraction, a slightly larger cube, 128
 cells from the start (256 cost a third of the steps and bought nothing; growing to 128 lost 0.5 dB), and a
 random background colour while fitting so that every surface becomes opaque.
 Figures: benchmarks/README.md.

@@ -86,7 +86,7 @@ def test_budget_covers_the_heldout_evaluation_and_fit_json_records_it(tmp_path, 
     # 1024 samples per rendered ray: all held-out pixels take far longer than the finishing share
     assert main(["--workspace", str(tmp_path), "scene", "fit", "s", "--preset", "tiny", "--steps", "100000",
                  "--seconds", "8", *SMALL, "--set", "fit.finish_share=0.5", "--set", "fit.heldout_every=2",
-                 "--set", "render.render_samples=1024", "--device", "cpu"]) == 0
+                 "--set", "render.render_samples=1024", "--set", "fit.exposure=true", "--device", "cpu"]) == 0
     assert {sig: signal.getsignal(sig) for sig in handlers} == handlers    # the command's handlers are gone
     out = capsys.readouterr().out
     report = json.loads((tmp_path / "scenes" / "s" / "fit.json").read_text())
@@ -99,7 +99,9 @@ def test_budget_covers_the_heldout_evaluation_and_fit_json_records_it(tmp_path, 
     # planned to fit what the budget left it (only the probe when nothing was left)
     assert held["seconds_planned"] <= held["seconds_available"] or held["pixels_planned"] == PROBE_RAYS
     assert report["heldout_psnr"] == held["psnr"] is not None
-    assert (f"held-out PSNR {held['psnr']:.2f} dB on 2 views (a random sample of {held['pixels_evaluated']:,} of their "
+    assert len(report["exposure"]["gain"]) == report["train_views"] == 2
+    assert (f"held-out PSNR {held['psnr']:.2f} dB ({held['psnr_exposure_matched']:.2f} dB with each photo's exposure "
+            f"matched) on 2 views (a random sample of {held['pixels_evaluated']:,} of their "
             f"{held['pixels_total']:,} pixels, to fit the time budget)") in out
     assert f"{report['steps']} steps" in out and "budget 8 s" in out
     ckpt = torch.load(checkpoint_path(tmp_path / "scenes" / "s"), weights_only=True)

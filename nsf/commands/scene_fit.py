@@ -57,7 +57,10 @@ def run(args) -> int:
               f"{report['target_steps']} steps; {done}", file=sys.stderr)
         return 130
     held = report["heldout"]
-    held_text = ("no held-out views" if held is None else f"held-out PSNR {held['psnr']:.2f} dB {describe(held)}"
+    # with fit.exposure the field renders the training images' average exposure, not a held-out photo's
+    matched = (f" ({held['psnr_exposure_matched']:.2f} dB with each photo's exposure matched)"
+               if held and report["exposure"] and held["psnr"] is not None else "")
+    held_text = ("no held-out views" if held is None else f"held-out PSNR {held['psnr']:.2f} dB{matched} {describe(held)}"
                  if held["psnr"] is not None else f"no held-out PSNR {describe(held)}")
     budget = f", budget {report['budget']['max_seconds']:g} s" if report["budget"] else ""
     space = report["space"]
