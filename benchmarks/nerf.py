@@ -235,7 +235,8 @@ def budget_scene(name: str, work: Path, budget: float, device: str, sheets: Path
                views=report["train_views"] + len(report["heldout_views"]), fit_status=report["status"],
                fit_wall_seconds=report["wall_seconds"], fit_seconds=report["seconds"], steps=report["steps"],
                target_steps=report["target_steps"], heldout_psnr=report["heldout_psnr"],
-               heldout_psnr_exposure_matched=held.get("psnr_exposure_matched"), heldout_views=len(report["heldout_views"]), heldout_pixels_evaluated=held.get("pixels_evaluated"),
+               heldout_psnr_exposure_matched=held.get("psnr_exposure_matched"),
+               heldout_views=len(report["heldout_views"]), heldout_pixels_evaluated=held.get("pixels_evaluated"),
                heldout_pixels_total=held.get("pixels_total"))
     print(f"nerf.py: {name}: {report['steps']} steps, held-out {report['heldout_psnr']} dB; rendering",
           file=sys.stderr, flush=True)

@@ -39,7 +39,7 @@ def room(tmp_path_factory):
     root = tmp_path_factory.mktemp("exposure") / "room"
     make_scene(root, "room", layout="room", n_views=8, width=96, height=72, seed=3)
     scene = Scene.load(root)
-    train, held = split_views(len(scene.frames), 8)
+    train, _ = split_views(len(scene.frames), 8)
     for k, i in enumerate(train):
         gain = GAIN if k % 2 == 0 else 1 / GAIN
         pixels = np.asarray(Image.open(scene.image_path(i)), np.float64)
