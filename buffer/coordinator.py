@@ -5,14 +5,20 @@ it can run in-process, behind `buffer.service` (a local socket) or as a Ray acto
 (give that actor max_concurrency > 1: `lease` and `sample` block). No image bytes pass
 through it. On construction it rebuilds its index from the store's meta rows and restores the
 counters of the last snapshot; a daemon thread writes a counter snapshot every
-`snapshot_seconds` of real time. Timeouts are seconds; None waits without limit. Times
+`snapshot_seconds` of real time. Each opening of a store is a new generation (one more than
+the snapshot's or any version's in the meta rows, recorded by a snapshot before the first
+lease), and its versions start at generation << GENERATION_SHIFT: a restarted coordinator never
+reissues a (slot, version) that a coordinator before it leased, committed or not. Timeouts
+are seconds; None waits without limit. Times
 (lease deadlines, timeouts, blocked seconds, sample ages, counter history) come from `clock`
 (`buffer.clock`; unix seconds by default), which tests replace to move time without sleeping.
 """
 from __future__ import annotations
 
+import sys
 import threading
 import time
+from collections.abc import Callable
 
 import numpy as np
 
@@ -24,6 +30,18 @@ from buffer.index import READY, WRITING
 from buffer.ratelimit import RateLimiter
 from buffer.sampling import make_sampler
 from buffer.store import Store
+
+
+GENERATION_SHIFT = 32   # versions of generation g are g << 32 onwards
+
+
+def _generation(snapshot: dict, next_version: int) -> int:
+    """The generation of a coordinator opening a store whose last snapshot is `snapshot` ({}:
+    none) and whose rebuilt index would issue `next_version` next: one more than any before
+    (the snapshot's, or the highest version in the meta rows), 0 for a store never opened."""
+    if not snapshot and next_version <= 1:
+        return 0
+    return max(int(snapshot.get("generation", 0)), (next_version - 1) >> GENERATION_SHIFT) + 1
 
 
 class Coordinator:
@@ -38,6 +56,11 @@ class Coordinator:
                               f"width {config.width}")
         self.index, self.counters = stats_mod.rebuild(self.store, self.clock.now())
         self.counters.history_seconds = config.snapshot_seconds
+        snapshot = self.store.read_snapshot() or {}
+        self.generation = _generation(snapshot, self.index.next_version)
+        self.index.next_version = max(self.index.next_version, self.generation << GENERATION_SHIFT)
+        self.kept: dict = dict(snapshot.get("kept") or {})   # what the last snapshot's `keeper` returned
+        self.keeper: Callable[[], dict] | None = None
         # a reopened buffer's content counts as inserted
         self.limiter = RateLimiter(config.min_fill, config.samples_per_insert, config.spi_error_margin,
                                    inserted=self.index.count(READY))
@@ -46,6 +69,7 @@ class Coordinator:
         self.cond = threading.Condition()
         self.closed = False
         self._snapshot_error: str | None = None
+        self.snapshot()   # records this generation before any lease is issued
         self._snapshotter = threading.Thread(target=self._snapshot_loop, name="buffer-snapshot", daemon=True)
         self._snapshotter.start()
 
@@ -192,6 +216,10 @@ class Coordinator:
                 if self.index.drop(int(slot), int(version)):
                     self.counters.add("failed_validation")
                     self.cond.notify_all()
+                    print(f"warning: buffer {self.store.url}: slot {slot} (version {version}) failed validation "
+                          f"(a chunk missing, torn or not matching its checksum); quarantined, the other samples "
+                          f"are used; `nsf buffer verify {self.store.url}` checks every slot", file=sys.stderr,
+                          flush=True)
                 else:
                     self.counters.add("overwritten_reads")
 
@@ -208,6 +236,7 @@ class Coordinator:
             out = stats_mod.summarize(self.index, self.counters, self.store.describe(),
                                       self.config.samples_per_insert, now)
         out["snapshot_error"] = self._snapshot_error
+        out["generation"] = self.generation
         return out
 
     def index_table(self) -> list[list]:
@@ -217,13 +246,18 @@ class Coordinator:
             return self.index.table()
 
     def snapshot(self) -> None:
-        """Write the counters to the store now (also done every snapshot_seconds)."""
+        """Write the counters to the store now (also done every snapshot_seconds and on opening),
+        with this coordinator's generation and what `keeper` (set by the coordinator's owner, e.g.
+        the job hub: a plain msgpack-able dict) returns, read back as `kept` on the next open
+        (without a keeper the `kept` of the last snapshot is carried on)."""
         with self.cond:
             now = self.clock.now()
             self.counters.tick(now, self.index.count(READY))
             snap = self.counters.to_snapshot(now, self.index.next_version)
             snap["quarantined"] = sorted([slot, version] for slot, version in self.index.quarantined.items())
         snap["target_samples_per_insert"] = self.config.samples_per_insert
+        snap["generation"] = self.generation
+        snap["kept"] = self.keeper() if self.keeper is not None else self.kept
         try:
             self.store.write_snapshot(snap)
             self._snapshot_error = None

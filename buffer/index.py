@@ -288,12 +288,51 @@ class Index:
         return expired
 
     # -- persistence -----------------------------------------------------------------------
-    def restore(self, slot: int, record: dict) -> None:
-        """Mark `slot` ready from its meta row record (used when rebuilding on open)."""
-        version = int(record["version"])
-        self._set(slot, Slot(state=READY, version=version, scene=str(record.get("scene", "")),
-                             inserted=float(record.get("inserted", 0.0)), summary=_frozen(record.get("summary") or {})))
-        self.next_version = max(self.next_version, version + 1)
+    def restore_all(self, records: dict[int, dict]) -> list[int]:
+        """Mark free slots ready from their meta row records (slot -> record; rebuilding on
+        open), keeping the derived state per scene rather than per slot (`_set` per slot made
+        opening a full 100,000-slot buffer take seconds). A record whose summary histograms
+        differ in length from its scene's sums stays out; returns those slots. Call `renumber`
+        after: it orders the ready slots by insert time."""
+        by_scene: dict[str, list[tuple[int, Slot]]] = {}
+        for slot, record in records.items():
+            new = Slot(state=READY, version=int(record["version"]), scene=str(record.get("scene", "")),
+                       inserted=float(record.get("inserted", 0.0)), summary=_frozen(record.get("summary") or {}))
+            by_scene.setdefault(new.scene, []).append((slot, new))
+        refused: list[int] = []
+        for scene, group in by_scene.items():
+            with_hists = [(slot, new) for slot, new in group if new.summary.get("disparity_hist")]
+            if with_hists:
+                sums = self._hists.get(scene)
+                first = with_hists[0][1].summary
+                lengths = ((len(sums[0]), len(sums[1])) if sums is not None
+                           else (len(first["disparity_hist"]), len(first["ao_hist"])))
+                bad = {slot for slot, new in with_hists
+                       if (len(new.summary["disparity_hist"]), len(new.summary.get("ao_hist") or ())) != lengths}
+                refused.extend(bad)
+                group = [(slot, new) for slot, new in group if slot not in bad]
+                adds = [np.array([new.summary[key] for slot, new in with_hists if slot not in bad], np.int64).sum(0)
+                        for key in ("disparity_hist", "ao_hist")]
+                sums = self._hists.setdefault(scene, [np.zeros_like(a) for a in adds])
+                sums[0] += adds[0]
+                sums[1] += adds[1]
+            if not group:
+                continue
+            code = self._codes.setdefault(scene, len(self._codes))
+            queue = self._oldest.setdefault(scene, deque())
+            for slot, new in group:
+                self.slots[slot] = new
+                self._ready_scene[slot] = code
+                self._order[slot] = new.order
+                queue.append((new.order, slot))
+                self.next_version = max(self.next_version, new.version + 1)
+            self._ready += len(group)
+            self._tally(READY, scene, len(group))
+            self._push_donor(scene)
+        if 2 * self._ready > len(self._free):  # most of the free-slot heap is stale now
+            self._free = [slot for slot in self._free if self.slots[slot].state == FREE]
+            heapq.heapify(self._free)
+        return refused
 
     def renumber(self) -> None:
         """Give ready slots insert order numbers by insert time (after restoring them)."""

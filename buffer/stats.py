@@ -6,11 +6,14 @@ the last bin), AO over `AO_EDGES` in [0, 1]. Times are unix seconds, rates per s
 """
 from __future__ import annotations
 
+import gc
+import sys
 import time
 
 import numpy as np
 
 from buffer.index import READY, WRITING, Index
+from buffer.verify import UNREADABLE_META, counts_of, scan, warning_line
 
 DISPARITY_EDGES = np.linspace(0.0, 256.0, 65)
 AO_EDGES = np.linspace(0.0, 1.0, 21)
@@ -55,6 +58,7 @@ class Counters:
         self.values: dict[str, float] = {name: 0 for name in _COUNTERS}
         self.scenes: dict[str, dict[str, float]] = {}
         self.rejections: dict[str, dict[str, int]] = {}  # scene -> reason -> refused records
+        self.damage: dict[str, int] = {}  # `buffer.verify` problem -> damaged slots found by the last rebuild
         self.history: list[list[float]] = []
         self.history_seconds = history_seconds
 
@@ -172,6 +176,7 @@ def summarize(index: Index, counters: Counters, store_info: dict, target_spi: fl
         "failed_validation": int(v["failed_validation"]),
         "quarantined": sorted(index.quarantined),
         "overwritten_reads": int(v["overwritten_reads"]), "corrupt_rows": int(v["corrupt_rows"]),
+        "corrupt_reasons": dict(counters.damage),
         "bytes_written": int(v["bytes_written"]),
         "blocked_seconds": {"insert": v["insert_blocked_seconds"], "sample": v["sample_blocked_seconds"]},
         "histogram_edges": {"disparity": DISPARITY_EDGES.tolist(), "ao": AO_EDGES.tolist()},
@@ -182,26 +187,39 @@ def summarize(index: Index, counters: Counters, store_info: dict, target_spi: fl
 
 def rebuild(store, now: float | None = None) -> tuple[Index, Counters]:
     """Index and counters of a store from its meta rows and its last snapshot (no job needed).
-    Corrupt meta rows leave their slot free and are counted in `corrupt_rows`. A slot the
-    snapshot lists as quarantined stays free and quarantined while its row names the same
-    version (the damaged sample is still there). `now`: when the counters start without a
-    snapshot (None: time.time())."""
+    A damaged slot (`buffer.verify.scan`: a meta row that does not decode, a sample chunk gone)
+    is quarantined: left free for writers, never sampled, listed in `quarantined` and counted
+    in `corrupt_rows` (per problem in the counters' `damage`), with one warning line on stderr;
+    every other slot is used. A slot the snapshot lists as quarantined stays so while its row
+    names the same version (the damaged sample is still there). `now`: when the counters start
+    without a snapshot (None: time.time())."""
     index = Index(store.capacity)
     snapshot = store.read_snapshot()
     counters = Counters.from_snapshot(snapshot, now=now)
     quarantined = {int(slot): int(version) for slot, version in (snapshot or {}).get("quarantined") or []}
-    corrupt = 0
-    for slot, record in enumerate(store.read_meta_rows()):
-        if isinstance(record, Exception) or (isinstance(record, dict) and "version" not in record):
-            corrupt += 1
-        elif record is not None and quarantined.get(slot) == record["version"]:
-            index.quarantined[slot] = quarantined[slot]
-        elif record is not None:
-            index.restore(slot, record)
-    index.renumber()
+    collecting = gc.isenabled()
+    gc.disable()  # millions of new containers: collections of the growing heap, not the work, took most of the time
+    try:
+        whole, damaged = scan(store)
+        records = {}
+        for slot, record in whole.items():
+            if quarantined.get(slot) == record["version"]:
+                index.quarantined[slot] = quarantined[slot]
+            else:
+                records[slot] = record
+        for slot in index.restore_all(records):  # summary histograms of another length than their scene's
+            damaged[slot] = (UNREADABLE_META, int(records[slot]["version"]))
+        index.quarantined.update({slot: version for slot, (_, version) in damaged.items()})
+        index.renumber()
+    finally:
+        if collecting:
+            gc.enable()
     if snapshot:
         index.next_version = max(index.next_version, int(snapshot.get("next_version", 1)))
-    counters.values["corrupt_rows"] = corrupt
+    counters.values["corrupt_rows"] = len(damaged)
+    counters.damage = counts_of(damaged)
+    if damaged:
+        print(warning_line(store.url, damaged, index.count(READY)), file=sys.stderr, flush=True)
     return index, counters
 
 

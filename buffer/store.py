@@ -360,15 +360,31 @@ class Store:
         return values, self._decode(slot, self.meta_chunks.decode(stored[-1]))
 
     def read_meta_rows(self) -> list[dict | None | Exception]:
-        """Every slot's record: a dict, None (empty) or the ValueError of a corrupt row."""
-        rows = self.meta[:]
-        out: list[dict | None | Exception] = []
-        for row in rows:
-            try:
-                out.append(_current_keys(decode_row(row)))
-            except Exception as e:  # noqa: BLE001
-                out.append(ValueError(str(e)))
+        """Every slot's record: a dict, None (empty) or the ValueError of a row that cannot be
+        read or decoded (a truncated chunk, say): each row on its own, so one damaged row
+        spoils no other. Only the rows the store holds are read, found by one listing: on a
+        local folder that is a directory listing and a plain read per row file, where zarr's
+        indexing of the whole array cost seconds per 10,000 slots, held or not."""
+        out: list[dict | None | Exception] = [None] * self.capacity
+        slots = [slot for slot in self.meta_chunks.raw.stored_slots() if 0 <= slot < self.capacity]
+        for slot, stored in zip(slots, self.meta_chunks.raw.read_many(slots)):
+            out[slot] = self.decode_stored_row(stored)
         return out
+
+    def decode_stored_row(self, stored) -> dict | None | ValueError:
+        """The record in a meta row chunk's stored bytes (None: no chunk, or an empty row), or
+        the ValueError saying why it is none (an exception from reading it, a bad length, not
+        msgpack)."""
+        if isinstance(stored, BaseException):
+            return ValueError(f"cannot read the row ({stored})")
+        try:
+            return _current_keys(decode_row(self.meta_chunks.decode(stored)))
+        except Exception as e:  # noqa: BLE001 - msgpack raises several types
+            return ValueError(str(e))
+
+    def stored_slots(self, name: str) -> set[int]:
+        """The slots whose chunk of sample array `name` exists in the store (one listing)."""
+        return set(self.chunks[name].raw.stored_slots())
 
     def write_snapshot(self, snapshot: dict) -> None:
         self.snapshot[:] = encode_row(snapshot, SNAPSHOT_BYTES)

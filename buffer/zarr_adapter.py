@@ -14,6 +14,7 @@ array's codec chain (uint8 [n] or bytes in, uint8 [n] out).
 """
 from __future__ import annotations
 
+import asyncio
 import os
 from pathlib import Path
 from typing import Any, Coroutine, TypeVar
@@ -31,6 +32,26 @@ except ImportError as e:  # a zarr release moved them: say where to adapt, not j
                       f"module is the one place that uses zarr internals: adapt it to this zarr release") from e
 
 T = TypeVar("T")
+_CONCURRENT_READS = 64  # chunk reads in flight at once in `ArrayChunks.read_many` on a non-local store
+
+
+def _read_file(file: str) -> bytes | OSError | None:
+    """The bytes of `file`, None when there is none, the OSError when it cannot be read."""
+    try:
+        fd = os.open(file, os.O_RDONLY)
+    except FileNotFoundError:
+        return None
+    except OSError as e:
+        return e
+    try:
+        chunks = []
+        while data := os.read(fd, 1 << 20):
+            chunks.append(data)
+        return b"".join(chunks)
+    except OSError as e:
+        return e
+    finally:
+        os.close(fd)
 
 
 def run(coroutine: Coroutine[Any, Any, T]) -> T:
@@ -108,6 +129,53 @@ class ArrayChunks:
     def delete(self, slot: int) -> None:
         """Delete the chunk of `slot` (zarr then reads the fill value there)."""
         (self._path / self.key(slot)).delete_sync()
+
+    def _local_folder(self) -> Path | None:
+        """The folder holding the chunk files when the store is a local directory and chunk keys
+        have no "/" (one flat folder, ``c.7.0``), else None."""
+        store = self._path.store
+        if isinstance(store, LocalStore) and "/" not in self.key(0):
+            return Path(store.root) / self._path.path
+        return None
+
+    def stored_slots(self) -> list[int]:
+        """The slots whose chunk exists in the store, in no particular order: one directory
+        listing (names only) on a local store, zarr's key listing elsewhere."""
+        folder = self._local_folder()
+        if folder is not None:
+            try:
+                names = os.listdir(folder)
+            except FileNotFoundError:
+                return []
+            return [int(name.split(".", 2)[1]) for name in names if name.startswith("c.")]
+        prefix, separator = self._path.path + "/", self.key(0)[1]  # keys are "c" SEP slot SEP 0 ...
+
+        async def keys() -> list[str]:
+            return [key[len(prefix):] async for key in self._path.store.list_prefix(prefix)]
+
+        return [int(key[2:].split(separator, 1)[0]) for key in sync(keys()) if key.startswith("c" + separator)]
+
+    def read_many(self, slots: list[int]) -> list[np.ndarray | bytes | BaseException | None]:
+        """The stored bytes of the chunks of `slots` (uint8 [n] or bytes), None where there is
+        none and the exception where one cannot be read, so one unreadable chunk spoils only
+        its own slot. A local flat folder is read file by file with plain system calls (zarr's
+        per-key path costs several times more); other stores concurrently on zarr's loop,
+        every read awaited (nothing left pending)."""
+        folder = self._local_folder()
+        if folder is not None:
+            prefix = f"{folder}{os.sep}"
+            return [_read_file(prefix + self.key(slot)) for slot in slots]
+
+        async def every() -> list:
+            limit = asyncio.Semaphore(_CONCURRENT_READS)
+
+            async def one(slot: int) -> np.ndarray | None:
+                async with limit:
+                    return await self.read_async(slot)
+
+            return await asyncio.gather(*(one(slot) for slot in slots), return_exceptions=True)
+
+        return sync(every())
 
     async def read_async(self, slot: int) -> np.ndarray | None:
         """`read` for any store, on zarr's event loop (`run`)."""

@@ -18,7 +18,7 @@ def _mb(n: float) -> str:
 
 
 def _rejected(count: int, reasons: dict | None) -> str:
-    """'3 (flat_image 2, nan_disparity 1)': refused records and their reasons."""
+    """'3 (flat_image 2, nan_disparity 1)': refused records (or damaged rows) and their reasons."""
     detail = ", ".join(f"{reason} {n}" for reason, n in sorted((reasons or {}).items()))
     return f"{count} ({detail})" if detail else str(count)
 
@@ -48,7 +48,8 @@ def overview_table(stats: dict) -> Table:
         ("leases / expired / aborted", f"{stats['leases']} / {stats['expired_leases']} / {stats['aborted']}"),
         ("rejected records", _rejected(stats["rejected"], stats.get("rejected_reasons"))),
         ("failed validation / quarantined", f"{stats['failed_validation']} / {_quarantined(stats.get('quarantined'))}"),
-        ("overwritten reads / corrupt rows", f"{stats['overwritten_reads']} / {stats['corrupt_rows']}"),
+        ("overwritten reads / corrupt rows", f"{stats['overwritten_reads']} / "
+                                             f"{_rejected(stats['corrupt_rows'], stats.get('corrupt_reasons'))}"),
         ("bytes written", _mb(stats["bytes_written"])),
     ]
     for name, value in rows:

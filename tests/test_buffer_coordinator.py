@@ -320,8 +320,8 @@ def test_lease_sample_and_stats_cost_hardly_grows_with_capacity():
     for capacity in (400, 40_000):
         index = Index(capacity)
         hist = {"disparity_hist": [1] * 64, "ao_hist": [1] * 20}
-        for slot in range(capacity):  # a reopened full buffer, 30 scenes
-            index.restore(slot, {"version": slot + 1, "scene": f"s{slot % 30}", "inserted": float(slot), "summary": hist})
+        index.restore_all({slot: {"version": slot + 1, "scene": f"s{slot % 30}", "inserted": float(slot),  # full,
+                                  "summary": hist} for slot in range(capacity)})               # 30 scenes
         index.renumber()
         rng, counters = np.random.default_rng(0), Counters()
 

@@ -16,20 +16,46 @@ from __future__ import annotations
 
 import threading
 import time
+import uuid
 
 from buffer import BufferConfig, Coordinator
 
 ALIVE_SECONDS = 30.0     # a running worker silent for longer (and 5x its triplet time) is not alive
 
 
+# what a registry entry keeps across a hub restart (plain values; SceneWorker counters start
+# again with the worker's next heartbeat, except the rejections the buffer has counted already)
+_KEPT = ("scene", "state", "restarts", "registered", "last_seen", "error", "rejected", "stop", "demand",
+         "pid", "node", "ip", "index")
+
+
 class JobHub:
-    def __init__(self, config: BufferConfig, job: dict) -> None:
+    """The registry and the learner's figures survive a restart of the hub: they are kept in the
+    buffer's snapshot (`Coordinator.keeper` / `kept`, msgpack), so a restarted hub (Ray restarts
+    its actor) still counts each worker's restarts of this run, shows the learner's last figures
+    and the job's uptime. A kept worker entry is marked "rejoin": its next heartbeat gets None, so the
+    worker registers again; a registration from the same process (pid and node) is that worker
+    rejoining, from another process a restart."""
+
+    def __init__(self, config: BufferConfig, job: dict, run_id: str | None = None) -> None:
+        """run_id: names one run of the job (`nsf run`), the same for every restart of its hub;
+        None: a new one. Only a hub of the same run takes on what the snapshot kept."""
         self.buffer = Coordinator(config)   # rebuilds its index from the store (a restarted hub too)
         self.job = job
+        self.run_id = run_id or uuid.uuid4().hex
         self.lock = threading.Lock()
-        self.workers: dict[str, dict] = {}
-        self.learner: dict = {"state": "starting", "steps": 0}
-        self.started = time.time()
+        kept = self.buffer.kept if self.buffer.kept.get("run") == self.run_id else {}
+        self.workers: dict[str, dict] = {i: dict(w, rejoin=True) for i, w in (kept.get("workers") or {}).items()}
+        self.learner: dict = dict(kept.get("learner") or {"state": "starting", "steps": 0})
+        self.started = float(kept.get("started", time.time()))
+        self.buffer.keeper = self._kept
+
+    def _kept(self) -> dict:
+        """What the buffer's snapshot keeps of this hub (plain values)."""
+        with self.lock:
+            workers = {i: {k: w[k] for k in _KEPT if k in w} for i, w in self.workers.items()}
+            return {"run": self.run_id, "workers": workers, "learner": dict(self.learner),
+                    "started": self.started}
 
     def job_config(self) -> dict:
         """The job's config as plain values (nsf.config.to_dict of its JobConfig)."""
@@ -45,25 +71,28 @@ class JobHub:
                                        "seconds_per_triplet": None, "stop": False, "demand": dict(demand)}
 
     def register_worker(self, worker_id: str, scene: str, info: dict) -> int:
-        """A worker (re)started; info: pid, node, ... -> how often it was restarted before."""
+        """A worker (re)started, or rejoined a restarted hub; info: pid, node, ... -> how often it
+        was restarted before."""
         with self.lock:
             old = self.workers.get(worker_id)
-            restarts = 0 if old is None or old["registered"] is None else old["restarts"] + 1
+            rejoin = bool(old and old.get("rejoin")) and all(old.get(k) == info.get(k) for k in ("pid", "node"))
+            restarts = 0 if old is None or old["registered"] is None else old["restarts"] + int(not rejoin)
             self.workers[worker_id] = {"scene": scene, "state": "starting", "restarts": restarts,
                                        "registered": time.time(), "last_seen": time.time(), "error": None,
-                                       "rendered": 0, "rejected": {}, "seconds_per_triplet": None,
+                                       "rendered": 0, "rejected": dict(old.get("rejected") or {}) if rejoin else {},
+                                       "seconds_per_triplet": None,
                                        "stop": bool(old and old["stop"]), "demand": (old or {}).get("demand", {}),
                                        **dict(info)}
             return restarts
 
     def heartbeat(self, worker_id: str, stats: dict) -> bool | None:
         """A worker's counters (SceneWorker.stats()); -> False when it should stop, None when this
-        hub does not know it (a restarted hub starts with an empty registry): register again.
+        hub does not know it yet (a restarted hub: kept entries wait for it): register again.
         Renders its quality gate rejected since the last heartbeat are counted by the buffer
         (per scene and reason in its stats(), beside the records the writers refused)."""
         with self.lock:
             w = self.workers.get(worker_id)
-            if w is None:
+            if w is None or w.get("rejoin"):
                 return None
             before = w.get("rejected") or {}
             new = {reason: int(n) - int(before.get(reason, 0)) for reason, n in (stats.get("rejected") or {}).items()}
