@@ -329,15 +329,25 @@ def test_the_real_job_trains_on_real_captures_on_ray(cluster, namespace, tmp_pat
     them, the learner actor trains on both."""
     for name in ("fern", "fountain-P11"):
         require_data("scenes", name)
+    from nsf.job.run_lock import LOCK_NAME, RunLock
     ws = tmp_path / "ws"
-    result = subprocess.run([sys.executable, "-m", "nsf", "run", str(REAL), "--address", cluster["address"],
-                             "--workspace", str(ws), *sets(REAL_SMALL), "--set", f"runtime.namespace={namespace}",
-                             "--set", "workers.num_cpus=0.5", "--set", "runtime.learner_num_cpus=0.5"],
-                            cwd=ROOT, capture_output=True, text=True, timeout=2000,
-                            env=dict(os.environ, OMP_NUM_THREADS="1"))
+
+    def run_job():
+        return subprocess.run([sys.executable, "-m", "nsf", "run", str(REAL), "--address", cluster["address"],
+                               "--workspace", str(ws), *sets(REAL_SMALL), "--set", f"runtime.namespace={namespace}",
+                               "--set", "workers.num_cpus=0.5", "--set", "runtime.learner_num_cpus=0.5"],
+                              cwd=ROOT, capture_output=True, text=True, timeout=2000,
+                              env=dict(os.environ, OMP_NUM_THREADS="1"))
+
+    with RunLock(ws / "runs" / "real", "test"):   # another owner: refused once connected, before any scene
+        held = run_job()
+    assert held.returncode == 2 and "is in use by test" in held.stderr, held.stderr[-2000:]
+    assert not (ws / "scenes").exists() and not (ws / "buffers").exists()
+    result = run_job()
     out = result.stdout + result.stderr
     assert result.returncode == 0, out[-3000:]
     assert "nsf run: finished at step 3/3" in out, out[-3000:]
+    assert not (ws / "runs" / "real" / LOCK_NAME).exists()   # released at the end
     assert main(["stats", str(ws / "buffers" / "real"), "--json"]) == 0
     scenes = json.loads(capsys.readouterr().out)["scenes"]
     assert set(scenes) == {"fern", "fountain-P11"} and all(s["count"] >= 1 for s in scenes.values()), scenes

@@ -9,6 +9,11 @@ preset and exits.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from learner.config import TrainConfig
+    from learner.train import Learner
 
 HELP = "train a stereo network on an existing replay buffer"
 
@@ -51,22 +56,17 @@ def _buffer_path(value: str | None, workspace: Path) -> str:
     from learner.errors import LearnerError
     if not value:
         raise LearnerError("nsf train needs --buffer PATH (a replay buffer written by nsf run or the factory)")
-    if "://" in value or Path(value).exists():
-        return value
-    named = workspace / "buffers" / value
-    if named.exists():
-        return str(named)
-    raise LearnerError(f"buffer {value!r} not found (neither a path nor {named}); pass an existing store")
+    from nsf.bufferref import resolve_buffer
+    return resolve_buffer(value, workspace)
 
 
 def run(args) -> int:
     if args.describe:
         return _print_presets()
-    from buffer import BufferConfig, Coordinator, Reader, Store
     from learner.config import TrainConfig
     from learner.errors import LearnerError
-    from learner.train import BufferSource, Learner
     from nsf.config import load, resolve_preset
+    from nsf.job.run_lock import RunLock
 
     if not args.config:
         raise LearnerError("nsf train needs a CONFIG (a train preset such as tiny, or a YAML path)")
@@ -77,6 +77,24 @@ def run(args) -> int:
                                         if args.steps is not None else [])
     config = load(TrainConfig, path, overrides)
     url = _buffer_path(args.buffer, args.workspace)
+    run_name = args.run or path.stem.removeprefix("train-")
+    folder = args.workspace / "runs" / run_name
+    with RunLock(folder, "nsf train"):   # one owner per run folder
+        figures, learner = _train(config, url, folder, args.resume, args.seconds)
+    done = f"loss {figures['loss']:.4f}" if figures else "nothing to do"
+    print(f"nsf train: run {run_name} at step {learner.steps_done}/{config.steps} ({done}); "
+          f"{learner.skipped} skipped; checkpoints in {learner.checkpoint_dir}")
+    return 0
+
+
+def _train(config: TrainConfig, url: str, folder: Path, resume: bool,
+           seconds: float | None) -> tuple[dict | None, Learner]:
+    """Train into run folder `folder` on the buffer at `url` (seconds: the time budget) -> (the
+    last figures, the Learner)."""
+    from buffer import BufferConfig, Coordinator, Reader, Store
+    from learner.errors import LearnerError
+    from learner.train import BufferSource, Learner
+
     store = Store.open(url)
     coordinator = Coordinator(BufferConfig(
         url=url, capacity=store.capacity, height=store.height, width=store.width, meta_bytes=store.meta_bytes,
@@ -87,11 +105,10 @@ def run(args) -> int:
         coordinator.close()
         raise LearnerError(f"buffer {url} holds {ready} ready samples, fewer than batch_size "
                            f"{config.batch_size}: fill it first (nsf run) or lower batch_size")
-    run_name = args.run or path.stem.removeprefix("train-")
     reader = Reader(store, coordinator, config.batch_size, prefetch=2)
     try:
-        learner = Learner(config, BufferSource(reader, coordinator), args.workspace / "runs" / run_name,
-                          resume=args.resume, budget_seconds=args.seconds)
+        learner = Learner(config, BufferSource(reader, coordinator), folder, resume=resume,
+                          budget_seconds=seconds)
         try:
             figures = learner.run(progress=True)
         finally:
@@ -99,7 +116,4 @@ def run(args) -> int:
     finally:
         reader.close()
         coordinator.close()
-    done = f"loss {figures['loss']:.4f}" if figures else "nothing to do"
-    print(f"nsf train: run {run_name} at step {learner.steps_done}/{config.steps} ({done}); "
-          f"{learner.skipped} skipped; checkpoints in {learner.checkpoint_dir}")
-    return 0
+    return figures, learner

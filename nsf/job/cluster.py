@@ -5,7 +5,9 @@
   (default ``nsf``); `nsf attach`, `nsf detach` and `nsf stats --address` find it with
   ``ray.get_actor``. It exports the job's Ray metrics. Ray restarts it whenever its
   process dies: it rebuilds the index from the store, takes on the leases of writes in flight
-  (Coordinator.commit) and the workers register again with their next heartbeat.
+  (Coordinator.commit), issues versions of a new generation (never a (slot, version) the hub
+  before it leased), takes on the worker registry and learner figures kept in the buffer's
+  snapshot (JobHub), and the workers rejoin with their next heartbeat.
 - ``worker:<scene>#<i>``: a named, detached `WorkerActor` per scene worker, restarted by Ray
   (max_restarts) when its process dies; its constructor starts the render loop on a thread, so
   a restarted worker resumes producing by itself. It writes samples straight into the Zarr
@@ -22,6 +24,7 @@ import os
 import sys
 import threading
 import time
+import uuid
 from pathlib import Path
 
 import ray
@@ -38,6 +41,7 @@ from nsf.job.connection import connect
 from nsf.job.driver import drive
 from nsf.job.hub import JobHub
 from nsf.job.learning import CheckedSource, LearnerMeter, latest_checkpoint
+from nsf.job.run_lock import RunLock
 from nsf.job.scenes import parse_entry, prepare_scene, prepare_scenes
 from nsf.job.validate import check_job
 from nsf.jobconfig import JobConfig
@@ -93,8 +97,8 @@ class HubActor(JobHub):
     (methods set below, before ray.remote sees the class), and exports Ray metrics every
     METRICS_SECONDS."""
 
-    def __init__(self, buffer: dict, job: dict) -> None:
-        super().__init__(from_dict(BufferConfig, buffer), job)
+    def __init__(self, buffer: dict, job: dict, run_id: str) -> None:
+        super().__init__(from_dict(BufferConfig, buffer), job, run_id)
         from nsf.job.metrics import JobMetrics
         self.metrics = JobMetrics(str(job.get("name")))
         self._quit = threading.Event()
@@ -141,7 +145,7 @@ class WorkerActor:
 
     def _heartbeat(self, hub, stats: dict) -> bool:
         """Send the counters -> whether to keep running; registers again with a hub restarted
-        since (its registry starts empty)."""
+        since (it waits for this worker to rejoin)."""
         keep = hub.heartbeat(self.worker_id, stats)
         if keep is None:
             hub.register_worker(self.worker_id, self.scene, self.info)
@@ -348,8 +352,17 @@ class RayRuntime:
         return self.train()
 
     def wait_for_data(self, stop) -> None:
+        """Also stops the job (`stop`) once every scene worker has failed: no data will come."""
         ticker = Ticker(self.config.runtime.status_every)
-        while not stop.is_set() and get(self.hub.stats.remote())["ready"] < self.config.buffer.min_fill:
+        while not stop.is_set():
+            stats = get(self.hub.job_stats.remote())
+            if stats["ready"] >= self.config.buffer.min_fill:
+                return
+            table = stats["workers"]["per_worker"]
+            if table and all(w["state"] == "failed" for w in table.values()):
+                first = next(w["error"] for _, w in sorted(table.items()))
+                stop.stop(f"every scene worker failed (first: {first}; see `nsf stats`)")
+                return
             if ticker.due():
                 print(f"nsf run: waiting for the buffer to hold min_fill samples | "
                       f"{status_line(self.job_stats())}", flush=True)
@@ -396,11 +409,20 @@ def run_ray(config: JobConfig, workspace: str | Path, resume: bool = False) -> d
     """Run the job on Ray (connect to runtime.address, or start Ray here; nsf.job.driver.drive)
     until the learner reaches its steps, max_seconds of training pass or SIGINT/SIGTERM arrives;
     then checkpoint, stop the workers, write the buffer's last snapshot and remove the job's
-    actors -> summary (drive's; seconds count from after connecting to Ray and preparing the scenes)."""
+    actors -> summary (drive's; seconds count from after connecting to Ray and preparing the scenes).
+    This driver holds the run folder's RunLock from once it is connected (a bad address fails
+    fast and writes nothing) to the end, before any scene is made or fitted (the learner actor
+    writes into the folder on the driver's behalf)."""
     rt = config.runtime
     check_job(config, workspace, resume)
     start = {"num_cpus": rt.num_cpus, "include_dashboard": rt.dashboard, "dashboard_host": rt.dashboard_host}
-    connect(rt.address, rt.namespace, start=start, log_to_driver=True)   # first: a bad address fails fast
+    connect(rt.address, rt.namespace, start=start, log_to_driver=True)
+    with RunLock(run_dir(config, workspace), "nsf run"):
+        return _run_ray(config, workspace, resume)
+
+
+def _run_ray(config: JobConfig, workspace: str | Path, resume: bool) -> dict:
+    rt = config.runtime
     roots = prepare_scenes(config, workspace)
     began = time.monotonic()
     _take_over(rt.namespace, resume)
@@ -409,7 +431,8 @@ def run_ray(config: JobConfig, workspace: str | Path, resume: bool = False) -> d
     # on the restarted hub (3 times at most, so a hub that cannot start again fails the calls)
     hub = ray.remote(HubActor).options(name=HUB_NAME, namespace=rt.namespace, lifetime="detached",
                                        max_concurrency=64, num_cpus=0, max_restarts=-1,
-                                       max_task_retries=3).remote(to_dict(config.buffer), to_dict(config))
+                                       max_task_retries=3).remote(to_dict(config.buffer), to_dict(config),
+                                                                  uuid.uuid4().hex)
     get(hub.ping.remote())
     gpus = rt.learner_num_gpus
     if gpus is None:

@@ -3,7 +3,9 @@ runtime.max_seconds of training have passed (the learner's trained_seconds: wall
 steps, from once the buffer holds min_fill, in this run and the runs it resumes, so a job
 trained in pieces keeps one budget, the one its lr schedule spans) or SIGINT/SIGTERM arrives; report the learner's figures
 to the hub after every round and print a status line every runtime.status_every seconds; end
-with a checkpoint, the final figures (state "stopped" or "finished") and the summary.
+with a checkpoint, the final figures (state "stopped" or "finished", and the reason) and the
+summary. Progress lines show the steps and minutes against the budget that decides
+(nsf.job.common.progress).
 
 A runtime places and calls the job's parts (`nsf.job.local.LocalRuntime`: one process;
 `nsf.job.cluster.RayRuntime`: Ray actors); see `Runtime`.
@@ -26,8 +28,9 @@ class Runtime(Protocol):
         """Start the workers and the learner -> the learner's first figures."""
 
     def wait_for_data(self, stop) -> None:
-        """Return once the buffer holds min_fill samples (local: rendering them) or the Event
-        `stop` is set: that wait is not training time."""
+        """Return once the buffer holds min_fill samples (local: rendering them) or the
+        nsf.job.common.Stop `stop` is set (a runtime may set it, with the reason, when no data
+        can come): that wait is not training time."""
 
     def train(self) -> dict:
         """Train one round (local: render runtime.render_per_step triplets, then one step; Ray: a
@@ -49,34 +52,51 @@ class Runtime(Protocol):
 
 def drive(config: JobConfig, workspace: str | Path, runtime: Runtime, began: float) -> dict:
     """Run the job on `runtime`; began: time.monotonic() the job's seconds count from -> summary
-    {steps, target_steps, checkpoint, buffer, ready, scenes, stopped, run_dir, learner (the
-    final figures), workers, inserts, seconds, first_step_seconds (from began to the first step
-    trained; None when none was)}."""
+    {steps, target_steps, checkpoint, buffer, ready, scenes, stopped, reason (why it ended, one
+    phrase: learner.steps reached, the time budget spent, Ctrl-C / SIGTERM, or what a runtime
+    stopped it for), run_dir, learner (the final figures, with "budget_seconds": runtime.max_seconds
+    or None, and "reason"), workers, inserts, seconds, first_step_seconds (from began to the first
+    step trained; None when none was)}."""
     rt = config.runtime
-    stopped = False
+    budget = rt.max_seconds or None
+    reason = None
     first_step = None
     try:
         with stop_on_signals() as stop:
-            figures = runtime.open()
+            figures = dict(runtime.open(), budget_seconds=budget)
             runtime.wait_for_data(stop)
             opened_at = figures["steps"]
             ticker = Ticker(rt.status_every)
             while figures["steps"] < config.learner.steps:
-                if stop.is_set() or (rt.max_seconds and figures["trained_seconds"] >= rt.max_seconds):
-                    stopped = True
+                if stop.is_set():
+                    reason = stop.reason or "stop requested"
                     break
-                figures = runtime.train()
+                if budget and figures["trained_seconds"] >= budget:
+                    reason = _spent(budget, figures["steps"] == opened_at)
+                    break
+                figures = dict(runtime.train(), budget_seconds=budget)
                 if first_step is None and figures["steps"] > opened_at:
                     first_step = time.monotonic() - began
                 runtime.report(figures)
                 if ticker.due():
                     print(f"nsf run: {status_line(runtime.job_stats())}", flush=True)
-            figures = dict(figures, checkpoint=runtime.checkpoint(), state="stopped" if stopped else "finished")
+            stopped = reason is not None
+            reason = reason or f"learner.steps {config.learner.steps} reached"
+            figures = dict(figures, checkpoint=runtime.checkpoint(), state="stopped" if stopped else "finished",
+                           reason=reason)
             runtime.report(figures, wait=True)
     finally:
         stats = runtime.close()
     return {"steps": figures["steps"], "target_steps": config.learner.steps, "checkpoint": figures["checkpoint"],
             "buffer": config.buffer.url, "ready": stats["ready"], "scenes": sorted(stats["scenes"]),
-            "stopped": stopped, "run_dir": str(run_dir(config, workspace)), "learner": stats["learner"],
-            "workers": stats["workers"], "inserts": stats["inserts"], "seconds": time.monotonic() - began,
-            "first_step_seconds": first_step}
+            "stopped": stopped, "reason": reason, "run_dir": str(run_dir(config, workspace)),
+            "learner": stats["learner"], "workers": stats["workers"], "inserts": stats["inserts"],
+            "seconds": time.monotonic() - began, "first_step_seconds": first_step}
+
+
+def _spent(budget: float, before_any_step: bool) -> str:
+    """Why a job stopped at its time budget; before_any_step: it was spent before this run."""
+    if before_any_step:
+        return (f"the time budget (runtime.max_seconds {budget:g} s of training) was spent before this run: "
+                f"raise runtime.max_seconds to train on")
+    return f"the time budget (runtime.max_seconds {budget:g} s of training) is spent"

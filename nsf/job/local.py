@@ -22,6 +22,7 @@ from nsf.job.common import run_dir, worker_seed
 from nsf.job.driver import drive
 from nsf.job.hub import JobHub
 from nsf.job.learning import CheckedSource, LearnerMeter, latest_checkpoint
+from nsf.job.run_lock import RunLock
 from nsf.job.scenes import prepare_scenes
 from nsf.job.validate import check_job
 from nsf.jobconfig import JobConfig
@@ -146,7 +147,13 @@ class LocalRuntime:
 def run_local(config: JobConfig, workspace: str | Path, resume: bool = False) -> dict:
     """Run the job in this process (nsf.job.driver.drive) until the learner reaches its steps,
     max_seconds of training pass or SIGINT/SIGTERM arrives; always ends with a checkpoint and a
-    consistent buffer -> summary (drive's; seconds count from after scene preparation)."""
+    consistent buffer -> summary (drive's; seconds count from after scene preparation). Holds
+    the run folder's RunLock throughout, from before the checks."""
+    with RunLock(run_dir(config, workspace), "nsf run"):
+        return _run_local(config, workspace, resume)
+
+
+def _run_local(config: JobConfig, workspace: str | Path, resume: bool) -> dict:
     check_job(config, workspace, resume)
     roots = prepare_scenes(config, workspace)
     began = time.monotonic()
