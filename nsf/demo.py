@@ -234,11 +234,22 @@ def capture_scenes(paths: list[Path], workspace: Path) -> list[dict]:
 
 def fit_nerfs(job: JobConfig, scenes: list[dict]) -> None:
     """Fit every scene's NeRF with the job's nerf section (its space model from each scene's
-    capture kind, as `nsf scene fit` does); adds psnr/seconds."""
+    capture kind, as `nsf scene fit` does), each the scene's finished model (forced: the demo
+    reports the NeRFs it fitted); adds psnr/seconds. Ctrl-C keeps the steps done as the
+    candidate and ends the demo with a line saying so (KeyboardInterrupt, exit 130)."""
     from common.device import resolve_device
     from factory.nerf import fit_scene
+    from factory.nerf.lifecycle import model_paths
+    from nsf.job.common import stop_on_signals
     for s in scenes:
-        report = fit_scene(s["root"], job.nerf, progress=True, device=resolve_device("auto"))
+        with stop_on_signals() as stop:
+            report = fit_scene(s["root"], job.nerf, progress=True, device=resolve_device("auto"), stop=stop, force=True)
+        if report["status"] == "interrupted":
+            kept = (f"kept its {report['steps']} of {report['target_steps']} steps in "
+                    f"{model_paths(s['root'], 'candidate')[0]}" if report.get("written", True) else "nothing written")
+            raise KeyboardInterrupt(f"demo interrupted while fitting scene {s['name']!r}: {kept} "
+                                    f"(`nsf scene fit {s['name']} --resume --workspace {Path(s['root']).parent.parent}` "
+                                    f"continues it)")
         s.update(nerf_preset=job.nerf.preset, nerf_steps=report["steps"], nerf_seconds=report["seconds"],
                  space=report["space"],
                  heldout_psnr=report["heldout_psnr"], heldout_views=len(report["heldout_views"]))

@@ -295,4 +295,6 @@ def test_a_capture_entry_is_added_and_fitted_once(tmp_path, capsys):
     model = checkpoint_path(roots["fern"])
     stamp = model.stat().st_mtime_ns
     assert prepare_scenes(config, ws, [f"fern={fern}"]) == roots
-    assert capsys.readouterr().out == "" and model.stat().st_mtime_ns == stamp
+    again = capsys.readouterr().out.splitlines()   # only the line naming the NeRF it uses
+    assert len(again) == 1 and again[0].startswith("nsf: scene 'fern' uses its NeRF: preset tiny") and "(done)" in again[0]
+    assert model.stat().st_mtime_ns == stamp

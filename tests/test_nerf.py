@@ -103,7 +103,7 @@ def test_an_ndc_checkpoint_carries_its_reference_and_renders_the_same(tmp_path):
     ndc = ndc_frame(cfw, np.stack([K] * 5), np.array([[48, 64]] * 5), 0.5, 3.0)
     torch.manual_seed(0)
     model = NerfModel(resolve_space(tiny("mlp.density_bias=1.0"), "forward")[0], 0.5, 3.0, ndc).eval()
-    save_checkpoint(model, tmp_path, steps=1)
+    save_checkpoint(model, checkpoint_path(tmp_path), steps=1)
     again = load_nerf(tmp_path).model
     assert torch.equal(again.ndc_from_world, torch.tensor(ndc[0])) and torch.equal(again.ndc_scale, torch.tensor(ndc[1]))
     o, d = image_rays(torch.tensor(K, dtype=torch.float32), torch.tensor(cfw[2], dtype=torch.float32), 12, 16)
@@ -160,7 +160,8 @@ def test_distortion_loss_waits_for_its_share_of_the_budget(tmp_path):
     make_scene(tmp_path / "s", "s", layout="room", n_views=4, width=16, height=12, texture_size=8)
 
     def fitted(*overrides):
-        fit_scene(tmp_path / "s", tiny("fit.steps=6", "occupancy.enabled=false", *overrides), progress=False)
+        fit_scene(tmp_path / "s", tiny("fit.steps=6", "occupancy.enabled=false", *overrides), progress=False,
+                  force=True)                                          # each replaces the last
         return torch.load(checkpoint_path(tmp_path / "s"), weights_only=True)["state"]
 
     off = fitted("fit.distortion=0")
@@ -219,7 +220,7 @@ def test_checkpoint_reload_renders_the_identical_image(fitted_room, tmp_path):
     first = load_nerf(scene.root)
     f = scene.frames[8]
     a = first.render_views(f.K[None], f.cam_from_world[None], H, W)
-    save_checkpoint(first.model, tmp_path, steps=1)
+    save_checkpoint(first.model, checkpoint_path(tmp_path), steps=1)
     again = load_nerf(tmp_path)
     b = again.render_views(f.K[None], f.cam_from_world[None], H, W)
     for key in ("rgb", "depth", "ao"):
@@ -321,10 +322,10 @@ def test_cli_fit_writes_checkpoint_and_report(tmp_path, capsys):
     assert report["steps"] == 8 and report["heldout_views"] == [0] and report["heldout_psnr"] > 0
     first = load_nerf(tmp_path / "scenes" / "s")
     assert main(["--workspace", ws, "scene", "fit", "s", "--preset", "tiny", "--steps", "4", *small,
-                 "--set", "fit.seed=1"]) == 0
+                 "--set", "fit.seed=1", "--force"]) == 0                  # replaces it, better or not
     assert load_nerf(tmp_path / "scenes" / "s").version != first.version
     assert main(["--workspace", ws, "scene", "fit", "s", "--preset", "tiny", "--steps", "100000", "--seconds", "0.5",
-                 *small]) == 0                                       # the time budget ends the fit
+                 *small, "--force"]) == 0                                       # the time budget ends the fit
     report = json.loads((tmp_path / "scenes" / "s" / "fit.json").read_text())
     assert 0 < report["steps"] < 100000 and report["psnr_curve"][-1]["step"] == report["steps"]
     assert report["budget"]["max_seconds"] == 0.5 and torch.load(checkpoint_path(tmp_path / "scenes" / "s"), weights_only=True)["steps"] == report["steps"]
@@ -346,7 +347,7 @@ def test_missing_or_foreign_checkpoint_is_a_factory_error(tmp_path):
 
 def test_weights_that_do_not_fit_their_config_are_a_factory_error(tmp_path, capsys):
     model = NerfModel(room_tiny("mlp.hidden=24"), 0.1, 2.0)
-    path = save_checkpoint(model, tmp_path, steps=3)
+    path = save_checkpoint(model, checkpoint_path(tmp_path), steps=3)
     ckpt = torch.load(path, weights_only=True)
     ckpt["config"]["mlp"]["hidden"] = 16                  # an edited config: the weights are 24 wide
     torch.save(ckpt, path)
@@ -356,7 +357,7 @@ def test_weights_that_do_not_fit_their_config_are_a_factory_error(tmp_path, caps
 
 def test_a_checkpoint_with_the_old_field_section_loads_as_mlp(tmp_path):
     model = NerfModel(room_tiny("mlp.hidden=24", "mlp.color_hidden=20", "mlp.dir_frequencies=2"), 0.1, 2.0)
-    path = save_checkpoint(model, tmp_path, steps=3)
+    path = save_checkpoint(model, checkpoint_path(tmp_path), steps=3)
     ckpt = torch.load(path, weights_only=True)
     ckpt["config"]["field"] = ckpt["config"].pop("mlp")   # as written before the section was renamed
     torch.save(ckpt, path)

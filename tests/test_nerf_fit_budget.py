@@ -17,10 +17,12 @@ import numpy as np
 import pytest
 import torch
 
-from factory.nerf import NerfConfig, load_nerf
+from factory.nerf import NerfConfig
 from factory.nerf.heldout import PROBE_RAYS, describe, heldout_psnr, psnr
 from factory.nerf.config import OccupancyConfig
-from factory.nerf.model import NerfModel, checkpoint_path
+from factory.nerf.lifecycle import model_paths
+from factory.nerf.model import NerfModel, checkpoint_path, load_checkpoint
+from factory.nerf.renderer import NerfRenderer
 from factory.nerf.occupancy import REFRESH_POINTS_PER_SIDE, OccupancyGrid
 from factory.nerf.render import render_image
 from factory.nerf.views import RayBatches
@@ -78,7 +80,7 @@ def test_heldout_psnr_is_exact_without_a_budget_and_a_random_sample_within_one(t
 
 
 def test_budget_covers_the_heldout_evaluation_and_fit_json_records_it(tmp_path, capsys):
-    make_scene(tmp_path / "scenes" / "s", "s", layout="room", n_views=4, width=160, height=120, seed=2, texture_size=16)
+    make_scene(tmp_path / "scenes" / "s", "s", layout="room", n_views=6, width=160, height=120, seed=2, texture_size=16)
     handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
     # once-per-process imports outside the budget: every command's modules, torch's compiler (first optimizer)
     build_parser()
@@ -93,15 +95,15 @@ def test_budget_covers_the_heldout_evaluation_and_fit_json_records_it(tmp_path, 
     assert report["status"] == "done" and 0 < report["steps"] < 100000
     assert report["budget"] == {"max_seconds": 8.0, "fit_seconds": 4.0, "finish_seconds": 4.0}
     held = report["heldout"]
-    assert held["views"] == [0, 2] and held["pixels_total"] == 2 * 160 * 120
+    assert held["views"] == [0, 2, 4] and held["pixels_total"] == 3 * 160 * 120
     assert held["sampled"] and PROBE_RAYS <= held["pixels_planned"] < held["pixels_total"]
     assert held["pixels_evaluated"] == held["pixels_planned"] and held["stopped"] is None
     # planned to fit what the budget left it (only the probe when nothing was left)
     assert held["seconds_planned"] <= held["seconds_available"] or held["pixels_planned"] == PROBE_RAYS
     assert report["heldout_psnr"] == held["psnr"] is not None
-    assert len(report["exposure"]["gain"]) == report["train_views"] == 2
+    assert len(report["exposure"]["gain"]) == report["train_views"] == 3
     assert (f"held-out PSNR {held['psnr']:.2f} dB ({held['psnr_exposure_matched']:.2f} dB with each photo's exposure "
-            f"matched) on 2 views (a random sample of {held['pixels_evaluated']:,} of their "
+            f"matched) on 3 views (a random sample of {held['pixels_evaluated']:,} of their "
             f"{held['pixels_total']:,} pixels, to fit the time budget)") in out
     assert f"{report['steps']} steps" in out and "budget 8 s" in out
     ckpt = torch.load(checkpoint_path(tmp_path / "scenes" / "s"), weights_only=True)
@@ -149,15 +151,16 @@ def test_a_signal_mid_fit_keeps_a_usable_checkpoint(tmp_path, sig):
     assert out == b""
     lines = [line for line in re.split(r"[\r\n]", text) if line.startswith("nsf")]
     root = tmp_path / "scenes" / "s"
-    assert len(lines) == 1 and str(checkpoint_path(root)) in lines[0], text[-2000:]
+    candidate = model_paths(root, "candidate")[0]                  # the scene's first fit, not finished
+    assert len(lines) == 1 and str(candidate) in lines[0] and "--resume" in lines[0], text[-2000:]
     done = int(re.search(r"after (\d+) of 100000 steps", lines[0])[1])
-    report = json.loads((root / "fit.json").read_text())
+    report = json.loads(model_paths(root, "candidate")[1].read_text())
     assert report["status"] == "interrupted" and report["interrupted_during"] == "fitting"
     assert report["steps"] == done >= 5 and report["heldout"] is None
-    assert torch.load(checkpoint_path(root), weights_only=True)["steps"] == done
+    assert torch.load(candidate, weights_only=True)["steps"] == done and not checkpoint_path(root).exists()
     scene = Scene.load(root)
     f = scene.frames[0]
-    rgb = load_nerf(root).render_views(torch.tensor(f.K[None], dtype=torch.float32),
+    rgb = NerfRenderer(*load_checkpoint(root, path=candidate)).render_views(torch.tensor(f.K[None], dtype=torch.float32),
                                        torch.tensor(f.cam_from_world[None], dtype=torch.float32), f.height, f.width)["rgb"]
     assert rgb.shape == (1, 32, 48, 3) and torch.isfinite(rgb).all() and 0 <= rgb.min() and rgb.max() <= 1
 

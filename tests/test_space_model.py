@@ -110,7 +110,7 @@ def test_scene_add_and_fit_pick_the_space_of_real_captures_and_a_set_wins(tmp_pa
         assert space["auto"] == ["contraction", "bound", "background"] and space["decided_by"] == "scene.json"
         assert ("ndc" in space) == (contraction == "ndc")
     # the user's --set wins over the kind; the NeRF renders with what fit.json says
-    assert main(["--workspace", ws, "scene", "fit", "fern", *fit, "--set", "render.contraction=false"]) == 0
+    assert main(["--workspace", ws, "scene", "fit", "fern", *fit, "--set", "render.contraction=false", "--force"]) == 0
     space = json.loads((tmp_path / "ws" / "scenes" / "fern" / "fit.json").read_text())["space"]
     assert (space["contraction"], space["auto"]) == (False, ["bound", "background"])
     from factory.nerf import load_nerf

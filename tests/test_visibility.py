@@ -59,7 +59,7 @@ def test_a_fit_keeps_the_cells_fewer_views_see_empty(tmp_path):
              torch.tensor([(scene.frames[i].height, scene.frames[i].width) for i in train]))
 
     def fitted(*more):
-        report = fit_scene(tmp_path / "s", tiny(*settings, *more), progress=False)
+        report = fit_scene(tmp_path / "s", tiny(*settings, *more), progress=False, force=True)   # each replaces the last
         model, _ = load_checkpoint(tmp_path / "s")
         occupied = model.grid.density.view(-1) > model.grid.sigma_threshold
         return report, occupied, cell_view_counts(model, *views)

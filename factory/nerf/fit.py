@@ -23,12 +23,17 @@ when one more step (at the mean step time so far) would overrun the budget less 
 as fit in half of the time left, cut short at that half) and the held-out PSNR
 (factory/nerf/heldout.py: a random sample of the held-out pixels when all do not fit).
 
-Writes ``SCENE/nerf/model.pt`` and ``SCENE/fit.json`` once fitting ends, then fit.json again
-with the held-out result. fit.json: {status ("evaluating" | "done" | "interrupted"),
+Once fitting ends, writes ``SCENE/nerf/resume.pt`` (what `resume_fit` needs to go on) and the
+candidate ``SCENE/nerf/candidate.pt`` + ``candidate.json``, then candidate.json again with the
+held-out result; a finished candidate then replaces the finished model ``SCENE/nerf/model.pt``
++ ``SCENE/fit.json`` or stays beside it (factory/nerf/lifecycle.py: the first, a better
+held-out PSNR, or `force`; the replaced one kept as nerf/previous.*). The report (fit.json,
+candidate.json): {status ("evaluating" | "done" | "interrupted"),
 interrupted_during (null | "fitting" | "grid refresh" | "held-out evaluation"), preset, steps
 (done), target_steps, grid_growth rows {step, resolution} (the tensorial grid's side from
-that step on; [] without fit.grow_from), seconds (the fitting steps only), wall_seconds (the call so far), budget
-(null | {max_seconds, fit_seconds, finish_seconds}), grid_refresh {points_per_side, points
+that step on; [] without fit.grow_from), seconds (the fitting steps only), wall_seconds (the calls
+so far, resumed ones added), budget (null | {max_seconds, fit_seconds, finish_seconds}: the last
+call's), resumed_at (the steps at which resume_fit went on; [] for one call), grid_refresh {points_per_side, points
 (lattice points done of points_per_side^3; 0: the grid of the last training update kept),
 seconds}, psnr_curve rows {step, seconds, train_psnr, heldout_psnr|null,
 heldout_pixels|null}, heldout_psnr (dB | null), heldout (the held-out result, see heldout.py |
@@ -37,29 +42,42 @@ at least occupancy.min_views training views see; null when min_views is 0), dept
 (with fit.depth: {points triangulated, rays kept, seconds}; else null), exposure (with
 fit.exposure: {gain, bias} per training view, factory/nerf/exposure.py; else null), device, space (the scene's capture kind,
 what decided it, and the contraction, bound and background fitted with; "auto": those taken
-from the kind, factory/space_model.py; with contraction "ndc" also ndc {ref_from_world, scale}), config (as fitted, "auto" resolved)}.
+from the kind, factory/space_model.py; with contraction "ndc" also ndc {ref_from_world, scale}), config (as fitted, "auto" resolved),
+outcome (null until done; then "first" | "better" | "forced": it became the finished model,
+"kept": the finished model stayed and this is the candidate), compared_with (null | the
+finished model's {preset, status, steps, heldout_psnr} it was weighed against)}.
 
 A set `stop` (an Event: a signal handler's) ends the call early and keeps what was done: during
-fitting, the model of the steps done so far is saved (no grid refresh, no held-out PSNR) and
-fit.json marks it interrupted; before the first step nothing is written.
+fitting, the model of the steps done so far is saved as the candidate (no grid refresh, no
+held-out PSNR), its report marks it interrupted and resume.pt stays; the finished model is
+untouched; before the first step nothing is written.
+
+`resume_fit` continues an unfinished fit from resume.pt with the config it was fitted with (a
+new one's preset, steps and keys do not apply) towards its target steps, within the budget of
+the resuming call alone (`max_seconds`, counted from `started`, split as above): the lr
+schedule and grid growth go on from the share of the budget spent when it stopped (the steps
+done of the target, or the time share), the share left spread over the new budget; Adam's
+moments, the ray-sampling generator, the rays per step, the exposure and the psnr curve go on
+as they were.
 """
 from __future__ import annotations
 
-import json
 import math
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 
-from common.config import to_dict
+from common.config import ConfigError, from_dict, to_dict
 from factory.errors import FactoryError
 from factory.nerf.config import NerfConfig
 from factory.nerf.depth_prior import DepthRays, depth_loss
 from factory.nerf.exposure import Exposure
 from factory.nerf.heldout import heldout_psnr, psnr
+from factory.nerf.lifecycle import load_resume, model_paths, save_resume, settle, write_report
 from factory.nerf.model import NerfModel, save_checkpoint
 from factory.nerf.occupancy import REFRESH_POINTS_PER_SIDE
 from factory.nerf.render import distortion_loss, far_bound, render_rays
@@ -70,16 +88,11 @@ from factory.nerf.visibility import cell_view_counts
 from factory.scene import Scene
 
 
+MIN_TRAIN_VIEWS = 3       # a fit on fewer is refused: two views leave depth along their rays unconstrained
+
+
 def _is_set(stop) -> bool:
     return stop is not None and stop.is_set()
-
-
-def _write_report(scene_root: Path, report: dict) -> None:
-    """fit.json, atomically (a kill mid-write leaves the previous one)."""
-    path = scene_root / "fit.json"
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(report, indent=1))
-    tmp.replace(path)
 
 
 def grid_sides(grow_from: int, final: int, growths: int) -> list[int]:
@@ -114,25 +127,51 @@ def _resample(model: NerfModel, resolution: int, opt: torch.optim.Optimizer | No
         opt.param_groups[0]["params"] = list(encoder.parameters())
 
 
+def resumed_config(state: dict, max_seconds: float) -> NerfConfig:
+    """The config an unfinished fit (its resume.pt `state`) was fitted with, "auto" resolved,
+    with fit.max_seconds = max_seconds (the budget of the call that resumes it; 0: none)."""
+    try:
+        config = from_dict(NerfConfig, state["config"], source="its config", stored=True)
+    except (ConfigError, KeyError) as e:
+        raise FactoryError(f"fit state from another NS-Factory version ({e}); fit afresh with `nsf scene fit`") from None
+    return replace(config, fit=replace(config.fit, max_seconds=max_seconds))
+
+
+def resume_fit(scene_root: str | Path, max_seconds: float = 0.0, **kwargs) -> dict:
+    """Continue the scene's unfinished fit (lifecycle.load_resume: FactoryError when there is
+    none) within max_seconds -> as fit_scene (kwargs: fit_scene's progress, device, stop,
+    started, force)."""
+    state = load_resume(scene_root)
+    return fit_scene(scene_root, resumed_config(state, max_seconds), resume=state, **kwargs)
+
+
 def fit_scene(scene_root: str | Path, config: NerfConfig, progress: bool = True, device: str = "cpu",
-              stop=None, started: float | None = None) -> dict:
-    """Fit the NeRF of the scene at `scene_root`; writes the checkpoint and fit.json -> the
-    fit.json content (status "interrupted" and steps 0, written nowhere, when `stop` was set
-    before the first step). `started`: time.monotonic() when fit.max_seconds began to count
-    (default: now)."""
-    from tqdm import tqdm
+              stop=None, started: float | None = None, force: bool = False, resume: dict | None = None) -> dict:
+    """Fit the NeRF of the scene at `scene_root` as the candidate, which then replaces the
+    finished model or not (lifecycle.settle; `force`: it does) -> the report (status
+    {status "interrupted", the steps of the state it began from, written False}, written
+    nowhere, when `stop` was set before its first step). `started`: time.monotonic() when fit.max_seconds began to count
+    (default: now). `resume`: the unfinished fit's state to continue (resume_fit)."""
+    from common.progress import Progress
     started = time.monotonic() if started is None else started
     scene = Scene.load(scene_root)
-    capture = capture_kind(scene_root)
-    config, space = resolve_space(config, capture["kind"])     # "auto" settings from the capture kind
-    space = {**capture, **space}
+    if resume is None:
+        capture = capture_kind(scene_root)
+        config, space = resolve_space(config, capture["kind"])     # "auto" settings from the capture kind
+        space = {**capture, **space}
+    else:
+        space = resume["space"]
     fc = config.fit
     train_ids, held_ids = split_views(len(scene.frames), fc.heldout_every)
     if fc.tv > 0 and config.encoder.kind != "tensorf":
         raise FactoryError(f"fit.tv={fc.tv}: total variation is defined for encoder.kind=tensorf only; set fit.tv=0")
     _check_growth(config)
-    if len(train_ids) < 2:
-        raise FactoryError(f"{scene_root}: {len(scene.frames)} images; a NeRF needs at least 3")
+    if len(train_ids) < MIN_TRAIN_VIEWS:
+        fix = ("add images" if not held_ids else
+               f"add images, or train on all of them with --set fit.heldout_every=0 (no held-out PSNR)")
+        raise FactoryError(f"scene {scene.name!r}: {len(scene.frames)} images, {len(held_ids)} held out "
+                           f"(fit.heldout_every={fc.heldout_every}), {len(train_ids)} to train on; a NeRF needs at "
+                           f"least {MIN_TRAIN_VIEWS} training views: {fix}")
     if fc.steps < 1:
         raise FactoryError(f"fit.steps={fc.steps}: a fit needs at least 1 step")
     budget, fit_end, deadline = None, math.inf, math.inf
@@ -144,7 +183,9 @@ def fit_scene(scene_root: str | Path, config: NerfConfig, progress: bool = True,
     torch.manual_seed(fc.seed)
     gen = torch.Generator(device=device).manual_seed(fc.seed)
     ndc = None
-    if config.render.contraction == "ndc":                     # the reference camera of the training views
+    if resume is not None and "ndc_scale" in resume["model"]:
+        ndc = (resume["model"]["ndc_from_world"], resume["model"]["ndc_scale"])
+    elif config.render.contraction == "ndc":                   # the reference camera of the training views
         views = [scene.frames[i] for i in train_ids]
         ndc = ndc_frame(np.stack([f.cam_from_world for f in views]), np.stack([f.K for f in views]),
                         np.array([(f.height, f.width) for f in views]), scene.near, scene.far)
@@ -153,8 +194,8 @@ def fit_scene(scene_root: str | Path, config: NerfConfig, progress: bool = True,
     sides, growth = [], []
     if fc.grow_from:
         sides = grid_sides(fc.grow_from, config.encoder.resolution, len(fc.grow_at))
-        _resample(model, fc.grow_from)
-        growth.append({"step": 0, "resolution": fc.grow_from})
+        growth = list(resume["growth"]) if resume is not None else [{"step": 0, "resolution": fc.grow_from}]
+        _resample(model, growth[-1]["resolution"])
     data = RayBatches(scene, train_ids, device)
     held = RayBatches(scene, held_ids, device) if held_ids else None
     depth = DepthRays(scene, train_ids, data.K, data.pose) if fc.depth > 0 else None
@@ -167,14 +208,28 @@ def fit_scene(scene_root: str | Path, config: NerfConfig, progress: bool = True,
     opt = torch.optim.Adam(groups, betas=(0.9, 0.99), eps=1e-15)
     base_lrs = [g["lr"] for g in opt.param_groups]
     rays = fc.batch_rays
-    curve, seconds, occupied, step = [], 0.0, 1.0, 0
+    curve, seconds, occupied, step, spent, resumed_at, wall_before = [], 0.0, 1.0, 0, 0.0, [], 0.0
+    if resume is not None:                                     # go on where the unfinished fit stopped
+        model.load_state_dict(resume["model"])
+        opt.load_state_dict(resume["optimizer"])
+        if exposure is not None:
+            exposure.load_state_dict(resume["exposure"])
+        gen.set_state(resume["generator"])
+        rays, curve, seconds, occupied, step, spent = (resume[k] for k in ("rays", "curve", "seconds", "occupied",
+                                                                            "step", "spent"))
+        resumed_at, wall_before = [*resume["resumed_at"], step], resume["wall_seconds"]
+    first, spent_before = step, spent
     loop_start = time.monotonic()
-    bar = tqdm(total=fc.steps, desc=f"fit {scene.name}", unit="step", disable=not progress)
+    # against the budget that stops the loop: its steps, or this call's seconds until fitting ends
+    bar = Progress(f"fit {scene.name}", fc.steps, "step", initial=step, seconds=None if budget is None else fit_end - started,
+                   since=started, enabled=progress)
     while step < fc.steps and not _is_set(stop):
         step += 1
         t0 = time.perf_counter()
         # share of the budget used: of the steps, or of the fitting time
-        spent = max(step / fc.steps, (time.monotonic() - loop_start) / max(fit_end - loop_start, 1e-9))
+        # (a resumed fit spreads the share left over its own budget)
+        spent = max(step / fc.steps, spent_before + (1 - spent_before) * (time.monotonic() - loop_start)
+                    / max(fit_end - loop_start, 1e-9))
         while growth and len(growth) <= len(sides) and spent >= fc.grow_at[len(growth) - 1]:
             growth.append({"step": step, "resolution": sides[len(growth) - 1]})
             _resample(model, growth[-1]["resolution"], opt)
@@ -204,23 +259,32 @@ def fit_scene(scene_root: str | Path, config: NerfConfig, progress: bool = True,
         seconds += time.perf_counter() - t0
         train_psnr = psnr(mse.item())
         now = time.monotonic()                                         # stop before a step would overrun
-        last = step == fc.steps or now + (now - loop_start) / step >= fit_end or _is_set(stop)
+        last = step == fc.steps or now + (now - loop_start) / (step - first) >= fit_end or _is_set(stop)
         if step % fc.log_every == 0 or last:
             check = None
             if held is not None and fc.eval_every and step % fc.eval_every == 0 and not _is_set(stop):
                 # a check during fitting gets at most the final evaluation's share of the budget
                 check = heldout_psnr(model, held, held_ids, None if budget is None else
                                      max(0.0, min(budget["finish_seconds"], fit_end - time.monotonic())), stop=stop)
+                if check and check["psnr"] is not None:
+                    bar.set(**{"held-out psnr": f"{check['psnr']:.2f}"})
             curve.append({"step": step, "seconds": round(seconds, 3), "train_psnr": round(train_psnr, 3),
                           "heldout_psnr": check and check["psnr"], "heldout_pixels": check and check["pixels_evaluated"]})
-        bar.update(1)
-        bar.set_postfix(loss=f"{loss.item():.4f}", psnr=f"{train_psnr:.2f}", rays=rays, occ=f"{occupied:.2f}")
+        bar.update(psnr=f"{train_psnr:.2f}", loss=f"{loss.item():.4f}", rays=rays, occ=f"{occupied:.2f}")
         if last:
             break
     bar.close()
     interrupted = "fitting" if _is_set(stop) else None
-    if step == 0:
-        return {"status": "interrupted", "interrupted_during": interrupted, "steps": 0, "target_steps": fc.steps}
+    if step == first and interrupted:
+        return {"status": "interrupted", "interrupted_during": interrupted, "preset": config.preset, "steps": step,
+                "target_steps": fc.steps, "heldout_psnr": None, "written": False}
+    # what resume_fit needs to go on, at the training grid's side (kept until the fit is done)
+    save_resume(scene.root, {"config": to_dict(config), "space": space, "step": step, "growth": growth,
+                             "model": {k: v.detach().cpu() for k, v in model.state_dict().items()},
+                             "optimizer": opt.state_dict(), "exposure": None if exposure is None else exposure.state_dict(),
+                             "generator": gen.get_state(), "rays": rays, "seconds": seconds, "curve": curve,
+                             "spent": spent, "occupied": occupied, "resumed_at": resumed_at,
+                             "wall_seconds": wall_before + time.monotonic() - started})
     if growth and growth[-1]["resolution"] != config.encoder.resolution:     # ended before its last growth
         growth.append({"step": step, "resolution": config.encoder.resolution})
         _resample(model, config.encoder.resolution)
@@ -238,21 +302,24 @@ def fit_scene(scene_root: str | Path, config: NerfConfig, progress: bool = True,
             refresh = {"points_per_side": side, "points": points, "seconds": round(time.monotonic() - began, 3)}
             if _is_set(stop):
                 interrupted = "grid refresh"
-    save_checkpoint(model, scene.root, step)
+    ckpt, report_path = model_paths(scene.root, "candidate")
+    save_checkpoint(model, ckpt, step)
     report = {"status": "interrupted" if interrupted else "evaluating" if held is not None else "done",
               "interrupted_during": interrupted, "preset": config.preset, "steps": step, "target_steps": fc.steps,
-              "grid_growth": growth, "seconds": round(seconds, 3), "wall_seconds": round(time.monotonic() - started, 3), "budget": budget,
+              "grid_growth": growth, "seconds": round(seconds, 3), "wall_seconds": round(wall_before + time.monotonic() - started, 3),
+              "budget": budget, "resumed_at": resumed_at,
               "grid_refresh": refresh, "psnr_curve": curve, "heldout_psnr": None, "heldout": None,
               "heldout_views": held_ids, "train_views": len(train_ids), "occupied_fraction": round(occupied, 4),
               "seen_fraction": seen, "depth_points": None if depth is None else depth.record,
               "exposure": None if exposure is None else exposure.record(),
-              "device": str(device), "space": space, "config": to_dict(config)}
-    _write_report(scene.root, report)
+              "device": str(device), "space": space, "config": to_dict(config), "outcome": None, "compared_with": None}
+    write_report(report_path, report)
     if report["status"] == "evaluating":
         result = heldout_psnr(model, held, held_ids, None if budget is None else max(0.0, deadline - time.monotonic()),
                               progress=progress, stop=stop)
         interrupted = "held-out evaluation" if result["stopped"] == "interrupted" else None
         report.update(status="interrupted" if interrupted else "done", interrupted_during=interrupted,
-                      heldout_psnr=result["psnr"], heldout=result, wall_seconds=round(time.monotonic() - started, 3))
-        _write_report(scene.root, report)
-    return report
+                      heldout_psnr=result["psnr"], heldout=result,
+                      wall_seconds=round(wall_before + time.monotonic() - started, 3))
+        write_report(report_path, report)
+    return settle(scene.root, report, force) if report["status"] == "done" else report

@@ -13,6 +13,7 @@ from common.config import ConfigError, from_dict, to_dict
 from factory.errors import FactoryError
 from factory.nerf.config import NerfConfig
 from factory.nerf.field import RadianceField
+from factory.nerf.lifecycle import interrupted, model_paths, summary
 from factory.nerf.occupancy import REFRESH_POINTS_PER_SIDE, OccupancyGrid
 from factory.nerf.space import from_grid, ndc_from_grid, ndc_to_grid, to_grid
 from factory.space_model import SECTION, unresolved
@@ -72,12 +73,12 @@ class NerfModel(nn.Module):
 
 
 def checkpoint_path(scene_root: str | Path) -> Path:
-    return Path(scene_root) / "nerf" / "model.pt"
+    """The finished model's checkpoint (factory/nerf/lifecycle.py: a fit writes a candidate first)."""
+    return model_paths(scene_root, "model")[0]
 
 
-def save_checkpoint(model: NerfModel, scene_root: str | Path, steps: int) -> Path:
-    """Write the checkpoint atomically -> its path."""
-    path = checkpoint_path(scene_root)
+def save_checkpoint(model: NerfModel, path: Path, steps: int) -> Path:
+    """Write the checkpoint to `path` atomically -> path."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".pt.tmp")
     torch.save({"format": CHECKPOINT_FORMAT, "config": to_dict(model.config),
@@ -87,11 +88,15 @@ def save_checkpoint(model: NerfModel, scene_root: str | Path, steps: int) -> Pat
     return path
 
 
-def load_checkpoint(scene_root: str | Path, device: str = "cpu") -> tuple[NerfModel, str]:
-    """-> (model in eval mode on device, version = first 16 hex digits of the file's sha1)."""
-    path = checkpoint_path(scene_root)
+def load_checkpoint(scene_root: str | Path, device: str = "cpu", path: Path | None = None) -> tuple[NerfModel, str]:
+    """The scene's finished model, or the checkpoint at `path` (a candidate: lifecycle.py) -> (model
+    in eval mode on device, version = first 16 hex digits of the file's sha1)."""
+    path = checkpoint_path(scene_root) if path is None else path
     if not path.is_file():
-        raise FactoryError(f"{scene_root}: no fitted NeRF ({path} missing); run `nsf scene fit`")
+        waiting = interrupted(scene_root)
+        fix = (f"an interrupted fit ({summary(waiting)}) waits: `nsf scene fit {Path(scene_root).name} --resume`"
+               if waiting else "run `nsf scene fit`")
+        raise FactoryError(f"{scene_root}: no fitted NeRF ({path} missing); {fix}")
     blob = path.read_bytes()
     try:
         ckpt = torch.load(path, map_location="cpu", weights_only=True)

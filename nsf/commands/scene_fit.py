@@ -1,8 +1,12 @@
 """`nsf scene fit`: fit the scene's NeRF; prints PSNR as it goes, writes a checkpoint and fit.json.
 
 --seconds bounds the whole command (fitting, then the occupancy grid's refresh and the held-out
-PSNR in the last fit.finish_share of it). Ctrl-C or SIGTERM stops it with the work kept: the
-model of the steps done so far, fit.json marking it interrupted, exit 130.
+PSNR in the last fit.finish_share of it). The fit is a candidate (nerf/candidate.pt) that
+replaces the finished model (nerf/model.pt, fit.json) only when there is none, when its held-out
+PSNR is higher, or with --force; the last line says which (factory/nerf/lifecycle.py). Ctrl-C or
+SIGTERM stops it with the work kept: the model of the steps done so far in the candidate, marked
+interrupted, the finished model untouched, exit 130; --resume continues it (its own settings,
+within this command's --seconds).
 """
 from __future__ import annotations
 
@@ -20,7 +24,7 @@ def space_text(space: dict) -> str:
 
 def add_arguments(parser) -> None:
     parser.add_argument("name", help="scene name (WORKSPACE/scenes/NAME)")
-    parser.add_argument("--preset", default="cpu", help="NeRF preset tiny|cpu|gpu or a YAML path (default cpu)")
+    parser.add_argument("--preset", default=None, help="NeRF preset tiny|cpu|gpu or a YAML path (default cpu)")
     parser.add_argument("--steps", type=int, default=None, help="override the preset's fit.steps")
     parser.add_argument("--seconds", type=float, default=None,
                         help="wall-clock budget of the whole command, even before --steps: fitting, then the "
@@ -29,30 +33,68 @@ def add_arguments(parser) -> None:
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                         help="override a preset key, e.g. --set encoder.kind=hash (repeatable)")
     parser.add_argument("--device", default="auto", help="torch device: auto (cuda if present), cpu, cuda, cuda:1 ...")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue the scene's interrupted fit with its own preset, steps and settings, within "
+                             "--seconds (counted afresh)")
+    parser.add_argument("--force", action="store_true",
+                        help="let this fit replace the finished model even when its held-out PSNR is not higher "
+                             "(the replaced one is kept as nerf/previous.pt)")
+
+
+def outcome_text(report: dict, root) -> str:
+    """What a finished fit did to the finished model, in words, ending with where it is."""
+    from factory.nerf.lifecycle import model_paths, summary
+    old, outcome = report["compared_with"], report["outcome"]
+    if outcome == "first":
+        return f"the scene's first NeRF -> {model_paths(root, 'model')[0]}"
+    if outcome == "kept":
+        why = ("no held-out PSNR on both to compare" if old["heldout_psnr"] is None or report["heldout_psnr"] is None
+               else "this fit is not better")
+        return (f"kept the finished model ({summary(old)}): {why}; this fit -> {model_paths(root, 'candidate')[0]} "
+                f"(--force replaces)")
+    reason = "as --force asks" if outcome == "forced" else "better held-out PSNR"
+    return (f"replaced the finished model ({summary(old)}; {reason}), kept as {model_paths(root, 'previous')[0]} "
+            f"-> {model_paths(root, 'model')[0]}")
 
 
 def run(args) -> int:
     from common.device import resolve_device
     from factory.errors import FactoryError
-    from factory.nerf import NerfConfig, fit_scene
+    from factory.nerf import NerfConfig, fit_scene, resume_fit
     from factory.nerf.heldout import describe
+    from factory.nerf.lifecycle import interrupted, load_resume, model_paths, summary
     from nsf.config import load, resolve_preset
     from nsf.job.common import stop_on_signals
 
-    overrides = list(args.overrides) \
-        + ([(f"--steps {args.steps}", f"fit.steps={args.steps}")] if args.steps is not None else []) \
-        + ([(f"--seconds {args.seconds:g}", f"fit.max_seconds={args.seconds}")] if args.seconds is not None else [])
-    config = load(NerfConfig, resolve_preset(args.preset, "nerf"), overrides)
     root = args.workspace / "scenes" / args.name
+    if args.resume:
+        given = [flag for flag, value in (("--preset", args.preset), ("--steps", args.steps),
+                                          ("--set", args.overrides or None)) if value is not None]
+        if given:
+            raise FactoryError(f"--resume continues the interrupted fit with its own settings; drop {', '.join(given)} "
+                               f"(or fit afresh without --resume)")
+        if args.seconds is not None and args.seconds < 0:
+            raise FactoryError(f"--seconds {args.seconds:g}: must be >= 0 (0: no budget)")
+    else:
+        overrides = list(args.overrides) \
+            + ([(f"--steps {args.steps}", f"fit.steps={args.steps}")] if args.steps is not None else []) \
+            + ([(f"--seconds {args.seconds:g}", f"fit.max_seconds={args.seconds}")] if args.seconds is not None else [])
+        config = load(NerfConfig, resolve_preset(args.preset or "cpu", "nerf"), overrides)
     if not (root / "scene.json").is_file():
         raise FactoryError(f"scene {args.name!r} not found in {args.workspace / 'scenes'}; add it with `nsf scene add` or `nsf synth`")
     device = resolve_device(args.device)
+    waiting = interrupted(root)
+    if args.resume:
+        load_resume(root)                                      # the one-line error when there is nothing to resume
+    elif waiting:
+        print(f"nsf scene fit: starting afresh; the interrupted fit ({summary(waiting)}) is replaced "
+              f"(--resume continues it instead)", file=sys.stderr)
     with stop_on_signals() as stop:
-        report = fit_scene(root, config, progress=True, device=device, stop=stop, started=args._started)
-    checkpoint = root / "nerf" / "model.pt"
+        kwargs = {"progress": True, "device": device, "stop": stop, "started": args._started, "force": args.force}
+        report = (resume_fit(root, args.seconds or 0.0, **kwargs) if args.resume else fit_scene(root, config, **kwargs))
     if report["status"] == "interrupted":
-        done = (f"wrote the model of those steps to {checkpoint} (fit.json: status interrupted)" if report["steps"]
-                else "nothing written")
+        done = (f"kept them in {model_paths(root, 'candidate')[0]} (the finished model untouched); continue with "
+                f"`nsf scene fit {args.name} --resume`" if report.get("written", True) else "nothing new written")
         print(f"nsf scene fit: interrupted during {report['interrupted_during']} after {report['steps']} of "
               f"{report['target_steps']} steps; {done}", file=sys.stderr)
         return 130
@@ -64,8 +106,9 @@ def run(args) -> int:
                  if held["psnr"] is not None else f"no held-out PSNR {describe(held)}")
     budget = f", budget {report['budget']['max_seconds']:g} s" if report["budget"] else ""
     space = report["space"]
-    print(f"fit: scene {args.name!r}, preset {config.preset}, {space['kind']} capture "
+    resumed = f", resumed at step {report['resumed_at'][-1]}" if report["resumed_at"] else ""
+    print(f"fit: scene {args.name!r}, preset {report['preset']}, {space['kind']} capture "
           f"({space_text(space)}, "
           f"{space['background']} background), {report['steps']} steps in {report['seconds']:.1f} s "
-          f"({report['wall_seconds']:.1f} s in all{budget}), {held_text} -> {checkpoint}")
+          f"({report['wall_seconds']:.1f} s in all{budget}{resumed}), {held_text}; {outcome_text(report, root)}")
     return 0

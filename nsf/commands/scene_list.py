@@ -1,8 +1,11 @@
 """`nsf scene list`: list the scenes of the workspace with their image counts and NeRF status.
 
 One row per folder of ``WORKSPACE/scenes`` holding a scene.json: images, image size, SfM
-registered/total and reprojection error (imported poses show "-"), whether the NeRF
-checkpoint ``nerf/model.pt`` exists and the held-out PSNR recorded in ``fit.json`` (key "heldout_psnr").
+registered/total and reprojection error (imported poses show "-"), and its NeRF
+(factory/nerf/lifecycle.py): the preset, steps and held-out PSNR of the finished model
+(``nerf/model.pt``, fit.json status "done": nerf "done"), else of an interrupted fit (nerf
+"interrupted", steps "done/target"), else nerf "no"; beside a finished model, an interrupted refit
+or a finished fit that was not better (the candidate) is named in the nerf cell.
 """
 from __future__ import annotations
 
@@ -12,25 +15,26 @@ from nsf.sizes import format_size
 
 HELP = "list the scenes of the workspace with their image counts and NeRF status"
 
-COLUMNS = ("scene", "images", "size", "sfm registered", "reproj px", "nerf", "psnr dB")
+COLUMNS = ("scene", "images", "size", "sfm registered", "reproj px", "preset", "steps", "nerf", "psnr dB")
 
 
 def add_arguments(parser) -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON object per scene instead of a table")
 
 
-def _fit_psnr(scene_root) -> float | None:
-    path = scene_root / "fit.json"
-    try:
-        value = json.loads(path.read_text()).get("heldout_psnr")
-    except (OSError, ValueError, AttributeError):
+def _fit(report: dict | None) -> dict | None:
+    """The figures of a fit report scene list shows, or None."""
+    if report is None:
         return None
-    return float(value) if isinstance(value, (int, float)) else None
+    psnr = report.get("heldout_psnr")
+    return {"status": report.get("status"), "preset": report.get("preset"), "steps": report.get("steps"),
+            "target_steps": report.get("target_steps"), "psnr": float(psnr) if isinstance(psnr, (int, float)) else None}
 
 
 def scene_rows(scenes_dir) -> list[dict]:
     """One dict per readable scene under scenes_dir (sorted by name); unreadable ones say why."""
     from factory.errors import FactoryError
+    from factory.nerf.lifecycle import finished, interrupted, read_report
     from factory.scene import Scene
 
     rows = []
@@ -45,19 +49,32 @@ def scene_rows(scenes_dir) -> list[dict]:
         f0 = scene.frames[0] if scene.frames else None
         rows.append({"scene": scene.name, "images": len(scene.frames),
                      "size": format_size((f0.height, f0.width)) if f0 else "-", "sfm": scene.sfm,
-                     "nerf": (root / "nerf" / "model.pt").is_file(), "psnr": _fit_psnr(root)})
+                     "nerf": _fit(finished(root)), "candidate": _fit(interrupted(root) or read_report(root, "candidate"))})
     return rows
 
 
 def _cells(row: dict) -> list[str]:
     if "error" in row:
-        return [row["scene"], "-", "-", "-", "-", "-", f"unreadable: {row['error']}"]
+        return [row["scene"], "-", "-", "-", "-", "-", "-", "-", f"unreadable: {row['error']}"]
     sfm = row["sfm"]
+    nerf, cand = row["nerf"], row["candidate"]
+    if nerf is None and cand is not None and cand["status"] != "done":
+        nerf, cand = cand, None                              # only an interrupted fit: show it
+    state = "no" if nerf is None else "done" if nerf["status"] == "done" else "interrupted"
+    if nerf is not None and cand is not None:
+        state += (f"; refit {cand['preset']} interrupted at {cand['steps']}/{cand['target_steps']} (--resume)"
+                  if cand["status"] != "done" else
+                  f"; a {cand['preset']} fit not better ({_db(cand['psnr'])} dB) in candidate.pt")
+    steps = "-" if nerf is None else str(nerf["steps"]) if nerf["status"] == "done" else \
+        f"{nerf['steps']}/{nerf['target_steps']}"
     return [row["scene"], str(row["images"]), row["size"],
             f"{sfm['registered']}/{sfm['total']}" if sfm else "-",
             f"{sfm['reprojection_error_px']:.2f}" if sfm else "-",
-            "yes" if row["nerf"] else "no",
-            f"{row['psnr']:.2f}" if row["psnr"] is not None else "-"]
+            "-" if nerf is None else str(nerf["preset"]), steps, state, _db(nerf and nerf["psnr"])]
+
+
+def _db(psnr: float | None) -> str:
+    return "-" if psnr is None else f"{psnr:.2f}"
 
 
 def run(args) -> int:

@@ -1,7 +1,14 @@
 """Scene entries of a job -> ready scenes in the workspace (made, added and fitted on first use).
 
 `prepare_scenes` is idempotent: a scene folder that exists is not made or added again, and a
-scene whose NeRF checkpoint exists is not fitted again.
+scene whose finished NeRF (fit.json status "done") is of the job's nerf.preset is not fitted
+again. Otherwise (factory/nerf/lifecycle.py) an interrupted fit of the job's preset is resumed
+within the job's fit.max_seconds, and anything else (no NeRF, a finished one of another
+preset, an interrupted one of another preset) is fitted afresh with the job's nerf settings; a
+finished model of another preset is replaced by the job's (kept as nerf/previous.pt). One line
+per scene names the NeRF it uses (preset, steps, held-out PSNR, status). Ctrl-C or SIGTERM
+during a fit keeps its steps as the candidate (resumed by the next `nsf run` or `nsf scene fit
+--resume`), says so in one line and ends the command (KeyboardInterrupt, exit 130).
 """
 from __future__ import annotations
 
@@ -81,8 +88,7 @@ def check_scene(entry: SceneEntry, workspace: str | Path, config: JobConfig) -> 
 
 
 def prepare_scene(entry: SceneEntry, workspace: str | Path, config: JobConfig, device: str = "auto") -> Path:
-    """Make or add the scene if missing, fit its NeRF if missing -> the scene root (absolute)."""
-    from factory.nerf.model import checkpoint_path
+    """Make or add the scene if missing, ready its NeRF (ready_nerf) -> the scene root (absolute)."""
     check_scene(entry, workspace, config)
     workspace = Path(workspace)
     root = scene_root(workspace, entry.name)
@@ -90,17 +96,43 @@ def prepare_scene(entry: SceneEntry, workspace: str | Path, config: JobConfig, d
         _make(entry, root, workspace, config)
     if config.workers.renderer == "exact":
         return root
-    if not checkpoint_path(root).is_file():
-        from factory.nerf import fit_scene
-        device = resolve_device(device)
-        fit = config.nerf.fit  # the budget: whichever of steps and seconds runs out first
-        budget = f"{fit.steps} steps" + (f" / {fit.max_seconds:g} s" if fit.max_seconds > 0 else "")
-        print(f"nsf: scene {entry.name!r} has no NeRF: fitting it now (preset {config.nerf.preset}, {budget})",
-              flush=True)
-        report = fit_scene(root, config.nerf, progress=True, device=device)
-        print(f"nsf: fitted scene {entry.name!r} ({config.nerf.preset}, {report['steps']} steps, "
-              f"{report['seconds']:.1f} s, held-out PSNR {report['heldout_psnr']})")
+    ready_nerf(entry.name, root, config, device)
     return root
+
+
+def ready_nerf(name: str, root: Path, config: JobConfig, device: str = "auto") -> None:
+    """Use the scene's finished NeRF when it is of the job's preset, else resume or fit one (the
+    module's rules); prints the one line naming the NeRF it uses. KeyboardInterrupt (its message
+    the one line saying where the steps done are) when a signal stops the fit."""
+    from factory.nerf import fit_scene, resume_fit
+    from factory.nerf.lifecycle import finished, interrupted, model_paths, summary
+    from nsf.job.common import stop_on_signals
+    preset, done, waiting = config.nerf.preset, finished(root), interrupted(root)
+    if done is not None and done.get("preset") == preset:
+        print(f"nsf: scene {name!r} uses its NeRF: {summary(done)} (done)", flush=True)
+        return
+    fit = config.nerf.fit  # the budget: whichever of steps and seconds runs out first
+    seconds = f" / {fit.max_seconds:g} s" if fit.max_seconds > 0 else ""
+    resume = waiting is not None and waiting.get("preset") == preset
+    if resume:
+        print(f"nsf: scene {name!r} has an interrupted NeRF fit: resuming it ({summary(waiting)}{seconds})", flush=True)
+    else:
+        why = "has no NeRF" if done is None else f"has a NeRF of preset {done.get('preset')}, not the job's"
+        dropped = f"; the interrupted fit ({summary(waiting)}) is replaced" if waiting else ""
+        kept = f"; the {done.get('preset')} model will be kept as nerf/previous.pt" if done else ""
+        print(f"nsf: scene {name!r} {why}: fitting it now (preset {preset}, {fit.steps} steps{seconds}){kept}{dropped}",
+              flush=True)
+    with stop_on_signals() as stop:
+        # a finished model of another preset gives way: the job says which preset it renders
+        kwargs = {"progress": True, "device": resolve_device(device), "stop": stop, "force": done is not None}
+        report = resume_fit(root, fit.max_seconds, **kwargs) if resume else fit_scene(root, config.nerf, **kwargs)
+    if report["status"] == "interrupted":
+        kept = (f"kept its {report['steps']} of {report['target_steps']} steps in {model_paths(root, 'candidate')[0]}"
+                if report.get("written", True) else "nothing new written")
+        raise KeyboardInterrupt(f"interrupted while fitting scene {name!r}: {kept}; `nsf run` again or "
+                                f"`nsf scene fit {name} --resume` continues the fit")
+    print(f"nsf: fitted scene {name!r} in {report['seconds']:.1f} s; it uses that NeRF: {summary(report)} (done)",
+          flush=True)
 
 
 def prepare_scenes(config: JobConfig, workspace: str | Path, entries: list[str] | None = None) -> dict[str, Path]:

@@ -1,0 +1,142 @@
+"""Where a scene's fits live, and which one is the finished model the renderers load.
+
+``SCENE/nerf/model.pt`` + ``SCENE/fit.json`` is the finished model (fit.json status "done"):
+the only checkpoint `load_checkpoint`, `load_nerf` and the scene workers read. A fit never
+writes it directly: it writes the candidate ``SCENE/nerf/candidate.pt`` + ``candidate.json``
+(the same formats) and, once finished, the candidate replaces the finished model only when
+there is none, when its held-out PSNR is higher, or when the caller forces it (`nsf scene fit
+--force`; a job whose nerf.preset differs from the finished model's). The model it replaces
+is kept as ``SCENE/nerf/previous.pt`` + ``previous.json`` (one generation: an older one is
+overwritten). A finished candidate that is not better stays in candidate.pt beside the
+finished model.
+
+A fit that has not finished (interrupted, or killed after its last step) leaves
+``SCENE/nerf/resume.pt``: the training state `factory.nerf.fit.resume_fit` continues (plain
+dicts of tensors, numbers and lists, loaded with ``torch.load(weights_only=True)``); it is
+removed once a fit finishes.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import torch
+
+from factory.errors import FactoryError
+
+RESUME_FORMAT = "nsf-nerf-resume/1"
+
+
+def model_paths(scene_root: str | Path, which: str) -> tuple[Path, Path]:
+    """(checkpoint, report) of `which`: "model" (the finished one), "candidate" or "previous"."""
+    root = Path(scene_root)
+    if which == "model":
+        return root / "nerf" / "model.pt", root / "fit.json"
+    return root / "nerf" / f"{which}.pt", root / "nerf" / f"{which}.json"
+
+
+def resume_path(scene_root: str | Path) -> Path:
+    return Path(scene_root) / "nerf" / "resume.pt"
+
+
+def write_report(path: Path, report: dict) -> None:
+    """A fit report as JSON, atomically (a kill mid-write leaves the previous one)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(report, indent=1))
+    tmp.replace(path)
+
+
+def read_report(scene_root: str | Path, which: str) -> dict | None:
+    """The report of `which` when both its checkpoint and a readable report exist, else None."""
+    ckpt, path = model_paths(scene_root, which)
+    if not ckpt.is_file():
+        return None
+    try:
+        report = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return report if isinstance(report, dict) else None
+
+
+def finished(scene_root: str | Path) -> dict | None:
+    """fit.json of the scene's finished model, or None (no model.pt, or one an older version
+    left from an interrupted fit)."""
+    report = read_report(scene_root, "model")
+    return report if report is not None and report.get("status") == "done" else None
+
+
+def interrupted(scene_root: str | Path) -> dict | None:
+    """candidate.json of a fit `resume_fit` can continue, or None."""
+    report = read_report(scene_root, "candidate")
+    return report if report is not None and resume_path(scene_root).is_file() and report.get("status") != "done" else None
+
+
+def summary(report: dict) -> str:
+    """"preset P, S steps, held-out X dB" (or "S of T steps" when unfinished, "no held-out PSNR")."""
+    steps = (f"{report['steps']} steps" if report.get("status") == "done"
+             else f"{report['steps']} of {report['target_steps']} steps")
+    psnr = report.get("heldout_psnr")
+    held = f"held-out {psnr:.2f} dB" if isinstance(psnr, (int, float)) else "no held-out PSNR"
+    return f"preset {report.get('preset')}, {steps}, {held}"
+
+
+def decide(new: dict, old: dict | None, force: bool) -> str:
+    """Whether finished fit `new` replaces the finished model `old` -> "first" (there is none),
+    "forced", "better" (higher held-out PSNR) or "kept" (old stays: not better, or no PSNR on
+    one side to compare)."""
+    if old is None:
+        return "first"
+    if force:
+        return "forced"
+    a, b = new.get("heldout_psnr"), old.get("heldout_psnr")
+    return "better" if a is not None and b is not None and a > b else "kept"
+
+
+def settle(scene_root: str | Path, report: dict, force: bool) -> dict:
+    """A finished candidate (written, status "done") replaces the finished model or stays a
+    candidate (`decide`); resume.pt is removed -> report with "outcome" and "compared_with"
+    (the finished model's report it was weighed against, or None), as written."""
+    old = finished(scene_root)
+    outcome = decide(report, old, force)
+    report = {**report, "outcome": outcome,
+              "compared_with": None if old is None else {k: old.get(k) for k in ("preset", "status", "steps", "heldout_psnr")}}
+    ckpt, path = model_paths(scene_root, "candidate")
+    write_report(path, report)
+    if outcome != "kept":
+        model_ckpt, model_report = model_paths(scene_root, "model")
+        prev_ckpt, prev_report = model_paths(scene_root, "previous")
+        if model_ckpt.is_file():
+            model_ckpt.replace(prev_ckpt)
+            if model_report.is_file():
+                model_report.replace(prev_report)
+        ckpt.replace(model_ckpt)
+        path.replace(model_report)
+    resume_path(scene_root).unlink(missing_ok=True)
+    return report
+
+
+def save_resume(scene_root: str | Path, state: dict) -> None:
+    """The training state of an unfinished fit, atomically."""
+    path = resume_path(scene_root)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".pt.tmp")
+    torch.save({"format": RESUME_FORMAT, **state}, tmp)
+    tmp.replace(path)
+
+
+def load_resume(scene_root: str | Path) -> dict:
+    """The training state `save_resume` wrote; FactoryError naming the fix when there is none."""
+    root = Path(scene_root)
+    path = resume_path(root)
+    if interrupted(root) is None:
+        raise FactoryError(f"scene {root.name!r}: no interrupted fit to resume ({path} missing); "
+                           f"fit it with `nsf scene fit {root.name}`")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception:  # noqa: BLE001 - any unpickling failure means a bad file
+        state = None
+    if not isinstance(state, dict) or state.get("format") != RESUME_FORMAT:
+        raise FactoryError(f"{path}: unreadable fit state (damaged, or from another NS-Factory version); "
+                           f"fit afresh with `nsf scene fit {root.name}`")
+    return state

@@ -1,0 +1,237 @@
+"""A NeRF fit loses no work: a refit is a candidate that replaces the finished model only when
+better or forced, an interrupted fit resumes exactly where it stopped (`nsf scene fit --resume`,
+`nsf run`), `nsf run` uses the NeRF of its own preset and says which, and a fit on fewer than 3
+training views is refused."""
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+from factory.errors import FactoryError
+from factory.nerf import NerfConfig, fit_scene, load_nerf, resume_fit
+from factory.nerf.lifecycle import finished, interrupted, model_paths, resume_path
+from factory.synth import make_scene
+from nsf.cli import main
+from nsf.commands.scene_list import scene_rows
+from nsf.config import load, resolve_preset
+from nsf.job.scenes import parse_entry, prepare_scene
+from nsf.jobconfig import load_job
+
+ROOT = Path(__file__).resolve().parent.parent
+TINY_JOB = ROOT / "configs" / "job-tiny.yaml"
+SMALL = ["fit.batch_rays=64", "fit.samples_per_batch=4096", "occupancy.warmup_steps=4", "occupancy.update_every=4",
+         "fit.eval_every=0"]
+
+
+class StopAfter(threading.Event):
+    """An Event that sets itself at its n+1-th look: the fit loop looks before and after each step."""
+
+    def __init__(self, looks: int):
+        super().__init__()
+        self.looks = looks
+
+    def is_set(self) -> bool:
+        self.looks -= 1
+        if self.looks < 0:
+            self.set()
+        return super().is_set()
+
+
+def tiny(steps: int = 40, *extra: str) -> NerfConfig:
+    return load(NerfConfig, resolve_preset("tiny", "nerf"), [("test", o) for o in [*SMALL, f"fit.steps={steps}", *extra]])
+
+
+def scene(root: Path, views: int = 6) -> Path:
+    make_scene(root, root.name, layout="room", n_views=views, width=48, height=32, seed=2, texture_size=16)
+    return root
+
+
+def files(root: Path, which: str = "model") -> tuple[bytes, bytes]:
+    ckpt, report = model_paths(root, which)
+    return ckpt.read_bytes(), report.read_bytes()
+
+
+def test_a_resumed_fit_is_the_fit_never_interrupted(tmp_path):
+    whole, cut = scene(tmp_path / "whole"), scene(tmp_path / "cut")
+    straight = fit_scene(whole, tiny(), progress=False)
+    stopped = fit_scene(cut, tiny(), progress=False, stop=StopAfter(30))
+    assert stopped["status"] == "interrupted" and stopped["interrupted_during"] == "fitting"
+    assert 0 < stopped["steps"] < 40 and resume_path(cut).is_file()
+    assert finished(cut) is None and interrupted(cut)["steps"] == stopped["steps"]   # no finished model yet
+    with pytest.raises(FactoryError, match=r"interrupted fit \(preset tiny, \d+ of 40 steps.*--resume"):
+        load_nerf(cut)                                                # renderers get only finished models
+    done = resume_fit(cut, progress=False)
+    assert done["status"] == "done" and done["steps"] == 40 and done["resumed_at"] == [stopped["steps"]]
+    assert done["outcome"] == "first" and not resume_path(cut).exists() and finished(cut)["steps"] == 40
+    # weights, Adam's moments, the generator and the rays per step went on as they were: the same model
+    a = torch.load(model_paths(whole, "model")[0], weights_only=True)["state"]
+    b = torch.load(model_paths(cut, "model")[0], weights_only=True)["state"]
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    assert done["heldout_psnr"] == straight["heldout_psnr"]
+    assert [r["train_psnr"] for r in done["psnr_curve"]] == [r["train_psnr"] for r in straight["psnr_curve"]]
+
+
+def test_an_interrupted_or_worse_refit_keeps_the_finished_model(tmp_path):
+    root = scene(tmp_path / "s")
+    first = fit_scene(root, tiny(), progress=False)
+    assert first["outcome"] == "first" and first["compared_with"] is None
+    kept = files(root)
+    version = load_nerf(root).version
+    cut = fit_scene(root, tiny(), progress=False, stop=StopAfter(20))  # the same fit again, cut short
+    assert cut["status"] == "interrupted" and files(root) == kept and load_nerf(root).version == version
+    row = scene_rows(tmp_path)[0]
+    assert row["nerf"] == {"status": "done", "preset": "tiny", "steps": 40, "target_steps": 40,
+                           "psnr": first["heldout_psnr"]}
+    assert row["candidate"]["status"] == "interrupted" and row["candidate"]["steps"] == cut["steps"]
+    again = resume_fit(root, progress=False)                          # the same fit, finished: not better
+    assert again["outcome"] == "kept" and again["heldout_psnr"] == first["heldout_psnr"]
+    assert again["compared_with"] == {"preset": "tiny", "status": "done", "steps": 40,
+                                      "heldout_psnr": first["heldout_psnr"]}
+    assert files(root) == kept and not resume_path(root).exists()
+    assert json.loads(model_paths(root, "candidate")[1].read_text())["outcome"] == "kept"
+    forced = fit_scene(root, tiny(8), progress=False, force=True)
+    assert forced["outcome"] == "forced" and finished(root)["steps"] == 8
+    assert files(root, "previous") == kept                            # the replaced model is kept
+
+
+def _wait_for_steps(proc, err: bytearray, target: str, at_least: int = 3, timeout: float = 180) -> None:
+    """Until the progress output shows `at_least` steps of the fit to `target` steps."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and proc.poll() is None:
+        steps = [int(n) for n in re.findall(rb"(\d+)/" + target.encode(), bytes(err))]
+        if steps and max(steps) >= at_least:
+            return
+        time.sleep(0.1)
+    raise AssertionError(bytes(err).decode(errors="replace")[-2000:])
+
+
+def _interrupt(argv: list[str], cwd: Path, target: str) -> tuple[int, str, str]:
+    """Run `nsf ARGV` in a fresh process, SIGINT it once its fit has done a few steps -> (exit
+    status, stdout, stderr)."""
+    env = dict(os.environ, OMP_NUM_THREADS="1", NSF_PROGRESS_SECONDS="0",
+               PYTHONPATH=os.pathsep.join([str(cwd), os.environ.get("PYTHONPATH", "")]))
+    proc = subprocess.Popen([sys.executable, "-m", "nsf", *argv], cwd=cwd, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    err = bytearray()
+    reader = threading.Thread(target=lambda: [err.extend(c) for c in iter(lambda: proc.stderr.read1(4096), b"")],
+                              daemon=True)
+    reader.start()
+    try:
+        _wait_for_steps(proc, err, target)
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=120)
+        reader.join(10)
+        out = proc.stdout.read()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    return proc.returncode, out.decode(errors="replace"), bytes(err).decode(errors="replace")
+
+
+@pytest.mark.slow
+def test_ctrl_c_on_a_refit_keeps_the_finished_model_and_resume_finishes_it(tmp_path, capsys):
+    ws = tmp_path / "ws"
+    root = scene(ws / "scenes" / "s")
+    fit_scene(root, tiny(), progress=False)
+    kept = files(root)
+    sets = [a for o in SMALL for a in ("--set", o)]
+    code, out, err = _interrupt(["--workspace", str(ws), "scene", "fit", "s", "--preset", "tiny", "--steps", "100000",
+                                 *sets, "--device", "cpu"], ROOT, "100000")
+    assert code == 130, err[-2000:]
+    lines = [line for line in re.split(r"[\r\n]", err) if line.startswith("nsf")]
+    candidate = model_paths(root, "candidate")[0]
+    assert len(lines) == 1 and str(candidate) in lines[0] and "nsf scene fit s --resume" in lines[0], err[-2000:]
+    done = int(re.search(r"after (\d+) of 100000 steps", lines[0])[1])
+    assert files(root) == kept and interrupted(root)["steps"] == done    # the finished model untouched
+    assert main(["--workspace", str(ws), "scene", "list"]) == 0
+    table = capsys.readouterr().out.splitlines()
+    assert table[1].split()[5:9] == ["tiny", "40", "done;", "refit"], table
+    assert f"interrupted at {done}/100000" in table[1]
+
+    assert main(["--workspace", str(ws), "scene", "fit", "s", "--resume", "--preset", "tiny"]) == 2
+    assert capsys.readouterr().err.strip() == ("nsf: error: --resume continues the interrupted fit with its own "
+                                               "settings; drop --preset (or fit afresh without --resume)")
+    assert main(["--workspace", str(ws), "scene", "fit", "s", "--resume", "--seconds", "3", "--device", "cpu"]) == 0
+    line = capsys.readouterr().out.strip().splitlines()[-1]
+    assert f"resumed at step {done}" in line and "budget 3 s" in line
+    assert ("kept the finished model (preset tiny, 40 steps" in line) or ("replaced the finished model" in line), line
+    report = json.loads(model_paths(root, "model" if "replaced" in line else "candidate")[1].read_text())
+    assert report["status"] == "done" and report["resumed_at"] == [done] and done < report["steps"] < 100000
+    assert not resume_path(root).exists()
+    assert main(["--workspace", str(ws), "scene", "fit", "s", "--resume"]) == 2     # nothing left to resume
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("nsf: error: scene 's': no interrupted fit to resume") and "\n" not in err
+
+
+def job(ws: Path, *overrides: str):
+    return load_job(TINY_JOB, ws, ["scenes=[s]", "nerf.preset=tiny", *(f"nerf.{o}" for o in SMALL),
+                                   "nerf.fit.steps=40", *overrides])
+
+
+def test_a_job_resumes_its_presets_interrupted_fit_and_replaces_another_presets_model(tmp_path, capsys):
+    ws = tmp_path / "ws"
+    root = scene(ws / "scenes" / "s")
+    cut = fit_scene(root, tiny(), progress=False, stop=StopAfter(20))
+    prepare_scene(parse_entry("s"), ws, job(ws), device="cpu")        # its interrupted fit: resumed, not used
+    out = capsys.readouterr().out
+    assert f"nsf: scene 's' has an interrupted NeRF fit: resuming it (preset tiny, {cut['steps']} of 40 steps" in out
+    assert re.search(r"nsf: fitted scene 's' in [\d.]+ s; it uses that NeRF: preset tiny, 40 steps, held-out "
+                     r"[\d.]+ dB \(done\)", out), out
+    tiny_model = files(root)
+    assert finished(root)["resumed_at"] == [cut["steps"]]
+
+    prepare_scene(parse_entry("s"), ws, job(ws), device="cpu")        # a finished model of the job's preset
+    assert re.fullmatch(r"nsf: scene 's' uses its NeRF: preset tiny, 40 steps, held-out [\d.]+ dB \(done\)\n",
+                        capsys.readouterr().out)
+    assert files(root) == tiny_model
+
+    cpu = job(ws, "nerf.preset=cpu", "nerf.encoder.resolution=32", "nerf.fit.grow_from=0", "nerf.fit.steps=4")
+    prepare_scene(parse_entry("s"), ws, cpu, device="cpu")             # another preset's model: refitted
+    out = capsys.readouterr().out
+    assert ("nsf: scene 's' has a NeRF of preset tiny, not the job's: fitting it now (preset cpu, 4 steps); "
+            "the tiny model will be kept as nerf/previous.pt") in out
+    assert finished(root)["preset"] == "cpu" and finished(root)["outcome"] == "forced"
+    assert files(root, "previous") == tiny_model
+
+
+@pytest.mark.slow
+def test_ctrl_c_while_a_job_fits_a_nerf_keeps_the_steps(tmp_path):
+    ws = tmp_path / "ws"
+    sets = [a for o in ["scenes=[synth:s:room]", "synth.width=48", "synth.height=32", "synth.views=6",
+                        "nerf.preset=tiny", "nerf.fit.steps=100000", *(f"nerf.{o}" for o in SMALL)]
+            for a in ("--set", o)]
+    code, out, err = _interrupt(["run", str(TINY_JOB), "--local", "--workspace", str(ws), *sets], ROOT, "100000")
+    root = ws / "scenes" / "s"
+    assert code == 130, err[-2000:]
+    last = err.strip().splitlines()[-1]
+    assert re.fullmatch(rf"nsf: interrupted while fitting scene 's': kept its (\d+) of 100000 steps in "
+                        rf"{re.escape(str(model_paths(root, 'candidate')[0]))}; `nsf run` again or "
+                        rf"`nsf scene fit s --resume` continues the fit", last), err[-2000:]
+    steps = int(re.search(r"kept its (\d+)", last)[1])
+    assert steps >= 3 and interrupted(root)["steps"] == steps and finished(root) is None
+    assert torch.load(model_paths(root, "candidate")[0], weights_only=True)["steps"] == steps
+
+
+def test_a_fit_on_fewer_than_3_training_views_is_refused(tmp_path, capsys):
+    ws = tmp_path / "ws"
+    scene(ws / "scenes" / "few", views=3)                             # 1 held out (heldout_every 8), 2 to train on
+    argv = ["--workspace", str(ws), "scene", "fit", "few", "--preset", "tiny", "--steps", "4",
+            *(a for o in SMALL for a in ("--set", o)), "--device", "cpu"]
+    assert main(argv) == 2
+    assert capsys.readouterr().err == (
+        "nsf: error: scene 'few': 3 images, 1 held out (fit.heldout_every=8), 2 to train on; a NeRF needs at least 3 "
+        "training views: add images, or train on all of them with --set fit.heldout_every=0 (no held-out PSNR)\n")
+    assert not (ws / "scenes" / "few" / "nerf").exists()
+    assert main([*argv, "--set", "fit.heldout_every=0"]) == 0          # the fix the line names
+    assert finished(ws / "scenes" / "few")["train_views"] == 3
