@@ -2,6 +2,9 @@
 
 SIFT features, exhaustive matching (sequential matching above ``sequential_above`` images),
 incremental mapping with the principal point refined in bundle adjustment, largest model kept.
+Each stage is announced as it begins and ends with its counts (features, matched and verified
+pairs, registered images), and the mapping shows the images registered as they are: a large
+capture's SfM takes minutes (common.progress: a bar on a terminal, plain lines in a log).
 The whole capture shares one camera when all images have the same size. The result is a
 COLMAP model in the capture's (arbitrary) units; `factory.importers.scene_from_reconstruction`
 turns it into a normalized Scene (undistorting to PINHOLE when needed). Only registered images
@@ -14,8 +17,8 @@ from pathlib import Path
 
 import cv2
 import pycolmap
-from tqdm import tqdm
 
+from common.progress import Progress
 from factory.errors import FactoryError
 from factory.images import MIN_IMAGES, copy_images, scan_folder
 from factory.importers import colmap_logging, scene_from_reconstruction
@@ -61,6 +64,20 @@ def _extract(image_dir: Path, names: list[str], db: Path, model: str, config: Sf
                               extraction_options=extraction, device=pycolmap.Device.cpu)
 
 
+def _stage(title: str, total: int | None, unit: str) -> Progress:
+    """The progress of one SfM stage, announced as it begins."""
+    shown = Progress(f"SfM: {title}", total, unit)
+    shown.note(f"SfM: {title}" + (f" ({total} {unit}s)" if total else "") + " ...")
+    return shown
+
+
+def _database_counts(db: Path) -> dict[str, int]:
+    """What the stages wrote to the COLMAP database: keypoints, matched and verified image pairs."""
+    with pycolmap.Database.open(db) as d:
+        return {"keypoints": d.num_keypoints(), "matched": d.num_matched_image_pairs(),
+                "verified": d.num_verified_image_pairs()}
+
+
 def _match(db: Path, count: int, config: SfmConfig) -> None:
     matching = pycolmap.FeatureMatchingOptions()
     matching.num_threads = config.num_threads
@@ -72,7 +89,21 @@ def _match(db: Path, count: int, config: SfmConfig) -> None:
         pycolmap.match_exhaustive(db, matching_options=matching, device=pycolmap.Device.cpu)
 
 
-def _map(db: Path, image_dir: Path, sparse: Path, config: SfmConfig) -> dict:
+def _map(db: Path, image_dir: Path, sparse: Path, config: SfmConfig, shown: Progress) -> dict:
+    """Incremental mapping; `shown` counts the images of the model being built as they register
+    (COLMAP calls back after the initial pair and after each next image; a new model after a
+    failed one starts again from its own pair)."""
+    models = {"started": 0, "registered": 0}
+
+    def initial_pair() -> None:
+        models["started"] += 1
+        models["registered"] = 2
+        shown.update(at=2, **({"model": models["started"]} if models["started"] > 1 else {}))
+
+    def next_image() -> None:
+        models["registered"] += 1
+        shown.update(at=models["registered"])
+
     options = pycolmap.IncrementalPipelineOptions()
     options.ba_refine_principal_point = config.refine_principal_point
     options.min_model_size = MIN_IMAGES       # default 10 would drop small captures' models
@@ -81,7 +112,8 @@ def _map(db: Path, image_dir: Path, sparse: Path, config: SfmConfig) -> dict:
     options.mapper.random_seed = config.seed
     options.triangulation.random_seed = config.seed
     sparse.mkdir(parents=True, exist_ok=True)
-    return pycolmap.incremental_mapping(db, image_dir, sparse, options=options)
+    return pycolmap.incremental_mapping(db, image_dir, sparse, options=options, initial_image_pair_callback=initial_pair,
+                                        next_image_callback=next_image)
 
 
 def run_sfm(image_dir: Path, names: list[str], work_dir: Path, config: SfmConfig = SfmConfig(),
@@ -94,17 +126,20 @@ def run_sfm(image_dir: Path, names: list[str], work_dir: Path, config: SfmConfig
     if db.exists():
         db.unlink()
     pycolmap.set_random_seed(config.seed)
-    bar = tqdm(total=3, desc="SfM: features", unit="stage", disable=None)
+    n = len(names)
     with colmap_logging(config.verbose):
-        _extract(image_dir, names, db, model, config)
-        bar.update()
-        bar.set_description("SfM: matching")
-        _match(db, len(names), config)
-        bar.update()
-        bar.set_description("SfM: mapping")
-        models = _map(db, image_dir, work_dir / "sparse", config)
-        bar.update()
-    bar.close()
+        with _stage("features", n, "image") as shown:
+            _extract(image_dir, names, db, model, config)
+            shown.update(n, keypoints=_database_counts(db)["keypoints"])
+        with _stage("matching", None if n > config.sequential_above else n * (n - 1) // 2, "pair") as shown:
+            _match(db, n, config)
+            counts = _database_counts(db)
+            shown.update(at=counts["matched"], verified=counts["verified"])
+        with _stage("mapping", n, "image") as shown:
+            models = _map(db, image_dir, work_dir / "sparse", config, shown)
+            if models:
+                shown.update(at=max(r.num_reg_images() for r in models.values()),
+                             **({"models": len(models)} if len(models) > 1 else {}))
     if not models:
         raise FactoryError(f"{source or image_dir}: COLMAP could not register any of the {len(names)} images "
                            f"(too little texture or overlap between views?); retake the capture "

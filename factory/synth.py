@@ -391,9 +391,10 @@ def make_scene(root: str | Path, name: str, layout: str = "room", n_views: int |
     (tmp / "images").mkdir(parents=True)
     (tmp / "depth").mkdir()
     import cv2
-    from tqdm import tqdm
+
+    from common.progress import Progress
     frames, zmin, zmax = [], np.inf, 0.0
-    for i in tqdm(range(n_views), desc=f"synth {name}", unit="view", disable=not progress):
+    for i in Progress(f"synth {name}", n_views, "view", enabled=progress).iterate(range(n_views)):
         rgb, depth = render_view(desc, K, poses[i], height, width)
         img = np.round(rgb * 255).astype(np.uint8)
         cv2.imwrite(str(tmp / "images" / f"{i:04d}.png"), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))

@@ -24,9 +24,9 @@ import torch
 import torch.nn.functional as F
 from rich import box
 from rich.table import Table
-from tqdm import tqdm
 
 from common.device import resolve_device
+from common.progress import Progress
 from learner.datasets import StereoSample
 from learner.errors import LearnerError
 from learner.metrics import image_metrics, match_size, mean_metrics
@@ -106,7 +106,7 @@ def evaluate(predict_fn: PredictFn, samples: Iterable[StereoSample], threshold: 
         raise LearnerError(f"dataset {name or '?'} has no images to evaluate")
     predict_fn = at_scale(predict_fn, scale)
     per_image, seconds = [], 0.0
-    for sample in tqdm(samples, desc=f"eval {method}", unit="img", disable=not progress):
+    for sample in Progress(f"eval {method}", len(samples), "img", enabled=progress).iterate(samples):
         start = time.perf_counter()
         pred = predict_fn(sample.left, sample.right, sample.ndisp)
         seconds += time.perf_counter() - start
@@ -210,5 +210,6 @@ def make_predictor(model_path: str | Path | None = None, method: str | None = No
     device = resolve_device(device)
     model, _ = load_checkpoint(model_path, device=device)
     steps = iters if iters is not None else model.config.test_iters
-    label = f"{Path(model_path).stem} ({model.preset or 'custom'}, {steps} iters)"
+    from learner.checkpoints import checkpoint_label
+    label = f"{checkpoint_label(model_path)} ({model.preset or 'custom'}, {steps} iters)"
     return model_predictor(model, iters=steps, device=device), label

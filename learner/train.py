@@ -389,14 +389,15 @@ class Learner:
     def run(self, progress: bool = False) -> dict[str, float]:
         """Step until config.steps or the time budget is spent (then with a checkpoint of the
         last step); -> the last step's figures ({} when already done)."""
-        from tqdm import tqdm
+        from common.progress import Progress
         figures: dict[str, float] = {}
-        with tqdm(total=self.config.steps, initial=self.steps_done, desc="train", unit="step",
-                  disable=not progress) as bar:
+        # against the budget that decides: the steps, or the seconds of training (not wall time)
+        with Progress("train", self.config.steps, "step", initial=self.steps_done, seconds=self.budget_seconds,
+                      spent=self.trained_seconds, enabled=progress) as bar:
             while self.steps_done < self.config.steps and not self.budget_spent():
                 figures = self.step()
-                bar.update(1)
-                bar.set_postfix(loss=f"{figures['loss']:.3f}", wait=f"{figures['data_wait_s']:.2f}s")
+                bar.update(spent=self.trained_seconds, loss=f"{figures['loss']:.3f}",
+                           wait=f"{figures['data_wait_s']:.2f}s")
         if self.budget_spent():
             self.ensure_checkpoint()
         self.writer.flush()

@@ -1,5 +1,7 @@
 """Live statistics of a running job: `nsf stats --address ADDR [--json | --watch]`, and
-`nsf stats PATH --watch` (the store on disk, re-read every interval).
+`nsf stats PATH --watch` (the store on disk, re-read every interval). Where stdout is not a
+terminal (a log file, a pipe) --watch prints one plain, flushed snapshot line per interval
+instead of the live tables, which rich would only draw when the watch ends.
 
 The dict is JobHub.job_stats(): the buffer's stats() plus "workers" (alive, pending, restarts,
 failed, per_worker (a pending worker with "waiting": what it waits for), per_scene) and "learner"
@@ -8,12 +10,14 @@ failed, per_worker (a pending worker with "waiting": what it waits for), per_sce
 from __future__ import annotations
 
 import json
+import sys
 import time
 
 from rich.console import Console, Group
 from rich.live import Live
 from rich.table import Table
 
+from common.progress import is_terminal
 from nsf import stats_view
 
 
@@ -59,13 +63,21 @@ def view(stats: dict) -> Group:
     return Group(*parts)
 
 
+def snapshot_line(stats: dict) -> str:
+    """One plain line of a stats dict, stamped with the local time: the job's progress line
+    (learner | buffer | workers) when it comes from a running job, else the buffer's."""
+    from nsf.job.common import buffer_line, status_line
+    return f"{time.strftime('%H:%M:%S')} " + (status_line(stats) if "workers" in stats else buffer_line(stats))
+
+
 def add_arguments(parser) -> None:
     """The live flags of `nsf stats`."""
     parser.add_argument("--address", help="Ray address of a running job (default without PATH: $RAY_ADDRESS, "
                                           "else the cluster on this machine)")
     parser.add_argument("--namespace", default="nsf", help="Ray namespace of the job (default nsf)")
     parser.add_argument("--watch", action="store_true", help="a live view, refreshed every --interval seconds "
-                                                             "(with --json: one JSON line per interval)")
+                                                             "(with --json: one JSON line per interval; "
+                                                             "to a file or pipe: one plain line per interval)")
     parser.add_argument("--interval", type=float, default=2.0, help="seconds between refreshes (default 2)")
 
 
@@ -94,9 +106,10 @@ the store at PATH."""
             stats_view.plot(stats, args.plot)
         return 0
     try:
-        if args.json:  # one JSON line per interval
+        if args.json or not is_terminal(sys.stdout):  # one JSON or plain line per interval
             while True:
-                print(json.dumps(fetch()), flush=True)
+                stats = fetch()
+                print(json.dumps(stats) if args.json else snapshot_line(stats), flush=True)
                 time.sleep(args.interval)
         with Live(view(fetch()), console=Console(), refresh_per_second=4) as live:
             while True:

@@ -22,8 +22,10 @@ def _add(capsys, ws, *argv) -> tuple[int, str, str]:
 def _one_line_error(capsys, ws, *argv) -> str:
     code, _, err = _add(capsys, ws, *argv)
     assert code == 2
-    lines = err.strip().splitlines()
+    # the SfM stages' progress lines (factory/capture.py) come first; then one error line, the last
+    lines = [line for line in err.strip().splitlines() if not line.startswith("SfM: ")]
     assert len(lines) == 1 and lines[0].startswith("nsf: error: ") and "Traceback" not in err, err
+    assert err.strip().splitlines()[-1] == lines[0], err
     return lines[0]
 
 
@@ -139,3 +141,35 @@ def test_image_folder_with_corrupt_non_image_and_unregistrable_files(tmp_path, c
     table = capsys.readouterr().out.splitlines()
     assert table[0].split()[:2] == ["scene", "images"] and table[1].split()[:2] == ["fountain", "4"]
     assert "4/5" in table[1] and table[1].split()[-2:] == ["no", "-"]
+
+
+def test_a_folder_of_mixed_sizes_reports_each_size_and_what_was_done(tmp_path, capsys):
+    """SfM gives each image its own camera when sizes differ, and undistortion then crops each
+    camera's images to a size of its own: the summary line counts the photos of each size as
+    posed (WIDTHxHEIGHT) and says what became of them, instead of naming the first image's size."""
+    fountain = require_data("scenes", "fountain-P11", "images")
+    photos = tmp_path / "photos"
+    photos.mkdir()
+    for k, p in enumerate(sorted(fountain.glob("*.jpg"))[3:8]):
+        image = cv2.imread(str(p))
+        if k % 2:                                                  # two of the five at 3/4 size
+            image = cv2.resize(image, (image.shape[1] * 3 // 4, image.shape[0] * 3 // 4), interpolation=cv2.INTER_AREA)
+        cv2.imwrite(str(photos / p.name), image, [cv2.IMWRITE_JPEG_QUALITY, 95])
+    (bh, bw), (sh, sw) = (cv2.imread(str(photos / name)).shape[:2] for name in ("0003.jpg", "0004.jpg"))
+    ws = tmp_path / "ws"
+    code, out, err = _add(capsys, ws, photos, "--name", "mixed", "--downscale", 2)
+    assert code == 0, err
+    assert (f"5 images of 2 sizes (3 at {bw // 2}x{bh // 2}, 2 at {sw // 2}x{sh // 2}; SfM: one camera per image; "
+            f"undistorted to ") in out
+    scene = json.loads((ws / "scenes" / "mixed" / "scene.json").read_text())
+    assert scene["sfm"]["registered"] == 5
+    assert scene["sfm"]["posed_sizes"] == [{"width": bw // 2, "height": bh // 2, "images": 3},
+                                           {"width": sw // 2, "height": sh // 2, "images": 2}]
+    stored = sorted({(f["width"], f["height"]) for f in scene["frames"]}, key=lambda wh: wh[0] * wh[1])
+    for f in scene["frames"]:                                      # the stored files have those sizes
+        h, w = cv2.imread(str(ws / "scenes" / "mixed" / f["file"])).shape[:2]
+        assert (w, h) == (f["width"], f["height"]) and w <= bw // 2 and h <= bh // 2
+    undistorted = (f"{len(stored)} sizes: from {stored[0][0]}x{stored[0][1]} to {stored[-1][0]}x{stored[-1][1]}"
+                   if len(stored) > 4 else f"{len(stored)} sizes")
+    assert f"; undistorted to {undistorted}" in out
+    assert "each image fitted and rendered at its own size and intrinsics), registered 5/5" in out

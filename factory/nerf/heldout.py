@@ -48,7 +48,7 @@ def heldout_psnr(model, views: RayBatches, ids: list[int], seconds: float | None
     """PSNR of `model` on the held-out `views` (the images of scene frames `ids`) in at most
     about `seconds` (None: all pixels, however long). `stop` (an Event, optional) ends it
     early between chunks of rays."""
-    from tqdm import tqdm
+    from common.progress import Progress
     start = time.monotonic()
     dev = views.pixels.device
     gen = torch.Generator(device=dev).manual_seed(seed)
@@ -84,7 +84,7 @@ def heldout_psnr(model, views: RayBatches, ids: list[int], seconds: float | None
         else:
             order = torch.randperm(views.total, device=dev, generator=gen)
         seconds_planned = round(took + (planned - count) / rate, 3)
-    bar = tqdm(total=planned, initial=count, desc="held-out PSNR", unit="px", unit_scale=True, disable=not progress)
+    bar = Progress("held-out PSNR", planned, "px", initial=count, scale=True, enabled=progress)
     stopped = None
     while count < planned:
         if stop is not None and stop.is_set():
@@ -104,8 +104,7 @@ def heldout_psnr(model, views: RayBatches, ids: list[int], seconds: float | None
             planned = min(views.total, count + fitting)
             if planned > count:                                        # the plan: within the time given
                 seconds_planned = round(now - start + (planned - count) * (now - began) / n, 3)
-            bar.total = planned
-        bar.update(n)
+        bar.update(n, total=planned)
     bar.close()
     model.train(was_training)
     representative = count and (seconds is not None or count == views.total)

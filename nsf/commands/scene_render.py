@@ -100,8 +100,9 @@ def _existing_rows(index: Path) -> int:
 
 
 def run(args) -> int:
-    from tqdm import tqdm
-
+    from nsf.outputs import check_output
+    check_output(args.out, "--out", folder=True)
+    from common.progress import Progress
     from factory.triplets import TripletConfig
     from factory.worker import SceneWorker
     from nsf.config import load, resolve_preset
@@ -121,12 +122,12 @@ def run(args) -> int:
         writer = csv.writer(f)
         if start == 0:
             writer.writerow(INDEX_COLUMNS)
-        bar = tqdm(range(start, start + args.count), desc=f"render {args.name}", unit="triplet")
-        for number in bar:
+        bar = Progress(f"render {args.name}", args.count, "triplet")
+        for number in bar.iterate(range(start, start + args.count)):
             writer.writerow(write_triplet(out, number, worker.next_triplet(), config))
             f.flush()
             if worker.rejected:
-                bar.set_postfix(rejected=sum(worker.rejected.values()))
+                bar.set(rejected=sum(worker.rejected.values()))
     stats = worker.stats()
     rejected = ", ".join(f"{k} {v}" for k, v in sorted(stats["rejected"].items())) or "none"
     print(f"{args.count} triplets of {args.name} in {out} ({stats['seconds_per_triplet']:.2f} s each; "
