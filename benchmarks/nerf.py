@@ -12,7 +12,8 @@
 --real instead fits each of the six real captures of ../shared/data/scenes (or --scenes) for a
 wall budget: the capture added as `nsf scene add` adds it (factory.scene_import; the Strecha
 scenes from their ground-truth cameras.json), the cpu preset with fit.max_seconds = --budget, then
-per scene the capture kind and space, fit seconds and steps, the held-out PSNR (every 8th view),
+per scene the capture kind and space, fit seconds and steps, the PSNR of the last logged training
+batch, the held-out PSNR (every 8th view),
 triplets/s at 256x512 from ONE gated triplet (configs/job-real.yaml's triplet settings with
 the disparity range scaled to the width and the photometric check off, so that its warp ratio
 is measured, not filtered; rejected renders included: a rough figure) and the warp
@@ -25,11 +26,14 @@ job's renders that become labels;
 --workspace DIR keeps the added and fitted scenes in DIR/scenes (else a temporary folder), where
 `nsf run configs/job-real.yaml --workspace DIR` finds them fitted;
 --jobs N fits N scenes at a time, each in a child process, and still prints one JSON line (the
-six captures at 20 minutes take an hour with --jobs 2 on 2 cores instead of two).
+six captures at 20 minutes take an hour with --jobs 2 on 2 cores instead of two);
+--views N fits each capture on N of its training views only (evenly spaced among those the whole
+capture trains on), held out against the views the whole capture holds out (as many of them as
+the smaller scene's every-8th split holds out): a few-view capture with the same held-out photos.
 
 Usage: python benchmarks/nerf.py [--device cpu|cuda] [--steps N] [--quick]
        python benchmarks/nerf.py --real [--budget SECONDS] [--scenes a,b] [--sheets DIR] [--set KEY=VALUE]
-                                    [--labels N] [--workspace DIR] [--jobs N]
+                                    [--labels N] [--workspace DIR] [--jobs N] [--views N]
 """
 from __future__ import annotations
 
@@ -59,6 +63,7 @@ from factory.nerf import NerfConfig, fit_scene, load_nerf  # noqa: E402
 from factory.consistency import warp_ratio  # noqa: E402
 from factory.errors import FactoryError  # noqa: E402
 from factory.nerf.render import image_rays, march_rays, render_rays  # noqa: E402
+from factory.nerf.views import split_views  # noqa: E402
 from factory.scene import Scene  # noqa: E402
 from factory.scene_import import add_scene  # noqa: E402
 from factory.space_model import SECTION  # noqa: E402
@@ -128,6 +133,30 @@ def add_real(name: str, work: Path) -> tuple[Path | None, dict]:
     start = time.perf_counter()
     added = add_scene(src, work / "scenes", name)
     return added.root, {"source": added.kind, "add_seconds": round(time.perf_counter() - start, 2)}
+
+
+def subsample_views(root: Path, views: int, heldout_every: int) -> dict:
+    """Keep `views` of the scene's training views (evenly spaced among split_views' training
+    views) and its held-out views, reordered so that split_views of the smaller scene holds out
+    exactly those (as many as its split has places for) -> {"views", "heldout_source_names"}.
+    Rewrites the scene's scene.json; its images stay."""
+    scene = Scene.load(root)
+    train, held = split_views(len(scene.frames), heldout_every)
+    if not 1 <= views <= len(train):
+        raise FactoryError(f"--views {views}: {root.name} trains on {len(train)} views; give 1 to {len(train)}")
+    keep = [train[round(k)] for k in np.linspace(0, len(train) - 1, views)]
+    order = []
+    while keep:
+        if heldout_every and len(order) % heldout_every == 0:     # a place split_views holds out
+            if not held:
+                raise FactoryError(f"--views {views}: {root.name} holds out too few views for {views} training views")
+            order.append(held.pop(0))
+        else:
+            order.append(keep.pop(0))
+    scene.frames = [scene.frames[i] for i in order]
+    scene.save()
+    kept_held = split_views(len(scene.frames), heldout_every)[1]
+    return {"views": views, "heldout_source_names": [scene.frames[i].source_name for i in kept_held]}
 
 
 def real_scene(kind: str, work: Path, steps: int, device: str) -> dict:
@@ -218,23 +247,28 @@ def contact_sheet(name: str, records: list[dict], folder: Path) -> dict:
 
 
 def budget_scene(name: str, work: Path, budget: float, device: str, sheets: Path | None,
-                 overrides: list[str], labels: int = 0) -> dict:
-    """Add, fit for `budget` wall seconds (cpu preset + overrides, fit.max_seconds), time one 256x512
-    triplet, optionally draw a sheet of 4 small triplets and count `labels` renders at the real
-    job's settings -> the scene's figures."""
+                 overrides: list[str], labels: int = 0, views: int = 0) -> dict:
+    """Add (and with `views` subsample: subsample_views), fit for `budget` wall seconds (cpu preset
+    + overrides, fit.max_seconds), time one 256x512 triplet, optionally draw a sheet of 4 small
+    triplets and count `labels` renders at the real job's settings -> the scene's figures."""
     print(f"nerf.py: {name}: adding", file=sys.stderr, flush=True)
     root, out = add_real(name, work)
     if root is None:
         return out
+    config = preset("cpu", [*overrides, f"fit.max_seconds={budget}"])
+    if views:
+        out["subsampled"] = subsample_views(root, views, config.fit.heldout_every)
     print(f"nerf.py: {name}: fitting for {budget:g} s", file=sys.stderr, flush=True)
-    report = fit_scene(root, preset("cpu", [*overrides, f"fit.max_seconds={budget}"]), progress=False, device=device)
+    report = fit_scene(root, config, progress=False, device=device)
     space = report["space"]
     held = report["heldout"] or {}
     out.update(capture_kind=space["kind"], view_spread_deg=space.get("view_spread_deg"),
                space={key: space[key] for key in SECTION},
                views=report["train_views"] + len(report["heldout_views"]), fit_status=report["status"],
                fit_wall_seconds=report["wall_seconds"], fit_seconds=report["seconds"], steps=report["steps"],
-               target_steps=report["target_steps"], heldout_psnr=report["heldout_psnr"],
+               target_steps=report["target_steps"],
+               train_psnr=report["psnr_curve"][-1]["train_psnr"] if report["psnr_curve"] else None,
+               heldout_psnr=report["heldout_psnr"],
                heldout_psnr_exposure_matched=held.get("psnr_exposure_matched"),
                heldout_views=len(report["heldout_views"]), heldout_pixels_evaluated=held.get("pixels_evaluated"),
                heldout_pixels_total=held.get("pixels_total"))
@@ -258,7 +292,8 @@ def real_budget(args) -> dict:
     """The --real mode's JSON figures."""
     result = {"benchmark": "nerf", "mode": "real", "device": args.device, "torch_threads": torch.get_num_threads(),
               "machine": {"cpu": platform.processor() or platform.machine(), "cores": os.cpu_count()},
-              "budget_s": args.budget, "preset": "cpu", "overrides": args.set, "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+              "budget_s": args.budget, "preset": "cpu", "overrides": args.set, "views": args.views or None,
+              "started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
               "load_before": [round(x, 2) for x in os.getloadavg()], "scenes": {}}
     sheets = Path(args.sheets) if args.sheets else None
     start = time.perf_counter()
@@ -269,7 +304,8 @@ def real_budget(args) -> dict:
         with tempfile.TemporaryDirectory() as tmp:
             work = Path(args.workspace) if args.workspace else Path(tmp)
             for name in args.scenes:
-                result["scenes"][name] = budget_scene(name, work, args.budget, args.device, sheets, args.set, args.labels)
+                result["scenes"][name] = budget_scene(name, work, args.budget, args.device, sheets, args.set, args.labels,
+                                                     args.views)
                 print(f"nerf.py: {name}: {json.dumps(result['scenes'][name])}", file=sys.stderr, flush=True)
     result["wall_seconds"] = round(time.perf_counter() - start, 1)
     result["load_after"] = [round(x, 2) for x in os.getloadavg()]
@@ -280,7 +316,8 @@ def scenes_in_parallel(args) -> dict:
     """--jobs N: each scene by a child `nerf.py --real --scenes NAME` (the same settings, its
     own process and thread settings from the environment; its stderr passes through), N at a
     time, in the order given -> {scene: its figures}; {"error"} for a child that failed."""
-    common = ["--real", "--budget", str(args.budget), "--device", args.device, "--labels", str(args.labels)]
+    common = ["--real", "--budget", str(args.budget), "--device", args.device, "--labels", str(args.labels),
+              "--views", str(args.views)]
     common += [f"--set={kv}" for kv in args.set]
     common += ["--sheets", args.sheets] if args.sheets else []
     common += ["--workspace", args.workspace] if args.workspace else []
@@ -337,6 +374,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--workspace", default=None, help="--real: keep the fitted scenes in DIR/scenes")
     ap.add_argument("--jobs", type=int, default=1, metavar="N",
                     help="--real: fit N scenes at a time, each in its own process (give each one thread: OMP_NUM_THREADS=1)")
+    ap.add_argument("--views", type=int, default=0, metavar="N",
+                    help="--real: fit on N of each capture's training views (its held-out views kept); 0: all")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="--real: change the cpu preset (repeatable), e.g. --set encoder.resolution=256")
     args = ap.parse_args(argv)
@@ -346,6 +385,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         ap.error(f"--scenes {','.join(unknown)}: use some of {','.join(REAL_SCENES)}")
     if args.labels < 0:
         ap.error(f"--labels {args.labels}: give a number of renders, 0 or more")
+    if args.views < 0:
+        ap.error(f"--views {args.views}: give a number of training views, 1 or more (0: all)")
     if args.jobs < 1:
         ap.error(f"--jobs {args.jobs}: give a number of processes, 1 or more")
     if args.budget <= 0:

@@ -28,7 +28,7 @@ import pycolmap
 
 from factory.errors import FactoryError
 from factory.images import IMAGE_SUFFIXES, downscale_image, evenly_spaced, read_image, store_image
-from factory.scene import Frame, Scene, normalize
+from factory.scene import Frame, Scene, normalize, size_counts
 from factory.triangulate import triangulate_views
 
 PINHOLE_MODELS = ("PINHOLE", "SIMPLE_PINHOLE")
@@ -118,8 +118,12 @@ def find_model_images(model_dir: Path) -> Path | None:
 
 
 def sfm_summary(rec: pycolmap.Reconstruction, total: int) -> dict:
+    """scene.json's ``sfm`` record of a COLMAP model (factory.scene): registered of total images,
+    the mean reprojection error and the registered images' sizes as posed."""
+    posed = size_counts([(im.camera.height, im.camera.width) for im in rec.images.values() if im.has_pose])
     return {"registered": int(rec.num_reg_images()), "total": int(total),
-            "reprojection_error_px": float(rec.compute_mean_reprojection_error())}
+            "reprojection_error_px": float(rec.compute_mean_reprojection_error()),
+            "posed_sizes": [{"width": int(w), "height": int(h), "images": n} for (h, w), n in posed]}
 
 
 def undistort_model(rec: pycolmap.Reconstruction, image_dir: Path, work_dir: Path) -> tuple[pycolmap.Reconstruction, Path]:

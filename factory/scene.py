@@ -7,14 +7,17 @@ scene.json (version 1), which every stage reads::
                  "K": 3x3, "cam_from_world": 3x4}],
      "near": float, "far": float,
      "to_source": {"scale": float, "rotation": 3x3, "translation": [3]},
-     "sfm": {"registered": int, "total": int, "reprojection_error_px": float} | null}
+     "sfm": {"registered": int, "total": int, "reprojection_error_px": float,
+             "posed_sizes": [{"width", "height", "images"}]} | null}
 
 Conventions: OpenCV/COLMAP cameras (x right, y down, z forward), ``x_cam = R x_world + t``,
 pixel centres at ``u + 0.5``; K in pixels of the stored image. World coordinates are
 *normalized scene units*: the scene is centred on what the cameras look at and scaled so the
 cameras and the scene content fit in the unit sphere. ``to_source`` maps a normalized point
 back to the source frame: ``x_source = scale * rotation @ x + translation``. ``near``/``far``
-are z-depth bounds in normalized units.
+are z-depth bounds in normalized units. ``sfm.posed_sizes`` counts the registered images by the
+size their COLMAP camera has (before undistortion, which crops each camera's images to its own
+size; absent in scenes added before it was recorded).
 """
 from __future__ import annotations
 
@@ -121,9 +124,24 @@ class Scene:
         return np.stack([f.cam_from_world for f in self.frames])
 
     @property
+    def sizes(self) -> list[tuple[tuple[int, int], int]]:
+        """size_counts of the frames: one entry when every image has the same size. Frames of
+        different sizes each keep their own size and K through fitting and rendering."""
+        return size_counts([(f.height, f.width) for f in self.frames])
+
+    @property
     def intrinsics(self) -> np.ndarray:
         """[N,3,3] K of all frames."""
         return np.stack([f.K for f in self.frames])
+
+
+def size_counts(sizes: list[tuple[int, int]]) -> list[tuple[tuple[int, int], int]]:
+    """Image sizes (height, width) -> [((height, width), how many)], most common first, then the
+    larger."""
+    counts: dict[tuple[int, int], int] = {}
+    for size in sizes:
+        counts[tuple(size)] = counts.get(tuple(size), 0) + 1
+    return sorted(counts.items(), key=lambda item: (-item[1], -item[0][0] * item[0][1], item[0]))
 
 
 def _plain(obj):

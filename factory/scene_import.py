@@ -20,6 +20,19 @@ from factory.scene import Scene
 from factory.video import VIDEO_SUFFIXES
 
 VIDEO_FRAMES = 100                      # frames kept from a video when max_images is not given
+ADVISED_IMAGES = 30     # fewer posed images than this (the README's advice: 30-150) earn a warning
+
+
+def few_images_warning(scene: Scene, kind: str | None) -> list[str]:
+    """[the warning] when a capture posed fewer than ADVISED_IMAGES images, else []. A NeRF of a
+    few views fits those views far better than the viewpoints between them, where its triplets
+    are rendered (the held-out PSNR of `nsf scene fit` shows the gap). Not for a scene given as
+    procedural: a synthetic room whose views cover it by construction."""
+    n = len(scene.frames)
+    if n >= ADVISED_IMAGES or kind == "procedural":
+        return []
+    return [f"{n} posed images, fewer than the {ADVISED_IMAGES}-150 advised: a NeRF of few views renders new "
+            f"viewpoints poorly (see the held-out PSNR of `nsf scene fit`); add overlapping photos"]
 
 
 @dataclass(frozen=True)
@@ -152,4 +165,6 @@ def add_scene(source: str | Path, scenes_dir: str | Path, name: str,
     finally:
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
-    return AddedScene(scene=Scene.load(target), root=target, kind=kind, warnings=tuple(warnings))
+    scene = Scene.load(target)
+    return AddedScene(scene=scene, root=target, kind=kind,
+                      warnings=(*warnings, *few_images_warning(scene, options.kind)))

@@ -43,6 +43,9 @@ little in brightness (means 127-136 levels, against castle-P30's 83-114), and it
 measured there. Procedural rooms are closed: no contraction, a slightly larger cube, 128
 cells from the start (256 cost a third of the steps and bought nothing; growing to 128 lost 0.5 dB), and a
 random background colour while fitting so that every surface becomes opaque.
+The view count does not change the space model: at 8 training views a depth weight of 0.5
+instead of 0.1 helped one of three Strecha captures (castle-P19) and cost another (fountain-P11),
+so few-view captures keep their kind's settings ("Few-view captures" in the figures).
 Figures: benchmarks/README.md.
 """
 from __future__ import annotations

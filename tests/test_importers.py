@@ -102,6 +102,7 @@ def test_colmap_model_import_keeps_the_model_poses(fox_sfm, tmp_path):
     scene = import_colmap(project, tmp_path / "scene", "fox", tmp_path / "w")
     assert [f.source_name for f in scene.frames] == [f.source_name for f in sfm.frames]
     assert np.allclose(scene.poses, sfm.poses, atol=1e-6)
+    assert scene.sfm.pop("posed_sizes") == sfm.sfm.pop("posed_sizes")             # a list: approx takes flat dicts
     assert scene.sfm == pytest.approx(sfm.sfm) and scene.near == pytest.approx(sfm.near)
 
 
@@ -112,7 +113,8 @@ def test_add_scene_detects_the_kind_and_replaces_only_on_success(tmp_path):
     fern = require_data("scenes", "fern")
     scenes = tmp_path / "scenes"
     added = add_scene(fern, scenes, "fern", ImportOptions(max_images=3))
-    assert added.kind == "llff" and added.root == scenes / "fern" and added.warnings == ()
+    assert added.kind == "llff" and added.root == scenes / "fern"
+    assert [w.split(",")[0] for w in added.warnings] == ["3 posed images"]      # fewer than the README advises
     assert len(added.scene.frames) == 3 and added.scene.root == added.root
     assert Scene.load(scenes / "fern").frames[0].file == added.scene.frames[0].file
     before = (scenes / "fern" / "scene.json").read_bytes()
