@@ -19,6 +19,8 @@ need no checks of their own for single values. Checks across fields stay in ``__
 from __future__ import annotations
 
 import dataclasses
+import difflib
+import math
 import re
 import types
 import typing
@@ -133,6 +135,8 @@ def _convert(tp: Any, value: Any, where: str, origin: _Origin) -> Any:
     kind, args = typing.get_origin(tp), typing.get_args(tp)
     if tp is Any:
         return value
+    if isinstance(value, float) and not math.isfinite(value):   # 1e400 reads as inf; no key takes inf or nan
+        raise origin.error(where, f"not finite (read as {value!r}); give a finite number")
     if kind in (typing.Union, types.UnionType):
         if value is None and type(None) in args:
             return None
@@ -188,6 +192,13 @@ def _convert(tp: Any, value: Any, where: str, origin: _Origin) -> Any:
     return value
 
 
+def did_you_mean(name: str, known) -> str:
+    """``"; did you mean 'steps'?"`` naming the known name closest to a mistyped one (difflib's
+    ratio >= 0.6), else ''; the end of an error message."""
+    close = difflib.get_close_matches(str(name), sorted(known), n=1, cutoff=0.6)
+    return f"; did you mean {close[0]!r}?" if close else ""
+
+
 def from_dict(cls: type[T], data: dict, *, source: str = "<config>", prefix: str = "",
               overrides: list[Override] | None = None, stored: bool = False) -> T:
     """Build dataclass `cls` from `data`; nested dataclass fields take nested mappings.
@@ -215,8 +226,7 @@ def _from_dict(cls: type[T], data: dict, origin: _Origin, prefix: str = "") -> T
         if key not in fields:
             if key in getattr(cls, "RENAMED", {}):  # a class's old key -> its new name
                 raise origin.error(where, f"renamed to {prefix}{cls.RENAMED[key]}: use that name")
-            known = ", ".join(sorted(fields))
-            raise origin.error(where, f"unknown key (known: {known})")
+            raise origin.error(where, f"unknown key (known: {', '.join(sorted(fields))}){did_you_mean(key, fields)}")
         kwargs[key] = _convert(hints[key], value, where, origin)
         if "range" in fields[key].metadata:
             _check_range(kwargs[key], fields[key].metadata["range"], where, origin)

@@ -18,6 +18,16 @@ def checkpoint_name(step: int) -> str:
     return f"step_{step:07d}.pt"
 
 
+def checkpoint_label(path: str | Path) -> str:
+    """How tables name a checkpoint: ``RUN step N`` for a run's ``RUN/checkpoints/step_NNNNNNN.pt``
+    (the run name is what a user typed and recognises, the file name is the same in every run),
+    else the file's stem (a shipped model's name, a file of the user's)."""
+    path = Path(path)
+    if path.parent.name == "checkpoints" and path.match(CHECKPOINT_GLOB) and path.stem[5:].isdigit():
+        return f"{path.parent.parent.name} step {int(path.stem[5:])}"
+    return path.stem
+
+
 def checkpoint_files(folder: str | Path) -> list[Path]:
     """The checkpoints in `folder`, oldest step first ([] when the folder is missing)."""
     return sorted(Path(folder).glob(CHECKPOINT_GLOB))

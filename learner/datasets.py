@@ -383,14 +383,17 @@ PATHLESS = {"motorcycle"}
 
 
 def open_dataset(spec: str, res: str = "H") -> list[StereoSample]:
-    """Read every sample of ``KIND:PATH`` (``motorcycle`` takes no path); ``res`` in F/H/Q."""
-    kind, _, path = spec.partition(":")
+    """Read every sample of ``KIND:PATH`` (``motorcycle`` takes no path and refuses one); ``res`` in F/H/Q."""
+    kind, sep, path = spec.partition(":")
     if kind not in READERS:
         raise LearnerError(f"unknown dataset kind {kind!r} in {spec!r}; use one of "
                            f"{', '.join(sorted(READERS))} as KIND:PATH")
     if res not in ("F", "H", "Q"):
         raise LearnerError(f"unknown resolution {res!r}; use F, H or Q")
     folder = Path(path).expanduser()
+    if kind in PATHLESS and sep:
+        raise LearnerError(f"dataset {kind} takes no path (it is built in), got {spec!r}: write {kind}, or "
+                           f"middlebury:DIR for a copy of the pair in a folder of your own")
     if kind not in PATHLESS:
         if not path:
             raise LearnerError(f"dataset path missing in {spec!r}: write {kind}:PATH")

@@ -8,21 +8,32 @@ ONNX uses torch.onnx's TorchScript-based exporter (``dynamo=False``; the dynamo 
 the onnxscript package, which this project does not depend on) at opset 17. The correlation
 lookup uses gather + linear interpolation (no grid_sample), so nothing needs a custom op.
 Verification runs the exported file (onnxruntime, or torch.jit.load) and PyTorch on one random
-pair; the two must agree within ``TOLERANCE_PX`` (float32 round-off accumulated over iterations).
+pair and compares the disparities pixel by pixel. The two are not bit-identical: float32
+round-off differs between the runtimes, and the GRU iterations and the correlation lookup's
+``floor`` amplify it on a noise pair. The tolerance is set against the metrics the output is
+used for, whose finest threshold is bad-1's 1 px: the largest difference anywhere must stay
+within ``TOLERANCE_PX`` (a tenth of bad-1), and the 99th percentile within ``TOLERANCE_P99_PX``
+(a hundredth), so an isolated round-off outlier passes but an export off over a whole region
+(a wrong op, a mis-traced branch: differences of pixels) is refused. The file is written under
+a temporary name beside ``out`` and renamed to ``out`` only once it passes; a refused export is
+deleted, never left at ``out``.
 """
 from __future__ import annotations
 
+import os
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import torch
 from torch import nn
 
 from learner.errors import LearnerError
 
 FORMATS = ("onnx", "torchscript")
-TOLERANCE_PX = 1e-3
+TOLERANCE_PX = 0.1         # largest |exported - PyTorch| anywhere, px: a tenth of bad-1's 1 px
+TOLERANCE_P99_PX = 0.01    # 99th percentile of |exported - PyTorch|, px: a hundredth of bad-1's 1 px
 ONNX_OPSET = 17
 
 
@@ -33,7 +44,8 @@ class ExportReport:
     height: int
     width: int
     iters: int
-    max_abs_diff: float  # pixels, exported file vs PyTorch on a random pair
+    max_abs_diff: float  # pixels, largest |exported file - PyTorch| on a random pair
+    p99_abs_diff: float  # pixels, its 99th percentile over the pixels
 
 
 class FinalDisparity(nn.Module):
@@ -67,9 +79,9 @@ def export_model(model: nn.Module, fmt: str, out: str | Path, height: int, width
                  iters: int | None = None, seed: int = 0) -> ExportReport:
     """Write ``model`` as ``fmt`` to ``out`` for [1,3,height,width] inputs and verify it.
 
-    The model is moved to the CPU in eval mode; ``iters`` defaults to its test iterations.
-    Raises LearnerError on a bad format or size, or when the exported file disagrees with
-    PyTorch by more than TOLERANCE_PX.
+    The model is moved to the CPU in eval mode; ``iters`` (>= 1) defaults to its test iterations.
+    Raises LearnerError on a bad format, size or ``iters``, or when the exported file disagrees
+    with PyTorch beyond TOLERANCE_PX / TOLERANCE_P99_PX; then nothing is left at ``out``.
     """
     if fmt not in FORMATS:
         raise LearnerError(f"unknown export format {fmt!r}: use one of {', '.join(FORMATS)}")
@@ -77,23 +89,39 @@ def export_model(model: nn.Module, fmt: str, out: str | Path, height: int, width
     if height <= 0 or width <= 0 or height % factor or width % factor:
         raise LearnerError(f"export size {width}x{height} (WIDTHxHEIGHT): width and height must be positive "
                            f"multiples of {factor} for this model")
-    iters = int(iters or getattr(model.config, "test_iters", 1))
+    if iters is not None and iters < 1:
+        raise LearnerError(f"iters {iters}: must be >= 1 (GRU iterations baked into the export)")
+    iters = int(iters if iters is not None else getattr(model.config, "test_iters", 1))
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
+    partial = out.with_name(f".{out.name}.{os.getpid()}.partial")  # renamed to out once verified
+    try:
+        max_diff, p99_diff = _write_and_compare(model, fmt, partial, height, width, iters, seed)
+        if not (max_diff <= TOLERANCE_PX and p99_diff <= TOLERANCE_P99_PX):
+            raise LearnerError(f"exported {fmt} model differs from PyTorch by up to {max_diff:.3g} px, "
+                               f"99th percentile {p99_diff:.3g} px (tolerance {TOLERANCE_PX} / "
+                               f"{TOLERANCE_P99_PX} px): not written to {out}; report the model preset and size")
+        os.replace(partial, out)
+    finally:
+        partial.unlink(missing_ok=True)
+    return ExportReport(out, fmt, height, width, iters, max_diff, p99_diff)
+
+
+def _write_and_compare(model: nn.Module, fmt: str, path: Path, height: int, width: int, iters: int,
+                       seed: int) -> tuple[float, float]:
+    """Write the graph to ``path`` and run it and PyTorch on a random pair -> (max, 99th percentile)
+    of the absolute disparity difference in pixels."""
     graph = FinalDisparity(model.cpu().float().eval(), iters).eval()
     left, right = _random_pair(height, width, seed)
     with torch.no_grad(), warnings.catch_warnings():
         warnings.simplefilter("ignore")  # tracer warnings: shape checks frozen at the export size
         reference = graph(left, right)
         if fmt == "onnx":
-            torch.onnx.export(graph, (left, right), str(out), dynamo=False, opset_version=ONNX_OPSET,
+            torch.onnx.export(graph, (left, right), str(path), dynamo=False, opset_version=ONNX_OPSET,
                               input_names=["left", "right"], output_names=["disparity"])
-            exported = _run_onnx(out, left, right)
+            exported = _run_onnx(path, left, right)
         else:
-            torch.jit.trace(graph, (left, right), check_trace=False).save(str(out))  # verified below
-            exported = torch.jit.load(str(out))(left, right)
-    diff = float((exported - reference).abs().max())
-    if not diff <= TOLERANCE_PX:
-        raise LearnerError(f"exported {fmt} model {out} differs from PyTorch by {diff:.3g} px "
-                           f"(> {TOLERANCE_PX} px): do not use it; report the model preset and size")
-    return ExportReport(out, fmt, height, width, iters, diff)
+            torch.jit.trace(graph, (left, right), check_trace=False).save(str(path))  # verified below
+            exported = torch.jit.load(str(path))(left, right)
+    diff = (exported - reference).abs().numpy()
+    return float(diff.max()), float(np.percentile(diff, 99))

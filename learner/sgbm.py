@@ -19,11 +19,14 @@ import numpy as np
 from learner.errors import LearnerError
 
 
+NDISP_STEP = 16  # OpenCV StereoSGBM: numDisparities must be a positive multiple of this
+
+
 @dataclass(frozen=True)
 class SgbmConfig:
     """StereoSGBM settings. Disparities in pixels; penalties scale with channels x block area."""
 
-    num_disparities: int          # search range [0, num_disparities), a multiple of 16
+    num_disparities: int          # search range [0, num_disparities), a multiple of NDISP_STEP
     block_size: int = 5           # odd matching window side (pixels)
     uniqueness: int = 10          # percent margin of the best cost over the second best
     speckle_window: int = 100     # largest speckle (pixels) to invalidate; 0 = off
@@ -34,8 +37,8 @@ class SgbmConfig:
 
 
 def round_up_16(value: float) -> int:
-    """Smallest positive multiple of 16 that is >= value."""
-    return max(16, int(np.ceil(value / 16.0)) * 16)
+    """Smallest positive multiple of NDISP_STEP (16) that is >= value."""
+    return max(NDISP_STEP, int(np.ceil(value / NDISP_STEP)) * NDISP_STEP)
 
 
 def config_for(width: int, num_disparities: int) -> SgbmConfig:

@@ -12,9 +12,11 @@ import importlib
 import os
 import sys
 import time
+from importlib import metadata
 from pathlib import Path
 
 from common.errors import UserError
+from nsf.outputs import check_output
 from nsf.threads import add_threads_argument, apply_threads
 
 # (verb path, module): nested verbs such as "scene add" become sub-sub-commands.
@@ -29,6 +31,7 @@ COMMANDS: list[tuple[str, str]] = [
     ("detach", "nsf.commands.detach"),
     ("stats", "nsf.commands.stats"),
     ("buffer check", "nsf.commands.buffer_check"),
+    ("buffer verify", "nsf.commands.buffer_verify"),
     ("train", "nsf.commands.train"),
     ("eval", "nsf.commands.eval"),
     ("predict", "nsf.commands.predict"),
@@ -46,7 +49,21 @@ GROUP_HELP = {
 
 
 class Parser(argparse.ArgumentParser):
-    """argparse with one-line usage errors that point at --help."""
+    """argparse with one-line usage errors that point at --help, and a verb's own arguments added
+    only when that verb is parsed (`defer`): a verb's add_arguments may import what its options
+    need (torch for export's formats), and `nsf --help` or another verb must not pay for it."""
+
+    _deferred = None
+
+    def defer(self, add_arguments) -> None:
+        """Call `add_arguments(self)` just before this parser first parses."""
+        self._deferred = add_arguments
+
+    def parse_known_args(self, args=None, namespace=None):
+        if self._deferred is not None:
+            add_arguments, self._deferred = self._deferred, None
+            add_arguments(self)
+        return super().parse_known_args(args, namespace)
 
     def error(self, message: str):  # noqa: D401 - argparse hook
         self.exit(2, f"{self.prog}: error: {message} (see `{self.prog} --help`)\n")
@@ -62,6 +79,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--workspace", type=Path, default=Path(os.environ.get("NSF_WORKSPACE", "nsf-workspace")),
                         help="folder holding scenes/, buffers/ and runs/ (default: ./nsf-workspace or $NSF_WORKSPACE)")
     parser.add_argument("--debug", action="store_true", help="show full tracebacks on errors")
+    parser.add_argument("--version", action="version", version=f"nsf {metadata.version('ns-factory')}",
+                        help="print the installed NS-Factory version and exit")
     # The same two flags are accepted after any verb too (`nsf run CFG --workspace WS`).
     common = Parser(add_help=False)
     common.add_argument("--workspace", type=Path, default=argparse.SUPPRESS, help=argparse.SUPPRESS)
@@ -79,11 +98,18 @@ def build_parser() -> argparse.ArgumentParser:
                 gp = top.add_parser(group, help=GROUP_HELP.get(group, group), description=GROUP_HELP.get(group))
                 groups[group] = gp.add_subparsers(dest=f"{group}_verb", metavar="VERB", required=True)
             sub = groups[group].add_parser(leaf, help=module.HELP, description=module.HELP, parents=[common])
-        module.add_arguments(sub)
-        if verb in THREADED:
-            add_threads_argument(sub)
+        sub.defer(_adder(module, verb in THREADED))
         sub.set_defaults(_run=module.run)
     return parser
+
+
+def _adder(module, threaded: bool):
+    """The deferred argument setup of one verb: its module's options, and --threads for THREADED ones."""
+    def add(parser: argparse.ArgumentParser) -> None:
+        module.add_arguments(parser)
+        if threaded:
+            add_threads_argument(parser)
+    return add
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -92,11 +118,12 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     args._started = started
     try:
+        check_output(args.workspace, "--workspace", folder=True)
         if hasattr(args, "threads"):
             apply_threads(args.threads)
         code = args._run(args)
-    except KeyboardInterrupt:
-        print("nsf: interrupted", file=sys.stderr)
+    except KeyboardInterrupt as e:                     # its message, when given, says what was kept
+        print(f"nsf: {e.args[0] if e.args else 'interrupted'}", file=sys.stderr)
         return 130
     except SystemExit:
         raise

@@ -11,7 +11,7 @@ from typing import TypeVar
 
 import yaml
 
-from common.config import ConfigError, Override, apply_overrides, from_dict, load_yaml, to_dict
+from common.config import ConfigError, Override, apply_overrides, did_you_mean, from_dict, load_yaml, to_dict
 
 __all__ = ["CONFIG_DIR", "ConfigError", "Override", "apply_overrides", "from_dict", "load", "read_yaml",
            "resolve_preset", "to_dict"]
@@ -32,8 +32,8 @@ def resolve_preset(name_or_path: str | Path, kind: str | None = None) -> Path:
         if c.is_file():
             return c
     avail = sorted(q.stem.removeprefix(f"{kind}-") for q in CONFIG_DIR.glob(f"{kind or '*'}-*.yaml")) if kind else []
-    hint = f" (presets: {', '.join(avail)})" if avail else ""
-    raise ConfigError(f"{name_or_path}: no such config file or preset{hint}")
+    hint = f" ({kind} presets: {', '.join(avail)}){did_you_mean(name_or_path, avail)}" if avail else ""
+    raise ConfigError(f"{name_or_path}: no such config file or {kind + ' ' if kind else ''}preset{hint}")
 
 
 def read_yaml(path: str | Path) -> dict:

@@ -60,8 +60,21 @@ def test_nothing_listening_is_said_quickly_by_every_verb(verb, env, tmp_path, ca
     assert not (tmp_path / "ws").exists()          # nsf run did not prepare scenes for a cluster it cannot reach
 
 
-def test_no_token_names_the_places_looked_in(env, tmp_path, capfd):
-    code, seconds = nsf(["stats", "--address", f"127.0.0.1:{free_port()}"], tmp_path / "ws")
+@pytest.fixture
+def grpc_server():
+    """A gRPC server with no services on a free port: it answers as a Ray head would, up to the token."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    import grpc
+    server = grpc.server(ThreadPoolExecutor(max_workers=1))
+    port = server.add_insecure_port("127.0.0.1:0")
+    server.start()
+    yield port
+    server.stop(0)
+
+
+def test_no_token_names_the_places_looked_in(grpc_server, env, tmp_path, capfd):
+    code, seconds = nsf(["stats", "--address", f"127.0.0.1:{grpc_server}"], tmp_path / "ws")
     line = one_error(code, capfd)
     assert "no Ray auth token found" in line and "$RAY_AUTH_TOKEN" in line and "$RAY_AUTH_TOKEN_PATH" in line
     assert str(tmp_path / ".ray" / "auth_token") in line and "ray get-auth-token" in line
@@ -69,8 +82,19 @@ def test_no_token_names_the_places_looked_in(env, tmp_path, capfd):
 
     named = tmp_path / "missing-token"
     env.setenv("RAY_AUTH_TOKEN_PATH", str(named))
-    code, _ = nsf(["stats", "--address", f"127.0.0.1:{free_port()}"], tmp_path / "ws")
+    code, _ = nsf(["stats", "--address", f"127.0.0.1:{grpc_server}"], tmp_path / "ws")
     assert f"$RAY_AUTH_TOKEN_PATH ({named}: no token there)" in one_error(code, capfd)
+
+
+@pytest.mark.parametrize("given", [False, True], ids=["no-address", "address"])
+def test_nothing_listening_is_not_a_missing_token(given, env, tmp_path, capfd):
+    """No token on this machine and no cluster: the line says there is no cluster, not no token."""
+    env.setattr("ray._private.utils.read_ray_address", lambda *a, **k: None)   # no cluster recorded here
+    port = free_port() if given else None
+    code, _ = nsf(["stats", *(["--address", f"127.0.0.1:{port}"] if port else [])], tmp_path / "ws")
+    line = one_error(code, capfd)
+    assert "token" not in line
+    assert (f"nothing is listening at 127.0.0.1:{port}" in line) if port else ("no running job" in line and "nsf run" in line)
 
 
 class QuietHandler(http.server.BaseHTTPRequestHandler):

@@ -104,7 +104,7 @@ def test_eval_predict_and_export_take_a_run_folder_or_name(run, tmp_path, capsys
     assert main(["eval", "--workspace", str(ws), "--model", "ws/runs/t3", "--dataset", f"folder:{data}",
                  "--json", str(tmp_path / "r.json"), "--iters", "2", "--device", "cpu"]) == 0
     result = json.loads((tmp_path / "r.json").read_text())
-    assert result["method"].startswith("step_0000004 (tiny, 2 iters)") and result["n_images"] == 1
+    assert result["method"].startswith("t3 step 4 (tiny, 2 iters)") and result["n_images"] == 1
 
     out = tmp_path / "d.pfm"
     assert main(["predict", "--workspace", str(ws), "--model", "t3", str(data / "left" / "a.png"),

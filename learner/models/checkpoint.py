@@ -8,7 +8,7 @@ plain (tensors, numbers, strings, lists, dicts) to load back.
 from __future__ import annotations
 
 import os
-import tempfile
+import secrets
 from pathlib import Path
 
 import torch
@@ -33,7 +33,10 @@ def save_checkpoint(path: str | Path, model: nn.Module, info: dict | None = None
         "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
         "info": dict(info or {}),
     }
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    # Created as open() creates files, mode 0o666 less the user's umask (mkstemp's are 0600: a
+    # checkpoint others on a shared machine could not read); the random part keeps writers apart.
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
     try:
         with os.fdopen(fd, "wb") as f:
             torch.save(payload, f)

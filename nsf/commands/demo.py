@@ -26,6 +26,8 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
+    from nsf.outputs import check_output
+    check_output(args.out, "--out", folder=True)
     from nsf.demo import demo_config, demo_job, run_demo
     job = demo_job(fast=args.fast, minutes=args.minutes, overrides=args.overrides, path=args.config)
     run_demo(demo_config(fast=args.fast), job, args.out, captures=args.scenes)

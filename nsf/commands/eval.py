@@ -6,6 +6,7 @@ from pathlib import Path
 
 from learner.errors import LearnerError
 from nsf.modelref import MODEL_HELP, resolve_model
+from nsf.ranges import ITERS_MEANING, positive_number, whole_number
 
 HELP = "evaluate a checkpoint or SGBM on a real stereo set (bad-tau, EPE, D1)"
 
@@ -27,10 +28,11 @@ def add_arguments(parser) -> None:
                              "(center, right) pairs, disparity PNGs at index.csv's disparity_scale)")
     parser.add_argument("--res", choices=["F", "H", "Q"], default="H",
                         help="Middlebury split under a MiddEval3 root (default H)")
-    parser.add_argument("--iters", type=int, default=None,
-                        help="GRU iterations (default: the checkpoint preset's test iterations, 32 for raft-stereo)")
-    parser.add_argument("--threshold", type=float, default=None,
-                        help="bad-tau threshold in pixels (default 3 KITTI, 1 ETH3D, 2 otherwise)")
+    parser.add_argument("--iters", type=whole_number(1, ITERS_MEANING), default=None,
+                        help="GRU iterations, >= 1 (default: the checkpoint preset's test iterations, 32 for "
+                             "raft-stereo)")
+    parser.add_argument("--threshold", type=positive_number("bad-tau threshold in pixels"), default=None,
+                        help="bad-tau threshold in pixels, > 0 (default 3 KITTI, 1 ETH3D, 2 otherwise)")
     parser.add_argument("--scale", type=float, default=1.0, metavar="S",
                         help="resize both inputs by S before predicting (0.5 = half size; the prediction "
                              "is resized back, its values times full / reduced width, and scored at the GT's "
@@ -41,6 +43,8 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
+    from nsf.outputs import check_output
+    check_output(args.json, "--json")
     from rich.console import Console
 
     from learner.evaluate import compare_table, evaluate, load_result, make_predictor, result_table

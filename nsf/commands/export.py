@@ -3,6 +3,7 @@ weights alone (``--format weights``: the small checkpoint `--model` reads, as mo
 from __future__ import annotations
 
 from nsf.modelref import MODEL_HELP, resolve_model
+from nsf.ranges import ITERS_MEANING, whole_number
 from nsf.sizes import format_size, parse_size
 
 HELP = ("export a checkpoint to ONNX or TorchScript (fixed input size), verified against PyTorch, or its "
@@ -17,15 +18,17 @@ def add_arguments(parser) -> None:
                         help="onnx, torchscript, or weights (the network alone as a .pt checkpoint that "
                              "--model reads; --size and --iters do not apply)")
     parser.add_argument("--out", required=True, help="file to write (.onnx / .pt)")
-    parser.add_argument("--size", dest="size_hw", type=parse_size, default=(480, 640),
+    parser.add_argument("--size", dest="size_hw", type=parse_size, metavar="WIDTHxHEIGHT", default=(480, 640),
                         help="input size WIDTHxHEIGHT in pixels, both multiples of the model stride; 32 always "
                              "works (default 640x480); pad inputs to it")
-    parser.add_argument("--iters", type=int, default=None,
-                        help="RAFT-Stereo GRU iterations baked in (default: the preset's test iters)")
+    parser.add_argument("--iters", type=whole_number(1, ITERS_MEANING), default=None,
+                        help="RAFT-Stereo GRU iterations baked in, >= 1 (default: the preset's test iters)")
 
 
 def run(args) -> int:
-    from learner.export import TOLERANCE_PX, export_model
+    from nsf.outputs import check_output
+    check_output(args.out, "--out")
+    from learner.export import TOLERANCE_P99_PX, TOLERANCE_PX, export_model
     from learner.models import load_checkpoint, weights_only
     checkpoint = resolve_model(args.model, args.workspace)
     if args.format == WEIGHTS:
@@ -38,6 +41,7 @@ def run(args) -> int:
     print(f"export: {checkpoint} -> {report.path} ({report.format}, input {format_size(args.size_hw)}: "
           f"[1,3,{height},{width}] 0..255, "
           f"{report.iters} iters, output disparity [1,1,{height},{width}])")
-    print(f"export: max abs difference vs PyTorch on a random pair: {report.max_abs_diff:.3g} px "
-          f"(tolerance {TOLERANCE_PX} px)")
+    print(f"export: max abs difference vs PyTorch on a random pair: {report.max_abs_diff:.3g} px, 99th "
+          f"percentile {report.p99_abs_diff:.3g} px (tolerance {TOLERANCE_PX} / {TOLERANCE_P99_PX} px, "
+          f"against bad-1's 1 px)")
     return 0

@@ -10,8 +10,9 @@ HELP = "replay-buffer statistics, live from a job or from a store on disk"
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("path", nargs="?", help="buffer store: a directory or an fsspec URL (memory://, s3://...); "
-                                                "omit it for the running job (--address)")
+    parser.add_argument("path", nargs="?", help="buffer store: a directory, an fsspec URL (memory://, s3://...) or "
+                                                "a name under WORKSPACE/buffers/ (as train --buffer); omit it for "
+                                                "the running job (--address)")
     parser.add_argument("--json", action="store_true", help="print the stats dict as one JSON line")
     storage_options.add_argument(parser)
     parser.add_argument("--plot", type=Path, metavar="PNG",
@@ -23,11 +24,15 @@ def add_arguments(parser) -> None:
 def _load(args) -> dict:
     """The stats dict to show: from the store on disk (no running job needed)."""
     from buffer import Store, offline_stats
-    return offline_stats(Store.open(args.path, read_only=True, storage_options=storage_options.options(args) or None))
+    from nsf.bufferref import resolve_buffer
+    path = resolve_buffer(args.path, args.workspace)
+    return offline_stats(Store.open(path, read_only=True, storage_options=storage_options.options(args) or None))
 
 
 def run(args) -> int:
     from nsf import stats_live, stats_view
+    from nsf.outputs import check_output
+    check_output(args.plot, "--plot")
     if stats_live.wanted(args):
         return stats_live.run(args, _load)
     stats = _load(args)

@@ -12,7 +12,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--layout", choices=LAYOUTS, default="room",
                         help="room: arc around objects; objects: 360 degree orbit; forward: LLFF-like (default room)")
     parser.add_argument("--views", type=int, default=None, help="number of views (default 12; 24 for objects)")
-    parser.add_argument("--size", dest="size_hw", type=parse_size, default=(240, 320),
+    parser.add_argument("--size", dest="size_hw", type=parse_size, metavar="WIDTHxHEIGHT", default=(240, 320),
                         help="image size WIDTHxHEIGHT in pixels (default 320x240)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (same seed, same scene)")
     parser.add_argument("--supersample", type=int, default=2, help="rays per pixel side for anti-aliasing (default 2)")

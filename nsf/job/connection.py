@@ -2,10 +2,11 @@
 one, answering within seconds with one line that says what is wrong.
 
 Before ray.init (which retries an unreachable or foreign address for minutes, printing Ray's
-warnings) the address is checked here: a token must exist when Ray's token authentication is on
-(Ray looks in $RAY_AUTH_TOKEN, the file $RAY_AUTH_TOKEN_PATH names, ~/.ray/auth_token), something
-must accept a TCP connection at HOST:PORT, and it must speak gRPC (a Ray head does). A token the
-cluster rejects is reported as such. Ray's own log lines while joining stay off the terminal.
+warnings) the address is checked here, in this order: "auto" needs a cluster recorded on this
+machine, something must accept a TCP connection at HOST:PORT, it must speak gRPC (a Ray head
+does), and a token must exist when Ray's token authentication is on (Ray looks in
+$RAY_AUTH_TOKEN, the file $RAY_AUTH_TOKEN_PATH names, ~/.ray/auth_token). A token the cluster
+rejects is reported as such. Ray's own log lines while joining stay off the terminal.
 """
 from __future__ import annotations
 
@@ -39,9 +40,11 @@ def connect(address: str | None, namespace: str, start: dict | None = None, log_
     kwargs["logging_level"] = logging.ERROR
     address = address or "auto"
     target = _target(address)
+    if target is None:
+        raise JobError("no running job here: no Ray cluster was started on this machine; start the job with "
+                       "`nsf run CONFIG`, or pass --address HOST:PORT of its Ray head")
+    _probe(address, *target)   # first: a token matters only where a cluster answers
     _check_token()
-    if target is not None:
-        _probe(address, *target)
     try:
         with _quiet_stderr():   # Ray's core writes its connection warnings straight to file descriptor 2
             ray.init(address=address, **kwargs)
@@ -68,8 +71,8 @@ def _quiet_stderr():
 
 
 def _target(address: str) -> tuple[str, int] | None:
-    """(host, port) that `address` makes Ray connect to; None when only Ray can find it
-    ("auto" without a cluster recorded on this machine)."""
+    """(host, port) that `address` makes Ray connect to; None for "auto" without a cluster
+    recorded on this machine (`ray start` and `nsf run` record theirs)."""
     text = address
     if address == "auto":
         from ray._private.utils import read_ray_address
