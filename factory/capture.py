@@ -46,9 +46,11 @@ def check_camera_model(name: str) -> str:
 
 
 def _same_size(image_dir: Path, names: list[str]) -> bool:
+    """Whether every image has the same exact size (then SfM fits one camera for all; else one
+    per image). Exact, not from reduced decodes: 768x512 and 765x510 reduce alike."""
     sizes = set()
     for n in names:
-        img = cv2.imread(str(image_dir / n), cv2.IMREAD_REDUCED_GRAYSCALE_8)
+        img = cv2.imread(str(image_dir / n), cv2.IMREAD_GRAYSCALE)
         sizes.add(None if img is None else img.shape)
     return len(sizes) == 1
 

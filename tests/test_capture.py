@@ -165,3 +165,13 @@ def test_video_capture_is_posed(tmp_path):
     assert all(f.source_name.startswith("frame_") for f in scene.frames)
     shutil.rmtree(tmp_path / "work")
     assert len(list((tmp_path / "scene" / "images").iterdir())) == len(scene.frames)
+
+
+def test_sizes_a_few_pixels_apart_get_a_camera_each(tmp_path):
+    """768x512 and 765x510 JPEGs decode alike at 1/8 size; SfM must still see two sizes (one camera
+    each), or the images of the other size fail to register with the first one's camera."""
+    from factory.capture import _same_size
+    rng = np.random.default_rng(0)
+    for name, (w, h) in {"a.jpg": (768, 512), "b.jpg": (765, 510), "c.jpg": (768, 512)}.items():
+        cv2.imwrite(str(tmp_path / name), rng.integers(0, 255, (h, w), dtype=np.uint8))
+    assert _same_size(tmp_path, ["a.jpg", "c.jpg"]) and not _same_size(tmp_path, ["a.jpg", "b.jpg", "c.jpg"])
