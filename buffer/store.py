@@ -80,15 +80,18 @@ def encode_row(record: dict | None, row_bytes: int) -> np.ndarray:
     return row
 
 
-def decode_row(row: np.ndarray) -> dict | None:
-    """Inverse of `encode_row`; raises ValueError for a row that is not a valid record."""
-    data = row.tobytes()
+def decode_row(row: np.ndarray, frozen: bool = False) -> dict | None:
+    """Inverse of `encode_row`; raises ValueError for a row that is not a valid record. frozen:
+    arrays come back as tuples, not lists (what the index keeps: `buffer.index._frozen`; the
+    rebuild of a full buffer decodes 100,000 rows, and lists made then copied cost as much as the
+    decoding). The row is read in place, not copied."""
+    data = memoryview(np.ascontiguousarray(row)).cast("B")
     (length,) = _LEN.unpack_from(data)
     if length == 0:
         return None
     if length + _LEN.size > len(data):
         raise ValueError(f"length prefix {length} exceeds the row")
-    record = msgpack.unpackb(data[_LEN.size:_LEN.size + length], raw=False)
+    record = msgpack.unpackb(data[_LEN.size:_LEN.size + length], raw=False, use_list=not frozen)
     if not isinstance(record, dict):
         raise ValueError("payload is not a map")
     return record
@@ -360,8 +363,8 @@ class Store:
         return values, self._decode(slot, self.meta_chunks.decode(stored[-1]))
 
     def read_meta_rows(self) -> list[dict | None | Exception]:
-        """Every slot's record: a dict, None (empty) or the ValueError of a row that cannot be
-        read or decoded (a truncated chunk, say): each row on its own, so one damaged row
+        """Every slot's record: a dict (its arrays as tuples: `decode_row` frozen), None (empty)
+        or the ValueError of a row that cannot be read or decoded (a truncated chunk, say): each row on its own, so one damaged row
         spoils no other. Only the rows the store holds are read, found by one listing: on a
         local folder that is a directory listing and a plain read per row file, where zarr's
         indexing of the whole array cost seconds per 10,000 slots, held or not."""
@@ -372,13 +375,13 @@ class Store:
         return out
 
     def decode_stored_row(self, stored) -> dict | None | ValueError:
-        """The record in a meta row chunk's stored bytes (None: no chunk, or an empty row), or
+        """The record in a meta row chunk's stored bytes (arrays as tuples; None: no chunk, or an empty row), or
         the ValueError saying why it is none (an exception from reading it, a bad length, not
         msgpack)."""
         if isinstance(stored, BaseException):
             return ValueError(f"cannot read the row ({stored})")
         try:
-            return _current_keys(decode_row(self.meta_chunks.decode(stored)))
+            return _current_keys(decode_row(self.meta_chunks.decode(stored), frozen=True))
         except Exception as e:  # noqa: BLE001 - msgpack raises several types
             return ValueError(str(e))
 

@@ -37,13 +37,13 @@ def scan(store: Store) -> tuple[dict[int, dict], dict[int, tuple[str, int]]]:
     """(slot -> meta record of every slot that looks whole, slot -> (problem, version or 0) of
     every damaged one) from the meta rows and one listing of each sample array's chunks."""
     rows = store.read_meta_rows()
-    present = [store.stored_slots(name) for name in ARRAYS]
+    complete = set.intersection(*(store.stored_slots(name) for name in ARRAYS))  # every sample chunk there
     whole: dict[int, dict] = {}
     damaged: dict[int, tuple[str, int]] = {}
     for slot, record in enumerate(rows):
         if record is None:
             continue
-        problem = _row_problem(record) or (MISSING_CHUNK if any(slot not in held for held in present) else None)
+        problem = _row_problem(record) or (MISSING_CHUNK if slot not in complete else None)
         if problem is None:
             whole[slot] = record
         else:

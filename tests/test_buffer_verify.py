@@ -200,7 +200,7 @@ def test_meta_rows_read_file_by_file_match_zarr(tmp_path, separator):
         store.write_meta(slot, {"version": slot + 1, "scene": "s"})
     store.write_meta(17, None)
     assert store.meta_chunks.raw.key(3) == f"c{separator}3{separator}0"
-    expected = [decode_row(row) for row in store.meta[:]]
+    expected = [decode_row(row, frozen=True) for row in store.meta[:]]
     assert store.read_meta_rows() == expected
     assert [slot for slot, row in enumerate(expected) if row] == [0, 3, 39]
 
