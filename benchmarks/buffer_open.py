@@ -1,11 +1,15 @@
-"""Seconds to open a large replay buffer (its index rebuilt from the meta rows), now and as
-before, in one run; prints one JSON line.
+"""Seconds to open a large replay buffer (its index rebuilt from the meta rows), with and
+without the row digest and as before, in one run; prints one JSON line.
 
 A buffer of --capacity slots (100,000) of 8x8 samples is filled by a Writer through a
 Coordinator (real rows: summary histograms, checksums) up to each count of --rows in turn;
-at each, `open_s` is Store.open + `buffer.stats.rebuild` (what `nsf stats`, `nsf train`
-and a coordinator do on open: damaged-slot scan, one-pass index), the median of --repeats
-with the page cache warm, and `old_meta_read_s` the read the rebuild made before: zarr's
+at each, once every row is older than the digest's margin (`buffer.digest.MARGIN_NS`), the
+digest is rewritten (`digest_write_s`: `buffer.digest.refresh`, what a closing coordinator
+does; `from_digest`: the rows it then vouches for), and `open_s` is Store.open +
+`buffer.stats.rebuild` (what `nsf stats`, `nsf train` and a coordinator do on open:
+damaged-slot scan, one-pass index), the median of --repeats with the page cache warm;
+`open_no_digest_s` the same with the digest moved aside (every row read and decoded), and
+`old_meta_read_s` the read the rebuild made before the one-pass index: zarr's
 indexing of the whole meta array (`store.meta[:]`) and a decode per row (once; the old
 rebuild then also restored slot by slot, so the old open took longer still). The sample size
 does not matter: the open reads meta rows and lists chunk names only. load_1min: the
@@ -31,6 +35,7 @@ import numpy as np  # noqa: E402
 
 from buffer import BufferConfig, Coordinator, Store, Writer  # noqa: E402
 from buffer.check import token_record  # noqa: E402
+from buffer.digest import GROUP, MARGIN_NS, held_rows, refresh  # noqa: E402
 from buffer.stats import rebuild  # noqa: E402
 from buffer.store import decode_row  # noqa: E402
 
@@ -55,6 +60,23 @@ def open_seconds(url: str) -> tuple[float, int]:
     t0 = time.perf_counter()
     index, _ = rebuild(Store.open(url, read_only=True))
     return time.perf_counter() - t0, index.count("ready")
+
+
+def median_open_seconds(url: str, repeats: int, rows: int) -> float:
+    """The median of `repeats` `open_seconds` after one that warms the page cache."""
+    open_seconds(url)
+    runs = [open_seconds(url) for _ in range(repeats)]
+    assert all(ready == rows for _, ready in runs), runs
+    return round(float(np.median([s for s, _ in runs])), 3)
+
+
+def digest_seconds(url: str) -> tuple[float, int]:
+    """Seconds to rewrite the digest once every row is older than its margin, and the rows it vouches for."""
+    time.sleep(MARGIN_NS / 1e9 + 0.1)
+    t0 = time.perf_counter()
+    refresh(Store.open(url))
+    seconds = time.perf_counter() - t0
+    return seconds, held_rows(Store.open(url, read_only=True)).from_digest
 
 
 def old_read_seconds(url: str) -> float:
@@ -89,11 +111,13 @@ def main() -> None:
         for n in counts:
             write_s = fill(url, args.capacity, done, n)
             done = n
-            open_seconds(url)  # warm the page cache
-            runs = [open_seconds(url) for _ in range(args.repeats)]
-            assert all(ready == n for _, ready in runs), runs
-            points.append({"rows": n, "write_s": round(write_s, 2),
-                           "open_s": round(float(np.median([s for s, _ in runs])), 3),
+            digest_s, vouched = digest_seconds(url)
+            open_s = median_open_seconds(url, args.repeats, n)
+            shutil.move(str(Path(url) / GROUP), str(workdir / GROUP))  # aside: every row read
+            open_no_digest_s = median_open_seconds(url, args.repeats, n)
+            shutil.move(str(workdir / GROUP), str(Path(url) / GROUP))
+            points.append({"rows": n, "write_s": round(write_s, 2), "digest_write_s": round(digest_s, 3),
+                           "from_digest": vouched, "open_s": open_s, "open_no_digest_s": open_no_digest_s,
                            "old_meta_read_s": round(old_read_seconds(url), 3)})
         print(json.dumps({"benchmark": "buffer_open", "capacity": args.capacity, "sample": f"{SIDE}x{SIDE}",
                           "repeats": args.repeats, "points": points, "cpus": os.cpu_count(),

@@ -22,7 +22,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from buffer import stats as stats_mod
+from buffer import digest, stats as stats_mod
 from buffer.clock import Clock, WallClock
 from buffer.config import BufferConfig
 from buffer.errors import BufferError
@@ -276,7 +276,8 @@ class Coordinator:
             due = time.monotonic() + self.config.snapshot_seconds
 
     def close(self) -> None:
-        """Write a last snapshot, wake every waiter (they raise BufferError) and stop."""
+        """Write a last snapshot and the row digest (`buffer.digest`: what makes the next open of
+        a large local buffer fast), wake every waiter (they raise BufferError) and stop."""
         with self.cond:
             if self.closed:
                 return
@@ -284,3 +285,7 @@ class Coordinator:
             self.cond.notify_all()
         self._snapshotter.join()
         self.snapshot()
+        try:
+            digest.refresh(self.store)
+        except OSError as e:  # the next open only reads every row: never fail the close for it
+            self._snapshot_error = f"row digest not written ({e})"

@@ -36,7 +36,8 @@ class Slot:
     inserted: float = 0.0       # commit time (unix seconds)
     order: int = 0              # insert sequence number (for oldest-first and recency)
     sampled: int = 0            # times handed to a reader since commit
-    summary: dict = field(default_factory=dict)  # the writer's, lists frozen to tuples (see `_frozen`)
+    summary: dict = field(default_factory=dict)  # the writer's, lists frozen to tuples (see `_frozen`);
+    # restored on open (`restore_rows`): its histograms only, as int32 rows of the restored columns
 
 
 def _frozen(summary: dict) -> dict:
@@ -45,6 +46,84 @@ def _frozen(summary: dict) -> dict:
     which stalls every call (the collection's cost at 100,000 slots: benchmarks/README.md,
     "One coordinator, many writers")."""
     return {k: tuple(v) if isinstance(v, list) else v for k, v in summary.items()}
+
+
+def _has_hists(summary: dict) -> bool:
+    """Whether `summary` holds a non-empty disparity histogram (a tuple, a list or a numpy row)."""
+    hist = summary.get("disparity_hist")
+    return hist is not None and len(hist) > 0
+
+
+@dataclass
+class Rows:
+    """Columns of meta rows, what `Index.restore_rows` builds from (one entry per row, n rows):
+    slot, version (int64 [n]), scene (int32 [n], a code into `scenes`), inserted (float64 [n],
+    unix seconds), hist (bool [n]: the row's summary has histograms), disparity and ao (int32
+    [n, bins]: the summary's histograms, zeros where hist is False)."""
+    slot: np.ndarray
+    version: np.ndarray
+    scene: np.ndarray
+    scenes: list[str]
+    inserted: np.ndarray
+    hist: np.ndarray
+    disparity: np.ndarray
+    ao: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.slot)
+
+    def take(self, picks: np.ndarray) -> "Rows":
+        """The rows at `picks` (indices or a bool mask), same scene codes."""
+        return Rows(self.slot[picks], self.version[picks], self.scene[picks], self.scenes, self.inserted[picks],
+                    self.hist[picks], self.disparity[picks], self.ao[picks])
+
+    @staticmethod
+    def join(first: "Rows", second: "Rows") -> "Rows":
+        """The rows of both, `second`'s scene codes mapped to the joined names; ValueError when
+        both have rows and their histogram columns differ in width."""
+        if not len(second) or not len(first):
+            return second if not len(first) else first
+        if first.disparity.shape[1:] != second.disparity.shape[1:] or first.ao.shape[1:] != second.ao.shape[1:]:
+            raise ValueError("meta rows with histograms of other lengths")
+        scenes = list(first.scenes) + [name for name in second.scenes if name not in first.scenes]
+        remap = np.array([scenes.index(name) for name in second.scenes], np.int32)
+        return Rows(np.concatenate([first.slot, second.slot]), np.concatenate([first.version, second.version]),
+                    np.concatenate([first.scene, remap[second.scene]]), scenes,
+                    np.concatenate([first.inserted, second.inserted]), np.concatenate([first.hist, second.hist]),
+                    np.concatenate([first.disparity, second.disparity]), np.concatenate([first.ao, second.ao]))
+
+    @staticmethod
+    def empty(disparity_bins: int = 0, ao_bins: int = 0) -> "Rows":
+        return Rows(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int32), [], np.zeros(0),
+                    np.zeros(0, bool), np.zeros((0, disparity_bins), np.int32), np.zeros((0, ao_bins), np.int32))
+
+    @staticmethod
+    def of_records(records: dict[int, dict], widths: tuple[int, int] | None = None) -> tuple["Rows", list[int]]:
+        """(Rows of meta row records (slot -> record with a version), the slots refused): the
+        histogram columns are `widths` (disparity, ao bins) wide, by default the lengths of the
+        first record with histograms; a record whose histograms have other lengths is refused."""
+        codes: dict[str, int] = {}
+        widths = widths or next(((len(r["summary"]["disparity_hist"]), len(r["summary"].get("ao_hist") or ()))
+                       for r in records.values() if _has_hists(r.get("summary") or {})), (0, 0))
+        kept, refused, hists = [], [], []
+        for slot, record in records.items():
+            summary = record.get("summary") or {}
+            has = _has_hists(summary)
+            if has and (len(summary["disparity_hist"]), len(summary.get("ao_hist") or ())) != widths:
+                refused.append(slot)
+                continue
+            kept.append((slot, int(record["version"]), codes.setdefault(str(record.get("scene", "")), len(codes)),
+                         float(record.get("inserted", 0.0)), has))
+            hists.append((summary["disparity_hist"], summary.get("ao_hist") or ()) if has else None)
+        n = len(kept)
+        disparity, ao = np.zeros((n, widths[0]), np.int32), np.zeros((n, widths[1]), np.int32)
+        for i, pair in enumerate(hists):
+            if pair is not None:
+                disparity[i], ao[i] = pair
+        columns = list(zip(*kept)) or [(), (), (), (), ()]
+        rows = Rows(np.array(columns[0], np.int64), np.array(columns[1], np.int64), np.array(columns[2], np.int32),
+                    list(codes), np.array(columns[3], np.float64), np.array(columns[4], bool), disparity, ao)
+        return rows, refused
 
 
 class Index:
@@ -80,7 +159,7 @@ class Index:
         """Put `new` in `slot`, keeping the derived state. A ready `new` whose summary histograms
         do not match the lengths of its scene's sums raises ValueError before anything changes."""
         add = None
-        if new.state == READY and new.summary.get("disparity_hist"):
+        if new.state == READY and _has_hists(new.summary):
             add = [np.asarray(new.summary["disparity_hist"], np.int64), np.asarray(new.summary["ao_hist"], np.int64)]
             sums = self._hists.get(new.scene)
             if sums is not None and [a.shape for a in add] != [a.shape for a in sums]:
@@ -91,10 +170,9 @@ class Index:
             self._ready -= 1
             self._tally(READY, old.scene, -1)
             self._ready_scene[slot] = -1
-            hist = old.summary.get("disparity_hist")
-            if hist:
+            if _has_hists(old.summary):
                 sums = self._hists[old.scene]
-                sums[0] -= np.asarray(hist, np.int64)
+                sums[0] -= np.asarray(old.summary["disparity_hist"], np.int64)
                 sums[1] -= np.asarray(old.summary["ao_hist"], np.int64)
         elif old.state == WRITING:
             self._tally(WRITING, old.scene, -1)
@@ -289,45 +367,49 @@ class Index:
 
     # -- persistence -----------------------------------------------------------------------
     def restore_all(self, records: dict[int, dict]) -> list[int]:
-        """Mark free slots ready from their meta row records (slot -> record; rebuilding on
-        open), keeping the derived state per scene rather than per slot (`_set` per slot made
-        opening a full 100,000-slot buffer take seconds). A record whose summary histograms
-        differ in length from its scene's sums stays out; returns those slots. Call `renumber`
+        """`restore_rows` of meta row records (slot -> record); returns the slots refused
+        (`Rows.of_records` and `restore_rows`)."""
+        rows, refused = Rows.of_records(records)
+        return refused + self.restore_rows(rows)
+
+    def restore_rows(self, rows: "Rows") -> list[int]:
+        """Mark free slots ready from the columns of their meta rows (rebuilding on open), keeping
+        the derived state per scene, in numpy, rather than per slot (`_set` per slot made opening
+        a full 100,000-slot buffer take seconds). A restored slot's summary holds its histograms
+        only (read-only int32 views of the columns: what the index uses). Rows of a scene whose
+        histogram sums already have other lengths stay out; returns those slots. Call `renumber`
         after: it orders the ready slots by insert time."""
-        by_scene: dict[str, list[tuple[int, Slot]]] = {}
-        for slot, record in records.items():
-            new = Slot(state=READY, version=int(record["version"]), scene=str(record.get("scene", "")),
-                       inserted=float(record.get("inserted", 0.0)), summary=_frozen(record.get("summary") or {}))
-            by_scene.setdefault(new.scene, []).append((slot, new))
         refused: list[int] = []
-        for scene, group in by_scene.items():
-            with_hists = [(slot, new) for slot, new in group if new.summary.get("disparity_hist")]
-            if with_hists:
-                sums = self._hists.get(scene)
-                first = with_hists[0][1].summary
-                lengths = ((len(sums[0]), len(sums[1])) if sums is not None
-                           else (len(first["disparity_hist"]), len(first["ao_hist"])))
-                bad = {slot for slot, new in with_hists
-                       if (len(new.summary["disparity_hist"]), len(new.summary.get("ao_hist") or ())) != lengths}
-                refused.extend(bad)
-                group = [(slot, new) for slot, new in group if slot not in bad]
-                adds = [np.array([new.summary[key] for slot, new in with_hists if slot not in bad], np.int64).sum(0)
-                        for key in ("disparity_hist", "ao_hist")]
+        order = np.argsort(rows.scene, kind="stable")
+        bounds = np.searchsorted(rows.scene[order], np.arange(len(rows.scenes) + 1))
+        shapes = [rows.disparity.shape[1:], rows.ao.shape[1:]]
+        for code, scene in enumerate(rows.scenes):
+            members = order[bounds[code]:bounds[code + 1]]
+            if not len(members):
+                continue
+            hist = members[rows.hist[members]]
+            sums = self._hists.get(scene)
+            if len(hist) and sums is not None and [a.shape for a in sums] != shapes:
+                refused.extend(rows.slot[members].tolist())
+                continue
+            if len(hist):
+                adds = [rows.disparity[hist].sum(0, dtype=np.int64), rows.ao[hist].sum(0, dtype=np.int64)]
                 sums = self._hists.setdefault(scene, [np.zeros_like(a) for a in adds])
                 sums[0] += adds[0]
                 sums[1] += adds[1]
-            if not group:
-                continue
-            code = self._codes.setdefault(scene, len(self._codes))
-            queue = self._oldest.setdefault(scene, deque())
-            for slot, new in group:
-                self.slots[slot] = new
-                self._ready_scene[slot] = code
-                self._order[slot] = new.order
-                queue.append((new.order, slot))
-                self.next_version = max(self.next_version, new.version + 1)
-            self._ready += len(group)
-            self._tally(READY, scene, len(group))
+            slots = rows.slot[members]
+            code_here = self._codes.setdefault(scene, len(self._codes))
+            for slot, version, inserted, has, disparity, ao in zip(
+                    slots.tolist(), rows.version[members].tolist(), rows.inserted[members].tolist(),
+                    rows.hist[members].tolist(), rows.disparity[members], rows.ao[members]):
+                self.slots[slot] = Slot(state=READY, version=version, scene=scene, inserted=inserted,
+                                        summary={"disparity_hist": disparity, "ao_hist": ao} if has else {})
+            self._ready_scene[slots] = code_here
+            self._order[slots] = 0
+            self._oldest.setdefault(scene, deque()).extend((0, slot) for slot in slots.tolist())
+            self.next_version = max(self.next_version, int(rows.version[members].max()) + 1)
+            self._ready += len(members)
+            self._tally(READY, scene, len(members))
             self._push_donor(scene)
         if 2 * self._ready > len(self._free):  # most of the free-slot heap is stale now
             self._free = [slot for slot in self._free if self.slots[slot].state == FREE]

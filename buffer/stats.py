@@ -201,14 +201,17 @@ def rebuild(store, now: float | None = None) -> tuple[Index, Counters]:
     gc.disable()  # millions of new containers: collections of the growing heap, not the work, took most of the time
     try:
         whole, damaged = scan(store)
-        records = {}
-        for slot, record in whole.items():
-            if quarantined.get(slot) == record["version"]:
-                index.quarantined[slot] = quarantined[slot]
-            else:
-                records[slot] = record
-        for slot in index.restore_all(records):  # summary histograms of another length than their scene's
-            damaged[slot] = (UNREADABLE_META, int(records[slot]["version"]))
+        still = np.zeros(store.capacity, np.int64)  # version of each slot the snapshot quarantined (0: none)
+        for slot, version in quarantined.items():
+            if 0 <= slot < store.capacity:
+                still[slot] = version
+        kept = still[whole.slot] != whole.version
+        index.quarantined.update(zip(whole.slot[~kept].tolist(), whole.version[~kept].tolist()))
+        rows = whole.take(kept)
+        refused = index.restore_rows(rows)  # histograms of other lengths than their scene's sums
+        if refused:
+            version_of = dict(zip(rows.slot.tolist(), rows.version.tolist()))
+            damaged.update({slot: (UNREADABLE_META, version_of[slot]) for slot in refused})
         index.quarantined.update({slot: version for slot, (_, version) in damaged.items()})
         index.renumber()
     finally:

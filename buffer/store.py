@@ -369,10 +369,14 @@ class Store:
         local folder that is a directory listing and a plain read per row file, where zarr's
         indexing of the whole array cost seconds per 10,000 slots, held or not."""
         out: list[dict | None | Exception] = [None] * self.capacity
-        slots = [slot for slot in self.meta_chunks.raw.stored_slots() if 0 <= slot < self.capacity]
-        for slot, stored in zip(slots, self.meta_chunks.raw.read_many(slots)):
-            out[slot] = self.decode_stored_row(stored)
+        for slot, record in self.read_rows(self.meta_chunks.raw.stored_slots()).items():
+            out[slot] = record
         return out
+
+    def read_rows(self, slots) -> dict[int, dict | None | Exception]:
+        """slot -> record of the meta rows of `slots` (those in range), as `read_meta_rows`."""
+        slots = [int(slot) for slot in slots if 0 <= slot < self.capacity]
+        return {slot: self.decode_stored_row(stored) for slot, stored in zip(slots, self.meta_chunks.raw.read_many(slots))}
 
     def decode_stored_row(self, stored) -> dict | None | ValueError:
         """The record in a meta row chunk's stored bytes (arrays as tuples; None: no chunk, or an empty row), or

@@ -7,14 +7,19 @@ writer died before writing the row) or damaged, with one of `PROBLEMS`: ``unread
 (the row chunk cannot be read or decoded, or names no version), ``missing chunk`` (a sample
 array's chunk is gone), ``torn`` (a chunk that cannot be read or does not decode to the
 array's size: truncated, say) or ``checksum mismatch`` (it decodes to other bytes than the
-row's checksum). The scan on open sees the first two (a row read per slot held and one listing
-per array, no sample chunk read); a reader meets the other two when it samples the slot, and
+row's checksum). The scan on open sees the first two (a row read per slot held, but those the
+row digest vouches for unchanged since it read them: `buffer.digest`, and one listing per array
+for every row, no sample chunk read); a reader meets the other two when it samples the slot, and
 the coordinator quarantines it then. A damaged slot is quarantined: free, so writers reuse it,
 and never sampled; nothing of it is deleted. `verify(repair=True)` clears the meta rows of the
 damaged slots (their sample chunks stay), so every later index sees them as plain free slots.
 """
 from __future__ import annotations
 
+import numpy as np
+
+from buffer.digest import held_rows
+from buffer.index import Rows
 from buffer.store import ARRAYS, CHECKSUM_KEY, Store, checksum
 
 UNREADABLE_META, MISSING_CHUNK, TORN, CHECKSUM_MISMATCH = "unreadable meta", "missing chunk", "torn", "checksum mismatch"
@@ -33,22 +38,19 @@ def _version(record) -> int:
     return int(record["version"]) if isinstance(record, dict) and "version" in record else 0
 
 
-def scan(store: Store) -> tuple[dict[int, dict], dict[int, tuple[str, int]]]:
-    """(slot -> meta record of every slot that looks whole, slot -> (problem, version or 0) of
-    every damaged one) from the meta rows and one listing of each sample array's chunks."""
-    rows = store.read_meta_rows()
+def scan(store: Store) -> tuple[Rows, dict[int, tuple[str, int]]]:
+    """(the rows of every slot that looks whole, slot -> (problem, version or 0) of every damaged
+    one) from the held meta rows (`buffer.digest.held_rows`: the unchanged ones from the digest,
+    the rest read) and one listing of each sample array's chunks, for every row."""
+    held = held_rows(store)
     complete = set.intersection(*(store.stored_slots(name) for name in ARRAYS))  # every sample chunk there
-    whole: dict[int, dict] = {}
-    damaged: dict[int, tuple[str, int]] = {}
-    for slot, record in enumerate(rows):
-        if record is None:
-            continue
-        problem = _row_problem(record) or (MISSING_CHUNK if slot not in complete else None)
-        if problem is None:
-            whole[slot] = record
-        else:
-            damaged[slot] = (problem, _version(record))
-    return whole, damaged
+    whole = np.isin(held.rows.slot, np.fromiter(complete, np.int64, len(complete)))
+    missing = held.rows.take(~whole)
+    damaged = {slot: (_row_problem(record) or UNREADABLE_META, _version(record))  # refused histograms too
+               for slot, record in held.damaged.items()}
+    damaged.update({slot: (MISSING_CHUNK, version) for slot, version in zip(missing.slot.tolist(),
+                                                                             missing.version.tolist())})
+    return held.rows.take(whole), damaged
 
 
 def counts_of(damaged: dict[int, tuple[str, int]]) -> dict[str, int]:

@@ -153,7 +153,36 @@ class ArrayChunks:
         async def keys() -> list[str]:
             return [key[len(prefix):] async for key in self._path.store.list_prefix(prefix)]
 
-        return [int(key[2:].split(separator, 1)[0]) for key in sync(keys()) if key.startswith("c" + separator)]
+        listed = sync(keys())
+        fs = getattr(self._path.store, "fs", None)   # an fsspec store (s3fs ...): it caches listings,
+        if fs is not None:                           # and a cached one hides the chunks written after it
+            fs.invalidate_cache()
+        return [int(key[2:].split(separator, 1)[0]) for key in listed if key.startswith("c" + separator)]
+
+    def stat_stored(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """(slots int64 [n], int64 [n, 4] of each one's chunk file's inode, size, mtime and ctime
+        in nanoseconds) of every stored chunk, from one directory scan and one stat per file; None
+        unless the store is a local directory with flat chunk keys (`stored_slots`' fast case)."""
+        folder = self._local_folder()
+        if folder is None:
+            return None
+        slots, stats = [], []
+        try:
+            entries = os.scandir(folder)
+        except FileNotFoundError:
+            entries = None
+        if entries is not None:
+            with entries:
+                for entry in entries:
+                    if not entry.name.startswith("c."):
+                        continue
+                    try:
+                        st = entry.stat()
+                    except FileNotFoundError:  # deleted since the scan listed it
+                        continue
+                    slots.append(int(entry.name.split(".", 2)[1]))
+                    stats.append((st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns))
+        return np.array(slots, np.int64), np.array(stats, np.int64).reshape(-1, 4)
 
     def read_many(self, slots: list[int]) -> list[np.ndarray | bytes | BaseException | None]:
         """The stored bytes of the chunks of `slots` (uint8 [n] or bytes), None where there is

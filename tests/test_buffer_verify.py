@@ -237,3 +237,4 @@ def test_open_benchmark_reports_old_and_new_seconds_per_row_count():
     assert result["benchmark"] == "buffer_open" and result["capacity"] == 2000
     assert [p["rows"] for p in result["points"]] == [10, 500]
     assert all(p["open_s"] > 0 and p["old_meta_read_s"] > 0 for p in result["points"])
+    assert all(p["open_no_digest_s"] > 0 and p["from_digest"] == p["rows"] for p in result["points"])

@@ -303,7 +303,8 @@ def test_ray_job_submit_runs_the_job(cluster, namespace, tmp_path):
     ws = tmp_path / "ws"
     small = [s for s in SMALL if not s.startswith(("learner.steps", "workers.resources"))]
     entry = [sys.executable, "-m", "nsf", "run", "configs/job-tiny.yaml", "--workspace", str(ws), *sets(small),
-             "--set", "learner.steps=6", "--set", "runtime.status_every=1", "--set", f"runtime.namespace={namespace}",
+             "--set", "learner.steps=6", "--set", "runtime.status_every=0.01",   # a line per step: 6 may take < 1 s
+             "--set", f"runtime.namespace={namespace}",
              "--set", "workers.resources.node2=6"]
     submission = f"nsf-{namespace}"
     try:
