@@ -21,8 +21,9 @@ T = TypeVar("T")
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
 
 
-def resolve_preset(name_or_path: str | Path, kind: str | None = None) -> Path:
-    """A preset name (`tiny`, or `nerf-tiny`) or a path -> an existing YAML file."""
+def resolve_preset(name_or_path: str | Path, kind: str | None = None, given: str | None = None) -> Path:
+    """A preset name (`tiny`, or `nerf-tiny`) or a path -> an existing YAML file. given: where
+    the name came from (an option such as "--preset", a config key), named first in the error."""
     p = Path(name_or_path)
     candidates = [p]
     if kind:
@@ -33,7 +34,8 @@ def resolve_preset(name_or_path: str | Path, kind: str | None = None) -> Path:
             return c
     avail = sorted(q.stem.removeprefix(f"{kind}-") for q in CONFIG_DIR.glob(f"{kind or '*'}-*.yaml")) if kind else []
     hint = f" ({kind} presets: {', '.join(avail)}){did_you_mean(name_or_path, avail)}" if avail else ""
-    raise ConfigError(f"{name_or_path}: no such config file or {kind + ' ' if kind else ''}preset{hint}")
+    named = f"{given} {name_or_path}" if given else str(name_or_path)
+    raise ConfigError(f"{named}: no such config file or {kind + ' ' if kind else ''}preset{hint}")
 
 
 def read_yaml(path: str | Path) -> dict:

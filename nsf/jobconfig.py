@@ -134,7 +134,7 @@ def _with_preset(section, kind: str, keep_key: bool, source: str, where: str) ->
     name = section.get("preset") if keep_key else section.pop("preset", None)
     if name is None:
         return section
-    return merge(read_yaml(resolve_preset(str(name), kind)), section)
+    return merge(read_yaml(resolve_preset(str(name), kind, f"{source}: {where}.preset")), section)
 
 
 def load_job(path: str | Path, workspace: str | Path, overrides: list[str] | None = None) -> JobConfig:

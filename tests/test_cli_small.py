@@ -68,7 +68,7 @@ def test_size_options_show_width_x_height(words, capsys):
 
 def test_typos_name_the_nearest_preset_and_key(tmp_path, capsys):
     msg = _refused(["scene", "fit", "room", "--preset", "cpuu", "--workspace", str(tmp_path)], capsys)
-    assert msg.startswith("cpuu: no such config file or nerf preset") and msg.endswith("did you mean 'cpu'?"), msg
+    assert msg.startswith("--preset cpuu: no such config file or nerf preset") and msg.endswith("did you mean 'cpu'?"), msg
     config = tmp_path / "mine.yaml"
     config.write_text("model: tiny\nbatch_sise: 2\n")
     msg = _refused(["train", str(config), "--buffer", "none"], capsys)

@@ -79,7 +79,7 @@ def run(args) -> int:
         overrides = list(args.overrides) \
             + ([(f"--steps {args.steps}", f"fit.steps={args.steps}")] if args.steps is not None else []) \
             + ([(f"--seconds {args.seconds:g}", f"fit.max_seconds={args.seconds}")] if args.seconds is not None else [])
-        config = load(NerfConfig, resolve_preset(args.preset or "cpu", "nerf"), overrides)
+        config = load(NerfConfig, resolve_preset(args.preset or "cpu", "nerf", "--preset"), overrides)
     if not (root / "scene.json").is_file():
         raise FactoryError(f"scene {args.name!r} not found in {args.workspace / 'scenes'}; add it with `nsf scene add` or `nsf synth`")
     device = resolve_device(args.device)

@@ -109,7 +109,7 @@ def run(args) -> int:
 
     if args.count < 1:
         raise FactoryError(f"--count {args.count}: must be at least 1")
-    config = load(TripletConfig, resolve_preset(args.config, "triplets"), args.overrides)
+    config = load(TripletConfig, resolve_preset(args.config, "triplets", "--config"), args.overrides)
     scene_root = Path(args.workspace) / "scenes" / args.name
     out = Path(args.out)
     index = out / "index.csv"
