@@ -38,6 +38,22 @@ REAL_SMALL = ['scenes=["fern=../shared/data/scenes/fern","fountain-P11=../shared
               "workers.triplets.max_warp_ratio=0"]
 
 
+def shifted_pair(root: Path) -> Path:
+    """A folder:DIR dataset at `root` of one 64x32 textured pair whose right view is the left
+    shifted by 2 px, with its ground truth (disparity 2 everywhere) -> root."""
+    import cv2
+    import numpy as np
+
+    from common.pfm import write_pfm
+    left = np.random.default_rng(0).integers(0, 255, (32, 68, 3), dtype=np.uint8)
+    for sub in ("left", "right", "gt"):
+        (root / sub).mkdir(parents=True)
+    cv2.imwrite(str(root / "left" / "a.png"), left[:, 4:])
+    cv2.imwrite(str(root / "right" / "a.png"), left[:, 2:-2])
+    write_pfm(root / "gt" / "a.pfm", np.full((32, 64), 2.0, np.float32))
+    return root
+
+
 @pytest.fixture
 def shared_data() -> Path:
     return require_data()

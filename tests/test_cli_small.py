@@ -10,10 +10,9 @@ import sys
 from importlib import metadata
 from pathlib import Path
 
-import cv2
-import numpy as np
 import pytest
 
+from conftest import shifted_pair
 from nsf.cli import main
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -85,23 +84,11 @@ def test_a_number_too_large_to_represent_is_not_finite(value, capsys):
     assert msg.startswith(f"--set augment.hflip_prob={value}: not finite"), msg
 
 
-def _pair(root: Path) -> Path:
-    """A folder dataset of one 64x32 pair at disparity 2 with its ground truth."""
-    from common.pfm import write_pfm
-    left = np.random.default_rng(0).integers(0, 255, (32, 68, 3), dtype=np.uint8)
-    for sub in ("left", "right", "gt"):
-        (root / sub).mkdir(parents=True)
-    cv2.imwrite(str(root / "left" / "a.png"), left[:, 4:])
-    cv2.imwrite(str(root / "right" / "a.png"), left[:, 2:-2])
-    write_pfm(root / "gt" / "a.pfm", np.full((32, 64), 2.0, np.float32))
-    return root
-
-
 def test_tables_name_a_run_by_its_run_name(tmp_path, capsys):
     from learner.models import save_untrained
     ws = tmp_path / "ws"
     save_untrained(ws / "runs" / "my-run" / "checkpoints" / "step_0000007.pt", "tiny", seed=0)
-    data = _pair(tmp_path / "data")
+    data = shifted_pair(tmp_path / "data")
     assert main(["eval", "--model", "my-run", "--dataset", f"folder:{data}", "--iters", "1", "--device", "cpu",
                  "--json", str(tmp_path / "r.json"), "--workspace", str(ws)]) == 0
     assert "my-run step 7 (tiny, 1 iters)" in capsys.readouterr().out.replace("\n", " ")

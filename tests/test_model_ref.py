@@ -5,12 +5,11 @@ from __future__ import annotations
 
 import json
 
-import cv2
-import numpy as np
 import pytest
 import torch
 
-from common.pfm import read_pfm, write_pfm
+from common.pfm import read_pfm
+from conftest import shifted_pair
 from learner.models import build_model, load_checkpoint, save_checkpoint
 from nsf.cli import main
 from nsf.modelref import resolve_model, shipped_models
@@ -85,21 +84,9 @@ def test_export_weights_keeps_the_network_and_drops_the_training_state(run, tmp_
         assert torch.equal(model.state_dict()[key], value), key
 
 
-def _pair(root):
-    """A 64x32 textured pair whose right view is the left shifted by 2 px, as a folder:DIR set."""
-    rng = np.random.default_rng(0)
-    left = rng.integers(0, 255, (32, 68, 3), dtype=np.uint8)
-    for sub in ("left", "right", "gt"):
-        (root / sub).mkdir(parents=True)
-    cv2.imwrite(str(root / "left" / "a.png"), left[:, 4:])
-    cv2.imwrite(str(root / "right" / "a.png"), left[:, 2:-2])
-    write_pfm(root / "gt" / "a.pfm", np.full((32, 64), 2.0, np.float32))
-    return root
-
-
 def test_eval_predict_and_export_take_a_run_folder_or_name(run, tmp_path, capsys, monkeypatch):
     ws = tmp_path / "ws"
-    data = _pair(tmp_path / "data")
+    data = shifted_pair(tmp_path / "data")
     monkeypatch.chdir(tmp_path)                                  # "ws/runs/t3": a relative run folder
     assert main(["eval", "--workspace", str(ws), "--model", "ws/runs/t3", "--dataset", f"folder:{data}",
                  "--json", str(tmp_path / "r.json"), "--iters", "2", "--device", "cpu"]) == 0

@@ -18,7 +18,6 @@ from conftest import sets
 from nsf.cli import main
 from nsf.errors import JobError
 from nsf.job.run_lock import LOCK_NAME, RunLock
-from nsf.jobconfig import load_job
 
 ROOT = Path(__file__).resolve().parent.parent
 TINY = ROOT / "configs" / "job-tiny.yaml"

@@ -168,7 +168,7 @@ def fit_scene(scene_root: str | Path, config: NerfConfig, progress: bool = True,
     _check_growth(config)
     if len(train_ids) < MIN_TRAIN_VIEWS:
         fix = ("add images" if not held_ids else
-               f"add images, or train on all of them with --set fit.heldout_every=0 (no held-out PSNR)")
+               "add images, or train on all of them with --set fit.heldout_every=0 (no held-out PSNR)")
         raise FactoryError(f"scene {scene.name!r}: {len(scene.frames)} images, {len(held_ids)} held out "
                            f"(fit.heldout_every={fc.heldout_every}), {len(train_ids)} to train on; a NeRF needs at "
                            f"least {MIN_TRAIN_VIEWS} training views: {fix}")
