@@ -185,11 +185,15 @@ def summarize(index: Index, counters: Counters, store_info: dict, target_spi: fl
     }
 
 
+_WARNED: set[str] = set()  # the damage warnings this process printed
+
+
 def rebuild(store, now: float | None = None) -> tuple[Index, Counters]:
     """Index and counters of a store from its meta rows and its last snapshot (no job needed).
     A damaged slot (`buffer.verify.scan`: a meta row that does not decode, a sample chunk gone)
     is quarantined: left free for writers, never sampled, listed in `quarantined` and counted
-    in `corrupt_rows` (per problem in the counters' `damage`), with one warning line on stderr;
+    in `corrupt_rows` (per problem in the counters' `damage`), with one warning line on stderr
+    (once per process for the same damage);
     every other slot is used. A slot the snapshot lists as quarantined stays so while its row
     names the same version (the damaged sample is still there). `now`: when the counters start
     without a snapshot (None: time.time())."""
@@ -221,8 +225,10 @@ def rebuild(store, now: float | None = None) -> tuple[Index, Counters]:
         index.next_version = max(index.next_version, int(snapshot.get("next_version", 1)))
     counters.values["corrupt_rows"] = len(damaged)
     counters.damage = counts_of(damaged)
-    if damaged:
-        print(warning_line(store.url, damaged, index.count(READY)), file=sys.stderr, flush=True)
+    line = warning_line(store.url, damaged, index.count(READY)) if damaged else None
+    if line is not None and line not in _WARNED:  # once per process: `nsf stats --watch` rebuilds every interval
+        _WARNED.add(line)
+        print(line, file=sys.stderr, flush=True)
     return index, counters
 
 

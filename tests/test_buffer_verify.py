@@ -121,6 +121,23 @@ def test_stats_on_disk_counts_damaged_rows(tmp_path, capsys):
     assert "| 0 / 2 (slots 5, 7)" in out.getvalue().replace("│", "|")
 
 
+def test_the_same_damage_is_warned_of_once_per_process(tmp_path, capsys):
+    """`nsf stats --watch` rebuilds the index every interval: the warning comes once, not with
+    every snapshot line; new damage is warned of again."""
+    from buffer.stats import rebuild
+    url = str(tmp_path / "buf")
+    _filled(url)
+    _damage(url)
+    capsys.readouterr()
+    for _ in range(3):
+        index, counters = rebuild(Store.open(url, read_only=True))
+        assert counters.values["corrupt_rows"] == 2
+    assert len(_warnings(capsys.readouterr().err)) == 1
+    _chunk(url, "left", 3).unlink()
+    rebuild(Store.open(url, read_only=True))
+    assert "slot 3 missing chunk" in " ".join(_warnings(capsys.readouterr().err))
+
+
 def test_reader_quarantines_a_torn_sample_with_one_warning(tmp_path, capfd):
     url = str(tmp_path / "buf")
     _filled(url, count=4, capacity=4)
