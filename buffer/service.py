@@ -17,9 +17,8 @@ from multiprocessing.connection import Client, Connection, Listener
 import msgpack
 
 from buffer.errors import BufferError
+from buffer.remote import METHODS
 
-METHODS = ("lease", "commit", "commit_lease", "abort", "sample", "report_reads", "report_rejected", "is_current",
-           "stats", "index_table")
 _ERRORS = {"BufferError": BufferError, "TimeoutError": TimeoutError, "ValueError": ValueError}
 
 

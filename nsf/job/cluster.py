@@ -31,7 +31,6 @@ import ray
 from ray.exceptions import RayActorError, RayTaskError
 
 from buffer import BufferConfig, Reader, RecordRejected, Store, Writer
-from buffer.service import METHODS as COORDINATOR_METHODS
 from common.device import resolve_device
 from common.errors import UserError
 from nsf.config import from_dict, to_dict
@@ -79,22 +78,64 @@ def find_hub(namespace: str):
 
 
 class HubProxy:
-    """The hub actor's methods as blocking calls (what buffer.Writer / Reader expect)."""
+    """The hub actor as blocking calls: the coordinator's remote API (`buffer.remote.
+    CoordinatorAPI`, what buffer.Writer / Reader and the learner's source call) and the worker
+    registry calls a worker actor makes."""
 
     def __init__(self, handle) -> None:
         self.handle = handle
 
-    def __getattr__(self, method: str):
-        remote = getattr(self.handle, method)
-        return lambda *args, **kwargs: get(remote.remote(*args, **kwargs))
+    # -- buffer.remote.CoordinatorAPI --------------------------------------------------------
+    def lease(self, scene: str, timeout: float | None = None) -> list[int] | None:
+        return get(self.handle.lease.remote(scene, timeout=timeout))
+
+    def commit(self, slot: int, version: int, summary: dict) -> bool:
+        return get(self.handle.commit.remote(slot, version, summary))
+
+    def commit_lease(self, slot: int, version: int, summary: dict, scene: str) -> list:
+        return get(self.handle.commit_lease.remote(slot, version, summary, scene))
+
+    def abort(self, slot: int, version: int) -> bool:
+        return get(self.handle.abort.remote(slot, version))
+
+    def sample(self, batch_size: int, timeout: float | None = None) -> list[list[int]]:
+        return get(self.handle.sample.remote(batch_size, timeout=timeout))
+
+    def report_reads(self, failed: list[list[int]]) -> None:
+        return get(self.handle.report_reads.remote(failed))
+
+    def report_rejected(self, scene: str, count: int, reason: str) -> None:
+        return get(self.handle.report_rejected.remote(scene, count, reason))
+
+    def is_current(self, slot: int, version: int) -> bool:
+        return get(self.handle.is_current.remote(slot, version))
+
+    def stats(self) -> dict:
+        return get(self.handle.stats.remote())
+
+    def index_table(self) -> list[list]:
+        return get(self.handle.index_table.remote())
+
+    # -- the worker registry (JobHub) ------------------------------------------------------------
+    def register_worker(self, worker_id: str, scene: str, info: dict) -> int:
+        return get(self.handle.register_worker.remote(worker_id, scene, info))
+
+    def heartbeat(self, worker_id: str, stats: dict) -> bool | None:
+        return get(self.handle.heartbeat.remote(worker_id, stats))
+
+    def worker_failed(self, worker_id: str, message: str) -> None:
+        return get(self.handle.worker_failed.remote(worker_id, message))
+
+    def worker_exited(self, worker_id: str) -> None:
+        return get(self.handle.worker_exited.remote(worker_id))
 
 
 # -- actors ------------------------------------------------------------------------------------
 
 class HubActor(JobHub):
-    """JobHub that also answers the buffer coordinator's remote API, COORDINATOR_METHODS (what
-    Writer, Reader and BufferSource call through HubProxy), by forwarding each to its `buffer`
-    (methods set below, before ray.remote sees the class), and exports Ray metrics every
+    """JobHub that also answers the buffer coordinator's remote API (`buffer.remote.
+    CoordinatorAPI`: what Writer, Reader and BufferSource call through HubProxy), each call
+    passed to the job's Coordinator (`self.buffer`), and exports Ray metrics every
     METRICS_SECONDS."""
 
     def __init__(self, buffer: dict, job: dict, run_id: str) -> None:
@@ -115,18 +156,36 @@ class HubActor(JobHub):
         self._quit.set()
         super().close()
 
+    # -- buffer.remote.CoordinatorAPI, on the job's Coordinator ---------------------------------
+    def lease(self, scene: str, timeout: float | None = None) -> list[int] | None:
+        return self.buffer.lease(scene, timeout=timeout)
 
-def _forward(method: str):
-    """HubActor.`method`: the same method of its buffer Coordinator."""
-    def call(self, *args, **kwargs):
-        return getattr(self.buffer, method)(*args, **kwargs)
-    call.__name__, call.__qualname__ = method, f"HubActor.{method}"
-    call.__doc__ = f"Coordinator.{method} of the job's buffer."
-    return call
+    def commit(self, slot: int, version: int, summary: dict) -> bool:
+        return self.buffer.commit(slot, version, summary)
 
+    def commit_lease(self, slot: int, version: int, summary: dict, scene: str) -> list:
+        return self.buffer.commit_lease(slot, version, summary, scene)
 
-for _method in COORDINATOR_METHODS:
-    setattr(HubActor, _method, _forward(_method))
+    def abort(self, slot: int, version: int) -> bool:
+        return self.buffer.abort(slot, version)
+
+    def sample(self, batch_size: int, timeout: float | None = None) -> list[list[int]]:
+        return self.buffer.sample(batch_size, timeout=timeout)
+
+    def report_reads(self, failed: list[list[int]]) -> None:
+        return self.buffer.report_reads(failed)
+
+    def report_rejected(self, scene: str, count: int, reason: str) -> None:
+        return self.buffer.report_rejected(scene, count, reason)
+
+    def is_current(self, slot: int, version: int) -> bool:
+        return self.buffer.is_current(slot, version)
+
+    def stats(self) -> dict:
+        return self.buffer.stats()
+
+    def index_table(self) -> list[list]:
+        return self.buffer.index_table()
 
 
 class WorkerActor:
