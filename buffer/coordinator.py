@@ -261,8 +261,8 @@ class Coordinator:
         try:
             self.store.write_snapshot(snap)
             self._snapshot_error = None
-        except OSError as e:  # counters only: never stop the job for them
-            self._snapshot_error = str(e)
+        except (OSError, BufferError) as e:  # counters only (a store error, a snapshot too large): never
+            self._snapshot_error = str(e)    # stop the job for them; stats() shows it as snapshot_error
 
     def _snapshot_loop(self) -> None:
         due = time.monotonic() + self.config.snapshot_seconds

@@ -94,7 +94,9 @@ def _chunks_problem(store: Store, slot: int, record: dict) -> str | None:
 def verify(store: Store, repair: bool = False) -> dict:
     """Read every meta row and every chunk of every slot with a row. Returns {"slots": capacity,
     "counts": {"ok", "empty", and each of `PROBLEMS`: slots}, "damaged": {slot: problem},
-    "repaired": slots whose row was cleared}. repair: clear the meta row of each damaged slot
+    "repaired": slots whose row was cleared}. A slot whose chunks fail is judged again when its
+    row changed meanwhile (a job's writer rewrote it), so a verify beside a running job reports
+    no damage that is only a rewrite in progress. repair: clear the meta row of each damaged slot
     that still holds the row judged (a row rewritten meanwhile is left alone); run it while no
     job writes to the buffer."""
     counts = {"ok": 0, "empty": 0, **{problem: 0 for problem in PROBLEMS}}
@@ -105,7 +107,14 @@ def verify(store: Store, repair: bool = False) -> dict:
             counts["empty"] += 1
             continue
         problem = _row_problem(record) or _chunks_problem(store, slot, record)
-        if problem is None:
+        if problem is not None and problem != UNREADABLE_META:
+            again = store.read_rows([slot])[slot]   # a writer may have rewritten the slot since its row was read
+            if again != record:
+                record = again
+                problem = None if again is None else _row_problem(again) or _chunks_problem(store, slot, again)
+        if record is None:
+            counts["empty"] += 1
+        elif problem is None:
             counts["ok"] += 1
         else:
             counts[problem] += 1

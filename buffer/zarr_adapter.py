@@ -90,6 +90,8 @@ class ArrayChunks:
         self.deletes = bool(store.supports_deletes)
         self.in_place = in_place and isinstance(store, LocalStore) and not store.read_only
         self._folder = Path(store.root) / self._path.path if self.in_place else None
+        # a chunk key is HEAD + slot + TAIL ("c." + "7" + ".0.0.0"): what `slot_of` parses
+        self._key_parts = tuple(self._encode_key((1,) + self._zeros).split("1", 1))
 
     def key(self, slot: int) -> str:
         """The store key of the chunk of `slot`, relative to the array (``c.7.0.0.0``)."""
@@ -138,6 +140,15 @@ class ArrayChunks:
             return Path(store.root) / self._path.path
         return None
 
+    def slot_of(self, name: str) -> int | None:
+        """The slot whose chunk key `name` is, or None for any other name in the array's folder
+        (zarr's metadata, a `c.3.<uuid>.partial` a killed atomic write left, ...)."""
+        head, tail = self._key_parts
+        if not (name.startswith(head) and name.endswith(tail)):
+            return None
+        middle = name[len(head):len(name) - len(tail)]
+        return int(middle) if middle.isdigit() else None
+
     def stored_slots(self) -> list[int]:
         """The slots whose chunk exists in the store, in no particular order: one directory
         listing (names only) on a local store, zarr's key listing elsewhere."""
@@ -147,7 +158,7 @@ class ArrayChunks:
                 names = os.listdir(folder)
             except FileNotFoundError:
                 return []
-            return [int(name.split(".", 2)[1]) for name in names if name.startswith("c.")]
+            return [slot for slot in map(self.slot_of, names) if slot is not None]
         prefix, separator = self._path.path + "/", self.key(0)[1]  # keys are "c" SEP slot SEP 0 ...
 
         async def keys() -> list[str]:
@@ -157,7 +168,7 @@ class ArrayChunks:
         fs = getattr(self._path.store, "fs", None)   # an fsspec store (s3fs ...): it caches listings,
         if fs is not None:                           # and a cached one hides the chunks written after it
             fs.invalidate_cache()
-        return [int(key[2:].split(separator, 1)[0]) for key in listed if key.startswith("c" + separator)]
+        return [slot for slot in map(self.slot_of, listed) if slot is not None]
 
     def stat_stored(self) -> tuple[np.ndarray, np.ndarray] | None:
         """(slots int64 [n], int64 [n, 4] of each one's chunk file's inode, size, mtime and ctime
@@ -174,13 +185,14 @@ class ArrayChunks:
         if entries is not None:
             with entries:
                 for entry in entries:
-                    if not entry.name.startswith("c."):
+                    slot = self.slot_of(entry.name)
+                    if slot is None:
                         continue
                     try:
                         st = entry.stat()
                     except FileNotFoundError:  # deleted since the scan listed it
                         continue
-                    slots.append(int(entry.name.split(".", 2)[1]))
+                    slots.append(slot)
                     stats.append((st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns))
         return np.array(slots, np.int64), np.array(stats, np.int64).reshape(-1, 4)
 

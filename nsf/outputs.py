@@ -31,5 +31,9 @@ def check_output(path: str | Path | None, option: str, folder: bool = False) -> 
     if not above.is_dir():
         raise OutputError(f"{shown}: {above} is a file, not a folder; choose a path under a folder "
                           f"(or move {above} away)")
+    if not folder and path.is_file():                  # written in place: the file's permission decides
+        if not os.access(path, os.W_OK):
+            raise OutputError(f"{shown}: cannot write this file (permission denied); choose another path")
+        return
     if not folder and not os.access(above, os.W_OK | os.X_OK):
         raise OutputError(f"{shown}: cannot write in {above} (permission denied); choose a folder you can write to")

@@ -121,6 +121,27 @@ def test_stats_on_disk_counts_damaged_rows(tmp_path, capsys):
     assert "| 0 / 2 (slots 5, 7)" in out.getvalue().replace("│", "|")
 
 
+def test_a_partial_file_a_killed_write_left_is_no_row(tmp_path, capsys):
+    """zarr's atomic write of a row goes through `c.3.<uuid>.partial`; one left by a killed
+    writer is neither a slot nor damage, with or without the row digest."""
+    import time
+
+    from buffer.digest import MARGIN_NS
+    from buffer.stats import rebuild
+    url = str(tmp_path / "buf")
+    _filled(url, count=6, capacity=8)
+    time.sleep(MARGIN_NS / 1e9 + 0.2)       # rows older than the digest's margin: the digest vouches for them
+    Coordinator(_config(url, capacity=8)).close()
+    for array in ("meta", "left"):
+        row = _chunk(url, array, 3)
+        (row.parent / f"{row.name[:-2]}.0123abcd.partial").write_bytes(row.read_bytes())
+    capsys.readouterr()
+    index, counters = rebuild(Store.open(url, read_only=True))
+    assert index.count(READY) == 6 and counters.values["corrupt_rows"] == 0
+    assert sorted(index.ready()) == [0, 1, 2, 3, 4, 5]
+    assert not _warnings(capsys.readouterr().err)
+
+
 def test_the_same_damage_is_warned_of_once_per_process(tmp_path, capsys):
     """`nsf stats --watch` rebuilds the index every interval: the warning comes once, not with
     every snapshot line; new damage is warned of again."""

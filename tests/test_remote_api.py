@@ -37,5 +37,6 @@ def test_each_implementation_defines_every_method_with_its_parameters(index):
         assert inspect.isfunction(defined), f"{cls.__name__}.{name} is not defined"
         assert defined.__qualname__ == f"{cls.__name__}.{name}", f"{cls.__name__}.{name} comes from {defined.__qualname__}"
         got = inspect.signature(defined)
-        assert [(p.name, p.default) for p in got.parameters.values()] == \
-            [(p.name, p.default) for p in wanted.parameters.values()], f"{cls.__name__}.{name}{got} != {wanted}"
+        # Ray adds a keyword-only _ray_trace_ctx to an actor class's methods once ray.remote has seen it
+        params = [(p.name, p.default) for p in got.parameters.values() if not p.name.startswith("_ray_")]
+        assert params == [(p.name, p.default) for p in wanted.parameters.values()], f"{cls.__name__}.{name}{got} != {wanted}"

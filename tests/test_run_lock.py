@@ -126,3 +126,13 @@ def test_two_local_runs_of_one_job_the_second_is_refused(tmp_path):
             first.kill()
             first.communicate()
     assert not lock.exists()
+
+
+def test_a_live_process_on_this_host_keeps_its_lock_however_old_its_heartbeat(tmp_path):
+    """A run stopped with Ctrl-Z (or whose renewals fail) for longer than the TTL still lives:
+    its lock is not taken over."""
+    folder = tmp_path / "run"
+    _write(folder, pid=os.getpid(), heartbeat=time.time() - 3600)
+    with pytest.raises(JobError, match=f"is in use by nsf run on host .*, pid {os.getpid()}, since"):
+        RunLock(folder, "nsf run").acquire()
+    assert json.loads((folder / LOCK_NAME).read_text())["token"] == "old"

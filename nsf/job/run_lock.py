@@ -4,18 +4,20 @@ Ctrl-C included).
 
 The lock is a lease object, ``RUN/lock.json``: {"host", "pid", "token", "command", "started",
 "heartbeat"} (times unix seconds). The protocol needs only what an object store also offers:
-- take: create the object only if none exists (locally a link of a complete temporary file,
-  atomic and failing when the name exists; on an object store a conditional put);
+- take: create the object only if none exists (a link of a complete temporary file, atomic
+  and failing when the name exists; an exclusive create where the file system has no hard
+  links; an object store would need a conditional put: run folders are local paths today);
 - hold: the owner renews "heartbeat" every `renew_seconds` (write a temporary, rename it over),
   after reading back that the token is still its own;
-- stale: a holder on this host whose pid is gone, or one whose heartbeat is older than
-  `ttl_seconds` (another host, a reused pid), is taken over: the new record is written over it,
+- stale: a holder on this host whose pid is gone (a live one keeps its lock, however old its
+  heartbeat), or one on another host whose heartbeat is older than `ttl_seconds`, is taken over: the new record is written over it,
   then read back after `SETTLE_SECONDS`; another token there means a rival took it (refused);
 - release: remove the object if it still holds our token.
 A second owner is refused with one line naming the holder and the fix (JobError).
 """
 from __future__ import annotations
 
+import errno
 import json
 import os
 import secrets
@@ -87,17 +89,34 @@ class RunLock:
             return True
         except FileExistsError:
             return False
+        except OSError as e:                   # a file system without hard links (FUSE mounts, SMB)
+            if e.errno not in (errno.EPERM, errno.ENOTSUP, errno.EOPNOTSUPP, errno.ENOSYS, errno.EXDEV):
+                raise
+            return self._create_exclusive(tmp)
         finally:
-            tmp.unlink()
+            tmp.unlink(missing_ok=True)
+
+    def _create_exclusive(self, tmp: Path) -> bool:
+        """`_create` where hard links fail: an exclusive create, then the record written into it
+        (a reader meanwhile sees an empty lock, which `acquire` treats as held until it reads)."""
+        try:
+            fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+        except FileExistsError:
+            return False
+        with os.fdopen(fd, "wb") as f:
+            f.write(tmp.read_bytes())
+        return True
 
     def _replace(self, record: dict) -> None:
         os.replace(self._temporary(record), self.path)
 
     def _stale(self, record: dict) -> str | None:
-        """Why `record`'s owner is gone, or None while it may live."""
+        """Why `record`'s owner is gone, or None while it may live. On this host the process
+        decides (a live one stopped by Ctrl-Z, or whose renewals fail on a full disk, keeps its
+        lock however old its heartbeat); the heartbeat's age decides for another host's."""
         age = time.time() - float(record.get("heartbeat", 0.0))
-        if record.get("host") == socket.gethostname() and not _alive(int(record.get("pid", 0))):
-            return "its process is gone"
+        if record.get("host") == socket.gethostname():
+            return None if _alive(int(record.get("pid", 0))) else "its process is gone"
         if age > self.ttl_seconds:
             return f"no heartbeat for {age:.0f} s (> {self.ttl_seconds:g} s)"
         return None
