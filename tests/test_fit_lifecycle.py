@@ -19,9 +19,10 @@ import torch
 
 from factory.errors import FactoryError
 from factory.nerf import NerfConfig, fit_scene, load_nerf, resume_fit
-from factory.nerf.lifecycle import finished, interrupted, model_paths, resume_path
+from factory.nerf.lifecycle import decide, finished, interrupted, model_paths, resume_path, write_report
 from factory.synth import make_scene
 from nsf.cli import main
+from nsf.commands.scene_fit import outcome_text
 from nsf.commands.scene_list import scene_rows
 from nsf.config import load, resolve_preset
 from nsf.job.scenes import parse_entry, prepare_scene
@@ -96,7 +97,7 @@ def test_an_interrupted_or_worse_refit_keeps_the_finished_model(tmp_path):
     again = resume_fit(root, progress=False)                          # the same fit, finished: not better
     assert again["outcome"] == "kept" and again["heldout_psnr"] == first["heldout_psnr"]
     assert again["compared_with"] == {"preset": "tiny", "status": "done", "steps": 40,
-                                      "heldout_psnr": first["heldout_psnr"]}
+                                      "heldout_psnr": first["heldout_psnr"], "heldout_views": first["heldout_views"]}
     assert files(root) == kept and not resume_path(root).exists()
     assert json.loads(model_paths(root, "candidate")[1].read_text())["outcome"] == "kept"
     forced = fit_scene(root, tiny(8), progress=False, force=True)
@@ -235,3 +236,76 @@ def test_a_fit_on_fewer_than_3_training_views_is_refused(tmp_path, capsys):
     assert not (ws / "scenes" / "few" / "nerf").exists()
     assert main([*argv, "--set", "fit.heldout_every=0"]) == 0          # the fix the line names
     assert finished(ws / "scenes" / "few")["train_views"] == 3
+
+
+def test_a_settle_killed_between_its_moves_is_completed_by_the_next_read(tmp_path):
+    root, other = scene(tmp_path / "s"), scene(tmp_path / "other")
+    fit_scene(root, tiny(), progress=False)
+    fit_scene(other, tiny(8), progress=False)                          # the candidate that wins, fitted elsewhere
+    new_ckpt, new_report = model_paths(other, "model")
+    ckpt, report = model_paths(root, "candidate")
+    ckpt.write_bytes(new_ckpt.read_bytes())                            # settle's first write: candidate.json with its outcome
+    write_report(report, {**json.loads(new_report.read_text()), "outcome": "forced"})
+    resume_path(root).write_bytes(b"stale")
+    kept = files(root)
+    model_ckpt, _ = model_paths(root, "model")
+    prev_ckpt, prev_report = model_paths(root, "previous")
+    os.link(model_ckpt, prev_ckpt)                                     # (a) the finished model copied to previous.*
+    os.link(model_paths(root, "model")[1], prev_report)
+    os.replace(ckpt, model_ckpt)                                       # (b) ... and the kill comes here
+    done = finished(root)                                              # completes (c) and (d)
+    assert done["steps"] == 8 and done["outcome"] == "forced"
+    assert torch.load(model_ckpt, weights_only=True)["steps"] == 8
+    assert load_nerf(root).version == load_nerf(other).version
+    assert not report.exists() and not resume_path(root).exists() and files(root, "previous") == kept
+
+
+def test_settle_keeps_the_finished_model_in_place_and_a_copy_as_previous(tmp_path):
+    root = scene(tmp_path / "s")
+    fit_scene(root, tiny(8), progress=False)
+    kept = files(root)
+    forced = fit_scene(root, tiny(), progress=False, force=True)
+    assert forced["outcome"] == "forced" and files(root, "previous") == kept
+    assert finished(root)["steps"] == 40 and not model_paths(root, "candidate")[0].exists()
+
+
+def test_psnrs_of_different_held_out_views_do_not_compare():
+    old = {"heldout_psnr": 20.0, "heldout_views": [0, 8]}
+    assert decide({"heldout_psnr": 25.0, "heldout_views": [0, 8]}, old, False) == "better"
+    assert decide({"heldout_psnr": 25.0, "heldout_views": [0, 4, 8]}, old, False) == "kept"
+    assert decide({"heldout_psnr": 25.0, "heldout_views": [0, 4, 8]}, old, True) == "forced"
+    report = {"outcome": "kept", "heldout_psnr": 25.0, "heldout_views": [0, 4, 8],
+              "compared_with": {"preset": "tiny", "status": "done", "steps": 40, **old}}
+    assert "held out different views" in outcome_text(report, Path("s"))
+
+
+def test_a_resume_on_another_device_reseeds_its_generator(tmp_path):
+    root = scene(tmp_path / "s")
+    fit_scene(root, tiny(), progress=False, stop=StopAfter(20))
+    state = torch.load(resume_path(root), weights_only=True)
+    assert state["device"] == "cpu"
+    torch.save({**state, "device": "cuda", "generator": torch.zeros(16, dtype=torch.uint8)}, resume_path(root))
+    done = resume_fit(root, progress=False)                           # a CUDA generator's state does not fit a CPU one
+    assert done["status"] == "done" and done["steps"] == 40
+
+
+def test_a_budgeted_resume_refreshes_the_grid_at_the_rate_measured_before(tmp_path):
+    root = scene(tmp_path / "s")
+    cut = fit_scene(root, tiny(41), progress=False, stop=StopAfter(80))   # two looks a step: 40 steps
+    assert cut["steps"] == 40 and torch.load(resume_path(root), weights_only=True)["cells_per_second"] > 0
+    done = resume_fit(root, 120.0, progress=False)                    # step 41 updates no grid (update_every 4)
+    assert done["status"] == "done" and done["grid_refresh"]["points_per_side"] > 0
+
+
+def test_a_model_an_older_version_left_unfinished_is_not_rendered_and_a_job_refits_it(tmp_path, capsys):
+    ws = tmp_path / "ws"
+    root = scene(ws / "scenes" / "s")
+    fit_scene(root, tiny(8), progress=False)
+    _, report = model_paths(root, "model")
+    write_report(report, {**json.loads(report.read_text()), "status": "interrupted", "outcome": None})
+    with pytest.raises(FactoryError, match=r"its NeRF is an unfinished fit from an older version; refit it with "
+                                           r"`nsf scene fit s`"):
+        load_nerf(root)
+    prepare_scene(parse_entry("s"), ws, job(ws), device="cpu")
+    assert "nsf: scene 's' has no NeRF: fitting it now" in capsys.readouterr().out
+    assert finished(root)["steps"] == 40 and load_nerf(root).version

@@ -45,7 +45,7 @@ what decided it, and the contraction, bound and background fitted with; "auto": 
 from the kind, factory/space_model.py; with contraction "ndc" also ndc {ref_from_world, scale}), config (as fitted, "auto" resolved),
 outcome (null until done; then "first" | "better" | "forced": it became the finished model,
 "kept": the finished model stayed and this is the candidate), compared_with (null | the
-finished model's {preset, status, steps, heldout_psnr} it was weighed against)}.
+finished model's {preset, status, steps, heldout_psnr, heldout_views} it was weighed against)}.
 
 A set `stop` (an Event: a signal handler's) ends the call early and keeps what was done: during
 fitting, the model of the steps done so far is saved as the candidate (no grid refresh, no
@@ -57,8 +57,11 @@ new one's preset, steps and keys do not apply) towards its target steps, within 
 the resuming call alone (`max_seconds`, counted from `started`, split as above): the lr
 schedule and grid growth go on from the share of the budget spent when it stopped (the steps
 done of the target, or the time share), the share left spread over the new budget; Adam's
-moments, the ray-sampling generator, the rays per step, the exposure and the psnr curve go on
-as they were.
+moments, the ray-sampling generator, the rays per step, the exposure, the occupancy grid's
+measured update rate (which sizes a budgeted refresh) and the psnr curve go on as they were.
+A fit resumed on another kind of device (resume.pt's "device", e.g. cuda then cpu) cannot take
+over its generator's state: the generator is re-seeded with fit.seed + the steps done, so that
+resume is deterministic but not bit-exact with the fit never interrupted.
 """
 from __future__ import annotations
 
@@ -125,6 +128,15 @@ def _resample(model: NerfModel, resolution: int, opt: torch.optim.Optimizer | No
         for p in old:
             opt.state.pop(p, None)
         opt.param_groups[0]["params"] = list(encoder.parameters())
+
+
+def _restore_generator(gen: torch.Generator, state: torch.Tensor, saved_on: str, seed: int) -> None:
+    """Continue `gen` from the `state` a fit on device `saved_on` saved; another kind of device
+    (or a state of another size) gets `seed` instead (`resume_fit`: not bit-exact then)."""
+    if torch.device(saved_on).type == gen.device.type and state.numel() == gen.get_state().numel():
+        gen.set_state(state)
+    else:
+        gen.manual_seed(seed)
 
 
 def resumed_config(state: dict, max_seconds: float) -> NerfConfig:
@@ -214,9 +226,11 @@ def fit_scene(scene_root: str | Path, config: NerfConfig, progress: bool = True,
         opt.load_state_dict(resume["optimizer"])
         if exposure is not None:
             exposure.load_state_dict(resume["exposure"])
-        gen.set_state(resume["generator"])
         rays, curve, seconds, occupied, step, spent = (resume[k] for k in ("rays", "curve", "seconds", "occupied",
                                                                             "step", "spent"))
+        # (a resume.pt of an earlier version has neither: the generator's size check still holds)
+        _restore_generator(gen, resume["generator"], resume.get("device", str(device)), fc.seed + step)
+        model.grid.cells_per_second = resume.get("cells_per_second")
         resumed_at, wall_before = [*resume["resumed_at"], step], resume["wall_seconds"]
     first, spent_before = step, spent
     loop_start = time.monotonic()
@@ -282,7 +296,8 @@ def fit_scene(scene_root: str | Path, config: NerfConfig, progress: bool = True,
     save_resume(scene.root, {"config": to_dict(config), "space": space, "step": step, "growth": growth,
                              "model": {k: v.detach().cpu() for k, v in model.state_dict().items()},
                              "optimizer": opt.state_dict(), "exposure": None if exposure is None else exposure.state_dict(),
-                             "generator": gen.get_state(), "rays": rays, "seconds": seconds, "curve": curve,
+                             "generator": gen.get_state(), "device": str(device),
+                             "cells_per_second": model.grid.cells_per_second, "rays": rays, "seconds": seconds, "curve": curve,
                              "spent": spent, "occupied": occupied, "resumed_at": resumed_at,
                              "wall_seconds": wall_before + time.monotonic() - started})
     if growth and growth[-1]["resolution"] != config.encoder.resolution:     # ended before its last growth

@@ -8,7 +8,10 @@ there is none, when its held-out PSNR is higher, or when the caller forces it (`
 --force`; a job whose nerf.preset differs from the finished model's). The model it replaces
 is kept as ``SCENE/nerf/previous.pt`` + ``previous.json`` (one generation: an older one is
 overwritten). A finished candidate that is not better stays in candidate.pt beside the
-finished model.
+finished model. Held-out PSNRs are compared only between fits that held out the same views.
+
+`settle` is crash-safe: model.pt always exists once there is one, and a kill between moving
+candidate.pt and candidate.json into place is completed by the next `finished`.
 
 A fit that has not finished (interrupted, or killed after its last step) leaves
 ``SCENE/nerf/resume.pt``: the training state `factory.nerf.fit.resume_fit` continues (plain
@@ -18,6 +21,8 @@ removed once a fit finishes.
 from __future__ import annotations
 
 import json
+import os
+import shutil
 from pathlib import Path
 
 import torch
@@ -47,11 +52,7 @@ def write_report(path: Path, report: dict) -> None:
     tmp.replace(path)
 
 
-def read_report(scene_root: str | Path, which: str) -> dict | None:
-    """The report of `which` when both its checkpoint and a readable report exist, else None."""
-    ckpt, path = model_paths(scene_root, which)
-    if not ckpt.is_file():
-        return None
+def _read_json(path: Path) -> dict | None:
     try:
         report = json.loads(path.read_text())
     except (OSError, ValueError):
@@ -59,9 +60,29 @@ def read_report(scene_root: str | Path, which: str) -> dict | None:
     return report if isinstance(report, dict) else None
 
 
+def read_report(scene_root: str | Path, which: str) -> dict | None:
+    """The report of `which` when both its checkpoint and a readable report exist, else None."""
+    ckpt, path = model_paths(scene_root, which)
+    return _read_json(path) if ckpt.is_file() else None
+
+
+def _recover(scene_root: str | Path) -> None:
+    """Complete a `settle` killed after candidate.pt became model.pt but before candidate.json
+    became fit.json (candidate.json done, with an outcome that replaces, and no candidate.pt)."""
+    ckpt, path = model_paths(scene_root, "candidate")
+    report = None if ckpt.exists() else _read_json(path)
+    if report is not None and report.get("status") == "done" and report.get("outcome") not in (None, "kept"):
+        try:
+            os.replace(path, model_paths(scene_root, "model")[1])
+        except FileNotFoundError:   # the settle itself (or another reader) completed it meanwhile
+            return
+        resume_path(scene_root).unlink(missing_ok=True)
+
+
 def finished(scene_root: str | Path) -> dict | None:
     """fit.json of the scene's finished model, or None (no model.pt, or one an older version
-    left from an interrupted fit)."""
+    left from an interrupted fit); first completes a settle a kill cut short (`_recover`)."""
+    _recover(scene_root)
     report = read_report(scene_root, "model")
     return report if report is not None and report.get("status") == "done" else None
 
@@ -83,35 +104,50 @@ def summary(report: dict) -> str:
 
 def decide(new: dict, old: dict | None, force: bool) -> str:
     """Whether finished fit `new` replaces the finished model `old` -> "first" (there is none),
-    "forced", "better" (higher held-out PSNR) or "kept" (old stays: not better, or no PSNR on
-    one side to compare)."""
+    "forced", "better" (higher held-out PSNR) or "kept" (old stays: not better, no PSNR on one
+    side, or the two held out different views: PSNRs of different images do not compare)."""
     if old is None:
         return "first"
     if force:
         return "forced"
     a, b = new.get("heldout_psnr"), old.get("heldout_psnr")
-    return "better" if a is not None and b is not None and a > b else "kept"
+    comparable = a is not None and b is not None and new.get("heldout_views") == old.get("heldout_views")
+    return "better" if comparable and a > b else "kept"
+
+
+def _keep_copy(src: Path, dst: Path) -> None:
+    """dst becomes a copy of src (a hard link where the file system allows), src stays."""
+    dst.unlink(missing_ok=True)
+    try:
+        os.link(src, dst)
+    except OSError:
+        shutil.copy2(src, dst)
 
 
 def settle(scene_root: str | Path, report: dict, force: bool) -> dict:
     """A finished candidate (written, status "done") replaces the finished model or stays a
     candidate (`decide`); resume.pt is removed -> report with "outcome" and "compared_with"
-    (the finished model's report it was weighed against, or None), as written."""
+    (the finished model's report it was weighed against, or None), as written.
+
+    Crash-safe order: candidate.json gets its outcome; the finished model is copied to
+    previous.*; candidate.pt replaces model.pt (atomic: model.pt never goes missing);
+    candidate.json replaces fit.json (a kill just before is completed by `finished`); resume.pt
+    goes last."""
     old = finished(scene_root)
     outcome = decide(report, old, force)
-    report = {**report, "outcome": outcome,
-              "compared_with": None if old is None else {k: old.get(k) for k in ("preset", "status", "steps", "heldout_psnr")}}
+    report = {**report, "outcome": outcome, "compared_with": None if old is None else
+              {k: old.get(k) for k in ("preset", "status", "steps", "heldout_psnr", "heldout_views")}}
     ckpt, path = model_paths(scene_root, "candidate")
     write_report(path, report)
     if outcome != "kept":
         model_ckpt, model_report = model_paths(scene_root, "model")
         prev_ckpt, prev_report = model_paths(scene_root, "previous")
         if model_ckpt.is_file():
-            model_ckpt.replace(prev_ckpt)
+            _keep_copy(model_ckpt, prev_ckpt)
             if model_report.is_file():
-                model_report.replace(prev_report)
-        ckpt.replace(model_ckpt)
-        path.replace(model_report)
+                _keep_copy(model_report, prev_report)
+        os.replace(ckpt, model_ckpt)
+        os.replace(path, model_report)
     resume_path(scene_root).unlink(missing_ok=True)
     return report
 

@@ -13,7 +13,7 @@ from common.config import ConfigError, from_dict, to_dict
 from factory.errors import FactoryError
 from factory.nerf.config import NerfConfig
 from factory.nerf.field import RadianceField
-from factory.nerf.lifecycle import interrupted, model_paths, summary
+from factory.nerf.lifecycle import finished, interrupted, model_paths, read_report, summary
 from factory.nerf.occupancy import REFRESH_POINTS_PER_SIDE, OccupancyGrid
 from factory.nerf.space import from_grid, ndc_from_grid, ndc_to_grid, to_grid
 from factory.space_model import SECTION, unresolved
@@ -90,7 +90,11 @@ def save_checkpoint(model: NerfModel, path: Path, steps: int) -> Path:
 
 def load_checkpoint(scene_root: str | Path, device: str = "cpu", path: Path | None = None) -> tuple[NerfModel, str]:
     """The scene's finished model, or the checkpoint at `path` (a candidate: lifecycle.py) -> (model
-    in eval mode on device, version = first 16 hex digits of the file's sha1)."""
+    in eval mode on device, version = first 16 hex digits of the file's sha1). A model.pt whose
+    fit.json is not "done" (an older version's interrupted fit) is refused."""
+    if path is None and finished(scene_root) is None and read_report(scene_root, "model") is not None:
+        raise FactoryError(f"{scene_root}: its NeRF is an unfinished fit from an older version; refit it with "
+                           f"`nsf scene fit {Path(scene_root).name}`")
     path = checkpoint_path(scene_root) if path is None else path
     if not path.is_file():
         waiting = interrupted(scene_root)

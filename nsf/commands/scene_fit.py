@@ -49,7 +49,8 @@ def outcome_text(report: dict, root) -> str:
         return f"the scene's first NeRF -> {model_paths(root, 'model')[0]}"
     if outcome == "kept":
         why = ("no held-out PSNR on both to compare" if old["heldout_psnr"] is None or report["heldout_psnr"] is None
-               else "this fit is not better")
+               else "they held out different views, so their PSNRs do not compare"
+               if old.get("heldout_views") != report["heldout_views"] else "this fit is not better")
         return (f"kept the finished model ({summary(old)}): {why}; this fit -> {model_paths(root, 'candidate')[0]} "
                 f"(--force replaces)")
     reason = "as --force asks" if outcome == "forced" else "better held-out PSNR"
@@ -62,7 +63,7 @@ def run(args) -> int:
     from factory.errors import FactoryError
     from factory.nerf import NerfConfig, fit_scene, resume_fit
     from factory.nerf.heldout import describe
-    from factory.nerf.lifecycle import interrupted, load_resume, model_paths, summary
+    from factory.nerf.lifecycle import interrupted, model_paths, summary
     from nsf.config import load, resolve_preset
     from nsf.job.common import stop_on_signals
 
@@ -84,9 +85,7 @@ def run(args) -> int:
         raise FactoryError(f"scene {args.name!r} not found in {args.workspace / 'scenes'}; add it with `nsf scene add` or `nsf synth`")
     device = resolve_device(args.device)
     waiting = interrupted(root)
-    if args.resume:
-        load_resume(root)                                      # the one-line error when there is nothing to resume
-    elif waiting:
+    if waiting and not args.resume:
         print(f"nsf scene fit: starting afresh; the interrupted fit ({summary(waiting)}) is replaced "
               f"(--resume continues it instead)", file=sys.stderr)
     with stop_on_signals() as stop:
