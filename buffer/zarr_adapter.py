@@ -159,7 +159,7 @@ class ArrayChunks:
             except FileNotFoundError:
                 return []
             return [slot for slot in map(self.slot_of, names) if slot is not None]
-        prefix, separator = self._path.path + "/", self.key(0)[1]  # keys are "c" SEP slot SEP 0 ...
+        prefix = self._path.path + "/"
 
         async def keys() -> list[str]:
             return [key[len(prefix):] async for key in self._path.store.list_prefix(prefix)]
