@@ -72,6 +72,7 @@ def test_a_restarted_hub_keeps_restart_counts_and_learner_figures_of_its_run(tmp
     assert stats["workers"]["restarts"] == 1 and stats["workers"]["per_worker"]["s#0"]["restarts"] == 1
     assert stats["workers"]["per_worker"]["s#1"]["state"] == "pending"
     assert stats["learner"]["steps"] == 7 and stats["learner"]["loss_mean"] == 0.25
+    assert stats["learner"]["state"] == "restored" and "updated" not in stats["learner"]   # not a live report
     assert again.started == started
     assert again.heartbeat("s#0", {"rendered": 4, "rejected": {"photometric": 2}}) is None   # register again
     assert again.register_worker("s#0", "s", {"pid": 12, "node": "n"}) == 1     # the same process rejoins

@@ -46,7 +46,12 @@ class JobHub:
         self.lock = threading.Lock()
         kept = self.buffer.kept if self.buffer.kept.get("run") == self.run_id else {}
         self.workers: dict[str, dict] = {i: dict(w, rejoin=True) for i, w in (kept.get("workers") or {}).items()}
-        self.learner: dict = dict(kept.get("learner") or {"state": "starting", "steps": 0})
+        # the learner's last figures as of the snapshot, marked "restored" and without "updated"
+        # (the time of a live report) until the learner reports to this hub: they may be older
+        # than what it reported just before the restart (a checkpoint taken since, say)
+        learner = kept.get("learner")
+        self.learner: dict = ({**{k: v for k, v in learner.items() if k != "updated"}, "state": "restored"}
+                              if learner else {"state": "starting", "steps": 0})
         self.started = float(kept.get("started", time.time()))
         self.buffer.keeper = self._kept
 
