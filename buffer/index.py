@@ -366,12 +366,6 @@ class Index:
         return expired
 
     # -- persistence -----------------------------------------------------------------------
-    def restore_all(self, records: dict[int, dict]) -> list[int]:
-        """`restore_rows` of meta row records (slot -> record); returns the slots refused
-        (`Rows.of_records` and `restore_rows`)."""
-        rows, refused = Rows.of_records(records)
-        return refused + self.restore_rows(rows)
-
     def restore_rows(self, rows: "Rows") -> list[int]:
         """Mark free slots ready from the columns of their meta rows (rebuilding on open), keeping
         the derived state per scene, in numpy, rather than per slot (`_set` per slot made opening

@@ -10,7 +10,7 @@ import pytest
 
 from buffer import BufferConfig, BufferError, Coordinator, Writer
 from buffer.check import token_record
-from buffer.index import FREE, READY, WRITING, Index
+from buffer.index import FREE, READY, WRITING, Index, Rows
 from buffer.sampling import uniform
 from buffer.stats import Counters, summarize
 
@@ -320,8 +320,9 @@ def test_lease_sample_and_stats_cost_hardly_grows_with_capacity():
     for capacity in (400, 40_000):
         index = Index(capacity)
         hist = {"disparity_hist": [1] * 64, "ao_hist": [1] * 20}
-        index.restore_all({slot: {"version": slot + 1, "scene": f"s{slot % 30}", "inserted": float(slot),  # full,
-                                  "summary": hist} for slot in range(capacity)})               # 30 scenes
+        rows, _ = Rows.of_records({slot: {"version": slot + 1, "scene": f"s{slot % 30}", "inserted": float(slot),
+                                          "summary": hist} for slot in range(capacity)})  # full, 30 scenes
+        index.restore_rows(rows)
         index.renumber()
         rng, counters = np.random.default_rng(0), Counters()
 

@@ -243,8 +243,8 @@ def test_meta_rows_read_file_by_file_match_zarr(tmp_path, separator):
     assert [slot for slot, row in enumerate(expected) if row] == [0, 3, 39]
 
 
-def test_restore_all_builds_the_index_the_commits_built(tmp_path):
-    """An index rebuilt in one pass (`Index.restore_all`) holds what the coordinator's commits
+def test_the_rebuilt_index_is_the_one_the_commits_built(tmp_path):
+    """An index rebuilt in one pass (`Index.restore_rows`) holds what the coordinator's commits
     built: per-scene counts and histogram sums, and it evicts in the same order."""
     url = str(tmp_path / "buf")
     coordinator = Coordinator(_config(url, capacity=9))
