@@ -41,12 +41,14 @@ import torch
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from buffer import BufferConfig, Coordinator, Reader, Store, Writer  # noqa: E402
+from buffer import BufferConfig, Coordinator, Store, Writer  # noqa: E402
 from learner.config import LOSS_ROWS, AugmentConfig, Confidence, LossConfig, TrainConfig  # noqa: E402
 from learner.evaluate import evaluate, model_predictor  # noqa: E402
 from learner.models import build_model  # noqa: E402
-from learner.train import BufferSource, Learner  # noqa: E402
+from learner.train import Learner  # noqa: E402
 from nsf.demo import DemoConfig, eval_datasets  # noqa: E402
+from nsf.job.parts import fixed_coordinator, open_learner_source, open_worker  # noqa: E402
+from nsf.jobconfig import WorkersConfig  # noqa: E402
 from nsf.sizes import parse_size  # noqa: E402
 
 ROWS = ("A", "C", "F", "I")
@@ -56,9 +58,8 @@ def procedural_buffer(work: Path, args) -> str:
     """Two procedural scenes, a tiny NeRF each (or their exact ray caster), args.samples
     triplets -> the buffer's url."""
     from factory.nerf import NerfConfig, fit_scene
-    from factory.synth import make_scene
-    from factory.triplets import TripletConfig
-    from factory.worker import SceneWorker
+    from factory.scenes.synth import make_scene
+    from factory.triplets.config import TripletConfig
     from nsf.config import load, resolve_preset
     height, width = args.scene_hw
     nerf = load(NerfConfig, resolve_preset("tiny", "nerf"), [f"fit.steps={args.nerf_steps}"])
@@ -75,7 +76,8 @@ def procedural_buffer(work: Path, args) -> str:
         make_scene(root, layout, layout=layout, n_views=args.views, width=width, height=height, seed=k)
         if args.renderer == "nerf":
             fit_scene(root, nerf, progress=False)
-        workers.append(SceneWorker(root, triplets, seed=k, renderer=args.renderer))
+        workers.append(open_worker(root, WorkersConfig(renderer=args.renderer, device="cpu", triplets=triplets),
+                                   f"{layout}#0"))
     for i in range(args.samples):
         writer.write(workers[i % len(workers)].next_triplet())
     coordinator.close()
@@ -110,17 +112,15 @@ def train_on_buffer(config: TrainConfig, url: str, run_dir: Path,
     """A Learner run to config.steps (or to `budget_seconds` of steps, the one-cycle spanning
     whichever ends first) on the fixed buffer at `url`, sampled from config.seed -> (the
     finished Learner, wall seconds of its run)."""
-    store = Store.open(url)
-    coordinator = Coordinator(BufferConfig(url=url, capacity=store.capacity, height=store.height,
-                                           width=store.width, min_fill=config.batch_size, seed=config.seed), store)
-    reader = Reader(store, coordinator, config.batch_size, prefetch=1)
-    learner = Learner(config, BufferSource(reader, coordinator), run_dir, budget_seconds=budget_seconds)
+    coordinator = fixed_coordinator(url, config.batch_size, config.seed)
+    source = open_learner_source(coordinator.store, coordinator, config.batch_size, prefetch=1)
+    learner = Learner(config, source, run_dir, budget_seconds=budget_seconds)
     start = time.perf_counter()
     try:
         learner.run()
     finally:
         seconds = time.perf_counter() - start
-        reader.close()
+        source.close()
         learner.close()
         coordinator.close()
     return learner, seconds

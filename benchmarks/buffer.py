@@ -3,7 +3,7 @@
 Triplet samples of 768x384 (left/center/right uint8, disparity float32, ao float16: 4.42 MB)
 with smooth, render-like content. Writes through Writer (checksums, summary, lease, arrays,
 meta, commit) by 1 writer (in process) and by 2 writer processes (as scene workers are; the
-coordinator is served over buffer.service, lease_ahead: one round trip per record) vs
+coordinator is served over buffer.service: lease and commit, two round trips per record) vs
 np.save of the same arrays (one file each) in the same arrangement; reads as validated
 batches of 8 through Reader vs np.load of the same files into the same tensors. Buffer and
 .npy alternate record by record (batch by batch for reads) so both see the same load on
@@ -35,7 +35,7 @@ import torch  # noqa: E402
 
 from buffer import (BufferConfig, Coordinator, CoordinatorClient, CoordinatorServer, Reader, Store,  # noqa: E402
                     Writer)
-from buffer.store import ARRAYS  # noqa: E402
+from common.record import NAMES  # noqa: E402
 
 H, W, BATCH = 384, 768, 8
 
@@ -72,11 +72,10 @@ def child(args: list[str]) -> None:
     """A writer process: make its records, say ready, write them on 'go', print the seconds."""
     url, npy_root, count, seed, address, key = args[0], Path(args[1]), int(args[2]), int(args[3]), args[4], args[5]
     records = make_records(count, np.random.default_rng(seed))
-    writer = Writer(Store.open(url), CoordinatorClient(address, bytes.fromhex(key)), lease_ahead=True)
+    writer = Writer(Store.open(url), CoordinatorClient(address, bytes.fromhex(key)))
     print("ready", flush=True)
     sys.stdin.readline()
     times = write_all(npy_root, records, seed * count, writer)
-    writer.close()  # gives back the lease taken for a next sample
     print(json.dumps(times), flush=True)
 
 
@@ -101,7 +100,7 @@ def in_processes(url: str, npy_root: Path, n: int, server: CoordinatorServer, pr
 def npy_write(root: Path, i: int, record: dict) -> None:
     folder = root / f"{i:05d}"
     folder.mkdir(parents=True, exist_ok=True)
-    for name in ARRAYS:
+    for name in NAMES:
         np.save(folder / f"{name}.npy", record[name])
 
 
@@ -111,7 +110,7 @@ def npy_batch(root: Path, n: int, rng: np.random.Generator) -> dict:
     out["disparity"] = torch.empty((BATCH, H, W))
     out["ao"] = torch.empty((BATCH, H, W))
     for j, i in enumerate(rng.integers(n, size=BATCH)):
-        for name in ARRAYS:
+        for name in NAMES:
             out[name][j].copy_(torch.from_numpy(np.load(root / f"{i:05d}" / f"{name}.npy")))
     return out
 
@@ -123,7 +122,7 @@ def timed(fn) -> float:
 
 
 def run(n: int, repeats: int, workdir: Path, compression: str, records: list[dict]) -> dict:
-    mb = sum(records[0][name].nbytes for name in ARRAYS) / 1e6
+    mb = sum(records[0][name].nbytes for name in NAMES) / 1e6
     out: dict = {}
     npy_root = workdir / "npy"
     for writers in (1, 2):
@@ -185,7 +184,7 @@ def main() -> None:
     try:
         records = make_records(args.samples, np.random.default_rng(0))
         result = {"benchmark": "buffer", "height": H, "width": W, "samples": args.samples,
-                  "repeats": args.repeats, "sample_MB": sum(records[0][name].nbytes for name in ARRAYS) / 1e6}
+                  "repeats": args.repeats, "sample_MB": sum(records[0][name].nbytes for name in NAMES) / 1e6}
         for compression in ("lz4", "none"):
             result[compression] = run(args.samples, args.repeats, workdir, compression, records)
         result["peak_rss_MB"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024

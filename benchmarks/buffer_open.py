@@ -6,7 +6,7 @@ Coordinator (real rows: summary histograms, checksums) up to each count of --row
 at each, once every row is older than the digest's margin (`buffer.digest.MARGIN_NS`), the
 digest is rewritten (`digest_write_s`: `buffer.digest.refresh`, what a closing coordinator
 does; `from_digest`: the rows it then vouches for), and `open_s` is Store.open +
-`buffer.stats.rebuild` (what `nsf stats`, `nsf train` and a coordinator do on open:
+`buffer.rebuild.rebuild` (what `nsf stats`, `nsf train` and a coordinator do on open:
 damaged-slot scan, one-pass index), the median of --repeats with the page cache warm;
 `open_no_digest_s` the same with the digest moved aside (every row read and decoded), and
 `old_meta_read_s` the read the rebuild made before the one-pass index: zarr's
@@ -36,7 +36,7 @@ import numpy as np  # noqa: E402
 from buffer import BufferConfig, Coordinator, Store, Writer  # noqa: E402
 from buffer.check import token_record  # noqa: E402
 from buffer.digest import GROUP, MARGIN_NS, held_rows, refresh  # noqa: E402
-from buffer.stats import rebuild  # noqa: E402
+from buffer.rebuild import rebuild  # noqa: E402
 from buffer.store import decode_row  # noqa: E402
 
 SIDE = 8

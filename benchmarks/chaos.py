@@ -5,7 +5,7 @@ configs/job-tiny.yaml --address ...` as a driver process in a fresh namespace wi
 (three procedural scenes rendered exactly, one worker each, 64x48 samples, a 12-slot buffer,
 checkpoints every 10 steps), waits until the learner trains, then for --minutes SIGKILLs one of
 the job's processes every --min-interval..--max-interval s: a worker actor, the learner actor or the
-hub (the coordinator actor); with --kill-driver also the driver, followed by `nsf run ... --resume`.
+hub; with --kill-driver also the driver, followed by `nsf run ... --resume`.
 PIDs come from Ray's state API (ray.util.state.list_actors). Every 0.5 s it reads the hub's index
 table and job stats: the learner's steps must never fall below its newest checkpoint's step, and a
 kill's recovery time runs to the next commit of the killed worker's scene (worker), the next
@@ -14,8 +14,8 @@ ready samples are noted; one the restarted hub no longer lists without a newer s
 slot is lost. At the end the workers are detached, the hub's index table taken, the driver
 stopped with SIGTERM (as Ctrl-C would) and the store audited against that table with
 buffer.check.audit. JSON: kills and restarts by kind, recovery seconds (p50, max) by kind, torn
-samples served to the learner (checksums re-checked), reads failing validation, committed samples
-lost, the driver's exit status. --each-kind-once: the first kills are one of each kind, in
+samples (reads the learner's Reader found damaged: a current sample's checksums not matching),
+reads failing validation, committed samples lost, the driver's exit status. --each-kind-once: the first kills are one of each kind, in
 random order. Usage: python benchmarks/chaos.py [--minutes M] [--each-kind-once] [--kill-driver]
 """
 from __future__ import annotations
@@ -48,8 +48,7 @@ SMALL = [f"scenes={json.dumps(SCENES)}", "synth.width=64", "synth.height=48", "s
          "buffer.height=48", "buffer.width=64", "buffer.min_fill=4", "buffer.samples_per_insert=0",
          "workers.renderer=exact", "workers.num_cpus=0.25", "workers.max_restarts=-1", "learner.crop=[48,64]",
          "learner.steps=1000000", "learner.checkpoint_every=10", "learner.image_every=0",
-         "runtime.learner_num_cpus=0.5", "runtime.learner_max_restarts=-1", "runtime.status_every=10",
-         "runtime.verify_batches=true"]
+         "runtime.learner_num_cpus=0.5", "runtime.learner_max_restarts=-1", "runtime.status_every=10"]
 POLL_SECONDS = 0.5
 CALL_SECONDS = 10.0      # a hub call taking longer (the hub restarting) is skipped
 
@@ -121,7 +120,8 @@ class Watcher:
 
     def hub(self):
         import ray
-        return ray.get_actor("coordinator", namespace=self.namespace)
+        from nsf.job.cluster.actors import HUB_NAME
+        return ray.get_actor(HUB_NAME, namespace=self.namespace)
 
     def table(self) -> list[list] | None:
         import ray
@@ -335,7 +335,7 @@ def soak(args, workspace: Path) -> dict:
                     for kind in ("worker", "hub")}
         restarts["learner"] = len(actors(cluster.address, job.namespace, "learner", alive=False)) - len(job.drivers)
         driver_alive = job.drivers[-1].poll() is None
-        from nsf.job.cluster import detach_scene
+        from nsf.job.cluster.attach import detach_scene
         for scene in SCENES:
             detach_scene(scene.split(":")[1], cluster.address, job.namespace)
         table = watcher.table()

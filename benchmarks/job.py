@@ -73,7 +73,7 @@ def measure(args, workspace: Path, overrides: list[str]) -> dict:
     if "ray" not in args.modes:
         return out
     import ray
-    from nsf.job.cluster import run_ray
+    from nsf.job.cluster.runtime import run_ray
     remote = load_job(args.config, workspace, overrides + ["name=bench-ray"])
     t0 = time.perf_counter()
     ray.init(num_cpus=args.cpus, include_dashboard=False, namespace=remote.runtime.namespace, log_to_driver=False,

@@ -42,16 +42,17 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from buffer import BufferConfig, Coordinator, Reader, Store, Writer  # noqa: E402
+from buffer import BufferConfig, Coordinator, Store, Writer  # noqa: E402
 from learner.config import AugmentConfig, TrainConfig  # noqa: E402
-from learner.train import BufferSource, Learner  # noqa: E402
+from learner.train import Learner  # noqa: E402
+from nsf.job.parts import open_learner_source  # noqa: E402
 from nsf.sizes import format_size, parse_size  # noqa: E402
 
 
 def render_records(root: Path, n: int, height: int, width: int) -> list[dict]:
     """n exact procedural triplets (the factory's ray caster) at the buffer's sample size."""
-    from factory.synth import SynthRenderer, make_scene
-    from factory.triplets import render_triplet
+    from factory.scenes.synth import SynthRenderer, make_scene
+    from factory.triplets.sampling import render_triplet
     scene = make_scene(root / "scene", "bench", width=width, height=height, n_views=max(3, n))
     renderer = SynthRenderer.from_scene(root / "scene")
     return [dict(r, meta=dict(r["meta"], scene="bench"))
@@ -186,9 +187,9 @@ def main() -> None:
     if unknown:
         parser.error(f"unknown settings {unknown}: choose from {', '.join(SETTINGS)}")
 
-    from learner.models import PRESETS
+    from learner.models import MODEL_CONFIGS
     height, width = args.crop_hw
-    iters = args.iters or PRESETS[args.preset].train_iters
+    iters = args.iters or MODEL_CONFIGS[args.preset].train_iters
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         records = render_records(tmp, 4, height, width)
@@ -199,13 +200,13 @@ def main() -> None:
         writer = Writer(store, coordinator)
         for rec in records:
             writer.write(rec)
-        reader = Reader(store, coordinator, args.batch, prefetch=2)
-        batch = reader.next_batch(timeout=60)
+        source = open_learner_source(store, coordinator, args.batch, prefetch=2)
+        batch = source.next_batch(timeout=60)
         config = TrainConfig(model=args.preset, iters=iters, batch_size=args.batch, crop=(height, width),
                              steps=10 ** 6, checkpoint_every=10 ** 6, log_every=10 ** 6, image_every=0,
                              device=args.device, amp=not args.no_amp, augment=AugmentConfig(eraser_size=(16, 32)))
         memory = Learner(config, MemorySource(batch), tmp / "run-memory")
-        stream = Learner(config, BufferSource(reader, coordinator), tmp / "run-stream")
+        stream = Learner(config, source, tmp / "run-stream")
         device = memory.device
         timed_steps(memory, 1)                       # warm-up (allocator, kernels)
         warm_s = timed_steps(memory, 2)[0] / 2
@@ -251,7 +252,7 @@ def main() -> None:
             result["inference_iters"] = args.inference_iters
             result["inference_ms"] = round(inference_ms(memory.model, args.inference_hw,
                                                         args.inference_iters, device, repeats=3), 2)
-        reader.close()
+        source.close()
         coordinator.close()
         memory.close()
         stream.close()

@@ -22,7 +22,7 @@ import torch
 # The repo root first: this folder's learner.py would otherwise shadow the learner package.
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from learner.models import PRESETS, build_model, describe  # noqa: E402
+from learner.models import MODEL_CONFIGS, build_model, describe  # noqa: E402
 from learner.models.corr import AllPairsCorr, LeanCorr  # noqa: E402
 from nsf.sizes import format_size  # noqa: E402
 
@@ -65,7 +65,7 @@ def _state_bytes(corr) -> int:
 
 
 def corr_memory(preset: str, height: int, width: int) -> dict:
-    c = PRESETS[preset]
+    c = MODEL_CONFIGS[preset]
     h, w = height // 2 ** c.n_downsample, width // 2 ** c.n_downsample
     fmap1, fmap2 = torch.randn(1, c.feature_dim, h, w), torch.randn(1, c.feature_dim, h, w)
     positions = torch.rand(1, 1, h, w) * w
@@ -89,9 +89,9 @@ def main() -> None:
     torch.manual_seed(0)
     figures = {
         "device": "cpu", "threads": args.threads, "torch": torch.__version__,
-        "params": {name: describe(name)["params"] for name in PRESETS},
+        "params": {name: describe(name)["params"] for name in MODEL_CONFIGS},
         "tiny_train_step_s_128x256_b2": round(train_step_seconds(args.repeats), 3),
-        "tiny_train_iters": PRESETS["tiny"].train_iters,
+        "tiny_train_iters": MODEL_CONFIGS["tiny"].train_iters,
         "tiny_inference_s_640x480_32iters": round(inference_seconds(args.repeats), 3),
         # Middlebury-Q size, and a 240-row strip at Middlebury-F width (state grows linearly with rows).
         "corr": [corr_memory(p, h, w) for p in ("raft-stereo", "tiny") for h, w in ((480, 640), (240, 2880))],

@@ -6,18 +6,18 @@
   contracted space);
 - rays/s of the same fitted model rendered with the occupancy grid and densely (the ratio is
   the figure), in the same run;
-- triplets/s at 512x256 and 768x384 through factory.triplets when it exists;
+- triplets/s at 512x256 and 768x384 through factory.triplets.sampling;
 - peak memory (process RSS; CUDA allocator peak when on a GPU).
 
 --real instead fits each of the six real captures of ../shared/data/scenes (or --scenes) for a
-wall budget: the capture added as `nsf scene add` adds it (factory.scene_import; the Strecha
+wall budget: the capture added as `nsf scene add` adds it (factory.scenes.scene_import; the Strecha
 scenes from their ground-truth cameras.json), the cpu preset with fit.max_seconds = --budget, then
 per scene the capture kind and space, fit seconds and steps, the PSNR of the last logged training
 batch, the held-out PSNR (every 8th view),
 triplets/s at 256x512 from ONE gated triplet (configs/job-real.yaml's triplet settings with
 the disparity range scaled to the width and the photometric check off, so that its warp ratio
 is measured, not filtered; rejected renders included: a rough figure) and the warp
-ratio (factory.consistency.warp_ratio) of every triplet rendered; with
+ratio (factory.triplets.gates.warp_ratio) of every triplet rendered; with
 --sheets DIR also 4 triplets at 192x96 (the same settings) drawn as one contact sheet per scene (DIR/SCENE.png);
 --labels N also N triplets rendered at configs/job-real.yaml's triplet settings (its quality
 gate, photometric check included), counted as kept or rejected by reason: the share of a real
@@ -60,16 +60,17 @@ JOB_REAL = ROOT / "configs" / "job-real.yaml"
 
 from common.device import resolve_device  # noqa: E402
 from factory.nerf import NerfConfig, fit_scene, load_nerf  # noqa: E402
-from factory.consistency import warp_ratio  # noqa: E402
+from factory.triplets.gates import warp_ratio  # noqa: E402
 from factory.errors import FactoryError  # noqa: E402
-from factory.nerf.render import image_rays, march_rays, render_rays  # noqa: E402
 from factory.nerf.views import split_views  # noqa: E402
+from factory.nerf.volume_render import image_rays, march_rays, render_rays  # noqa: E402
 from factory.scene import Scene  # noqa: E402
-from factory.scene_import import add_scene  # noqa: E402
-from factory.space_model import SECTION  # noqa: E402
-from factory.synth import make_scene  # noqa: E402
-from factory.triplets import TripletConfig, sample_triplet, warp_ratio_check  # noqa: E402
-from factory.worker import SceneWorker  # noqa: E402
+from factory.scenes.scene_import import add_scene  # noqa: E402
+from factory.nerf.space_model import SECTION  # noqa: E402
+from factory.scenes.synth import make_scene  # noqa: E402
+from factory.triplets.config import TripletConfig  # noqa: E402
+from factory.triplets.sampling import sample_triplet, warp_ratio_check  # noqa: E402
+from factory.triplets.worker import SceneWorker  # noqa: E402
 from nsf.config import ConfigError, load, resolve_preset  # noqa: E402
 from nsf.jobconfig import load_job  # noqa: E402
 from nsf.sizes import format_size  # noqa: E402
@@ -79,8 +80,9 @@ def preset(name: str, overrides: list[str]) -> NerfConfig:
     return load(NerfConfig, resolve_preset(name, "nerf"), overrides)
 
 
-def seconds_to(report: dict, target: float) -> float | None:
-    for row in report["psnr_curve"]:
+def seconds_to(report, target: float) -> float | None:
+    """Fitting seconds until the held-out PSNR of a FitReport's curve first reached target dB."""
+    for row in report.psnr_curve:
         if row["heldout_psnr"] is not None and row["heldout_psnr"] >= target:
             return row["seconds"]
     return None
@@ -165,13 +167,13 @@ def real_scene(kind: str, work: Path, steps: int, device: str) -> dict:
         return added
     cfg = preset("cpu", [f"fit.steps={steps}"])      # space model: the capture's kind (auto)
     report = fit_scene(root, cfg, progress=False, device=device)
-    return {"steps": steps, "seconds": report["seconds"], "heldout_psnr": report["heldout_psnr"],
-            "heldout_views": len(report["heldout_views"]),
+    return {"steps": steps, "seconds": report.seconds, "heldout_psnr": report.heldout_psnr,
+            "heldout_views": len(report.heldout_views),
             "warp_ratios": [rounded_ratio(r) for r in warp_ratio_check(load_nerf(root, device), Scene.load(root))]}
 
 
 def rounded_ratio(ratio: float) -> float | None:
-    """A warp ratio (factory.consistency.warp_ratio) for the JSON line: 3 decimals; None when
+    """A warp ratio (factory.triplets.gates.warp_ratio) for the JSON line: 3 decimals; None when
     undefined (no AO-confident center pixel seen by a warped side view)."""
     return round(ratio, 3) if math.isfinite(ratio) else None
 
@@ -260,19 +262,19 @@ def budget_scene(name: str, work: Path, budget: float, device: str, sheets: Path
         out["subsampled"] = subsample_views(root, views, config.fit.heldout_every)
     print(f"nerf.py: {name}: fitting for {budget:g} s", file=sys.stderr, flush=True)
     report = fit_scene(root, config, progress=False, device=device)
-    space = report["space"]
-    held = report["heldout"] or {}
+    space = report.space
+    held = report.heldout or {}
     out.update(capture_kind=space["kind"], view_spread_deg=space.get("view_spread_deg"),
                space={key: space[key] for key in SECTION},
-               views=report["train_views"] + len(report["heldout_views"]), fit_status=report["status"],
-               fit_wall_seconds=report["wall_seconds"], fit_seconds=report["seconds"], steps=report["steps"],
-               target_steps=report["target_steps"],
-               train_psnr=report["psnr_curve"][-1]["train_psnr"] if report["psnr_curve"] else None,
-               heldout_psnr=report["heldout_psnr"],
+               views=report.train_views + len(report.heldout_views), fit_status=report.status,
+               fit_wall_seconds=report.wall_seconds, fit_seconds=report.seconds, steps=report.steps,
+               target_steps=report.target_steps,
+               train_psnr=report.psnr_curve[-1]["train_psnr"] if report.psnr_curve else None,
+               heldout_psnr=report.heldout_psnr,
                heldout_psnr_exposure_matched=held.get("psnr_exposure_matched"),
-               heldout_views=len(report["heldout_views"]), heldout_pixels_evaluated=held.get("pixels_evaluated"),
+               heldout_views=len(report.heldout_views), heldout_pixels_evaluated=held.get("pixels_evaluated"),
                heldout_pixels_total=held.get("pixels_total"))
-    print(f"nerf.py: {name}: {report['steps']} steps, held-out {report['heldout_psnr']} dB; rendering",
+    print(f"nerf.py: {name}: {report.steps} steps, held-out {report.heldout_psnr} dB; rendering",
           file=sys.stderr, flush=True)
     renderer = load_nerf(root, device)
     sampled = dataclasses.replace(job_triplets(), max_warp_ratio=0.0)   # the job's geometry; ratios measured, not gated
@@ -341,10 +343,6 @@ def scenes_in_parallel(args) -> dict:
 
 
 def triplets_per_second(renderer, scene: Scene, sizes_hw, count: int) -> dict:
-    try:
-        from factory.triplets import TripletConfig, sample_triplet
-    except ImportError as e:
-        return {"missing": f"factory.triplets not importable ({e})"}
     out = {}
     rng = np.random.default_rng(0)
     for h, w in sizes_hw:
@@ -408,8 +406,8 @@ def fixed_steps(args) -> dict:
                               f"fit.log_every={args.eval_every}"])
         report = fit_scene(scene.root, cfg, progress=False, device=args.device)
         result["synth"] = {"preset": "tiny", "size": "64x48", "views": 24, "steps": args.synth_steps,
-                           "seconds_to_25db": seconds_to(report, 25.0), "seconds": report["seconds"],
-                           "heldout_psnr": report["heldout_psnr"]}
+                           "seconds_to_25db": seconds_to(report, 25.0), "seconds": report.seconds,
+                           "heldout_psnr": report.heldout_psnr}
         renderer = load_nerf(scene.root, args.device)
         result["render"] = rays_per_second(renderer, scene, args.device)
         result["triplets_per_s"] = triplets_per_second(renderer, scene, [(256, 512), (384, 768)], args.triplets)

@@ -20,8 +20,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from factory.align import camera_extent, from_camera_to_world, pose_errors  # noqa: E402
-from factory.capture import SfmConfig, pose_image_folder  # noqa: E402
+from factory.scenes.align import camera_extent, from_camera_to_world, pose_errors  # noqa: E402
+from factory.scenes.capture import SfmConfig, pose_image_folder  # noqa: E402
 
 
 def _fountain_errors(scene, folder: Path) -> dict:

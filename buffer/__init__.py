@@ -5,7 +5,7 @@ from buffer.coordinator import Coordinator
 from buffer.errors import BufferError, RecordRejected
 from buffer.reader import Reader
 from buffer.service import CoordinatorClient, CoordinatorServer
-from buffer.stats import offline_stats
+from buffer.rebuild import offline_stats
 from buffer.store import Store
 from buffer.writer import Writer
 

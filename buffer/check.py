@@ -1,9 +1,11 @@
 """The store self-test behind `nsf buffer check`: K writer processes and a reader hammer a
 temporary buffer at a location; every served sample is checked against what was written.
 
-Each record's arrays are generated from a random token kept in its meta row, and the first
-element of every array holds ``token % 251`` (AO, which must stay in [0, 1]: that over 256). A served sample whose arrays carry different
-tags mixes versions; one whose arrays differ from what its meta token regenerates is torn.
+Each record's arrays are generated from a random token kept in its meta row (random values in
+each field's range, `common.record.ARRAYS`), and the first element of every array holds
+``token % 251`` (a field whose range ends below 251, AO's [0, 1], that over 256). A served
+sample whose arrays carry different tags mixes versions; one whose arrays differ from what
+its meta token regenerates is torn.
 At the end every slot the coordinator lists as ready must read back valid and be listed by an
 index rebuilt from the store (else lost_committed). The rebuilt index may list more: samples
 whose writer was killed after its meta row but before its commit are complete and valid.
@@ -29,23 +31,35 @@ from buffer.coordinator import Coordinator
 from buffer.errors import BufferError
 from buffer.reader import Reader, read_valid
 from buffer.service import CoordinatorClient, CoordinatorServer
-from buffer.stats import rebuild
-from buffer.store import ARRAYS, Store
+from buffer.rebuild import rebuild
+from buffer.store import Store
 from buffer.writer import Writer
+from common.record import ARRAYS, ArrayField
 
 _TAG = 251
-_AO_TAG_SCALE = 256.0  # k / 256 is exact in float16 for k < 2048
+_SMALL_TAG_SCALE = 256.0  # k / 256 is exact in float16 for k < 2048
+_SPAN = 64.0  # values of an unbounded field are drawn in [low, low + 64)
+
+
+def _tag_scale(spec: ArrayField) -> float:
+    """What a field's tag is divided by: 256 when the tag would leave its range (AO's [0, 1])."""
+    return _SMALL_TAG_SCALE if spec.high < _TAG else 1.0
+
+
+def _random(spec: ArrayField, shape: tuple[int, ...], rng: np.random.Generator) -> np.ndarray:
+    """Random values of `spec`'s dtype in its range (at most `_SPAN` wide for a float)."""
+    if np.issubdtype(np.dtype(spec.dtype), np.integer):
+        return rng.integers(spec.low, spec.high + 1, shape, dtype=spec.dtype)
+    return (spec.low + rng.random(shape) * min(spec.high - spec.low, _SPAN)).astype(spec.dtype)
 
 
 def token_record(token: int, scene: str, height: int, width: int) -> dict:
     """A triplet record whose arrays are a pure function of `token` (tagged `token % 251`)."""
     rng = np.random.default_rng(token)
     tag = token % _TAG
-    record = {name: rng.integers(0, 256, (height, width, 3), dtype=np.uint8) for name in ("left", "center", "right")}
-    record["disparity"] = (rng.random((height, width), dtype=np.float32) * 64).astype(np.float32)
-    record["ao"] = rng.random((height, width)).astype(np.float16)
-    for name in ARRAYS:
-        record[name].reshape(-1)[0] = tag / _AO_TAG_SCALE if name == "ao" else tag
+    record = {spec.name: _random(spec, spec.shape(height, width), rng) for spec in ARRAYS}
+    for spec in ARRAYS:
+        record[spec.name].reshape(-1)[0] = tag / _tag_scale(spec)
     record["meta"] = {"scene": scene, "baseline": 0.1, "K": np.eye(3).tolist(), "pose": np.eye(3, 4).tolist(),
                       "nerf_version": "check", "render_seconds": 0.0, "token": int(token)}
     return record
@@ -53,11 +67,11 @@ def token_record(token: int, scene: str, height: int, width: int) -> dict:
 
 def classify(arrays: dict, meta: dict) -> str:
     """'ok', 'mixed' (arrays from different writes) or 'torn' (arrays not what meta names)."""
-    tags = {int(np.asarray(arrays[name]).reshape(-1)[0] * (_AO_TAG_SCALE if name == "ao" else 1)) for name in ARRAYS}
+    tags = {int(np.asarray(arrays[spec.name]).reshape(-1)[0] * _tag_scale(spec)) for spec in ARRAYS}
     if len(tags) > 1:
         return "mixed"
-    expected = token_record(int(meta["token"]), meta["scene"], *np.asarray(arrays["disparity"]).shape)
-    same = all(np.array_equal(np.asarray(arrays[name]), expected[name]) for name in ARRAYS)
+    expected = token_record(int(meta["token"]), meta["scene"], *np.asarray(arrays[ARRAYS[0].name]).shape[:2])
+    same = all(np.array_equal(np.asarray(arrays[spec.name]), expected[spec.name]) for spec in ARRAYS)
     return "ok" if same else "torn"
 
 
@@ -145,8 +159,7 @@ class _Writers:
 
 def _count_batch(batch: dict, counts: dict) -> None:
     for i, meta in enumerate(batch["meta"]):
-        arrays = {name: batch[name][i].numpy() for name in ARRAYS}
-        arrays["ao"] = arrays["ao"].astype(np.float16)
+        arrays = {spec.name: batch[spec.name][i].numpy().astype(spec.dtype, copy=False) for spec in ARRAYS}
         verdict = classify(arrays, meta)
         counts["reads"] += 1
         counts["torn"] += verdict == "torn"

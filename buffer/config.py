@@ -41,9 +41,6 @@ class BufferConfig:
     seed: int | None = None
 
     def __post_init__(self) -> None:
-        if self.compression not in ("lz4", "none"):
-            raise ValueError(f"compression must be lz4 or none, got {self.compression!r}")
-        if self.sampler not in ("uniform", "scene_balanced", "recency"):
-            raise ValueError(f"sampler must be uniform, scene_balanced or recency, got {self.sampler!r}")
-        if not 0 <= self.min_fill <= self.capacity:
+        """The check across fields (the loader checks each field's type, choices and range)."""
+        if self.min_fill > self.capacity:
             raise ValueError(f"min_fill must be in [0, capacity={self.capacity}], got {self.min_fill}")

@@ -23,6 +23,7 @@ from collections.abc import Callable
 import numpy as np
 
 from buffer import digest, stats as stats_mod
+from buffer.rebuild import rebuild
 from buffer.clock import Clock, WallClock
 from buffer.config import BufferConfig
 from buffer.errors import BufferError
@@ -54,7 +55,7 @@ class Coordinator:
             raise BufferError(f"{self.store.url}: store holds capacity {shape[0]}, height {shape[1]}, width {shape[2]} "
                               f"but the config asks for capacity {config.capacity}, height {config.height}, "
                               f"width {config.width}")
-        self.index, self.counters = stats_mod.rebuild(self.store, self.clock.now())
+        self.index, self.counters = rebuild(self.store, self.clock.now())
         self.counters.history_seconds = config.snapshot_seconds
         snapshot = self.store.read_snapshot() or {}
         self.generation = _generation(snapshot, self.index.next_version)
@@ -151,12 +152,6 @@ class Coordinator:
         return (self.index.adopt(slot, version, str(record.get("scene", "")))
                 and self.index.commit(slot, version, now, summary))
 
-    def commit_lease(self, slot: int, version: int, summary: dict, scene: str) -> list:
-        """`commit`, then a lease for the writer's next sample of `scene` if one is free right
-        now (never blocks), in one call: one round trip per sample for a served coordinator.
-        Returns [committed, [slot, version] or None, lease_seconds]."""
-        return [self.commit(slot, version, summary), self.lease(scene, timeout=0.0), self.config.lease_seconds]
-
     def abort(self, slot: int, version: int) -> bool:
         """Give a leased slot back unwritten (a failed write); it becomes free."""
         with self.cond:
@@ -167,7 +162,7 @@ class Coordinator:
             return done
 
     def report_rejected(self, scene: str, count: int, reason: str) -> None:
-        """Count `count` records of `scene` refused for `reason` (a writer's `buffer.validate`
+        """Count `count` records of `scene` refused for `reason` (a writer's `common.record.record_problem`
         reason, or a quality gate's): per scene and reason in `stats()`."""
         with self.cond:
             self.counters.rejected(str(scene), str(reason), int(count))

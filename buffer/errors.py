@@ -9,7 +9,7 @@ class BufferError(UserError):  # noqa: A001 - our own, distinct from the builtin
 
 class RecordRejected(BufferError):
     """A record the writer refused (bad dtype, shape or values): nothing of it was stored and
-    the coordinator counted it under its scene and `reason` (a `buffer.validate` reason)."""
+    the coordinator counted it under its scene and `reason` (a `common.record.record_problem` reason)."""
 
     def __init__(self, message: str, reason: str) -> None:
         super().__init__(message)

@@ -3,9 +3,10 @@
 A batch is a loop of single-slot reads (Zarr's orthogonal indexing is slow). Each slot is
 validated: its meta row must carry the sampled version and every array its checksum (XXH3-64), so a slot
 overwritten or half-written meanwhile is dropped (reported to the coordinator) and another is
-sampled in its place. Batches are contiguous torch tensors, pinned when CUDA is available:
-``{"left","center","right": uint8 [B,H,W,3], "disparity": float32 [B,H,W] (pixels),
-"ao": float32 [B,H,W], "meta": [record dict per item, with "slot" and "version"]}``.
+sampled in its place. Batches are contiguous torch tensors, pinned when CUDA is available, one
+per field of the triplet record in its batch dtype and shape [B,H,W,...] (`common.record`:
+left, center, right uint8 [B,H,W,3], disparity float32 [B,H,W] pixels, ao float32 [B,H,W]),
+and "meta": the stored meta row of each item, with "slot" and "version".
 """
 from __future__ import annotations
 
@@ -17,7 +18,8 @@ import numpy as np
 import torch
 
 from buffer.errors import BufferError
-from buffer.store import ARRAYS, CHECKSUM_KEY, Store, checksum
+from buffer.store import CHECKSUM_KEY, Store, checksum
+from common.record import ARRAYS, CHECKSUM_ORDER
 
 _SAMPLE_POLL = 0.5   # seconds a sample() call waits before the thread checks for close()
 _MAX_BAD_ROUNDS = 50  # consecutive sample rounds without one valid slot before giving up
@@ -34,7 +36,7 @@ def read_valid(store: Store, slot: int, version: int) -> tuple[dict[str, np.ndar
     if meta is None or meta.get("version") != version:
         return None
     hashes = meta.get(CHECKSUM_KEY) or {}
-    if any(hashes.get(name) != checksum(arrays[name]) for name in ARRAYS):
+    if any(hashes.get(name) != checksum(arrays[name]) for name in CHECKSUM_ORDER):
         return None
     return arrays, meta
 
@@ -42,7 +44,12 @@ def read_valid(store: Store, slot: int, version: int) -> tuple[dict[str, np.ndar
 class Reader:
     """`coordinator` is a `Coordinator` or a proxy with the same methods. prefetch = number of
     batches read ahead on a background thread (0 reads in `next_batch`). device: where
-    `next_batch` puts the tensors (None keeps them on the CPU)."""
+    `next_batch` puts the tensors (None keeps them on the CPU).
+
+    `counts`: batches assembled; slot reads; reads dropped (failed validation: overwritten
+    meanwhile or damaged); samples verified (in the assembled batches: each sample's checksums
+    matched when read, the one check of its bytes); torn (dropped reads of a pair the
+    coordinator still held current: bytes not those their writer committed, not an overwrite)."""
 
     def __init__(self, store: Store, coordinator, batch_size: int, prefetch: int = 2,
                  device: str | torch.device | None = None) -> None:
@@ -53,7 +60,7 @@ class Reader:
         self.batch_size = batch_size
         self.device = torch.device(device) if device is not None else None
         self.pin = torch.cuda.is_available()
-        self.counts = {"batches": 0, "reads": 0, "dropped": 0}
+        self.counts = {"batches": 0, "reads": 0, "dropped": 0, "verified": 0, "torn": 0}
         self._stop = threading.Event()
         self._queue: queue.Queue = queue.Queue(maxsize=max(1, prefetch))
         self._thread = None
@@ -64,12 +71,8 @@ class Reader:
     def _empty(self) -> dict:
         b, h, w = self.batch_size, self.store.height, self.store.width
 
-        def alloc(shape: tuple[int, ...], dtype: torch.dtype) -> torch.Tensor:
-            return torch.empty(shape, dtype=dtype, pin_memory=self.pin)
-
-        batch = {name: alloc((b, h, w, 3), torch.uint8) for name in ("left", "center", "right")}
-        batch["disparity"] = alloc((b, h, w), torch.float32)
-        batch["ao"] = alloc((b, h, w), torch.float32)
+        batch = {spec.name: torch.empty(spec.batch_shape(b, h, w), dtype=getattr(torch, spec.batch_dtype),
+                                        pin_memory=self.pin) for spec in ARRAYS}
         batch["meta"] = []
         return batch
 
@@ -90,18 +93,21 @@ class Reader:
                     failed.append([slot, version])
                     continue
                 arrays, meta = got
-                for name in ("left", "center", "right", "disparity", "ao"):  # ao: float16 -> float32
+                for name in arrays:  # to each field's batch dtype (ao: float16 -> float32)
                     np.copyto(batch[name][filled].numpy(), arrays[name])
                 batch["meta"].append(meta)
                 filled += 1
             if failed:
                 self.counts["dropped"] += len(failed)
+                # still current (asked before the report frees it): damaged, not overwritten meanwhile
+                self.counts["torn"] += sum(bool(self.coordinator.is_current(slot, version)) for slot, version in failed)
                 self.coordinator.report_reads(failed)
                 bad_rounds = bad_rounds + 1 if len(failed) == len(pairs) else 0
                 if bad_rounds >= _MAX_BAD_ROUNDS:
                     raise BufferError(f"{self.store.url}: {bad_rounds} sample rounds in a row found only "
                                       f"invalid slots; the store may be damaged (run `nsf buffer check`)")
         self.counts["batches"] += 1
+        self.counts["verified"] += self.batch_size
         return batch
 
     def _prefetch(self) -> None:

@@ -2,7 +2,7 @@
 
 One typing Protocol, implemented by `buffer.Coordinator` itself, by
 `buffer.service.CoordinatorClient` (the coordinator over a local socket) and by the job's Ray
-hub actor and its proxy (nsf/job/cluster.py), each with explicit methods; tests/test_remote_api.py
+hub actor and its proxy (nsf/job/cluster/actors.py), each with explicit methods; tests/test_remote_api.py
 checks that every one of them has every method with the Protocol's parameters. Values in and
 out are plain (ints, floats, strings, lists, dicts), so they cross a socket as msgpack and Ray
 as plain objects. Slots are indices into the store; versions are the coordinator's (unique per
@@ -20,10 +20,6 @@ class CoordinatorAPI(Protocol):
 
     def commit(self, slot: int, version: int, summary: dict) -> bool:
         """Publish a written slot; False when its lease had expired (the sample is lost)."""
-
-    def commit_lease(self, slot: int, version: int, summary: dict, scene: str) -> list:
-        """`commit`, then a lease for the next sample of `scene` if one is free now ->
-        [committed, [slot, version] or None, lease_seconds]."""
 
     def abort(self, slot: int, version: int) -> bool:
         """Give a leased slot back unwritten."""
@@ -48,5 +44,5 @@ class CoordinatorAPI(Protocol):
 
 
 # the Protocol's methods, what `buffer.service` serves (tests/test_remote_api.py checks they agree)
-METHODS = ("lease", "commit", "commit_lease", "abort", "sample", "report_reads", "report_rejected", "is_current",
-           "stats", "index_table")
+METHODS = ("lease", "commit", "abort", "sample", "report_reads", "report_rejected", "is_current", "stats",
+           "index_table")

@@ -116,9 +116,6 @@ class CoordinatorClient:
     def commit(self, slot: int, version: int, summary: dict) -> bool:
         return self._call("commit", slot, version, summary)
 
-    def commit_lease(self, slot: int, version: int, summary: dict, scene: str) -> list:
-        return self._call("commit_lease", slot, version, summary, scene)
-
     def abort(self, slot: int, version: int) -> bool:
         return self._call("abort", slot, version)
 

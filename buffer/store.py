@@ -3,9 +3,10 @@
 Layout (N = capacity, H x W pixels, M = meta row bytes), one chunk per slot, no sharding (a
 shard is rewritten whole, so concurrent writers of neighbouring slots would lose data):
 
-    left, center, right  (N,H,W,3) uint8     disparity (N,H,W) float32 (pixels, center view)
-    ao                   (N,H,W)   float16   meta      (N,M)   uint8 (length-prefixed msgpack)
-    snapshot             (S,)      uint8     (length-prefixed msgpack of the counters)
+    one array per field of the triplet record (`common.record.ARRAYS`), (N,) + its shape at H x W,
+    in its dtype: left, center, right (N,H,W,3) uint8; disparity (N,H,W) float32; ao float16
+    meta      (N,M)   uint8 (length-prefixed msgpack)
+    snapshot  (S,)    uint8 (length-prefixed msgpack of the counters)
 
 Chunk keys use zarr v3's default encoding with the "." separator (``left/c.7.0.0.0`` is slot
 7), so a local store is one flat folder per array: writing a slot creates no directories
@@ -17,8 +18,7 @@ A meta row is a little-endian uint32 payload length followed by a msgpack map; l
 the slot holds nothing (free, or being written), and so does a missing row chunk (zeros).
 The group attribute ``nsf_buffer`` declares the schema version, capacity, sample size, meta
 row bytes, compression and the checksum (XXH3-64 of each array's bytes). A row written with
-checksums holds them as ``xxh3`` (array name -> `checksum`); rows written before that key was
-named so hold the same values as ``crc``, which reading renames to ``xxh3``.
+checksums holds them as ``xxh3`` (array name -> `checksum`, in `common.record.CHECKSUM_ORDER`).
 
 Slot I/O bypasses zarr's Array indexing (its per-chunk pipeline costs milliseconds per slot):
 `buffer.chunks` encodes and decodes a whole chunk with the array's own codec chain (bytes, then
@@ -41,22 +41,13 @@ from zarr.codecs import BloscCodec
 
 from buffer.chunks import SlotChunks, Stage, get_chunks, put_chunks
 from buffer.errors import BufferError
-from buffer.validate import layout_problem
+from common.record import ARRAYS, CHECKSUM_ORDER, NAMES, layout_problem
 
 SCHEMA_VERSION = 2  # 2: XXH3-64 checksums (1: CRC-32C)
 ATTR = "nsf_buffer"
 SNAPSHOT_BYTES = 1 << 20
 CHECKSUM_KEY = "xxh3"  # meta key of a row's checksums (array name -> `checksum`)
-_OLD_CHECKSUM_KEY = "crc"  # its name in rows written before (the same XXH3-64 values)
 _LEN = struct.Struct("<I")
-# name -> (trailing shape after (H, W), dtype)
-ARRAYS: dict[str, tuple[tuple[int, ...], str]] = {
-    "left": ((3,), "uint8"),
-    "center": ((3,), "uint8"),
-    "right": ((3,), "uint8"),
-    "disparity": ((), "float32"),
-    "ao": ((), "float16"),
-}
 
 
 def checksum(array: np.ndarray) -> int:
@@ -97,13 +88,6 @@ def decode_row(row: np.ndarray, frozen: bool = False) -> dict | None:
     return record
 
 
-def _current_keys(record: dict | None) -> dict | None:
-    """A decoded meta record with this version's keys: an older row's ``crc`` as ``xxh3``."""
-    if record is not None and _OLD_CHECKSUM_KEY in record and CHECKSUM_KEY not in record:
-        record[CHECKSUM_KEY] = record.pop(_OLD_CHECKSUM_KEY)
-    return record
-
-
 def _describe(schema: dict) -> str:
     return (f"schema {schema.get('schema')}, capacity {schema.get('capacity')}, "
             f"height {schema.get('height')}, width {schema.get('width')}, meta_bytes {schema.get('meta_bytes')}")
@@ -139,7 +123,7 @@ class Store:
         self.compression = str(schema["compression"])
         config = {"write_empty_chunks": True}
         try:
-            self.arrays = {name: group[name].with_config(config) for name in ARRAYS}
+            self.arrays = {name: group[name].with_config(config) for name in NAMES}
             self.meta = group["meta"].with_config(config)
             self.snapshot = group["snapshot"].with_config(config)
         except KeyError as e:
@@ -197,8 +181,8 @@ class Store:
                                config={"write_empty_chunks": True})
 
         try:
-            for array_name, (tail, dtype) in ARRAYS.items():
-                make(array_name, (capacity, height, width) + tail, dtype)
+            for spec in ARRAYS:
+                make(spec.name, (capacity,) + spec.shape(height, width), spec.dtype)
             make("meta", (capacity, meta_bytes), "uint8")
             make("snapshot", (SNAPSHOT_BYTES,), "uint8")
         except OSError as e:
@@ -277,7 +261,7 @@ class Store:
 
     def check_arrays(self, arrays: dict) -> None:
         """Raise BufferError unless `arrays` holds every array with this store's shape and dtype."""
-        problem = layout_problem(arrays, ARRAYS, (self.height, self.width))
+        problem = layout_problem(arrays, self.height, self.width)
         if problem is not None:
             raise BufferError(f"{self.url}: {problem[1]}")
 
@@ -286,10 +270,10 @@ class Store:
         slot = self._check_slot(slot)
         self.check_arrays(arrays)
         put_chunks(slot, [self._encode_arrays(arrays)], self.direct)
-        return sum(arrays[name].nbytes for name in ARRAYS)
+        return sum(arrays[name].nbytes for name in NAMES)
 
     def _encode_arrays(self, arrays: dict[str, np.ndarray]) -> Stage:
-        return [(self.chunks[name], self.chunks[name].encode(arrays[name])) for name in ARRAYS]
+        return [(self.chunks[name], self.chunks[name].encode(arrays[name])) for name in CHECKSUM_ORDER]
 
     def _encode_row(self, record: dict | None) -> Stage:
         """The stage that writes the meta row of `record`. None (clear) deletes the row's chunk
@@ -325,7 +309,7 @@ class Store:
 
         def direct_stages() -> Iterator[Stage]:  # lazily: write, hash, next
             yield self._encode_row(None)
-            for name in ARRAYS:
+            for name in CHECKSUM_ORDER:
                 yield [(self.chunks[name], self.chunks[name].encode(arrays[name]))]
                 hashed(name)  # resumed once the chunk is written: the array is still in cache
             yield row()
@@ -333,15 +317,15 @@ class Store:
         if self.direct:
             put_chunks(slot, direct_stages(), True)
         else:  # hash every array, then one trip to zarr's loop (a stage's chunks go concurrently)
-            for name in ARRAYS:
+            for name in CHECKSUM_ORDER:
                 hashed(name)
             stages = [self._encode_row(None), self._encode_arrays(arrays), row()]
             put_chunks(slot, stages, False)
-        return sum(arrays[name].nbytes for name in ARRAYS)
+        return sum(arrays[name].nbytes for name in NAMES)
 
     def _decode(self, slot: int, row: np.ndarray) -> dict | None:
         try:
-            return _current_keys(decode_row(row))
+            return decode_row(row)
         except Exception as e:  # noqa: BLE001 - msgpack raises several types
             raise BufferError(f"{self.url}: meta row of slot {slot} is corrupt ({e}); "
                               f"the slot will be treated as free") from None
@@ -357,9 +341,9 @@ class Store:
         views of the fetched bytes. (Fetching several slots at once is slower: their decoding
         contends for the CPU.)"""
         slot = self._check_slot(slot)
-        sources = [self.chunks[name] for name in ARRAYS] + [self.meta_chunks]
+        sources = [self.chunks[name] for name in NAMES] + [self.meta_chunks]
         stored = get_chunks(slot, sources, self.direct)
-        values = {name: chunks.decode(value) for name, chunks, value in zip(ARRAYS, sources, stored)}
+        values = {name: chunks.decode(value) for name, chunks, value in zip(NAMES, sources, stored)}
         return values, self._decode(slot, self.meta_chunks.decode(stored[-1]))
 
     def read_meta_rows(self) -> list[dict | None | Exception]:
@@ -385,7 +369,7 @@ class Store:
         if isinstance(stored, BaseException):
             return ValueError(f"cannot read the row ({stored})")
         try:
-            return _current_keys(decode_row(self.meta_chunks.decode(stored), frozen=True))
+            return decode_row(self.meta_chunks.decode(stored), frozen=True)
         except Exception as e:  # noqa: BLE001 - msgpack raises several types
             return ValueError(str(e))
 

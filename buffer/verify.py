@@ -20,7 +20,8 @@ import numpy as np
 
 from buffer.digest import held_rows
 from buffer.index import Rows
-from buffer.store import ARRAYS, CHECKSUM_KEY, Store, checksum
+from buffer.store import CHECKSUM_KEY, Store, checksum
+from common.record import CHECKSUM_ORDER, NAMES
 
 UNREADABLE_META, MISSING_CHUNK, TORN, CHECKSUM_MISMATCH = "unreadable meta", "missing chunk", "torn", "checksum mismatch"
 PROBLEMS = (UNREADABLE_META, MISSING_CHUNK, TORN, CHECKSUM_MISMATCH)
@@ -43,7 +44,7 @@ def scan(store: Store) -> tuple[Rows, dict[int, tuple[str, int]]]:
     one) from the held meta rows (`buffer.digest.held_rows`: the unchanged ones from the digest,
     the rest read) and one listing of each sample array's chunks, for every row."""
     held = held_rows(store)
-    complete = set.intersection(*(store.stored_slots(name) for name in ARRAYS))  # every sample chunk there
+    complete = set.intersection(*(store.stored_slots(name) for name in NAMES))  # every sample chunk there
     whole = np.isin(held.rows.slot, np.fromiter(complete, np.int64, len(complete)))
     missing = held.rows.take(~whole)
     damaged = {slot: (_row_problem(record) or UNREADABLE_META, _version(record))  # refused histograms too
@@ -74,7 +75,7 @@ def _chunks_problem(store: Store, slot: int, record: dict) -> str | None:
     """The problem of `slot`'s sample chunks read back against `record`'s checksums, or None."""
     hashes = record.get(CHECKSUM_KEY) or {}
     worst = None
-    for name in ARRAYS:
+    for name in CHECKSUM_ORDER:
         chunks = store.chunks[name]
         (stored,) = chunks.raw.read_many([slot])
         if stored is None:

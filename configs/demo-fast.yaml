@@ -10,7 +10,7 @@ workers:
   triplets: {disparity_range: [2.0, 12.0], min_ao_fraction: 0.0}
 learner:
   crop: [64, 128]
-  lr: 4.0e-4           # 2e-3 overshoots over ~150 steps or fewer
+  lr: 4.0e-4           # the tiny preset's peak lr, for a run of few steps (benchmarks/README)
   checkpoint_every: 12
   log_every: 1
   image_every: 10

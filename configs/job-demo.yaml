@@ -34,11 +34,11 @@ workers:
     min_ao_fraction: 0.3
 learner:
   preset: tiny
-  model: tiny-quarter  # the tiny network at 1/4 resolution: its 1/8 output is too coarse at 0.5x
-  crop: [96, 192]      # 64x128 crops bought twice the steps and lost 18-38 points of bad-2
+  model: tiny-quarter  # the tiny network at 1/4 resolution (why, with crop and pct_start: benchmarks/README)
+  crop: [96, 192]
   steps: 100000        # a cap: runtime.max_seconds ends the run and its lr schedule spans that
-  lr: 2.0e-3           # over ~500+ steps 2e-3 trains much further than the preset's 4e-4
-  pct_start: 0.1       # warm up over a tenth of the budget: with 0.01 (7 steps) some seeds diverge
+  lr: 2.0e-3           # the peak of the one-cycle lr (the preset's: 4e-4)
+  pct_start: 0.1       # warm up over a tenth of the budget
   seed: 0
   checkpoint_every: 180
   log_every: 3

@@ -1,14 +1,14 @@
-# The streaming job on the six real captures of ../shared/data/scenes (paths relative to the
-# folder `nsf run` is started in: the repository root): fern (LLFF, forward-facing), fox (video
-# frames with transforms.json) and four Strecha scenes with their ground-truth cameras. Each is
-# added (`nsf scene add`: the capture kind is read off its poses) and fitted (cpu preset; the
-# space model follows the kind) on first use, then rendered into one buffer for the tiny
-# RAFT-Stereo with the full NS loss. `nsf run configs/job-real.yaml --local` in one process;
+# The streaming job on the six real captures of ../shared/data/scenes (the paths below are
+# relative to this file's folder, as `nsf run` reads them from any folder): fern (LLFF,
+# forward-facing), fox (video frames with transforms.json) and four Strecha scenes with their
+# ground-truth cameras. Each is added (`nsf scene add`: the capture kind is read off its poses)
+# and fitted (cpu preset; the space model follows the kind) on first use, then rendered into
+# one buffer for the tiny RAFT-Stereo with the full NS loss. `nsf run configs/job-real.yaml --local` in one process;
 # without --local on Ray (one scene worker per capture). Sizes in pixels; crop is (height, width).
 name: real
-scenes: ["fern=../shared/data/scenes/fern", "fox=../shared/data/scenes/fox",
-         "fountain-P11=../shared/data/scenes/fountain-P11", "entry-P10=../shared/data/scenes/entry-P10",
-         "castle-P19=../shared/data/scenes/castle-P19", "castle-P30=../shared/data/scenes/castle-P30"]
+scenes: ["fern=../../shared/data/scenes/fern", "fox=../../shared/data/scenes/fox",
+         "fountain-P11=../../shared/data/scenes/fountain-P11", "entry-P10=../../shared/data/scenes/entry-P10",
+         "castle-P19=../../shared/data/scenes/castle-P19", "castle-P30=../../shared/data/scenes/castle-P30"]
 nerf:                  # as benchmarks/nerf.py --real fits them: the cpu preset for 5 minutes each
   preset: cpu
   fit: {steps: 100000, max_seconds: 300.0}
@@ -29,10 +29,11 @@ workers:
   seed: 0
   triplets:
     preset: default
-    disparity_range: [3.0, 20.0]   # median px at 224 wide; 3-28 trained worse on these captures (benchmarks/README)
+    disparity_range: [3.0, 20.0]   # median disparities in px at 224 wide (why not the demo's 3-28: benchmarks/README)
     min_ao_fraction: 0.3
     max_warp_ratio: 0.3      # the photometric gate: a label its own side views do not explain is rejected
-learner:              # the demo's learner (configs/job-demo.yaml says why each setting)
+    row_views: 9             # a row of 9 views cut into up to 7 triplets: ~2x triplets per CPU-second (benchmarks/README "Triplet rows")
+learner:              # the demo's learner (configs/job-demo.yaml)
   preset: tiny
   model: tiny-quarter
   crop: [96, 192]

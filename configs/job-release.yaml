@@ -1,7 +1,7 @@
 # The recipe of the shipped model (models/ns-tiny.pt, card in models/README.md): the demo's job
 # (configs/job-demo.yaml) on six procedural scenes (each layout with two seeds) for 50 minutes of
-# training, within 2 hours of wall time on 2 CPU cores, with the tiny network at 1/4 resolution
-# (`tiny-quarter`; at 1/8 its output was too coarse for the evaluation pairs). Resumable: after
+# training, with the tiny network at 1/4 resolution (`tiny-quarter`; why, and the recipe's wall
+# time: benchmarks/README.md, models/README.md). Resumable: after
 # any interruption, `nsf run configs/job-release.yaml --local --resume` continues from the
 # newest checkpoint with the same buffer, and the time budget (runtime.max_seconds, summed step
 # time) and its one-cycle lr go on where they stopped, so the model may be trained in pieces.
@@ -42,7 +42,7 @@ learner:
   crop: [96, 192]
   steps: 1000000      # a cap: runtime.max_seconds ends the run and its lr schedule spans that
   lr: 2.0e-3
-  pct_start: 0.1      # warm up over a tenth of the budget, as the demo: with 0.01 some seeds diverge
+  pct_start: 0.1      # warm up over a tenth of the budget, as the demo
   seed: 0
   checkpoint_every: 300
   log_every: 10

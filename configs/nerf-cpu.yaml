@@ -1,6 +1,6 @@
 # CPU, minutes per scene: a tensorial (VM) NeRF for the demo's procedural scenes and small captures.
 # render bound/contraction/background and the grid auto: from the scene's capture kind
-# (factory/space_model.py): real captures 256 cells across (a forward capture's grown from 64
+# (factory/nerf/space_model.py): real captures 256 cells across (a forward capture's grown from 64
 # at 20, 40 and 60 % of the budget, with a black background), procedural scenes 128 from the start;
 # the distortion loss's weight too (0.05 for inward captures, else 0.01), and the sparse-point
 # depth loss's (0.1 for inward captures, else off) and the per-image exposure (inward captures only).

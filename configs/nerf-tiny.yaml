@@ -1,5 +1,5 @@
-# Tests: a small tensorial (VM) NeRF that fits a small procedural scene in about a minute on CPU.
-# render bound/contraction/background auto: from the scene's capture kind (factory/space_model.py).
+# Tests: a small tensorial (VM) NeRF for small procedural scenes on a CPU.
+# render bound/contraction/background auto: from the scene's capture kind (factory/nerf/space_model.py).
 preset: tiny
 encoder: {kind: tensorf, resolution: 96, components: 8, vm: true}
 mlp: {hidden: 32, geo_features: 15, color_hidden: 32, dir_frequencies: 0, density_bias: -1.0}

@@ -31,7 +31,7 @@ loss:
   automask: true
   gamma_3rho: 0.1
   gamma_disp: 1.0
-  ao_threshold: 0.5
+  confidence_threshold: 0.5
   beta: 0.85
   ssim_window: 7
   max_disparity: 512.0

@@ -24,6 +24,13 @@ baselines: [0.5, 0.3, 0.1]
 # spacings (the median distance between neighbouring training cameras) of a training camera:
 # views a NeRF renders beyond where the photos were taken are guesses. 0: no cap.
 max_reach: 2.0
+# 3: one triplet per sampled pose (the paper's; `nsf scene render` at training viewpoints). An odd
+# N > 3 renders a row of N collinear views, b apart along the pose's x axis, and cuts it into up
+# to N - 2 triplets of baselines b, 2b, ..., each centred on a different view, each spacing kept
+# only where the disparity rule above and max_reach allow it, each gated on its own: 9 gives about
+# twice the accepted triplets per CPU-second on the real captures (configs/job-real.yaml uses it;
+# benchmarks/README.md, "Triplet rows").
+row_views: 3
 # Scale augmentation as a focal change: the frame is scaled by s_min * U(1.0, 1.25), s_min being
 # the scale at which it just covers 320x256; a random 320x256 window (principal-point shift).
 focal_scale: [1.0, 1.25]
@@ -31,7 +38,7 @@ random_crop: true
 # Quality gate: keep a triplet when all values are finite and >= 50% of the center pixels
 # have AO >= 0.5 (the NS loss's confidence threshold). max_warp_ratio R > 0 also asks that on
 # those pixels the better of the two side views warped by the rendered disparity leaves at most
-# R of the error of the better unwarped one (factory/consistency.py; off here, as in the paper).
+# R of the error of the better unwarped one (factory/triplets/gates.py; off here, as in the paper).
 ao_threshold: 0.5
 min_ao_fraction: 0.5
 max_warp_ratio: 0.0

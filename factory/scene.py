@@ -58,7 +58,7 @@ class Scene:
     to_source: dict = field(default_factory=lambda: {"scale": 1.0, "rotation": np.eye(3).tolist(),
                                                      "translation": [0.0, 0.0, 0.0]})
     sfm: dict | None = None
-    capture: dict | None = None      # {"kind", ...}: factory.space_model's capture kind
+    capture: dict | None = None      # {"kind", ...}: factory.nerf.space_model's capture kind
 
     # -- I/O ------------------------------------------------------------------------------
     @classmethod

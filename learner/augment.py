@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
+from common.record import AO, DISPARITY, VIEWS
 from learner.config import AugmentConfig
 from learner.errors import LearnerError
 
@@ -86,11 +87,12 @@ class TripletAugmenter:
         return torch.rand(n, generator=self.generator) < p
 
     def __call__(self, batch: dict, device: torch.device | str = "cpu") -> Views:
-        """Augment a buffer batch {"left","center","right": uint8 [B,H,W,3], "disparity", "ao": [B,H,W]}."""
+        """Augment a buffer batch (`common.record`: the views uint8 [B,H,W,3], disparity and AO
+        [B,H,W])."""
         device = torch.device(device)
-        left, center, right = (to_images(batch[k], device) for k in ("left", "center", "right"))
-        disparity = batch["disparity"].to(device).float().unsqueeze(1)          # [B,1,H,W]
-        ao = batch["ao"].to(device).float().unsqueeze(1)                        # [B,1,H,W]
+        left, center, right = (to_images(batch[k], device) for k in VIEWS)
+        disparity = batch[DISPARITY.name].to(device).float().unsqueeze(1)       # [B,1,H,W]
+        ao = batch[AO.name].to(device).float().unsqueeze(1)                     # [B,1,H,W]
         b, _, height, width = center.shape
         ch, cw = self.crop
         cfg = self.config

@@ -30,8 +30,12 @@ class LossConfig:
       "sgm" (StereoSGBM on (center, right) + left-right check, confidence = label valid),
       "sgm-triplet" (SGBM on both pairs of the triplet, merged), None = no disparity term.
     - eta: per-pixel weight of L_disp: "one" (every valid label), "threshold" (1 where the
-      confidence > ao_threshold else 0), "ao" (the paper's eta_disp: 0 where AO <= th, else AO).
-    - confidence: the per-pixel confidence c in [0,1] that eta, ao_threshold and the complement
+      confidence > confidence_threshold else 0), "ao" (the paper's eta_disp: 0 where the
+      confidence <= confidence_threshold, else the confidence, AO for the "nerf" proxy).
+    - confidence_threshold: the label confidence (dimensionless, [0,1]) at or below which a label
+      counts as unusable in L_disp. Not the triplet gate's ``ao_threshold`` (factory's
+      TripletConfig), which judges the rendered AO of a whole triplet before it is stored.
+    - confidence: the per-pixel confidence c in [0,1] that eta, confidence_threshold and the complement
       (1 - eta) use. "ao" (the paper's): the proxy's own, AO for "nerf", 1/0 label valid for the
       SGM proxies. "warp": how well the label explains the center view, from the triplet itself:
       c = clamp(1 - L_warp / (L_id + eps), 0, 1), eps = 0.01 (learner.losses.WARP_CONFIDENCE_EPS),
@@ -58,7 +62,7 @@ class LossConfig:
     automask: bool = True
     gamma_3rho: float = field(default=0.1, metadata={"range": "[0, inf)"})
     gamma_disp: float = field(default=1.0, metadata={"range": "[0, inf)"})
-    ao_threshold: float = field(default=0.5, metadata={"range": "[0, 1]"})
+    confidence_threshold: float = field(default=0.5, metadata={"range": "[0, 1]"})
     beta: float = field(default=0.85, metadata={"range": "[0, 1]"})
     ssim_window: int = 7
     max_disparity: float = field(default=512.0, metadata={"range": "(0, inf)"})
@@ -131,6 +135,12 @@ class AugmentConfig:
 class TrainConfig:
     """One training run. Steps count optimizer attempts (skipped non-finite steps included).
 
+    model: the network, a name in learner.models.MODEL_CONFIGS (Python model configs: "tiny",
+    "tiny-quarter", "raft-stereo", ...; ``nsf train --describe`` lists them). Two names that
+    read alike mean other things: a job file's ``learner.preset: NAME`` is a train preset, a YAML
+    file (configs/train-NAME.yaml or a path, also ``nsf train CONFIG``) whose keys fill this
+    config under the job's own ``learner.*`` keys (nsf.jobconfig); and a checkpoint file's
+    "preset" entry records the ``model`` it was built from.
     validation: "KIND:PATH" of a stereo set with ground truth (learner.datasets), evaluated every
     validate_every steps (0 = never). loss_row: a row of Tab. 1 ("A".."I") replacing ``loss``;
     ``loss.confidence`` (not a column of Tab. 1) still applies on top of the row.

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import os
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -65,14 +66,23 @@ def _random_pair(height: int, width: int, seed: int) -> tuple[torch.Tensor, torc
     return (torch.rand(1, 3, height, width, generator=g) * 255, torch.rand(1, 3, height, width, generator=g) * 255)
 
 
-def _run_onnx(path: Path, left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
+def onnx_session(path: Path, threads: int | None = None) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor]:
+    """An exported graph as a function (left, right) -> disparity on ONNX Runtime's CPU provider,
+    with ``threads`` intra-op threads (None: torch's current count, which ``--threads`` sets) and
+    one inter-op thread (the graph is one chain)."""
     try:
         import onnxruntime
     except ImportError as e:
-        raise LearnerError("onnxruntime is not installed: pip install onnxruntime to verify ONNX exports") from e
-    session = onnxruntime.InferenceSession(str(path), providers=["CPUExecutionProvider"])
-    (out,) = session.run(["disparity"], {"left": left.numpy(), "right": right.numpy()})
-    return torch.from_numpy(out)
+        raise LearnerError("onnxruntime is not installed: pip install onnxruntime to run ONNX exports") from e
+    options = onnxruntime.SessionOptions()
+    options.intra_op_num_threads = threads or torch.get_num_threads()
+    options.inter_op_num_threads = 1
+    session = onnxruntime.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+
+    def run(left: torch.Tensor, right: torch.Tensor) -> torch.Tensor:
+        (out,) = session.run(["disparity"], {"left": left.contiguous().numpy(), "right": right.contiguous().numpy()})
+        return torch.from_numpy(out)
+    return run
 
 
 def export_model(model: nn.Module, fmt: str, out: str | Path, height: int, width: int,
@@ -119,7 +129,7 @@ def _write_and_compare(model: nn.Module, fmt: str, path: Path, height: int, widt
         if fmt == "onnx":
             torch.onnx.export(graph, (left, right), str(path), dynamo=False, opset_version=ONNX_OPSET,
                               input_names=["left", "right"], output_names=["disparity"])
-            exported = _run_onnx(path, left, right)
+            exported = onnx_session(path)(left, right)
         else:
             torch.jit.trace(graph, (left, right), check_trace=False).save(str(path))  # verified below
             exported = torch.jit.load(str(path))(left, right)

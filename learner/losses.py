@@ -171,12 +171,12 @@ def label_weight(labels: torch.Tensor, confidence: torch.Tensor, config: LossCon
     """eta [B,1,H,W]: the per-pixel weight of L_disp, 0 where the label is unusable.
 
     A label is usable when finite, > 0 and <= max_disparity and, unless eta == "one", when its
-    confidence is above ao_threshold. eta "one"/"threshold" give 1 there, "ao" the confidence.
+    confidence is above confidence_threshold. eta "one"/"threshold" give 1 there, "ao" the confidence.
     """
     usable = torch.isfinite(labels) & (labels > 0) & (labels <= config.max_disparity)
     if config.eta == "one":
         return usable.to(labels.dtype)
-    usable = usable & (confidence > config.ao_threshold)
+    usable = usable & (confidence > config.confidence_threshold)
     if config.eta == "threshold":
         return usable.to(labels.dtype)
     return torch.where(usable, confidence, torch.zeros_like(confidence))

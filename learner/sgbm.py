@@ -117,15 +117,22 @@ def fill_holes_rowwise(disp: np.ndarray) -> np.ndarray:
     return np.where(np.isfinite(filled), filled, fallback).astype(np.float32)
 
 
-def estimate_num_disparities(left: np.ndarray, right: np.ndarray) -> int:
-    """Search range for an uncalibrated pair: a coarse SGBM pass at <= 320 px width.
+COARSE_WIDTH = 320          # pixels: the coarse pass's largest width
+COARSE_MIN_CONFIDENT = 0.05  # share of coarse pixels that must match for an estimate
 
-    The coarse pass searches up to half the coarse width; the 99th percentile of its confident
-    disparities, scaled back, plus 25 % and 8 px of margin, sets the range (multiple of 16).
+
+def coarse_top_disparity(left: np.ndarray, right: np.ndarray) -> float | None:
+    """The pair's largest disparities, cheaply: the 99th percentile of a coarse SGBM pass's
+    confident disparities, in pixels of the full-size pair; None when under 5 % of the coarse
+    pixels match (textureless or not a stereo pair).
+
+    The pass runs at <= 320 px width (the pair area-filtered down) and searches up to half the
+    coarse width; on the shared Middlebury sets it lands within a few pixels of the ground
+    truth's own 99th percentile (benchmarks/README.md, "Auto scale").
     """
     w = left.shape[1]
-    if w > 320:
-        size = (320, max(8, int(round(left.shape[0] * 320 / w))))
+    if w > COARSE_WIDTH:
+        size = (COARSE_WIDTH, max(8, int(round(left.shape[0] * COARSE_WIDTH / w))))
         left = cv2.resize(left, size, interpolation=cv2.INTER_AREA)
         right = cv2.resize(right, size, interpolation=cv2.INTER_AREA)
     scale = left.shape[1] / w  # coarse pixels per full-resolution pixel
@@ -134,10 +141,16 @@ def estimate_num_disparities(left: np.ndarray, right: np.ndarray) -> int:
     channels = 1 if left.ndim == 2 else left.shape[2]
     disp = _raw(_matcher(cfg, channels), left, right, coarse_range)
     good = disp[np.isfinite(disp)]
-    if good.size < 0.05 * disp.size:
-        return round_up_16(w / 4)
-    top = float(np.percentile(good, 99)) / scale
-    return round_up_16(1.25 * top + 8)
+    if good.size < COARSE_MIN_CONFIDENT * disp.size:
+        return None
+    return float(np.percentile(good, 99)) / scale
+
+
+def estimate_num_disparities(left: np.ndarray, right: np.ndarray) -> int:
+    """Search range for an uncalibrated pair: :func:`coarse_top_disparity` plus 25 % and 8 px of
+    margin (a multiple of 16); a quarter of the width when the coarse pass finds too little."""
+    top = coarse_top_disparity(left, right)
+    return round_up_16(left.shape[1] / 4) if top is None else round_up_16(1.25 * top + 8)
 
 
 def sgbm_disparity(left_u8: np.ndarray, right_u8: np.ndarray, num_disparities: int | None = None,

@@ -4,17 +4,14 @@
 source is anything with ``next_batch(timeout) -> dict`` (the buffer's Reader, which prefetches
 on a background thread so a step does not wait on storage) and optionally ``stats() -> dict``.
 
-Run folder: ``checkpoints/step_NNNNNNN.pt`` (model + optimizer + scheduler + step + every RNG
-state, all ``torch.load(weights_only=True)``-loadable; the scheduler is rebuilt at the step on
-resume, its lr being a function of the step; under a time budget the lr is a function of the
-step and the training seconds, which the checkpoint keeps), ``metrics.csv`` and ``validation.csv``
-(one row per logged step), ``tb/`` (TensorBoard: every figure, buffer stats and a picture of
-input / label disparity / prediction).
+Run folder: ``checkpoints/step_NNNNNNN.pt`` (model + optimizer + step + training seconds + every
+RNG state, all ``torch.load(weights_only=True)``-loadable; the lr is a function of the step and
+the training seconds, learner.schedule, so a resume continues it), ``metrics.csv`` (one row per
+logged step), ``validation.csv`` (one row per evaluation on the validation set), ``tb/``
+(TensorBoard: every figure, buffer stats and a picture of input / label disparity / prediction).
 """
 from __future__ import annotations
 
-import csv
-import dataclasses
 import math
 import random
 import sys
@@ -28,133 +25,21 @@ import torch
 from common.config import to_dict
 from common.device import resolve_device
 from learner.augment import TripletAugmenter, Views
-from learner.checkpoints import checkpoint_files, checkpoint_name, newest_intact_checkpoint
+from learner.checkpoint_folder import checkpoint_files, checkpoint_name, newest_intact_checkpoint
 from learner.config import TrainConfig
 from learner.errors import LearnerError
 from learner.losses import ns_loss
-from learner.models import PRESETS, build_model, save_checkpoint
-
-SCHEDULE_TAIL = 100      # OneCycle runs this many steps past the end (the lr never reaches 0)
-ONE_CYCLE_DIV = 25.0     # the one-cycle starts at max lr / this
-ONE_CYCLE_FINAL_DIV = 1e4  # and ends at its start lr / this
-
-
-def one_cycle_lr(progress: float, max_lr: float, pct_start: float) -> float:
-    """The one-cycle lr at `progress` (fraction of the run, clamped to [0, 1]): linear warm-up from
-    max_lr / ONE_CYCLE_DIV to max_lr over the first pct_start, then linear anneal to
-    max_lr / ONE_CYCLE_DIV / ONE_CYCLE_FINAL_DIV at 1 (OneCycleLR's linear shape, by progress)."""
-    progress = min(max(progress, 0.0), 1.0)
-    start = max_lr / ONE_CYCLE_DIV
-    if progress <= pct_start:
-        return start + (max_lr - start) * progress / pct_start
-    end = start / ONE_CYCLE_FINAL_DIV
-    return max_lr + (end - max_lr) * (progress - pct_start) / (1.0 - pct_start)
+from learner.models import MODEL_CONFIGS, build_model, save_checkpoint
+from learner.rng_state import rng_state, set_rng_state
+from learner.run_log import CsvLog, numeric_figures
+from learner.schedule import one_cycle_lr, run_progress
 
 
-# -- RNG states as plain values (weights_only checkpoints) ------------------------------------
-
-def rng_state(augmenter: TripletAugmenter) -> dict:
-    kind, keys, pos, has_gauss, cached = np.random.get_state()
-    version, py_state, gauss_next = random.getstate()
-    state = {"torch": torch.get_rng_state(), "augment": augmenter.get_state(),
-             "numpy": {"kind": kind, "keys": torch.from_numpy(keys.astype(np.int64)), "pos": int(pos),
-                       "has_gauss": int(has_gauss), "cached": float(cached)},
-             "python": {"version": version, "state": list(py_state), "gauss_next": gauss_next}}
-    if torch.cuda.is_available():
-        state["cuda"] = torch.cuda.get_rng_state_all()
-    return state
-
-
-def set_rng_state(state: dict, augmenter: TripletAugmenter) -> None:
-    torch.set_rng_state(state["torch"])
-    augmenter.set_state(state["augment"])
-    n = state["numpy"]
-    np.random.set_state((n["kind"], n["keys"].numpy().astype(np.uint32), n["pos"], n["has_gauss"], n["cached"]))
-    p = state["python"]
-    random.setstate((p["version"], tuple(p["state"]), p["gauss_next"]))
-    if "cuda" in state and torch.cuda.is_available():
-        torch.cuda.set_rng_state_all(state["cuda"])
-
-
-# -- logging -------------------------------------------------------------------------------------
-
-class _CsvLog:
-    """Rows of figures in a CSV; columns fixed by the first row. On resume, rows after the resumed
-    step are dropped so the file matches the restored run."""
-
-    def __init__(self, path: Path, resume_step: int | None):
-        self.path = path
-        self.columns: list[str] | None = None
-        if path.exists() and resume_step is not None:
-            with path.open(newline="") as f:
-                rows = list(csv.DictReader(f))
-            if rows:
-                self.columns = list(rows[0])
-                kept = [r for r in rows if int(r["step"]) <= resume_step]
-                self._write(kept, mode="w")
-
-    def _write(self, rows: list[dict], mode: str) -> None:
-        with self.path.open(mode, newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=self.columns, extrasaction="ignore")
-            if mode == "w":
-                writer.writeheader()
-            writer.writerows(rows)
-
-    def append(self, step: int, figures: dict) -> None:
-        row = {"step": step, **figures}
-        if self.columns is None:
-            self.columns = list(row)
-            self._write([row], mode="w")
-        else:
-            self._write([row], mode="a")
-
-
-def _numeric(stats: dict, prefix: str = "buffer/") -> dict[str, float]:
-    """Numbers of a (nested) stats dict flattened to "buffer/a/b" keys."""
-    out = {}
-    for key, value in stats.items():
-        if isinstance(value, bool):
-            value = float(value)
-        if isinstance(value, (int, float)) and math.isfinite(value):
-            out[f"{prefix}{key}"] = float(value)
-        elif isinstance(value, dict):
-            out.update(_numeric(value, f"{prefix}{key}/"))
-    return out
-
-
-def _picture(views: Views, labels: torch.Tensor, prediction: torch.Tensor) -> np.ndarray:
-    """uint8 [H,3W,3] of sample 0: center crop | label disparity | prediction, one colour scale."""
-    from learner.visualize import colorize
-    center = (views.center[0].permute(1, 2, 0).clamp(0, 1) * 255).byte().cpu().numpy()
-    label = labels[0, 0].float().cpu().numpy()
-    pred = prediction[0, 0].detach().float().cpu().numpy()
-    good = label[np.isfinite(label) & (label > 0)]
-    vmax = float(good.max()) if good.size else float(max(pred.max(), 1.0))
-    label = np.where(label > 0, label, np.nan)
-    return np.concatenate([center, colorize(label, 0.0, vmax), colorize(pred, 0.0, vmax)], axis=1)
-
-
-class BufferSource:
-    """A buffer Reader plus its coordinator: ``next_batch`` from the reader, ``stats`` from both."""
-
-    def __init__(self, reader, coordinator):
-        self.reader, self.coordinator = reader, coordinator
-
-    def next_batch(self, timeout: float | None = None) -> dict:
-        return self.reader.next_batch(timeout=timeout)
-
-    def stats(self) -> dict:
-        stats = dict(self.coordinator.stats())
-        stats.pop("time", None)
-        stats["reader"] = dict(self.reader.counts)
-        return stats
-
-
-def _build(preset: str, amp: bool, channels_last: bool) -> torch.nn.Module:
-    """build_model(preset) with the run-time options its config has (RAFT-Stereo: AMP, channels-last)."""
-    fields = to_dict(PRESETS[preset]) if preset in PRESETS else {}
+def _build(name: str, amp: bool, channels_last: bool) -> torch.nn.Module:
+    """build_model(name) with the run-time options its config has (RAFT-Stereo: AMP, channels-last)."""
+    fields = to_dict(MODEL_CONFIGS[name]) if name in MODEL_CONFIGS else {}
     options = {"mixed_precision": amp, "channels_last": channels_last}
-    return build_model(preset, **{k: v for k, v in options.items() if k in fields})
+    return build_model(name, **{k: v for k, v in options.items() if k in fields})
 
 
 def check_run_folder(run_dir: str | Path, resume: bool) -> None:
@@ -164,7 +49,7 @@ def check_run_folder(run_dir: str | Path, resume: bool) -> None:
 
 
 def check_model(config: TrainConfig) -> None:
-    """LearnerError unless config.model is a known preset whose stride divides config.crop.
+    """LearnerError unless config.model is a known model config whose stride divides config.crop.
     Builds the model on torch's meta device: no memory, no weights, a few milliseconds."""
     with torch.device("meta"):
         factor = _build(config.model, amp=False, channels_last=False).factor
@@ -179,17 +64,18 @@ class Learner:
     """Trains ``config.model`` on batches from ``source``; state lives in ``run_dir``.
 
     resume=True continues from the newest intact checkpoint in run_dir (exactly: model, optimizer,
-    scheduler, step, RNG states); newer ones that do not load are renamed to ``*.pt.damaged``
-    with a warning on stderr. resume=False refuses a run_dir that already has checkpoints.
-    validate: optional ``fn(model) -> dict of figures`` called every config.validate_every steps;
-    by default built from config.validation with learner.datasets and learner.evaluate.
+    step, training seconds, RNG states); newer ones that do not load are renamed to
+    ``*.pt.damaged`` with a warning on stderr. resume=False refuses a run_dir that already has
+    checkpoints.
+    evaluator: optional ``fn(model) -> dict of figures`` called every config.validate_every steps;
+    by default the evaluation on the stereo set config.validation (learner.datasets, learner.evaluate).
     budget_seconds: the run's training time budget (seconds of steps, from the first); the
-    one-cycle then spans whichever of config.steps and the budget comes first (``budget_lr``).
-    None or 0: the lr follows config.steps alone (OneCycleLR).
+    one-cycle then spans whichever of config.steps and the budget comes first. None or 0: it spans
+    config.steps (``next_lr``, learner.schedule).
     """
 
     def __init__(self, config: TrainConfig, source, run_dir: str | Path, resume: bool = False,
-                 validate: Callable[[torch.nn.Module], dict] | None = None, budget_seconds: float | None = None):
+                 evaluator: Callable[[torch.nn.Module], dict] | None = None, budget_seconds: float | None = None):
         self.config = config
         self.source = source
         self.run_dir = Path(run_dir)
@@ -208,7 +94,6 @@ class Learner:
         self.skipped = 0
         self.trained_seconds = 0.0        # summed step times (step_s, data waits included), kept by checkpoints
         self.budget_seconds = budget_seconds or None
-        self.scheduler = self._schedule()
         self.augmenter = TripletAugmenter(config.augment, config.crop, seed=config.seed)
         self._consecutive_skips = 0
         self.checkpoint_dir = self.run_dir / "checkpoints"
@@ -216,13 +101,13 @@ class Learner:
         latest = self._restore_newest_intact() if self.latest_checkpoint() is not None else None
         self.run_dir.mkdir(parents=True, exist_ok=True)
         resumed = self.steps_done if latest is not None else None
-        self.metrics = _CsvLog(self.run_dir / "metrics.csv", resumed)
-        self.validation_log = _CsvLog(self.run_dir / "validation.csv", resumed)
+        self.metrics = CsvLog(self.run_dir / "metrics.csv", resumed)
+        self.evaluation_log = CsvLog(self.run_dir / "validation.csv", resumed)
         from torch.utils.tensorboard import SummaryWriter
         self.writer = SummaryWriter(str(self.run_dir / "tb"), purge_step=self.steps_done + 1)
-        self.validate = validate
-        if self.validate is None and config.validate_every and config.validation:
-            self.validate = _dataset_validator(config.validation, config.validation_iters, self.device)
+        self.evaluator = evaluator
+        if self.evaluator is None and config.validate_every and config.validation:
+            self.evaluator = _dataset_evaluator(config.validation, config.validation_iters, self.device)
 
     # -- checkpoints -----------------------------------------------------------------------
     def latest_checkpoint(self) -> Path | None:
@@ -233,7 +118,6 @@ class Learner:
         """Write checkpoints/step_NNNNNNN.pt and drop all but the newest keep_checkpoints."""
         info = {"step": self.steps_done, "skipped": self.skipped,
                 "optimizer": self.optimizer.state_dict(), "trained_seconds": self.trained_seconds,
-                "scheduler": self.scheduler.state_dict() if self.scheduler is not None else {},
                 "rng": rng_state(self.augmenter), "train_config": to_dict(self.config)}
         path = save_checkpoint(self.checkpoint_dir / checkpoint_name(self.steps_done), self.model, info)
         for old in checkpoint_files(self.checkpoint_dir)[:-self.config.keep_checkpoints]:
@@ -275,25 +159,11 @@ class Learner:
             reason = f"no {e} entry" if isinstance(e, KeyError) else str(e).splitlines()[0]
             raise LearnerError(f"cannot resume from {path} ({reason}): "
                                "the checkpoint is damaged or from another model/config") from None
-        self.scheduler = self._schedule()
 
-    def _schedule(self) -> torch.optim.lr_scheduler.OneCycleLR | None:
-        """OneCycle over config.steps (+ a tail), positioned after steps_done steps. The lr is a
-        closed-form function of the step, so a resumed run continues exactly, and a run resumed
-        with more steps stretches its schedule from where it is. None under a time budget: each
-        step sets ``budget_lr()`` itself."""
-        if self.budget_seconds:
-            return None
-        cfg = self.config
-        return torch.optim.lr_scheduler.OneCycleLR(
-            self.optimizer, max_lr=cfg.lr, total_steps=cfg.steps + SCHEDULE_TAIL, pct_start=cfg.pct_start,
-            anneal_strategy="linear", cycle_momentum=False, div_factor=ONE_CYCLE_DIV,
-            final_div_factor=ONE_CYCLE_FINAL_DIV, last_epoch=self.steps_done - 1)
-
-    def budget_lr(self) -> float:
-        """The next step's lr under the time budget: the one-cycle at progress
-        max(steps_done / config.steps, trained_seconds / budget_seconds)."""
-        progress = max(self.steps_done / self.config.steps, self.trained_seconds / self.budget_seconds)
+    def next_lr(self) -> float:
+        """The next step's lr: the one-cycle at the run's progress, the larger of
+        steps_done / config.steps and (under a budget) trained_seconds / budget_seconds."""
+        progress = run_progress(self.steps_done, self.config.steps, self.trained_seconds, self.budget_seconds)
         return one_cycle_lr(progress, self.config.lr, self.config.pct_start)
 
     # -- one step --------------------------------------------------------------------------
@@ -318,11 +188,9 @@ class Learner:
         labels, confidence = self._labels(views)
         predictions = self.model(views.net_left, views.net_right, iters=cfg.iters)
         loss, figures = ns_loss(predictions, views.left, views.center, views.right, labels, confidence, cfg.loss)
-        if self.scheduler is None:
-            budget_lr = self.budget_lr()
-            for group in self.optimizer.param_groups:
-                group["lr"] = budget_lr
-        lr = self.optimizer.param_groups[0]["lr"]
+        lr = self.next_lr()
+        for group in self.optimizer.param_groups:
+            group["lr"] = lr
         self.optimizer.zero_grad(set_to_none=True)
         grad_norm = float("nan")
         if math.isfinite(figures["loss"]):
@@ -335,8 +203,6 @@ class Learner:
             self.optimizer.zero_grad(set_to_none=True)
             self.skipped += 1
             self._consecutive_skips += 1
-        if self.scheduler is not None:
-            self.scheduler.step()
         self.steps_done += 1
         if self.device.type == "cuda":
             torch.cuda.synchronize(self.device)
@@ -359,27 +225,29 @@ class Learner:
         if step % cfg.log_every == 0 or step == cfg.steps:
             logged = dict(figures)
             if hasattr(self.source, "stats"):
-                logged.update(_numeric(self.source.stats()))
+                logged.update(numeric_figures(self.source.stats()))
             for key, value in logged.items():
                 self.writer.add_scalar(key if "/" in key else f"train/{key}", value, step)
             self.metrics.append(step, logged)
         if cfg.image_every and step % cfg.image_every == 0:
+            from learner.step_picture import step_picture
             shown = labels if labels is not None else views.disparity
-            self.writer.add_image("views", _picture(views, shown, final), step, dataformats="HWC")
-        if self.validate is not None and cfg.validate_every and step % cfg.validate_every == 0:
-            self.run_validation()
+            self.writer.add_image("views", step_picture(views, shown, final), step, dataformats="HWC")
+        if self.evaluator is not None and cfg.validate_every and step % cfg.validate_every == 0:
+            self.run_evaluation()
         if step % cfg.checkpoint_every == 0 or step == cfg.steps:
             self.save_checkpoint()
 
-    def run_validation(self) -> dict[str, float]:
-        """Evaluate the current model with the validate hook; logs and returns its figures."""
+    def run_evaluation(self) -> dict[str, float]:
+        """Evaluate the current model with the evaluator; logs (``val/`` in TensorBoard,
+        validation.csv) and returns its figures."""
         try:
-            results = self.validate(self.model)
+            results = self.evaluator(self.model)
         finally:
             self.model.train()
         for key, value in results.items():
             self.writer.add_scalar(f"val/{key}", value, self.steps_done)
-        self.validation_log.append(self.steps_done, results)
+        self.evaluation_log.append(self.steps_done, results)
         return results
 
     def budget_spent(self) -> bool:
@@ -407,13 +275,13 @@ class Learner:
         self.writer.close()
 
 
-def _dataset_validator(spec: str, iters: int, device: torch.device) -> Callable[[torch.nn.Module], dict]:
+def _dataset_evaluator(spec: str, iters: int, device: torch.device) -> Callable[[torch.nn.Module], dict]:
     """fn(model) -> {"epe", "bad_tau", ...} on the stereo set ``spec`` ("KIND:PATH")."""
     from learner.datasets import open_dataset
     from learner.evaluate import evaluate, model_predictor
     samples = open_dataset(spec)
 
-    def validate(model: torch.nn.Module) -> dict:
+    def evaluate_model(model: torch.nn.Module) -> dict:
         result = evaluate(model_predictor(model, iters=iters, device=device), samples, name=spec)
         return {key: float(value) for key, value in (result["all"] or {}).items()}
-    return validate
+    return evaluate_model

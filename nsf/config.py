@@ -1,11 +1,14 @@
 """YAML config files and presets -> typed dataclasses, through common.config (the one
 dict <-> dataclass path, whose errors name the key and the file or the ``--set`` that gave the
 value). `load(cls, path, overrides)` reads a file (or the defaults), applies ``--set
-section.key=value`` overrides and builds `cls`; `resolve_preset` finds a preset under configs/.
+section.key=value`` overrides and builds `cls`; `resolve_preset` finds a preset among the
+shipped ones, the package data of the data-only package `configs` (read through
+``importlib.resources``, so an installed wheel finds them as the source tree does).
 `ConfigError`, `from_dict`, `to_dict` and `apply_overrides` are common.config's, re-exported here.
 """
 from __future__ import annotations
 
+from importlib import resources
 from pathlib import Path
 from typing import TypeVar
 
@@ -18,7 +21,9 @@ __all__ = ["CONFIG_DIR", "ConfigError", "Override", "apply_overrides", "from_dic
 
 T = TypeVar("T")
 
-CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+CONFIG_DIR = Path(resources.files("configs"))
+"""The folder of the shipped presets: ``configs/`` of the repository (an editable install) or of
+site-packages (a wheel); read as files, so the package is installed unzipped, as pip does."""
 
 
 def resolve_preset(name_or_path: str | Path, kind: str | None = None, given: str | None = None) -> Path:

@@ -3,14 +3,14 @@
 Every setting of scenes, NeRFs and training comes from one job file, configs/job-demo.yaml
 (`demo_job`: the command line changes only what it names). Stages (each announced with a time
 estimate that is rescaled by how fast the finished stages ran on this machine):
-1. scenes: the job's ``synth:`` scenes (``factory.synth``) whose images are posed by SfM through
+1. scenes: the job's ``synth:`` scenes (``factory.scenes.synth``) whose images are posed by SfM through
    the `nsf scene add` code path, and compared with their exact poses; or the user's captures;
 2. NeRFs: one fit per scene (the job's ``nerf`` section), held-out PSNR;
 3. training: the streaming job (`nsf.job.run_local` in local mode, as the file says) with the
    job's network (``tiny-quarter``) and the full NS loss (row I) for runtime.max_seconds of training;
 4. evaluation: the real Middlebury Motorcycle pair (scikit-image) and, when present, the
    Middlebury 2001-2006 pairs of ../shared/data, for the trained network, the untrained one
-   (same preset and seed), the shipped model (models/ns-tiny.pt, when present) and SGBM, all at ``eval_scale`` of the pair's resolution (each
+   (same preset and seed), the shipped model (models/ns-tiny.pt, when present) and SGBM, all at ``eval_scale`` of the pair's resolution (default auto: per pair, as `nsf eval`; each
    prediction resized to the GT and scaled by gt_W / pred_W, the metrics' rule), exactly as
    the `nsf eval ... --scale` command lines the report lists for its rows;
 5. report: OUT/report.md, OUT/metrics.json, OUT/model.pt, OUT/untrained.pt, OUT/demo.json,
@@ -38,7 +38,7 @@ from nsf.errors import JobError
 from nsf.modelref import SHIPPED, SHIPPED_LABEL, SHIPPED_MODEL, model_arg
 
 if TYPE_CHECKING:
-    from factory.scene_import import AddedScene
+    from factory.scenes.scene_import import AddedScene
     from nsf.job.scenes import SceneEntry
     from nsf.jobconfig import JobConfig
 
@@ -53,10 +53,10 @@ JOB_NAME = "demo"
 class DemoConfig:
     """What the demo does beyond its training job (the job, scenes and NeRF settings included, is
     configs/job-demo.yaml: `demo_job`). eval_scale: fraction of the evaluation pairs' resolution
-    the methods see. middlebury_limit: evaluate only the first N Middlebury pairs (None: all).
+    the methods see, or "auto" (`nsf eval`'s default: chosen per pair, learner.autoscale). middlebury_limit: evaluate only the first N Middlebury pairs (None: all).
     estimates: expected wall seconds of the stages other than training (progress display only).
     smoke: a smoke-test configuration (``--fast``) whose figures mean nothing about the method."""
-    eval_scale: float = 0.5
+    eval_scale: float | str = "auto"
     middlebury_limit: int | None = None
     estimates: dict = field(default_factory=lambda: {"scenes": 150.0, "nerf": 540.0, "eval": 120.0, "report": 30.0})
     smoke: bool = False
@@ -150,7 +150,7 @@ def _minutes(seconds: float) -> str:
 def scene_add(workspace: Path, source: Path, name: str, kind: str | None = None) -> AddedScene:
     """What `nsf scene add SOURCE --name NAME --force [--kind KIND]` does in workspace (the same
     function)."""
-    from factory.scene_import import ImportOptions, add_scene
+    from factory.scenes.scene_import import ImportOptions, add_scene
     from nsf.scene_view import show_added
     added = add_scene(source, workspace / "scenes", name, ImportOptions(force=True, kind=kind))
     show_added(added, source)
@@ -160,7 +160,7 @@ def scene_add(workspace: Path, source: Path, name: str, kind: str | None = None)
 def pose_error(exact_root: Path, posed_root: Path) -> dict:
     """SfM poses against the exact ones (similarity-aligned): median centre error as a fraction
     of the camera path's extent, median rotation error in degrees."""
-    from factory.align import camera_extent, pose_errors
+    from factory.scenes.align import camera_extent, pose_errors
     from factory.scene import Scene
     exact, posed = Scene.load(exact_root), Scene.load(posed_root)
     by_name = {f.source_name: f.cam_from_world for f in exact.frames}
@@ -184,7 +184,7 @@ def synth_entries(job: JobConfig) -> list[SceneEntry]:
 def procedural_scenes(job: JobConfig, workspace: Path) -> list[dict]:
     """Make each synth: scene of the job (its ``synth`` section) in workspace/exact/, pose its
     images by SfM into scenes/ (the `nsf scene add` path)."""
-    from factory.synth import make_scene
+    from factory.scenes.synth import make_scene
     s = job.synth
     out = []
     for entry in synth_entries(job):
@@ -240,21 +240,21 @@ def fit_nerfs(job: JobConfig, scenes: list[dict]) -> None:
     from common.device import resolve_device
     from factory.nerf import fit_scene
     from factory.nerf.lifecycle import model_paths
-    from nsf.job.common import stop_on_signals
+    from nsf.job.stopping import stop_on_signals
     for s in scenes:
         with stop_on_signals() as stop:
             report = fit_scene(s["root"], job.nerf, progress=True, device=resolve_device("auto"), stop=stop, force=True)
-        if report["status"] == "interrupted":
-            kept = (f"kept its {report['steps']} of {report['target_steps']} steps in "
-                    f"{model_paths(s['root'], 'candidate')[0]}" if report.get("written", True) else "nothing written")
+        if report is None or report.status == "interrupted":
+            kept = ("nothing written" if report is None else f"kept its {report.steps} of {report.target_steps} "
+                    f"steps in {model_paths(s['root'], 'candidate')[0]}")
             raise KeyboardInterrupt(f"demo interrupted while fitting scene {s['name']!r}: {kept} "
                                     f"(`nsf scene fit {s['name']} --resume --workspace {Path(s['root']).parent.parent}` "
                                     f"continues it)")
-        s.update(nerf_preset=job.nerf.preset, nerf_steps=report["steps"], nerf_seconds=report["seconds"],
-                 space=report["space"],
-                 heldout_psnr=report["heldout_psnr"], heldout_views=len(report["heldout_views"]))
-        print(f"nsf demo: {s['name']}: NeRF {report['steps']} steps in {report['seconds']:.0f} s, "
-              f"held-out PSNR {report['heldout_psnr']} dB", flush=True)
+        s.update(nerf_preset=job.nerf.preset, nerf_steps=report.steps, nerf_seconds=report.seconds,
+                 space=report.space,
+                 heldout_psnr=report.heldout_psnr, heldout_views=len(report.heldout_views))
+        print(f"nsf demo: {s['name']}: NeRF {report.steps} steps in {report.seconds:.0f} s, "
+              f"held-out PSNR {report.heldout_psnr} dB", flush=True)
 
 
 # -- stage 3: the streaming job ----------------------------------------------------------------------
@@ -266,7 +266,7 @@ def train(job: JobConfig, job_file: Path, workspace: Path) -> dict:
         from nsf.job.local import run_local
         summary = run_local(job, workspace)
     else:
-        from nsf.job.cluster import run_ray
+        from nsf.job.cluster.runtime import run_ray
         summary = run_ray(job, workspace)
     summary["seconds"] = time.perf_counter() - start
     summary["job_file"] = str(job_file)
@@ -286,7 +286,7 @@ def untrained_checkpoint(seed: int, model_path: Path, path: Path) -> Path:
     does) as a checkpoint, so `nsf eval --model` reproduces its rows of the report too."""
     from learner.models import load_checkpoint, save_untrained
     trained, _ = load_checkpoint(model_path)
-    return save_untrained(path, trained.preset or "tiny", seed, {"made_by": "nsf demo"})
+    return save_untrained(path, trained.config_name or "tiny", seed, {"made_by": "nsf demo"})
 
 
 def eval_specs() -> dict[str, str]:
@@ -310,10 +310,13 @@ def evaluate_all(config: DemoConfig, checkpoints: dict[str, Path]) -> tuple[dict
     datasets {dataset: samples}, commands {dataset: {method: the `nsf eval` command line that
     reproduces the row, run in the folder of the checkpoints}}).
     """
+    from learner.autoscale import AUTO, auto_scale_for
     from learner.evaluate import at_scale, evaluate, make_predictor
     predictors = {label: make_predictor(model_path=path)[0] for label, path in checkpoints.items()}
     predictors["sgbm"] = make_predictor(method="sgbm")[0]
     method_args = {label: ["--model", model_arg(path)] for label, path in checkpoints.items()} | {"sgbm": ["--method", "sgbm"]}
+    scales = {label: auto_scale_for("sgbm" if label == "sgbm" else None) if config.eval_scale == AUTO
+              else config.eval_scale for label in predictors}
     datasets, specs = eval_datasets(config), eval_specs()
     metrics, commands = {}, {}
     for dname, samples in datasets.items():
@@ -322,12 +325,13 @@ def evaluate_all(config: DemoConfig, checkpoints: dict[str, Path]) -> tuple[dict
         metrics[dname], commands[dname] = {}, {}
         for label, predict in predictors.items():
             result = metrics[dname][label] = evaluate(predict, samples, name=dname, method=label, progress=True,
-                                                      scale=config.eval_scale)
+                                                      scale=scales[label])
             commands[dname][label] = shlex.join(["nsf", "eval", *method_args[label], "--dataset", specs[dname],
                                                  "--scale", str(config.eval_scale), *limit])
-            print(f"nsf demo: {label} on {dname} (inputs at {config.eval_scale:g}x): bad-2 "
+            seen = sorted({row["scale"] for row in result["per_image"]})
+            print(f"nsf demo: {label} on {dname} (inputs at {'/'.join(f'{f:g}' for f in seen)}x): bad-2 "
                   f"{result['all']['bad2']:.1f} %, EPE {result['all']['epe']:.2f} px", flush=True)
-    return metrics, {label: at_scale(p, config.eval_scale) for label, p in predictors.items()}, datasets, commands
+    return metrics, {label: at_scale(p, scales[label]) for label, p in predictors.items()}, datasets, commands
 
 
 # -- stage 5: report -----------------------------------------------------------------------------------

@@ -9,7 +9,9 @@ size always equals the buffer's (``height`` x ``width`` pixels).
 Scene entries (strings):
 - ``NAME``: a scene already in ``WORKSPACE/scenes/NAME``;
 - ``synth:NAME``, ``synth:NAME:LAYOUT`` or ``synth:NAME:LAYOUT:SEED``: a procedural scene, made (``synth`` section; SEED overrides its seed) on first use;
-- ``PATH`` or ``NAME=PATH``: a capture (anything `nsf scene add` takes), added on first use.
+- ``PATH`` or ``NAME=PATH``: a capture (anything `nsf scene add` takes), added on first use. A
+  relative PATH in the job file is read against the job file's folder, so a job runs the same
+  from any folder; one a ``--set scenes=[...]`` gives is read against the current folder.
 Every scene without a fitted NeRF is fitted with the ``nerf`` section before the job starts
 (unless ``workers.renderer`` is ``exact``, the procedural ray caster).
 A field's ``range`` metadata is the interval of values the config loader accepts (nsf.config).
@@ -17,13 +19,14 @@ A field's ``range`` metadata is the interval of values the config loader accepts
 from __future__ import annotations
 
 import copy
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
 from buffer.config import BufferConfig
 from factory.nerf.config import NerfConfig
-from factory.triplets import TripletConfig
+from factory.triplets.config import TripletConfig
 from learner.config import TrainConfig
 from nsf.config import ConfigError, apply_overrides, from_dict, read_yaml, resolve_preset
 
@@ -72,9 +75,7 @@ class RuntimeConfig:
     max_seconds: the training budget: stop (checkpointed) after this many wall seconds of learner
     steps (waits for data included; the wait for min_fill before the first step not), summed over
     the run and the runs it resumes; the learner's one-cycle lr spans it (None: the lr spans
-    learner.steps). status_every: seconds between progress lines. verify_batches: re-check every
-    batch's XXH3-64 checksums against its meta row in the learner (counts torn reads; costs a
-    little CPU)."""
+    learner.steps). status_every: seconds between progress lines."""
     mode: Literal["local", "ray"] = "ray"
     address: str | None = None
     namespace: str = "nsf"
@@ -87,7 +88,6 @@ class RuntimeConfig:
     dashboard_host: str = "127.0.0.1"
     max_seconds: float | None = field(default=None, metadata={"range": "(0, inf)"})
     status_every: float = field(default=10.0, metadata={"range": "(0, inf)"})
-    verify_batches: bool = False
 
 
 @dataclass
@@ -137,10 +137,34 @@ def _with_preset(section, kind: str, keep_key: bool, source: str, where: str) ->
     return merge(read_yaml(resolve_preset(str(name), kind, f"{source}: {where}.preset")), section)
 
 
+def _anchored(entry, folder: Path):
+    """A job file's scene entry with a relative capture path (``PATH``, ``NAME=PATH``) made
+    absolute against `folder`, the job file's; ``NAME``, ``synth:...``, absolute and ``~`` paths
+    (and anything not a string, which the loader refuses) as they are."""
+    if not isinstance(entry, str) or entry.strip().startswith("synth:"):
+        return entry
+    name, given, source = entry.strip().partition("=")     # the forms nsf.job.scenes.parse_entry reads
+    if not given:
+        name, source = "", name
+        if "/" not in source and not source.startswith((".", "~")):
+            return entry                                       # a workspace scene's NAME
+    source = source.strip()
+    if source.startswith("~") or Path(source).is_absolute():
+        return entry
+    path = os.path.normpath(folder / source)
+    return f"{name.strip()}={path}" if given else path
+
+
 def load_job(path: str | Path, workspace: str | Path, overrides: list[str] | None = None) -> JobConfig:
-    """Read a job YAML (+ ``--set`` overrides) into a JobConfig for `workspace`."""
+    """Read a job YAML (+ ``--set`` overrides) into a JobConfig for `workspace`. The file's own
+    relative capture paths are read against its folder (symbolic links followed), before the
+    overrides, whose paths stay relative to the current folder."""
     source = str(path)
-    raw = apply_overrides(read_yaml(path), overrides)
+    raw = read_yaml(path)
+    if isinstance(raw.get("scenes"), list):
+        folder = Path(path).resolve().parent
+        raw["scenes"] = [_anchored(entry, folder) for entry in raw["scenes"]]
+    raw = apply_overrides(raw, overrides)
     name = raw.get("name", JobConfig.name)
     raw["nerf"] = _with_preset(raw.get("nerf"), "nerf", True, source, "nerf")
     raw["learner"] = _with_preset(raw.get("learner"), "train", False, source, "learner")

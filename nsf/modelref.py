@@ -34,7 +34,7 @@ def resolve_model(value: str | Path, workspace: str | Path) -> Path:
     step files); the same for the run WORKSPACE/runs/VALUE when `value` is a plain name. Newer
     damaged checkpoints are skipped with a one-line warning on stderr (and left in place).
     LearnerError listing what was tried when nothing matches."""
-    from learner.checkpoints import CHECKPOINT_GLOB, checkpoint_files, newest_intact_checkpoint
+    from learner.checkpoint_folder import CHECKPOINT_GLOB, checkpoint_files, newest_intact_checkpoint
     value = Path(value)
     if value.is_file():
         return value

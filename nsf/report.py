@@ -297,8 +297,12 @@ def demo_markdown(out: Path, summary: dict, metrics: dict, pictures: dict[str, P
         "threads, in brackets: on a shared machine the part other processes' load does not move):", "",
         markdown_table(list(stage), [[f"{v / 60:.1f} min ({cpu.get(k, float('nan')) / 60:.1f})"
                                       for k, v in stage.items()]]), "",
-        figure_block(pictures["table"], out, "Evaluation on real stereo pairs. All methods see the pairs at "
-                     f"{cfg['eval_scale']:g} x their resolution (a tiny CPU network); each prediction is resized "
+        figure_block(pictures["table"], out, "Evaluation on real stereo pairs. "
+                     + ("The networks see each pair at the scale `--scale auto` chooses (its largest disparities, "
+                        "estimated by a coarse SGBM pass, brought to about the training range; SGBM at full size)"
+                        if cfg["eval_scale"] == "auto" else
+                        f"All methods see the pairs at {cfg['eval_scale']:g} x their resolution")
+                     + " (a tiny CPU network); each prediction is resized "
                      "to the ground truth and its values scaled by gt_W / pred_W. Untrained = same preset, "
                      "same seed, no training."
                      + (f" {SHIPPED_LABEL} = the model shipped in models/ (its card: models/README.md), "

@@ -4,7 +4,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from factory.scene_import import AddedScene
+from factory.scenes.scene_import import AddedScene
 from nsf.sizes import format_size
 
 

@@ -34,7 +34,7 @@ def workers_table(stats: dict) -> Table:
 
 
 def learner_table(stats: dict) -> Table:
-    lr = stats.get("learner") or {}
+    figures = stats.get("learner") or {}
     table = Table(title="learner", show_header=False)
     table.add_column("figure", style="bold")
     table.add_column("value")
@@ -42,13 +42,13 @@ def learner_table(stats: dict) -> Table:
     def fmt(value, spec: str) -> str:
         return "-" if value is None else format(value, spec)
 
-    rows = [("state", lr.get("state", "-")),
-            ("steps", f"{lr.get('steps', 0)} / {lr.get('target_steps', '?')}"),
-            ("loss (recent mean / first steps)", f"{fmt(lr.get('loss_mean'), '.4f')} / {fmt(lr.get('loss_first_mean'), '.4f')}"),
-            ("steps per second", fmt(lr.get("steps_per_s"), ".2f")),
-            ("data-wait fraction", fmt(lr.get("data_wait_fraction"), ".1%")),
-            ("verified / torn samples", f"{lr.get('verified_samples', 0)} / {lr.get('torn_samples', 0)}"),
-            ("checkpoint", str(lr.get("checkpoint") or "-"))]
+    rows = [("state", figures.get("state", "-")),
+            ("steps", f"{figures.get('steps', 0)} / {figures.get('target_steps', '?')}"),
+            ("loss (recent mean / first steps)", f"{fmt(figures.get('loss_mean'), '.4f')} / {fmt(figures.get('loss_first_mean'), '.4f')}"),
+            ("steps per second", fmt(figures.get("steps_per_s"), ".2f")),
+            ("data-wait fraction", fmt(figures.get("data_wait_fraction"), ".1%")),
+            ("verified / torn samples", f"{figures.get('verified_samples', 0)} / {figures.get('torn_samples', 0)}"),
+            ("checkpoint", str(figures.get("checkpoint") or "-"))]
     for name, value in rows:
         table.add_row(name, value)
     return table
@@ -66,7 +66,7 @@ def view(stats: dict) -> Group:
 def snapshot_line(stats: dict) -> str:
     """One plain line of a stats dict, stamped with the local time: the job's progress line
     (learner | buffer | workers) when it comes from a running job, else the buffer's."""
-    from nsf.job.common import buffer_line, status_line
+    from nsf.job.progress import buffer_line, status_line
     return f"{time.strftime('%H:%M:%S')} " + (status_line(stats) if "workers" in stats else buffer_line(stats))
 
 
@@ -93,7 +93,7 @@ the store at PATH."""
     def fetch() -> dict:
         if args.path is not None and args.address is None:
             return load_offline(args)
-        from nsf.job.cluster import live_stats
+        from nsf.job.cluster.attach import live_stats
         return live_stats(args.address, args.namespace)
 
     if not args.watch:

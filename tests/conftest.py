@@ -110,10 +110,20 @@ FITTED_ROOM_TIMEOUT = 2400   # seconds: the first test using fitted_room also pa
 
 def pytest_collection_modifyitems(config, items):  # noqa: ARG001 - pytest hook signature
     """Tests using the session's fitted_room get a timeout that covers fitting it, whichever of
-    them runs first (pytest-timeout counts fixture setup in the test's time)."""
+    them runs first (pytest-timeout counts fixture setup in the test's time).
+
+    Under pytest-xdist with ``--dist loadgroup`` (`make test`), the tests of one group run in one
+    worker process, one after another: the Ray tests (each starts and stops a local cluster of
+    its own; two at once would contend for the session's ports and the machine's cores) and the
+    tests of fitted_room (a session fixture is per worker: one group fits it once)."""
     for item in items:
-        if "fitted_room" in getattr(item, "fixturenames", ()) and item.get_closest_marker("timeout") is None:
+        uses_room = "fitted_room" in getattr(item, "fixturenames", ())
+        if uses_room and item.get_closest_marker("timeout") is None:
             item.add_marker(pytest.mark.timeout(FITTED_ROOM_TIMEOUT))
+        if item.get_closest_marker("ray") is not None:
+            item.add_marker(pytest.mark.xdist_group("ray"))
+        elif uses_room:
+            item.add_marker(pytest.mark.xdist_group("fitted_room"))
 
 
 @pytest.fixture(scope="session")
@@ -123,7 +133,7 @@ def fitted_room(tmp_path_factory):
     sub-percent depth), fitted once per session (the slow part of the NeRF and triplet tests)
     -> (Scene, fit report)."""
     from factory.nerf import NerfConfig, fit_scene
-    from factory.synth import make_scene
+    from factory.scenes.synth import make_scene
     from nsf.config import load, resolve_preset
     root = tmp_path_factory.mktemp("nerf") / "scenes" / "room"
     scene = make_scene(root, "room", layout="room", n_views=24, width=64, height=48, seed=1, texture_size=64)

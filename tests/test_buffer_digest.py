@@ -15,7 +15,7 @@ from buffer import BufferConfig, Coordinator, Store, Writer
 from buffer.check import token_record
 from buffer.digest import ATTR, GROUP, MARGIN_NS, held_rows, refresh
 from buffer.index import READY, Index
-from buffer.stats import rebuild
+from buffer.rebuild import rebuild
 from buffer.verify import MISSING_CHUNK, UNREADABLE_META, verify
 
 H, W = 16, 24

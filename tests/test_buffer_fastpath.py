@@ -11,14 +11,15 @@ from zarr.codecs import ZstdCodec
 from buffer import BufferError, Store
 from buffer.check import token_record
 from buffer.stats import AO_EDGES, DISPARITY_EDGES, _hist
-from buffer.store import ARRAYS, ATTR, checksum, decode_row
+from buffer.store import ATTR, checksum, decode_row
+from common.record import NAMES
 
 H, W = 16, 24
 
 
 def _sample(token: int) -> dict[str, np.ndarray]:
     record = token_record(token, "a", H, W)  # random bytes in every array
-    return {name: record[name] for name in ARRAYS}
+    return {name: record[name] for name in NAMES}
 
 
 @pytest.mark.parametrize("compression", ["lz4", "none"])
@@ -27,7 +28,7 @@ def test_zarr_reads_what_the_store_writes(url, compression):
     arrays = _sample(1)
     store.write_slot(2, arrays, {"version": 7, "scene": "a"})
     group = zarr.open_group(url, mode="r")
-    for name in ARRAYS:
+    for name in NAMES:
         got = group[name][2]
         assert got.dtype == arrays[name].dtype
         np.testing.assert_array_equal(got, arrays[name])
@@ -41,18 +42,18 @@ def test_store_reads_what_zarr_writes(url, compression):
     Store.create(url, 4, H, W, compression=compression)
     arrays = _sample(2)
     group = zarr.open_group(url, mode="r+")
-    for name in ARRAYS:
+    for name in NAMES:
         group[name][3] = arrays[name]
     store = Store.open(url)
     store.write_meta(3, {"version": 5})
     got, meta = store.read_slot(3)
     assert meta == {"version": 5} and store.read_meta(3) == {"version": 5}
-    for name in ARRAYS:
+    for name in NAMES:
         assert got[name].dtype == arrays[name].dtype and got[name].shape == arrays[name].shape
         np.testing.assert_array_equal(got[name], arrays[name])
         assert checksum(got[name]) == checksum(arrays[name])
     empty, none = store.read_slot(0)  # no chunk yet: zeros and no record
-    assert none is None and all(not empty[name].any() for name in ARRAYS)
+    assert none is None and all(not empty[name].any() for name in NAMES)
 
 
 def test_uncompressed_chunks_are_the_raw_bytes(tmp_path):
@@ -74,8 +75,8 @@ def test_local_chunks_are_written_in_place_and_old_nested_keys_still_work(tmp_pa
     group = zarr.open_group(url, mode="r")
     for slot, token in ((1, 6), (3, 7)):
         arrays = _sample(token)
-        assert decode_row(group["meta"][slot])["xxh3"] == {name: checksum(arrays[name]) for name in ARRAYS}
-        for name in ARRAYS:
+        assert decode_row(group["meta"][slot])["xxh3"] == {name: checksum(arrays[name]) for name in NAMES}
+        for name in NAMES:
             np.testing.assert_array_equal(group[name][slot], arrays[name])
     assert (tmp_path / "buf" / "left" / "c" / "3" / "0" / "0" / "0").is_file()
     assert sorted(p.name for p in (tmp_path / "buf" / "center").iterdir()) == ["c.1.0.0.0", "c.3.0.0.0", "zarr.json"]

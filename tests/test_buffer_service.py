@@ -55,37 +55,25 @@ def test_writer_and_reader_in_another_process(tmp_path):
         coordinator.close()
 
 
-def test_lease_ahead_writer_commits_and_leases_in_one_call(tmp_path, clock):
+def test_a_served_writer_commits_and_a_retried_commit_publishes_nothing_twice(tmp_path):
     url = str(tmp_path / "buf")
-    coordinator = Coordinator(BufferConfig(url=url, capacity=5, height=H, width=W, min_fill=1, lease_seconds=0.6),
-                              clock=clock)
+    coordinator = Coordinator(BufferConfig(url=url, capacity=5, height=H, width=W, min_fill=1))
     server = CoordinatorServer(coordinator)
     client = CoordinatorClient(server.address, server.authkey)
     try:
         store = Store.open(url)
-        writer = Writer(store, client, lease_ahead=True, clock=clock.now)
-        assert [writer.write(token_record(t, "a", H, W)) for t in (1, 2)] == [0, 1]
-        states = [state for _, state, _, _ in client.index_table()]
-        assert states == ["ready", "ready", "writing", "free", "free"]  # the next sample's lease, held
-        assert writer.write(token_record(3, "b", H, W)) == 2  # another scene: held lease given back, new one
-        clock.advance(0.7)  # past the held lease's deadline: the next write takes a fresh one
-        assert writer.write(token_record(4, "b", H, W)) == 3
-        writer.close()
+        writer = Writer(store, client)
+        assert [writer.write(token_record(t, "a", H, W)) for t in (1, 2, 3, 4)] == [0, 1, 2, 3]
         table = client.index_table()
-        assert [state for _, state, _, _ in table] == ["ready"] * 4 + ["free"]  # close() gave the held one back
+        assert [state for _, state, _, _ in table] == ["ready"] * 4 + ["free"]   # no lease left held
         for slot, _, version, _ in table[:4]:
             got = read_valid(store, slot, version)  # the hashes written with the arrays match them
             assert got is not None and got[1]["token"] == slot + 1
             np.testing.assert_array_equal(got[0]["disparity"], token_record(slot + 1, "x", H, W)["disparity"])
-        stats = client.stats()
-        assert stats["inserts"] == 4 and stats["writing"] == 0
         slot, version = client.lease("a")
-        committed, following, seconds = client.commit_lease(slot, version, {"bytes": 1}, "a")
-        assert committed and len(following) == 2 and seconds == 0.6
+        assert client.commit(slot, version, {"bytes": 1})
         # A retried commit (its answer lost, say) is answered True and publishes nothing twice.
-        again, following_again, _ = client.commit_lease(slot, version, {"bytes": 1}, "a")
-        assert again is True and client.stats()["inserts"] == 5
-        assert client.abort(*following) and client.abort(*following_again)
+        assert client.commit(slot, version, {"bytes": 1}) is True and client.stats()["inserts"] == 5
         client.close()
     finally:
         server.close()

@@ -10,13 +10,11 @@ import pytest
 from buffer import BufferConfig, Coordinator, CoordinatorClient, CoordinatorServer, Reader, RecordRejected, Writer
 from buffer.check import token_record
 from buffer.reader import read_valid
-from buffer.store import ARRAYS, checksum, decode_row, encode_row
-from factory.synth import make_scene
-from factory.triplets import TripletConfig
-from factory.worker import SceneWorker
+from factory.scenes.synth import make_scene
+from factory.triplets.config import TripletConfig
+from factory.triplets.worker import SceneWorker
 from nsf.cli import main
 from nsf.job.hub import JobHub
-from nsf.job.learning import CheckedSource
 from nsf.job.local import Producer
 
 H, W = 16, 24
@@ -87,13 +85,12 @@ def test_rejections_counted_per_scene_and_reason_across_a_served_coordinator(tmp
     server = CoordinatorServer(coordinator)
     try:
         client = CoordinatorClient(server.address, server.authkey)
-        writer = Writer(coordinator.store, client, lease_ahead=True)
+        writer = Writer(coordinator.store, client)
         for scene, reason in [("hall", "flat_image"), ("hall", "flat_image"), ("hall", "nan_disparity"),
                               ("yard", "ao_out_of_range")]:
             with pytest.raises(RecordRejected):
                 writer.write(_spoil(token_record(1, scene, H, W), reason))
         writer.write(token_record(2, "yard", H, W))
-        writer.close()
         client.close()
     finally:
         server.close()
@@ -145,7 +142,7 @@ def test_the_job_producer_drops_a_rejected_triplet_and_goes_on(tmp_path, capsys)
         assert producer.produce(3) == 2 and producer.pending is None and worker.calls == 3
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and "flat_image" in err[0] and "'fwd'" in err[0]
-        stats = hub.buffer.stats()
+        stats = hub.coordinator.stats()
         assert stats["ready"] == 2 and stats["scenes"]["fwd"]["rejected_reasons"] == {"flat_image": 1}
     finally:
         hub.close()
@@ -195,28 +192,3 @@ def test_corrupted_chunk_is_quarantined_and_never_sampled(tmp_path, capsys, comp
     assert stats["quarantined"] == [] and stats["ready"] == 6
     assert read_valid(reopened.store, 3, reopened.index.slots[3].version)[1]["token"] == 9
     reopened.close()
-
-
-def test_rows_with_the_old_crc_key_still_verify_and_damage_is_still_caught(tmp_path):
-    folder = tmp_path / "buf"
-    coordinator = Coordinator(_config(str(folder), compression="none"))
-    writer = Writer(coordinator.store, coordinator)
-    for token in range(1, 5):
-        writer.write(token_record(token, "hall", H, W))
-    store = coordinator.store
-    for slot in range(4):  # each row as a store written before the key was renamed holds it
-        record = decode_row(store.meta[slot])
-        record["crc"] = record.pop("xxh3")
-        store.meta[slot] = encode_row(record, store.meta_bytes)
-    assert "xxh3" not in decode_row(store.meta[0]) and set(decode_row(store.meta[0])["crc"]) == set(ARRAYS)
-    versions = {slot: coordinator.index.slots[slot].version for slot in range(4)}
-    for slot, version in versions.items():
-        arrays, meta = read_valid(store, slot, version)
-        assert meta["xxh3"] == {name: checksum(arrays[name]) for name in ARRAYS}
-    source = CheckedSource(Reader(store, coordinator, batch_size=4, prefetch=0), verify=True)
-    source.next_batch(timeout=5)
-    assert (source.verified, source.torn) == (4, 0)
-    _corrupt_chunk(folder, "left", 2)
-    assert read_valid(store, 2, versions[2]) is None  # the old key's hashes still catch it
-    assert read_valid(store, 1, versions[1]) is not None
-    coordinator.close()

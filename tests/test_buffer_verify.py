@@ -127,7 +127,7 @@ def test_a_partial_file_a_killed_write_left_is_no_row(tmp_path, capsys):
     import time
 
     from buffer.digest import MARGIN_NS
-    from buffer.stats import rebuild
+    from buffer.rebuild import rebuild
     url = str(tmp_path / "buf")
     _filled(url, count=6, capacity=8)
     time.sleep(MARGIN_NS / 1e9 + 0.2)       # rows older than the digest's margin: the digest vouches for them
@@ -145,7 +145,7 @@ def test_a_partial_file_a_killed_write_left_is_no_row(tmp_path, capsys):
 def test_the_same_damage_is_warned_of_once_per_process(tmp_path, capsys):
     """`nsf stats --watch` rebuilds the index every interval: the warning comes once, not with
     every snapshot line; new damage is warned of again."""
-    from buffer.stats import rebuild
+    from buffer.rebuild import rebuild
     url = str(tmp_path / "buf")
     _filled(url)
     _damage(url)

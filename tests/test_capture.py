@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 from conftest import require_data
 
-from factory.align import camera_extent, from_camera_to_world, pose_errors, rotation_angle_deg
-from factory.capture import pose_image_folder, pose_video
+from factory.scenes.align import camera_extent, from_camera_to_world, pose_errors, rotation_angle_deg
+from factory.scenes.capture import pose_image_folder, pose_video
 from factory.errors import FactoryError
-from factory.images import copy_images, scan_folder
+from factory.scenes.images import copy_images, scan_folder
 from factory.scene import Scene
-from factory.video import choose_frames, extract_frames, sharpness
+from factory.scenes.video import choose_frames, extract_frames, sharpness
 
 
 def _random_rotation(rng) -> np.ndarray:
@@ -80,7 +80,7 @@ def test_fountain_sfm_matches_ground_truth_cameras(tmp_path):
 
 @pytest.mark.slow
 def test_procedural_scene_sfm_recovers_exact_poses(tmp_path):
-    from factory.synth import make_scene
+    from factory.scenes.synth import make_scene
     exact = make_scene(tmp_path / "synth", "synth", layout="room", n_views=12, width=320, height=240, seed=0)
     scene, _ = pose_image_folder(exact.root / "images", tmp_path / "sfm", "sfm", tmp_path / "work")
     assert scene.sfm["registered"] == 12
@@ -170,7 +170,7 @@ def test_video_capture_is_posed(tmp_path):
 def test_sizes_a_few_pixels_apart_get_a_camera_each(tmp_path):
     """768x512 and 765x510 JPEGs decode alike at 1/8 size; SfM must still see two sizes (one camera
     each), or the images of the other size fail to register with the first one's camera."""
-    from factory.capture import _same_size
+    from factory.scenes.capture import _same_size
     rng = np.random.default_rng(0)
     for name, (w, h) in {"a.jpg": (768, 512), "b.jpg": (765, 510), "c.jpg": (768, 512)}.items():
         cv2.imwrite(str(tmp_path / name), rng.integers(0, 255, (h, w), dtype=np.uint8))

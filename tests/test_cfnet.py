@@ -131,7 +131,7 @@ def test_cfnet_checkpoints_weights_only_and_onnx_export(tmp_path):
     left, right = _pair(h=32, w=64, seed=1)
     for file in (path, slim):
         loaded, info = load_checkpoint(file)
-        assert loaded.arch == "cfnet" and loaded.preset == "cfnet" and loaded.config == model.config
+        assert loaded.arch == "cfnet" and loaded.config_name == "cfnet" and loaded.config == model.config
         assert info["step"] == 3 and ("optimizer" in info) == (file == path)
         with torch.no_grad():
             assert torch.equal(model(left, right)[-1], loaded(left, right)[-1])

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import ClassVar, Literal
 
 import pytest
@@ -168,3 +169,33 @@ def test_every_declared_range_parses_and_holds_its_default():
         assert from_dict(cls, to_dict(default)) == default, cls.__name__   # the loader checks every range
         ranged += sum("range" in f.metadata for f in dataclasses.fields(cls))
     assert ranged > 50
+
+
+def test_a_job_files_relative_capture_paths_are_read_against_its_folder(tmp_path, monkeypatch):
+    """A job file's PATH and NAME=PATH scene entries are read against the file's folder, from
+    whatever folder the job is loaded; other entries and absolute paths stay as written, and a
+    --set scenes=[...] path stays relative to the current folder."""
+    import yaml
+
+    from nsf.config import CONFIG_DIR
+    from nsf.job.scenes import check_scene, parse_entry
+    from nsf.jobconfig import load_job
+
+    for name in ("desk", "room"):
+        (tmp_path / "captures" / name).mkdir(parents=True)
+    job = yaml.safe_load((CONFIG_DIR / "job-tiny.yaml").read_text())
+    job["scenes"] = ["cap=../captures/desk", "../captures/room", "synth:s:forward", "lab", "abs=/data/x", "h=~/y"]
+    path = tmp_path / "jobs" / "job.yaml"
+    path.parent.mkdir()
+    path.write_text(yaml.safe_dump(job))
+    elsewhere = tmp_path / "elsewhere" / "deeper"
+    elsewhere.mkdir(parents=True)
+    monkeypatch.chdir(elsewhere)
+    config = load_job(Path("../../jobs/job.yaml"), tmp_path / "ws")
+    assert config.scenes == [f"cap={tmp_path / 'captures' / 'desk'}", str(tmp_path / "captures" / "room"),
+                             "synth:s:forward", "lab", "abs=/data/x", "h=~/y"]
+    for text in config.scenes[:2]:
+        check_scene(parse_entry(text), tmp_path / "ws", config)   # JobError were the capture not found
+    assert [parse_entry(t).name for t in config.scenes[:2]] == ["cap", "room"]
+    given = load_job(path, tmp_path / "ws", ["scenes=[o=../captures/desk]"])
+    assert given.scenes == ["o=../captures/desk"]                # the command line's: the current folder's

@@ -46,8 +46,8 @@ def test_an_amp_training_step_on_the_gpu_is_finite_and_its_checkpoint_reads_on_t
 def test_a_nerf_triplet_renders_alike_on_the_gpu_and_the_cpu(tmp_path):
     from factory.nerf.fit import fit_scene
     from factory.nerf.renderer import load_nerf
-    from factory.synth import make_scene
-    from factory.triplets import render_triplet
+    from factory.scenes.synth import make_scene
+    from factory.triplets.sampling import render_triplet
     scene = make_scene(tmp_path / "room", "room", layout="room", width=64, height=48, n_views=6)
     fit_scene(tmp_path / "room", room_tiny("fit.steps=20"), progress=False, device="cuda")
     frame = scene.frames[0]

@@ -42,7 +42,7 @@ def test_fast_demo_writes_a_complete_report(tmp_path, capsys):
     assert "nsf eval --model ns-tiny --dataset motorcycle" in summary["eval_commands"]["motorcycle"][SHIPPED_LABEL]
 
     model, info = load_checkpoint(out / "model.pt")
-    assert model.preset == summary["job"]["learner"]["model"] == "tiny-quarter" and info["step"] >= 1
+    assert model.config_name == summary["job"]["learner"]["model"] == "tiny-quarter" and info["step"] >= 1
     assert [s["registered"] for s in summary["scenes"]] == [s["total"] for s in summary["scenes"]]
     assert all(s["rotation_error_deg"] < 5.0 for s in summary["scenes"])
     assert set(summary["stage_seconds"]) == {"scenes", "nerf", "train", "eval", "report"}

@@ -12,10 +12,10 @@ import torch
 from factory.nerf import NerfConfig, fit_scene
 from factory.nerf.depth_prior import DepthRays, depth_loss
 from factory.nerf.model import load_checkpoint
-from factory.nerf.render import far_bound, render_rays
 from factory.nerf.views import RayBatches, split_views
+from factory.nerf.volume_render import far_bound, render_rays
 from factory.scene import Scene
-from factory.synth import make_scene
+from factory.scenes.synth import make_scene
 from nsf.config import load, resolve_preset
 
 
@@ -80,7 +80,7 @@ def test_a_fit_with_the_depth_loss_ends_its_rays_nearer_the_points(room, tmp_pat
     losses = {}
     for depth in (0.0, 1.0):
         root, report = fitted(room, tmp_path, f"d{depth}", depth)
-        assert (report["depth_points"] is None) == (depth == 0.0)
+        assert (report.depth_points is None) == (depth == 0.0)
         model, _version = load_checkpoint(root)
         with torch.no_grad():
             out = render_rays(model, o, d, scene.near, scene.far)
@@ -100,6 +100,6 @@ def test_a_capture_without_features_fits_with_no_depth_rays(tmp_path):
     config = load(NerfConfig, resolve_preset("tiny", "nerf"),
                   ["fit.steps=8", "fit.batch_rays=64", "fit.samples_per_batch=4096", "fit.depth=0.1"])
     report = fit_scene(root, config, progress=False)
-    assert report["steps"] == 8
+    assert report.steps == 8
     assert json.loads((root / "fit.json").read_text())["depth_points"] == {
-        "points": 0, "rays": 0, "seconds": report["depth_points"]["seconds"]}
+        "points": 0, "rays": 0, "seconds": report.depth_points["seconds"]}

@@ -63,14 +63,14 @@ def test_eval_json_schema_and_predict_agree_for_sgbm(tmp_path, legacy, capsys):
     assert set(result) == SCHEMA and result["n_images"] == 1 and result["threshold"] == 2.0
     assert REGION_KEYS <= set(result["all"]) and REGION_KEYS <= set(result["noc"])
     (row,) = result["per_image"]
-    assert row["name"] == "Venus" and set(row) == {"name", "all", "noc"}
+    assert row["name"] == "Venus" and set(row) == {"name", "scale", "all", "noc"} and row["scale"] == 1.0
     for region in ("all", "noc"):
         for key in REGION_KEYS:
             assert scored[region][key] == pytest.approx(row[region][key], abs=1e-9)
             assert result[region][key] == pytest.approx(row[region][key])
     assert result["all"]["bad2"] < 10.0  # SGBM on Venus: measured ~2 %
     out = capsys.readouterr().out
-    assert "Venus" in out and "inputs at full size" in out and "value = d x 256" in out
+    assert "Venus" in out and "inputs at auto scale (1x)" in out and "value = d x 256" in out  # SGBM: full size
     # The extra outputs: a colour picture wider than the map (colour bar) and d * 256 PNG.
     vis = cv2.imread(str(tmp_path / "vis.png"))
     assert vis.shape[0] == disparity.shape[0] and vis.shape[1] > disparity.shape[1]

@@ -14,7 +14,7 @@ from factory.nerf import NerfConfig, fit_scene
 from factory.nerf.exposure import Exposure
 from factory.nerf.views import split_views
 from factory.scene import Scene
-from factory.synth import make_scene
+from factory.scenes.synth import make_scene
 from nsf.config import load, resolve_preset
 
 GAIN = 0.7      # training images alternate between GAIN and 1 / GAIN times their true brightness

@@ -63,7 +63,7 @@ def test_a_restarted_hub_keeps_restart_counts_and_learner_figures_of_its_run(tmp
     hub.stop_workers("gone")
     hub.report_learner({"state": "training", "steps": 7, "target_steps": 20, "loss_mean": 0.25})
     started = hub.started
-    hub.buffer.snapshot()                           # the periodic snapshot; then the hub's process dies
+    hub.coordinator.snapshot()                      # the periodic snapshot; then the hub's process dies
     before = hub.job_stats()
     assert before["rejected"] == 2
 

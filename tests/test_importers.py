@@ -11,11 +11,11 @@ import pycolmap
 import pytest
 from conftest import require_data
 
-from factory.align import pose_errors
-from factory.capture import pose_image_folder
-from factory.images import read_image
+from factory.scenes.align import pose_errors
+from factory.scenes.capture import pose_image_folder
+from factory.scenes.images import read_image
 from factory.errors import FactoryError
-from factory.importers import import_cameras, import_colmap, import_llff, import_transforms
+from factory.scenes.importers import import_cameras, import_colmap, import_llff, import_transforms
 from factory.scene import Scene
 
 
@@ -109,7 +109,7 @@ def test_colmap_model_import_keeps_the_model_poses(fox_sfm, tmp_path):
 def test_add_scene_detects_the_kind_and_replaces_only_on_success(tmp_path):
     """The library behind `nsf scene add`, the job's capture entries and the demo."""
     from factory.errors import FactoryError
-    from factory.scene_import import ImportOptions, add_scene
+    from factory.scenes.scene_import import ImportOptions, add_scene
     fern = require_data("scenes", "fern")
     scenes = tmp_path / "scenes"
     added = add_scene(fern, scenes, "fern", ImportOptions(max_images=3))
@@ -191,7 +191,7 @@ def test_cameras_json_import_keeps_the_known_cameras(tmp_path):
 
 
 def test_add_scene_picks_cameras_json_and_reads_the_capture_kind(tmp_path):
-    from factory.scene_import import add_scene
+    from factory.scenes.scene_import import add_scene
     added = add_scene(require_data("scenes", "fountain-P11"), tmp_path / "scenes", "fountain")
     assert added.kind == "cameras" and len(added.scene.frames) == 11
     assert added.scene.capture == {"kind": "inward", "view_spread_deg": pytest.approx(58.66, abs=0.01)}

@@ -24,7 +24,7 @@ from nsf import stats_live
 from nsf.cli import main
 from nsf.config import ConfigError, from_dict, to_dict
 from nsf.errors import JobError
-from nsf.job.common import worker_seed
+from nsf.job.parts import worker_seed
 from nsf.job.hub import JobHub
 from nsf.job.local import run_local
 from nsf.job.scenes import parse_entry
@@ -38,8 +38,7 @@ SMALL = ["synth.width=64", "synth.height=48", "synth.views=6", "nerf.fit.steps=2
          "nerf.render.background=black", "buffer.capacity=16", "buffer.height=48", "buffer.width=64",
          "buffer.min_fill=4", "workers.triplets.min_ao_fraction=0.0", "learner.crop=[48,64]",
          "learner.steps=20", "learner.checkpoint_every=6", "learner.log_every=1", "learner.image_every=0",
-         "learner.augment.enabled=false", "runtime.status_every=2",
-         "runtime.verify_batches=true"]
+         "learner.augment.enabled=false", "runtime.status_every=2"]
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -104,23 +103,23 @@ def test_worker_seeds_differ_per_scene_index_and_restart_and_are_stable():
     assert worker_seed(-1, "room#0", 0) >= 0                              # default_rng takes no negative seed
     # the same in every process: crc32 of the id, not Python's per-process salted hash()
     assert worker_seed(3, "room#1", 2) == 57679612018616696834
-    code = "from nsf.job.common import worker_seed; print(worker_seed(3, 'room#1', 2))"
+    code = "from nsf.job.parts import worker_seed; print(worker_seed(3, 'room#1', 2))"
     other = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True,
                            env={**os.environ, "PYTHONHASHSEED": "random"})
     assert int(other.stdout) == worker_seed(3, "room#1", 2)
 
 
 def test_hub_counts_restarts_and_stops_workers(tmp_path):
-    from factory.synth import make_scene
-    from factory.triplets import TripletConfig
-    from factory.worker import SceneWorker
+    from factory.scenes.synth import make_scene
+    from factory.triplets.config import TripletConfig
+    from factory.triplets.worker import SceneWorker
     root = tmp_path / "scenes" / "s"
     make_scene(root, "s", layout="forward", n_views=4, width=32, height=24)
     hub = JobHub(BufferConfig(url=str(tmp_path / "buf"), capacity=4, height=24, width=32, min_fill=1), {"name": "t"})
     try:
         assert hub.register_worker("s#0", "s", {"pid": 1}) == 0
         worker = SceneWorker(root, TripletConfig(height=24, width=32, disparity_range=(1.0, 4.0)), renderer="exact")
-        slot = Writer(hub.buffer.store, hub.buffer).write(worker.next_triplet())
+        slot = Writer(hub.coordinator.store, hub.coordinator).write(worker.next_triplet())
         assert hub.heartbeat("s#0", worker.stats()) is True
         assert hub.register_worker("s#0", "s", {"pid": 2}) == 1           # the same id again: a restart
         assert hub.heartbeat("s#0", worker.stats()) is True
@@ -146,9 +145,9 @@ def test_renders_the_quality_gate_rejects_reach_the_buffer_stats(tmp_path, capsy
     import dataclasses
 
     from factory.errors import FactoryError
-    from factory.synth import make_scene
-    from factory.triplets import TripletConfig
-    from factory.worker import SceneWorker
+    from factory.scenes.synth import make_scene
+    from factory.triplets.config import TripletConfig
+    from factory.triplets.worker import SceneWorker
     root = tmp_path / "scenes" / "s"
     make_scene(root, "s", layout="forward", n_views=4, width=32, height=24)
     hub = JobHub(BufferConfig(url=str(tmp_path / "buf"), capacity=4, height=24, width=32, min_fill=1), {"name": "t"})

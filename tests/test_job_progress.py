@@ -11,7 +11,8 @@ import pytest
 
 from conftest import sets
 from nsf.cli import main
-from nsf.job.common import progress, stop_on_signals, summary_line
+from nsf.job.progress import progress, summary_line
+from nsf.job.stopping import stop_on_signals
 
 ROOT = Path(__file__).resolve().parent.parent
 TINY = ROOT / "configs" / "job-tiny.yaml"

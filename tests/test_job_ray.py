@@ -42,7 +42,7 @@ SMALL = ["synth.width=64", "synth.height=48", "synth.views=6", f"buffer.capacity
          "buffer.width=64", "buffer.min_fill=4", "buffer.samples_per_insert=0", "workers.renderer=exact",
          "workers.num_cpus=0.25", "workers.resources.head=1", "learner.crop=[48,64]", "learner.steps=1000",
          "learner.checkpoint_every=10", "learner.image_every=0", "runtime.learner_num_cpus=0.5",
-         "runtime.status_every=2", "runtime.verify_batches=true"]
+         "runtime.status_every=2"]
 
 
 def free_port() -> int:
@@ -150,7 +150,7 @@ def drivers():
 
 
 def _stats(cluster, namespace: str) -> dict:
-    from nsf.job.cluster import live_stats
+    from nsf.job.cluster.attach import live_stats
     return live_stats(cluster["address"], namespace)
 
 
@@ -250,8 +250,8 @@ def test_streaming_job_attach_kill_restart_stats_two_nodes(cluster, namespace, d
     assert nodes["third"] != nodes["tiny-room"] == nodes["tiny-forward"]     # both nodes, one store
     head = {n["NodeID"] for n in ray.nodes() if n["Resources"].get("head")}
     assert nodes["tiny-room"] in head and nodes["third"] not in head
-    lr = stats["learner"]
-    assert lr["verified_samples"] >= 2 * lr["steps"] > 0 and lr["torn_samples"] == 0
+    learner = stats["learner"]
+    assert learner["verified_samples"] >= 2 * learner["steps"] > 0 and learner["torn_samples"] == 0
     assert stats["failed_validation"] == 0 and stats["corrupt_rows"] == 0
 
     def exported():
@@ -278,8 +278,9 @@ def test_streaming_job_attach_kill_restart_stats_two_nodes(cluster, namespace, d
     assert summary, out[-3000:]
     step = int(summary[0].split("step ")[1].split("/")[0])
     assert (ws / "runs" / "tiny" / "checkpoints" / f"step_{step:07d}.pt").is_file()
+    from nsf.job.cluster.actors import HUB_NAME
     with pytest.raises(ValueError):
-        ray.get_actor("coordinator", namespace=namespace)          # the job's actors are gone
+        ray.get_actor(HUB_NAME, namespace=namespace)               # the job's actors are gone
     capsys.readouterr()
     assert main(["stats", str(ws / "buffers" / "tiny"), "--json"]) == 0
     offline = json.loads(capsys.readouterr().out)

@@ -17,7 +17,7 @@ CAPTURES = ["fern", "fox", "fountain-P11", "entry-P10", "castle-P19", "castle-P3
 
 def test_the_real_job_lists_every_real_capture_and_each_is_there(tmp_path, monkeypatch):
     require_data("scenes")
-    monkeypatch.chdir(ROOT)                      # its capture paths are relative to the repository root
+    monkeypatch.chdir(tmp_path)                  # its capture paths are read against configs/, from anywhere
     job = load_job(REAL, tmp_path)
     entries = [parse_entry(text) for text in job.scenes]
     assert [e.name for e in entries] == CAPTURES and {e.kind for e in entries} == {"capture"}

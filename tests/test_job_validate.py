@@ -20,7 +20,7 @@ SMALL = ["scenes=[synth:small:forward]", "synth.width=64", "synth.height=48", "s
          "nerf.fit.steps=10", "nerf.render.samples=16", "nerf.render.background=black", "buffer.capacity=16",
          "buffer.height=48", "buffer.width=64", "buffer.min_fill=4", "workers.triplets.min_ao_fraction=0.0",
          "learner.crop=[48,64]", "learner.checkpoint_every=1", "learner.log_every=1", "learner.image_every=0",
-         "learner.augment.enabled=false", "runtime.verify_batches=true"]
+         "learner.augment.enabled=false"]
 
 
 @pytest.mark.parametrize("runtime", [["--local"], []], ids=["local", "ray"])

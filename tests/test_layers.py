@@ -83,8 +83,8 @@ def test_the_walker_sees_relative_function_level_and_importlib_imports(tmp_path)
     assert sorted(_imports("pkg.sub.mod", path, known), key=lambda edge: edge[1]) == [
         ("pkg.sub.sibling", 2), ("pkg.other", 3), ("factory.scene", 5), ("nsf.commands.scene_add", 6)]
     known, graph = _graph()
-    assert len(known) > 50 and "factory.scene_import" in known
-    assert "factory.scene_import" in {target for target, _ in graph["nsf.commands.scene_add"]}
+    assert len(known) > 50 and "factory.scenes.scene_import" in known
+    assert "factory.scenes.scene_import" in {target for target, _ in graph["nsf.commands.scene_add"]}
 
 
 def test_libraries_import_none_of_each_other_nor_nsf():

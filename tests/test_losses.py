@@ -17,9 +17,9 @@ H, W = 64, 128
 
 
 def render_triplets(root, n: int = 2, height: int = H, width: int = W, baseline: float = 0.08) -> list[dict]:
-    """n exact triplet records of a procedural room scene (factory.synth ray caster)."""
-    from factory.synth import SynthRenderer, make_scene
-    from factory.triplets import render_triplet
+    """n exact triplet records of a procedural room scene (factory.scenes.synth ray caster)."""
+    from factory.scenes.synth import SynthRenderer, make_scene
+    from factory.triplets.sampling import render_triplet
     scene = make_scene(root, "loss-test", width=width, height=height, n_views=max(3, n), seed=3)
     renderer = SynthRenderer.from_scene(root)
     return [render_triplet(renderer, f.K, f.cam_from_world, baseline, height, width)
@@ -287,7 +287,7 @@ def test_confidence_option_replaces_ao_everywhere_it_acted_and_only_the_predicti
             assert torch.equal(option[0], reference[0]) and torch.equal(option[2], reference[2])
             assert option[1] == reference[1]
             assert not torch.equal(option[0], paper[0])
-    # L_disp alone: the wrong half (confidence below ao_threshold) gives no gradient, the exact one
+    # L_disp alone: the wrong half (confidence below confidence_threshold) gives no gradient, the exact one
     # does; the views, labels and AO are constants of the loss
     disparity_only = dataclasses.replace(LOSS_ROWS["F"], eta="ao", confidence="ao-warp")
     _, _, grad, inputs = run(disparity_only, ao, inputs_need_grad=True)
@@ -307,3 +307,24 @@ def test_confidence_is_set_in_configs_on_top_of_a_loss_row(tmp_path):
         load(TrainConfig, resolve_preset("tiny", "train"), ["loss.confidence=sharp"])
     with pytest.raises(ValueError, match="not both"):
         TrainConfig(loss_row="I", loss=LossConfig(confidence="warp", gamma_3rho=0.2))
+
+
+def test_the_label_confidence_threshold_is_the_loss_own_key_apart_from_the_triplet_gate(tmp_path):
+    from nsf.config import ConfigError, load, resolve_preset
+    from nsf.jobconfig import load_job
+    g = torch.Generator().manual_seed(5)
+    labels = 1 + 8 * torch.rand(1, 1, 8, 16, generator=g)
+    confidence = torch.ones(1, 1, 8, 16)
+    confidence[..., :8] = 0.6                                # left half: between the two thresholds
+    images = [torch.rand(1, 3, 8, 16, generator=g) for _ in range(3)]
+    pred = labels.clone()
+    pred[..., :8] += 4.0                                     # wrong only there
+    for threshold, expected in ((0.7, 0.0), (0.5, 2.0)):     # dropped, then kept (4 px on half the pixels)
+        config = dataclasses.replace(LOSS_ROWS["F"], confidence_threshold=threshold)
+        assert ns_loss([pred], *images, labels, confidence, config)[1]["disparity"] == pytest.approx(expected, abs=1e-5)
+    assert load(TrainConfig, resolve_preset("paper", "train")).loss.confidence_threshold == 0.5
+    with pytest.raises(ConfigError, match="loss.ao_threshold"):
+        load(TrainConfig, resolve_preset("tiny", "train"), ["loss.ao_threshold=0.3"])
+    job = load_job("configs/job-demo.yaml", tmp_path,
+                   ["learner.loss_row=null", "learner.loss.confidence_threshold=0.7"])
+    assert job.learner.loss.confidence_threshold == 0.7 and job.workers.triplets.ao_threshold == 0.5

@@ -8,7 +8,7 @@ import torch.nn.functional as F
 
 from common.config import ConfigError
 from learner.errors import LearnerError
-from learner.models import PRESETS, build_model, describe, load_checkpoint, save_checkpoint
+from learner.models import MODEL_CONFIGS, build_model, describe, load_checkpoint, save_checkpoint
 from learner.models.corr import AllPairsCorr, LeanCorr
 
 
@@ -146,7 +146,7 @@ def test_frozen_batchnorm_stays_frozen_in_train_mode(preset, overrides):
 
 
 def test_presets_parameter_counts_and_description():
-    assert set(PRESETS) >= {"raft-stereo", "raft-stereo-realtime", "tiny"}
+    assert set(MODEL_CONFIGS) >= {"raft-stereo", "raft-stereo-realtime", "tiny"}
     paper = describe("raft-stereo")
     assert abs(paper["params"] - 11.1e6) / 11.1e6 < 0.05
     assert (paper["n_downsample"], paper["train_iters"], paper["test_iters"]) == (2, 22, 32)
@@ -183,7 +183,7 @@ def test_checkpoint_round_trip_gives_identical_outputs(tmp_path):
     raw = torch.load(path, weights_only=True)
     assert raw["preset"] == "tiny" and raw["model_config"]["test_iters"] == 4
     loaded, info2 = load_checkpoint(path)
-    assert loaded.preset == "tiny" and loaded.config == model.config and not loaded.training
+    assert loaded.config_name == "tiny" and loaded.config == model.config and not loaded.training
     assert info2["step"] == 7 and info2["metrics"] == {"epe": 1.25} and torch.equal(info2["ema"], torch.ones(3))
     left, right = _pair(b=1)
     with torch.no_grad():
@@ -202,7 +202,7 @@ def test_model_configs_stored_by_earlier_versions_still_load(tmp_path):
     assert payload["model_config"] == stored
     payload["model_config"] = dict(stored, encoder_dims=(16, 24, 32))     # a tuple, as dataclasses.asdict gives
     torch.save(payload, path)
-    assert load_checkpoint(path)[0].config == PRESETS["tiny"]
+    assert load_checkpoint(path)[0].config == MODEL_CONFIGS["tiny"]
     payload["model_config"] = dict(stored, n_layers=3)                     # a key no version wrote
     torch.save(payload, path)
     with pytest.raises(LearnerError, match=rf"checkpoint {path} has an unusable model_config \(model_config: "

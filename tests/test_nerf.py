@@ -15,13 +15,12 @@ from factory.nerf.config import EncoderConfig, OccupancyConfig
 from factory.nerf.encoding import HashGrid, TensorVM
 from factory.nerf.model import NerfModel, checkpoint_path, save_checkpoint
 from factory.nerf.occupancy import OccupancyGrid
-from factory.nerf.render import distortion_loss, image_rays, march_rays, render_rays
 from factory.nerf.space import from_grid, inverse_spacing, ndc_frame, ndc_from_grid, ndc_to_grid, spacing, to_grid
-from factory.space_model import resolve_space
-from factory.synth import load_depth, make_scene
+from factory.nerf.space_model import resolve_space
+from factory.nerf.volume_render import distortion_loss, image_rays, march_rays, render_rays
+from factory.scenes.synth import load_depth, make_scene
 from nsf.cli import main
 from nsf.config import ConfigError, load, resolve_preset
-from nsf.jobconfig import JobConfig
 
 W, H = 64, 48
 
@@ -181,8 +180,8 @@ def test_hash_grid_levels_follow_the_growth_factor():
 @pytest.mark.timeout(1800)
 def test_fit_reaches_25db_on_heldout_views(fitted_room):
     scene, report = fitted_room
-    assert report["heldout_views"] == [0, 8, 16]
-    assert report["heldout_psnr"] >= 25.0, report["heldout_psnr"]
+    assert report.heldout_views == [0, 8, 16]
+    assert report.heldout_psnr >= 25.0, report.heldout_psnr
     saved = json.loads((scene.root / "fit.json").read_text())
     for key in ("preset", "steps", "seconds", "psnr_curve", "heldout_psnr"):
         assert key in saved
@@ -355,28 +354,17 @@ def test_weights_that_do_not_fit_their_config_are_a_factory_error(tmp_path, caps
         load_nerf(tmp_path)
 
 
-def test_a_checkpoint_with_the_old_field_section_loads_as_mlp(tmp_path):
-    model = NerfModel(room_tiny("mlp.hidden=24", "mlp.color_hidden=20", "mlp.dir_frequencies=2"), 0.1, 2.0)
-    path = save_checkpoint(model, checkpoint_path(tmp_path), steps=3)
-    ckpt = torch.load(path, weights_only=True)
-    ckpt["config"]["field"] = ckpt["config"].pop("mlp")   # as written before the section was renamed
-    torch.save(ckpt, path)
-    loaded = load_nerf(tmp_path).model
-    assert loaded.config == model.config and loaded.config.mlp.hidden == 24
-    state = model.state_dict()
-    assert all(torch.equal(value, state[key]) for key, value in loaded.state_dict().items())
-
-
-def test_a_config_with_the_old_field_section_names_the_new_one(tmp_path):
-    with pytest.raises(ConfigError, match=r"^<defaults>: field: renamed to mlp: use that name$"):
-        load(NerfConfig, data={"field": {"hidden": 8}})
-    with pytest.raises(ConfigError, match=r"^--set field.hidden=8: field: renamed to mlp"):
+def test_a_field_section_is_an_unknown_key_and_a_checkpoint_with_one_is_refused(tmp_path):
+    # `field` was the mlp section's name before any release: no shim reads it
+    with pytest.raises(ConfigError, match=r"^--set field.hidden=8: field: unknown key \(known: encoder, fit, mlp, "):
         tiny("field.hidden=8")
-    yaml_path = tmp_path / "job.yaml"
-    yaml_path.write_text("nerf: {field: {hidden: 8}}\n")
-    with pytest.raises(ConfigError, match=r"job.yaml: nerf.field: renamed to nerf.mlp: use that name$"):
-        load(JobConfig, yaml_path)
-    assert tiny("mlp.hidden=8").mlp.hidden == 8
+    path = save_checkpoint(NerfModel(room_tiny(), 0.1, 2.0), checkpoint_path(tmp_path), steps=3)
+    ckpt = torch.load(path, weights_only=True)
+    ckpt["config"]["field"] = ckpt["config"].pop("mlp")
+    torch.save(ckpt, path)
+    with pytest.raises(FactoryError, match=r"NeRF checkpoint from another NS-Factory version \(its config: field: "
+                                           r"unknown key .*\); refit with `nsf scene fit`$"):
+        load_nerf(tmp_path)
 
 
 def test_model_state_is_plain_tensors():
@@ -399,11 +387,11 @@ def test_resampling_the_tensorial_grid_keeps_its_function():
 def test_a_coarse_to_fine_fit_grows_its_grid_on_schedule(tmp_path):
     make_scene(tmp_path / "s", "s", layout="room", n_views=4, width=16, height=12, texture_size=8)
     report = fit_scene(tmp_path / "s", tiny("fit.steps=10", "fit.grow_from=24", "fit.grow_at=[0.3,0.6]"), progress=False)
-    assert report["grid_growth"] == [{"step": 0, "resolution": 24}, {"step": 3, "resolution": 48},
+    assert report.grid_growth == [{"step": 0, "resolution": 24}, {"step": 3, "resolution": 48},
                                      {"step": 6, "resolution": 96}]
     model = load_nerf(tmp_path / "s").model
     assert model.field.encoder.resolution == model.config.encoder.resolution == 96
-    assert np.isfinite(report["psnr_curve"][-1]["train_psnr"])
+    assert np.isfinite(report.psnr_curve[-1]["train_psnr"])
 
 
 def test_a_fit_that_ends_before_its_last_growth_saves_the_full_grid(tmp_path):
@@ -411,7 +399,7 @@ def test_a_fit_that_ends_before_its_last_growth_saves_the_full_grid(tmp_path):
     # a wall budget: fitting stops one mean step before the budget's end, short of 0.999 of it
     report = fit_scene(tmp_path / "s", tiny("fit.steps=1000000", "fit.max_seconds=3", "fit.grow_from=32",
                                             "fit.grow_at=[0.999]"), progress=False)
-    assert report["grid_growth"] == [{"step": 0, "resolution": 32}, {"step": report["steps"], "resolution": 96}]
+    assert report.grid_growth == [{"step": 0, "resolution": 32}, {"step": report.steps, "resolution": 96}]
     state = torch.load(checkpoint_path(tmp_path / "s"), weights_only=True)["state"]
     assert state["field.encoder.planes"].shape[-2:] == (96, 96)
     assert load_nerf(tmp_path / "s").model.field.encoder.resolution == 96

@@ -24,11 +24,11 @@ from factory.nerf.lifecycle import model_paths
 from factory.nerf.model import NerfModel, checkpoint_path, load_checkpoint
 from factory.nerf.renderer import NerfRenderer
 from factory.nerf.occupancy import REFRESH_POINTS_PER_SIDE, OccupancyGrid
-from factory.nerf.render import render_image
 from factory.nerf.views import RayBatches
+from factory.nerf.volume_render import render_image
 from factory.scene import Scene
-from factory.space_model import resolve_space
-from factory.synth import make_scene
+from factory.nerf.space_model import resolve_space
+from factory.scenes.synth import make_scene
 from nsf.cli import build_parser, main
 from nsf.config import load, resolve_preset
 

@@ -86,8 +86,8 @@ def test_the_interval_comes_from_the_environment(monkeypatch):
 
 
 def test_sfm_prints_its_stages_and_each_registered_image(tmp_path, monkeypatch, capsys):
-    from factory.capture import pose_image_folder
-    from factory.synth import make_scene
+    from factory.scenes.capture import pose_image_folder
+    from factory.scenes.synth import make_scene
     exact = make_scene(tmp_path / "synth", "synth", layout="room", n_views=8, width=160, height=120, seed=0,
                        progress=False)
     monkeypatch.setenv("NSF_PROGRESS_SECONDS", "0")       # a line per update

@@ -20,7 +20,7 @@ def _protocol_methods() -> dict[str, inspect.Signature]:
 def _implementations() -> list[type]:
     ray = pytest.importorskip("ray")
     assert ray  # the hub actor's module imports Ray
-    from nsf.job.cluster import HubActor, HubProxy
+    from nsf.job.cluster.actors import HubActor, HubProxy
     return [Coordinator, CoordinatorClient, HubActor, HubProxy]
 
 

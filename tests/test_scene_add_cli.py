@@ -22,7 +22,7 @@ def _add(capsys, ws, *argv) -> tuple[int, str, str]:
 def _one_line_error(capsys, ws, *argv) -> str:
     code, _, err = _add(capsys, ws, *argv)
     assert code == 2
-    # the SfM stages' progress lines (factory/capture.py) come first; then one error line, the last
+    # the SfM stages' progress lines (factory/scenes/capture.py) come first; then one error line, the last
     lines = [line for line in err.strip().splitlines() if not line.startswith("SfM: ")]
     assert len(lines) == 1 and lines[0].startswith("nsf: error: ") and "Traceback" not in err, err
     assert err.strip().splitlines()[-1] == lines[0], err

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from common.pfm import read_pfm
-from factory.synth import load_depth, make_scene
+from factory.scenes.synth import load_depth, make_scene
 from learner.datasets import open_dataset
 from nsf.cli import main
 
@@ -113,7 +113,7 @@ def test_rendered_set_reads_back_at_its_declared_scale_and_undeclared_is_refused
 
 
 def test_disparity_beyond_the_png_range_reads_back_unknown_not_clipped(tmp_path):
-    from factory.triplets import TripletConfig
+    from factory.triplets.config import TripletConfig
     from nsf.commands.scene_render import INDEX_COLUMNS, write_triplet
     disparity = np.array([[2.5, 1023.0], [1100.0, 40.25]], dtype=np.float32)   # 1100 px > 65535 / 64
     image = np.zeros((2, 2, 3), np.uint8)

@@ -22,7 +22,7 @@ def test_the_shipped_model_is_weights_only_small_and_has_a_card(tmp_path):
     info = torch.load(path, weights_only=True)["info"]
     assert not {"optimizer", "scheduler", "rng"} & set(info), sorted(info)
     model, _ = load_checkpoint(path)
-    assert model.preset == "tiny-quarter"
+    assert model.config_name == "tiny-quarter"
     assert "ns-tiny" in (SHIPPED / "README.md").read_text()
 
 
@@ -31,7 +31,7 @@ def test_nsf_eval_by_name_beats_the_untrained_network_on_motorcycle(tmp_path, ca
     assert main(["eval", "--model", "ns-tiny", "--dataset", "motorcycle", "--scale", str(SCALE),
                  "--json", str(out)]) == 0
     shipped = json.loads(out.read_text())["all"]
-    preset = load_checkpoint(SHIPPED / "ns-tiny.pt")[0].preset
+    preset = load_checkpoint(SHIPPED / "ns-tiny.pt")[0].config_name
     untrained_path = save_untrained(tmp_path / "untrained.pt", preset, seed=0)  # as the Learner starts it
     untrained = evaluate(make_predictor(model_path=untrained_path)[0], open_dataset("motorcycle"),
                          scale=SCALE)["all"]

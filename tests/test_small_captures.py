@@ -14,7 +14,7 @@ from conftest import require_data
 from factory.errors import FactoryError
 from factory.nerf.views import split_views
 from factory.scene import Scene
-from factory.synth import make_scene
+from factory.scenes.synth import make_scene
 from nsf.cli import main
 
 ADVISED_IMAGES = 30          # README, "Using your own captures": 30-150 sharp photos

@@ -1,4 +1,4 @@
-"""The NeRF's space model chosen per scene (factory/space_model.py): the capture kind read off
+"""The NeRF's space model chosen per scene (factory/nerf/space_model.py): the capture kind read off
 the poses and recorded by `nsf scene add`, the "auto" settings it decides at fit time, and the
 user's own settings winning over it."""
 from __future__ import annotations
@@ -12,8 +12,8 @@ from conftest import require_data
 from factory.errors import FactoryError
 from factory.nerf import NerfConfig
 from factory.nerf.model import NerfModel
-from factory.space_model import SPACE, capture_kind, kind_from_poses, resolve_space, view_spread_deg
-from factory.synth import make_scene
+from factory.nerf.space_model import SPACE, capture_kind, kind_from_poses, resolve_space, view_spread_deg
+from factory.scenes.synth import make_scene
 from nsf.cli import main
 from nsf.config import load, resolve_preset
 

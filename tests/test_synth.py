@@ -8,7 +8,7 @@ import pytest
 
 from factory.errors import FactoryError
 from factory.scene import Scene
-from factory.synth import SynthRenderer, camera_rays, load_depth, make_scene, raycast
+from factory.scenes.synth import SynthRenderer, camera_rays, load_depth, make_scene, raycast
 from nsf.cli import main
 
 

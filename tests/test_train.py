@@ -167,10 +167,30 @@ def test_validation_on_a_stereo_folder(records, batches, tmp_path):
     assert learner.model.training                                  # back to training mode
 
 
+def test_an_evaluator_given_replaces_the_dataset_evaluation_and_is_logged(batches, tmp_path):
+    seen = []
+
+    def evaluator(model):                       # the mean final disparity on one pair, in eval mode
+        seen.append(model.training)
+        model.eval()                            # the Learner puts it back in training mode
+        left, right = (batches[0][k][:1].permute(0, 3, 1, 2).float() for k in ("center", "right"))
+        with torch.no_grad():
+            return {"mean_disparity": float(model(left[..., :32, :64], right[..., :32, :64], iters=2)[-1].mean())}
+    config = TrainConfig(**dict(FAST, steps=4, validate_every=2, validation="folder:/never/opened"))
+    learner = Learner(config, CyclingSource(batches), tmp_path / "run", evaluator=evaluator)
+    learner.run()
+    rows = list(csv.DictReader((tmp_path / "run" / "validation.csv").open()))
+    assert [r["step"] for r in rows] == ["2", "4"] and seen == [True, True]
+    again = learner.run_evaluation()
+    assert again["mean_disparity"] == pytest.approx(float(rows[-1]["mean_disparity"]), rel=1e-5)
+    assert learner.model.training
+    learner.close()
+
+
 def test_describe_lists_the_paper_model_size(capsys):
     from nsf.cli import main
     from nsf.commands.train import describe_presets
-    sizes = {row["preset"]: row["params"] for row in describe_presets()}
+    sizes = {row["model"]: row["params"] for row in describe_presets()}
     assert abs(sizes["raft-stereo"] - 11.1e6) / 11.1e6 < 0.05
     assert sizes["tiny"] < sizes["raft-stereo-realtime"] < sizes["raft-stereo"]
     assert abs(sizes["cfnet"] - 22.24e6) / 22.24e6 < 0.01

@@ -7,7 +7,8 @@ import torch
 
 from learner.config import TrainConfig
 from learner.models import save_checkpoint
-from learner.train import ONE_CYCLE_DIV, ONE_CYCLE_FINAL_DIV, Learner, one_cycle_lr
+from learner.schedule import ONE_CYCLE_DIV, ONE_CYCLE_FINAL_DIV, one_cycle_lr
+from learner.train import Learner
 from test_train import FAST, CyclingSource, batches, records  # noqa: F401  (fixtures)
 
 LR, PCT = 2e-4, 0.3
@@ -58,7 +59,7 @@ def test_resume_continues_the_budget_lr_sequence(batches, tmp_path):  # noqa: F8
     first = Learner(config, CyclingSource(batches), tmp_path / "run", budget_seconds=budget)
     for _ in range(5):
         first.step()
-    trained, expected = first.trained_seconds, first.budget_lr()
+    trained, expected = first.trained_seconds, first.next_lr()
     assert expected == pytest.approx(one_cycle_lr(trained / budget, LR, PCT)) and trained > 0
     first.close()
     resumed = Learner(config, CyclingSource(batches, start=5), tmp_path / "run", resume=True, budget_seconds=budget)

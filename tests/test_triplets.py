@@ -1,5 +1,5 @@
 """Triplet sampling and rendering: baseline sign/axis, disparity-targeted baselines, warp
-consistency, crop/scale as intrinsics, the quality gate (factory/triplets.py)."""
+consistency, crop/scale as intrinsics, the quality gate (factory/triplets/)."""
 from __future__ import annotations
 
 import dataclasses
@@ -9,15 +9,15 @@ import pytest
 import torch
 from conftest import require_data
 
-from factory.consistency import warp_error, warp_ratio
+from factory.triplets.gates import warp_error, warp_ratio
 from factory.nerf import NerfConfig, fit_scene, load_nerf
 from factory.scene import Scene
-from factory.scene_import import add_scene
-from factory.synth import SynthRenderer, make_scene
-from factory.triplets import (REACH_STEPS, TRAINING_VIEWPOINTS, PoseMix, TripletConfig, camera_spacing, capped_baseline,
-                              interpolate_pose, jitter_pose, quality_reason,
-                              photometric_reject, render_intrinsics, render_stereo_views, render_triplet,
-                              sample_pose, sample_triplet, stereo_poses, warp_ratio_check)
+from factory.scenes.scene_import import add_scene
+from factory.scenes.synth import SynthRenderer, make_scene
+from factory.triplets.config import PoseMix, TripletConfig
+from factory.triplets.gates import photometric_reject, quality_reason
+from factory.triplets.poses import REACH_STEPS, camera_spacing, capped_baseline, interpolate_pose, jitter_pose, render_intrinsics, sample_pose, stereo_poses
+from factory.triplets.sampling import TRAINING_VIEWPOINTS, render_stereo_views, render_triplet, sample_triplet, warp_ratio_check
 from nsf.config import load, resolve_preset
 
 
@@ -74,9 +74,7 @@ def test_stereo_views_are_left_center_right_from_left_to_right(room):
     full = render_stereo_views(renderer, K, pose, b, 32, 40)
     center = renderer.render_views(torch.tensor(K[None], dtype=torch.float32),
                                    torch.tensor(pose[None], dtype=torch.float32), 32, 40)
-    given = render_stereo_views(renderer, K, pose, b, 32, 40, center=center)
-    for key in ("rgb", "depth", "ao"):                                   # the given center goes in the middle
-        torch.testing.assert_close(given[key], full[key])
+    for key in ("rgb", "depth", "ao"):                                   # the center is the middle view
         torch.testing.assert_close(full[key][1], center[key][0])
     rec = render_triplet(renderer, K, pose, b, 32, 40)
     assert psnr(rec["center"], render_rgb_u8(renderer, K, pose, 32, 40)) >= 40
@@ -276,7 +274,7 @@ def test_nerf_right_view_is_the_camera_moved_plus_b_along_its_own_x(fitted_room)
 
 @pytest.mark.slow
 def test_scene_worker_renders_with_the_fitted_nerf(fitted_room):
-    from factory.worker import SceneWorker
+    from factory.triplets.worker import SceneWorker
     scene, _ = fitted_room
     nerf = load_nerf(scene.root)
     config = TripletConfig(height=24, width=32, disparity_range=(1.0, 4.0))
@@ -324,7 +322,7 @@ def test_real_triplets_are_explained_by_their_disparity(tmp_path, capture):
     (fern: LLFF, forward-facing, NDC; fountain-P11: a Strecha scene from its ground-truth
     cameras, contracted space), triplets at its training viewpoints and at the default mix of
     sampled poses; per pixel the better of right warped by -d and left by +d leaves at most 0.3
-    of the better unwarped error (factory.consistency.warp_ratio), over AO >= 0.5 pixels."""
+    of the better unwarped error (factory.triplets.gates.warp_ratio), over AO >= 0.5 pixels."""
     root = add_scene(require_data("scenes", capture), tmp_path / "scenes", capture).root
     config = load(NerfConfig, resolve_preset("cpu", "nerf"), [f"fit.steps={REAL_STEPS}"])   # space: auto
     fit_scene(root, config, progress=False)

@@ -11,7 +11,7 @@ from factory.nerf.model import load_checkpoint
 from factory.nerf.views import split_views
 from factory.nerf.visibility import cell_view_counts, views_seeing
 from factory.scene import Scene
-from factory.synth import make_scene
+from factory.scenes.synth import make_scene
 from nsf.config import load, resolve_preset
 
 K = torch.tensor([[[40.0, 0.0, 32.0], [0.0, 40.0, 24.0], [0.0, 0.0, 1.0]]] * 2)      # [2,3,3], 64x48 images
@@ -65,8 +65,8 @@ def test_a_fit_keeps_the_cells_fewer_views_see_empty(tmp_path):
         return report, occupied, cell_view_counts(model, *views)
 
     report, occupied, counts = fitted("occupancy.min_views=0")
-    assert report["seen_fraction"] is None and occupied[counts < 2].any()
+    assert report.seen_fraction is None and occupied[counts < 2].any()
     report, occupied, counts = fitted("occupancy.min_views=2")
     assert not occupied[counts < 2].any() and occupied[counts >= 2].any()
-    assert report["seen_fraction"] == round(float((counts >= 2).float().mean()), 4) < 1
-    assert json.loads((tmp_path / "s" / "fit.json").read_text())["seen_fraction"] == report["seen_fraction"]
+    assert report.seen_fraction == round(float((counts >= 2).float().mean()), 4) < 1
+    assert json.loads((tmp_path / "s" / "fit.json").read_text())["seen_fraction"] == report.seen_fraction

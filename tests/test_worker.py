@@ -1,5 +1,5 @@
 """SceneWorker: record schema, exactness at training viewpoints, determinism, rejection
-counting (factory/worker.py)."""
+counting (factory/triplets/worker.py)."""
 from __future__ import annotations
 
 import msgpack
@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from factory.errors import FactoryError
-from factory.synth import SynthRenderer, load_depth, make_scene
-from factory.triplets import PoseMix, TripletConfig
-from factory.worker import SceneWorker
+from factory.scenes.synth import SynthRenderer, load_depth, make_scene
+from factory.triplets.config import PoseMix, TripletConfig
+from factory.triplets.worker import SceneWorker
 
 
 @pytest.fixture(scope="module")

@@ -7,7 +7,7 @@ A field's ``range`` metadata is the interval of values the config loader accepts
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import ClassVar, Literal
+from typing import Literal
 
 
 @dataclass
@@ -21,7 +21,7 @@ class EncoderConfig:
     finest_resolution: int = field(default=2048, metadata={"range": "[1, inf)"})
     # tensorial encoder: VM (planes x lines, TensoRF) or tri-plane (planes only);
     # resolution: grid side (cells across the field's cube); "auto": chosen at fit time from
-    # the scene's capture kind (factory.space_model), finer for inward captures
+    # the scene's capture kind (factory.nerf.space_model), finer for inward captures
     resolution: int | Literal["auto"] = field(default=128, metadata={"range": "[1, inf)"})
     components: int = field(default=16, metadata={"range": "[1, inf)"})  # feature channels per plane
     vm: bool = True                  # False: tri-plane features
@@ -61,7 +61,7 @@ class OccupancyConfig:
 @dataclass
 class RenderConfig:
     # half side of the cube the field covers (scene units); "auto" here, in contraction and in
-    # background: chosen at fit time from the scene's capture kind (factory.space_model)
+    # background: chosen at fit time from the scene's capture kind (factory.nerf.space_model)
     bound: float | Literal["auto"] = field(default="auto", metadata={"range": "(0, inf)"})
     # samples per ray between near and far when fitting (padded layout)
     samples: int = field(default=256, metadata={"range": "[1, inf)"})
@@ -101,7 +101,7 @@ class FitConfig:
     loss: Literal["l2", "huber"] = "l2"
     huber_delta: float = field(default=0.1, metadata={"range": "(0, inf)"})
     # weight of mip-NeRF 360's distortion loss (0: off; "auto": from the scene's capture kind,
-    # factory.space_model)
+    # factory.nerf.space_model)
     distortion: float | Literal["auto"] = field(default=0.01, metadata={"range": "[0, inf)"})
     # fraction of the budget after which the distortion loss applies:
     # on from the start it pulls far surfaces towards the cameras
@@ -110,7 +110,7 @@ class FitConfig:
     # weight of the tensorial encoder's total variation (0: off)
     tv: float = field(default=0.0, metadata={"range": "[0, inf)"})
     # weight of the sparse-point depth loss (0: off; "auto": from the scene's capture kind,
-    # factory.space_model): rays through points triangulated from the training views should end
+    # factory.nerf.space_model): rays through points triangulated from the training views should end
     # at them (factory/nerf/depth_prior.py); depth_rays of them per step
     depth: float | Literal["auto"] = field(default=0.0, metadata={"range": "[0, inf)"})
     depth_rays: int = field(default=512, metadata={"range": "[1, inf)"})
@@ -119,7 +119,7 @@ class FitConfig:
     # get the images' average exposure (False: off; "auto": from the scene's capture kind)
     exposure: bool | Literal["auto"] = False
     # coarse-to-fine (TensoRF): the tensorial grid starts `grow_from` cells across (0: at
-    # encoder.resolution throughout; "auto": from the scene's capture kind, factory.space_model)
+    # encoder.resolution throughout; "auto": from the scene's capture kind, factory.nerf.space_model)
     # and grows at each fraction of the budget in `grow_at`, the sides spaced geometrically up
     # to encoder.resolution at the last one
     grow_from: int | Literal["auto"] = field(default=0, metadata={"range": "[0, inf)"})
@@ -140,7 +140,3 @@ class NerfConfig:
     occupancy: OccupancyConfig = field(default_factory=OccupancyConfig)
     render: RenderConfig = field(default_factory=RenderConfig)
     fit: FitConfig = field(default_factory=FitConfig)
-    # sections of older versions -> their names now: a config naming one is refused with the new
-    # name (common.config), a checkpoint's stored config is read with it (from_dict(stored=True))
-    RENAMED: ClassVar[dict[str, str]] = {"field": "mlp"}
-

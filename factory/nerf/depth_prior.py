@@ -2,7 +2,7 @@
 through a triangulated point should end at the point.
 
 When a fit starts with ``fit.depth`` > 0, its training images are matched and triangulated with
-the scene's cameras (factory.triangulate: SIFT matches between each view and its next two,
+the scene's cameras (factory.scenes.triangulate: SIFT matches between each view and its next two,
 kept when they reproject within 2 px in both). Each point gives one ray in each of the two
 views it came from, through its projection there, whose target is the point's z-depth in that
 camera. Dropped: points whose two viewing rays meet at less than MIN_ANGLE_DEG (their depth is
@@ -22,9 +22,9 @@ import cv2
 import numpy as np
 import torch
 
-from factory.nerf.render import pixel_rays
+from factory.nerf.volume_render import pixel_rays
 from factory.scene import Scene, camera_centers
-from factory.triangulate import triangulate_views
+from factory.scenes.triangulate import triangulate_views
 
 MIN_ANGLE_DEG = 1.0     # the smallest angle between a point's two viewing rays that is kept
 

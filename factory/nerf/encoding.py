@@ -70,7 +70,7 @@ class TensorVM(nn.Module):
         self.vm = cfg.vm
         self.components = c
         # [mode, C, R, R] stored channels-last, so grid_sample reads a point's C features from
-        # one place: 1.4x faster forward, backward no slower (benchmarks/README.md)
+        # one place, faster forward and backward (benchmarks/README.md, "Triplet rendering on CPU")
         self.planes = nn.Parameter((0.1 * torch.randn(3, c, r, r)).contiguous(memory_format=torch.channels_last))
         self.lines = nn.Parameter(0.1 * torch.randn(3, c, r, 1)) if cfg.vm else None
 

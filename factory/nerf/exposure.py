@@ -4,8 +4,8 @@ balance, clouds) need not be painted into the field as view-dependent colour.
 
 Without it, a capture whose photos differ in brightness teaches the colour MLP a steep change of
 colour with the view direction, and two renders a stereo baseline apart then differ in
-brightness where nothing else differs: on castle-P30 a side view came out 4-11 levels darker
-than its center view, which its disparity cannot explain (benchmarks/README.md).
+brightness where nothing else differs: a side view comes out darker or brighter than its center
+view, which its disparity cannot explain (measured on castle-P30: benchmarks/README.md).
 
 The gains and biases are centred over the training images (log-gain and bias minus their means),
 so the field keeps the images' average exposure: that is what renders, held-out views and

@@ -42,7 +42,7 @@ class RadianceField(nn.Module):
         self.encoder = build_encoder(encoder_cfg)
         # ReLUs in place (autograd keeps what it needs: a Linear's backward reads its input, the
         # ReLU's its output): an inference batch then allocates one fewer [P, hidden] tensor per
-        # layer, which made field evaluation 1.6x faster on CPU (benchmarks/README.md)
+        # layer, as costly as the layer's matrix product on CPU (benchmarks/README.md, "Triplet rendering on CPU")
         self.density_mlp = nn.Sequential(nn.Linear(self.encoder.out_dim, cfg.hidden), nn.ReLU(inplace=True),
                                          nn.Linear(cfg.hidden, 1 + cfg.geo_features))
         with torch.no_grad():

@@ -28,24 +28,7 @@ candidate ``SCENE/nerf/candidate.pt`` + ``candidate.json``, then candidate.json 
 held-out result; a finished candidate then replaces the finished model ``SCENE/nerf/model.pt``
 + ``SCENE/fit.json`` or stays beside it (factory/nerf/lifecycle.py: the first, a better
 held-out PSNR, or `force`; the replaced one kept as nerf/previous.*). The report (fit.json,
-candidate.json): {status ("evaluating" | "done" | "interrupted"),
-interrupted_during (null | "fitting" | "grid refresh" | "held-out evaluation"), preset, steps
-(done), target_steps, grid_growth rows {step, resolution} (the tensorial grid's side from
-that step on; [] without fit.grow_from), seconds (the fitting steps only), wall_seconds (the calls
-so far, resumed ones added), budget (null | {max_seconds, fit_seconds, finish_seconds}: the last
-call's), resumed_at (the steps at which resume_fit went on; [] for one call), grid_refresh {points_per_side, points
-(lattice points done of points_per_side^3; 0: the grid of the last training update kept),
-seconds}, psnr_curve rows {step, seconds, train_psnr, heldout_psnr|null,
-heldout_pixels|null}, heldout_psnr (dB | null), heldout (the held-out result, see heldout.py |
-null), heldout_views, train_views, occupied_fraction, seen_fraction (of the grid's cells
-at least occupancy.min_views training views see; null when min_views is 0), depth_points
-(with fit.depth: {points triangulated, rays kept, seconds}; else null), exposure (with
-fit.exposure: {gain, bias} per training view, factory/nerf/exposure.py; else null), device, space (the scene's capture kind,
-what decided it, and the contraction, bound and background fitted with; "auto": those taken
-from the kind, factory/space_model.py; with contraction "ndc" also ndc {ref_from_world, scale}), config (as fitted, "auto" resolved),
-outcome (null until done; then "first" | "better" | "forced": it became the finished model,
-"kept": the finished model stayed and this is the candidate), compared_with (null | the
-finished model's {preset, status, steps, heldout_psnr, heldout_views} it was weighed against)}.
+candidate.json) is a `FitReport` (factory/nerf/report.py: its fields are the file's keys).
 
 A set `stop` (an Event: a signal handler's) ends the call early and keeps what was done: during
 fitting, the model of the steps done so far is saved as the candidate (no grid refresh, no
@@ -67,7 +50,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -83,11 +66,12 @@ from factory.nerf.heldout import heldout_psnr, psnr
 from factory.nerf.lifecycle import load_resume, model_paths, save_resume, settle, write_report
 from factory.nerf.model import NerfModel, save_checkpoint
 from factory.nerf.occupancy import REFRESH_POINTS_PER_SIDE
-from factory.nerf.render import distortion_loss, far_bound, render_rays
+from factory.nerf.report import FitReport
 from factory.nerf.space import ndc_frame
-from factory.space_model import capture_kind, resolve_space
+from factory.nerf.space_model import capture_kind, resolve_space
 from factory.nerf.views import RayBatches, split_views
 from factory.nerf.visibility import cell_view_counts
+from factory.nerf.volume_render import distortion_loss, far_bound, render_rays
 from factory.scene import Scene
 
 
@@ -143,38 +127,15 @@ def resumed_config(state: dict, max_seconds: float) -> NerfConfig:
     """The config an unfinished fit (its resume.pt `state`) was fitted with, "auto" resolved,
     with fit.max_seconds = max_seconds (the budget of the call that resumes it; 0: none)."""
     try:
-        config = from_dict(NerfConfig, state["config"], source="its config", stored=True)
+        config = from_dict(NerfConfig, state["config"], source="its config")
     except (ConfigError, KeyError) as e:
         raise FactoryError(f"fit state from another NS-Factory version ({e}); fit afresh with `nsf scene fit`") from None
     return replace(config, fit=replace(config.fit, max_seconds=max_seconds))
 
 
-def resume_fit(scene_root: str | Path, max_seconds: float = 0.0, **kwargs) -> dict:
-    """Continue the scene's unfinished fit (lifecycle.load_resume: FactoryError when there is
-    none) within max_seconds -> as fit_scene (kwargs: fit_scene's progress, device, stop,
-    started, force)."""
-    state = load_resume(scene_root)
-    return fit_scene(scene_root, resumed_config(state, max_seconds), resume=state, **kwargs)
-
-
-def fit_scene(scene_root: str | Path, config: NerfConfig, progress: bool = True, device: str = "cpu",
-              stop=None, started: float | None = None, force: bool = False, resume: dict | None = None) -> dict:
-    """Fit the NeRF of the scene at `scene_root` as the candidate, which then replaces the
-    finished model or not (lifecycle.settle; `force`: it does) -> the report (status
-    {status "interrupted", the steps of the state it began from, written False}, written
-    nowhere, when `stop` was set before its first step). `started`: time.monotonic() when fit.max_seconds began to count
-    (default: now). `resume`: the unfinished fit's state to continue (resume_fit)."""
-    from common.progress import Progress
-    started = time.monotonic() if started is None else started
-    scene = Scene.load(scene_root)
-    if resume is None:
-        capture = capture_kind(scene_root)
-        config, space = resolve_space(config, capture["kind"])     # "auto" settings from the capture kind
-        space = {**capture, **space}
-    else:
-        space = resume["space"]
+def _validate(scene: Scene, config: NerfConfig, train_ids: list[int], held_ids: list[int]) -> None:
+    """FactoryError naming the fix for a config or scene a fit cannot run with."""
     fc = config.fit
-    train_ids, held_ids = split_views(len(scene.frames), fc.heldout_every)
     if fc.tv > 0 and config.encoder.kind != "tensorf":
         raise FactoryError(f"fit.tv={fc.tv}: total variation is defined for encoder.kind=tensorf only; set fit.tv=0")
     _check_growth(config)
@@ -186,155 +147,256 @@ def fit_scene(scene_root: str | Path, config: NerfConfig, progress: bool = True,
                            f"least {MIN_TRAIN_VIEWS} training views: {fix}")
     if fc.steps < 1:
         raise FactoryError(f"fit.steps={fc.steps}: a fit needs at least 1 step")
-    budget, fit_end, deadline = None, math.inf, math.inf
-    if fc.max_seconds > 0:
-        finish = fc.max_seconds * fc.finish_share
-        budget = {"max_seconds": fc.max_seconds, "fit_seconds": round(fc.max_seconds - finish, 3),
-                  "finish_seconds": round(finish, 3)}
-        fit_end, deadline = started + fc.max_seconds - finish, started + fc.max_seconds
-    torch.manual_seed(fc.seed)
-    gen = torch.Generator(device=device).manual_seed(fc.seed)
-    ndc = None
-    if resume is not None and "ndc_scale" in resume["model"]:
-        ndc = (resume["model"]["ndc_from_world"], resume["model"]["ndc_scale"])
-    elif config.render.contraction == "ndc":                   # the reference camera of the training views
-        views = [scene.frames[i] for i in train_ids]
-        ndc = ndc_frame(np.stack([f.cam_from_world for f in views]), np.stack([f.K for f in views]),
-                        np.array([(f.height, f.width) for f in views]), scene.near, scene.far)
-        space["ndc"] = {"ref_from_world": ndc[0].tolist(), "scale": ndc[1].tolist()}
-    model = NerfModel(config, scene.near, scene.far, ndc).to(device)
-    sides, growth = [], []
-    if fc.grow_from:
-        sides = grid_sides(fc.grow_from, config.encoder.resolution, len(fc.grow_at))
-        growth = list(resume["growth"]) if resume is not None else [{"step": 0, "resolution": fc.grow_from}]
-        _resample(model, growth[-1]["resolution"])
-    data = RayBatches(scene, train_ids, device)
-    held = RayBatches(scene, held_ids, device) if held_ids else None
-    depth = DepthRays(scene, train_ids, data.K, data.pose) if fc.depth > 0 else None
-    t_far = far_bound(scene.far, config.render)
-    exposure = Exposure(len(train_ids)).to(device) if fc.exposure else None
-    groups = [{"params": model.field.encoder.parameters(), "lr": fc.lr},
-              {"params": model.field.mlp_parameters(), "lr": fc.mlp_lr}]
-    if exposure is not None:
-        groups.append({"params": exposure.parameters(), "lr": fc.mlp_lr})
-    opt = torch.optim.Adam(groups, betas=(0.9, 0.99), eps=1e-15)
-    base_lrs = [g["lr"] for g in opt.param_groups]
-    rays = fc.batch_rays
-    curve, seconds, occupied, step, spent, resumed_at, wall_before = [], 0.0, 1.0, 0, 0.0, [], 0.0
-    if resume is not None:                                     # go on where the unfinished fit stopped
-        model.load_state_dict(resume["model"])
-        opt.load_state_dict(resume["optimizer"])
-        if exposure is not None:
-            exposure.load_state_dict(resume["exposure"])
-        rays, curve, seconds, occupied, step, spent = (resume[k] for k in ("rays", "curve", "seconds", "occupied",
-                                                                            "step", "spent"))
-        # (a resume.pt of an earlier version has neither: the generator's size check still holds)
-        _restore_generator(gen, resume["generator"], resume.get("device", str(device)), fc.seed + step)
-        model.grid.cells_per_second = resume.get("cells_per_second")
-        resumed_at, wall_before = [*resume["resumed_at"], step], resume["wall_seconds"]
-    first, spent_before = step, spent
-    loop_start = time.monotonic()
-    # against the budget that stops the loop: its steps, or this call's seconds until fitting ends
-    bar = Progress(f"fit {scene.name}", fc.steps, "step", initial=step, seconds=None if budget is None else fit_end - started,
-                   since=started, enabled=progress)
-    while step < fc.steps and not _is_set(stop):
-        step += 1
+
+
+@dataclass(frozen=True)
+class StepLog:
+    """What one `NerfFitter.step` did, for the progress line."""
+
+    train_psnr: float
+    """PSNR of the step's ray batch (dB)"""
+    loss: float
+    """the step's loss, all terms"""
+    heldout_psnr: float | None
+    """the held-out check's PSNR when this step ran one (fit.eval_every), else None"""
+    last: bool
+    """fitting ends after this step: its target steps, the budget's fitting time, or a stop"""
+
+
+class NerfFitter:
+    """One fit of a scene's NeRF: the model, the optimizer, the ray-sampling generator and the
+    budget, built in __init__ (from `resume`, an unfinished fit's resume.pt state, when given);
+    `step` does one Adam step, `fit` steps until the fit ends, `finish` writes the candidate and
+    its held-out result and settles it (module docstring). `started`: time.monotonic() when
+    fit.max_seconds began to count (default: now)."""
+
+    def __init__(self, scene_root: str | Path, config: NerfConfig, device: str = "cpu",
+                 started: float | None = None, resume: dict | None = None):
+        self.started = time.monotonic() if started is None else started
+        self.device = device
+        self.scene = scene = Scene.load(scene_root)
+        if resume is None:
+            capture = capture_kind(scene_root)
+            config, space = resolve_space(config, capture["kind"])     # "auto" settings from the capture kind
+            space = {**capture, **space}
+        else:
+            space = resume["space"]
+        self.config, fc = config, config.fit
+        self.train_ids, self.held_ids = split_views(len(scene.frames), fc.heldout_every)
+        _validate(scene, config, self.train_ids, self.held_ids)
+        self.budget, self.fit_end, self.deadline = None, math.inf, math.inf
+        if fc.max_seconds > 0:
+            finish = fc.max_seconds * fc.finish_share
+            self.budget = {"max_seconds": fc.max_seconds, "fit_seconds": round(fc.max_seconds - finish, 3),
+                           "finish_seconds": round(finish, 3)}
+            self.fit_end, self.deadline = self.started + fc.max_seconds - finish, self.started + fc.max_seconds
+        torch.manual_seed(fc.seed)
+        self.gen = torch.Generator(device=device).manual_seed(fc.seed)
+        ndc = None
+        if resume is not None and "ndc_scale" in resume["model"]:
+            ndc = (resume["model"]["ndc_from_world"], resume["model"]["ndc_scale"])
+        elif config.render.contraction == "ndc":                   # the reference camera of the training views
+            views = [scene.frames[i] for i in self.train_ids]
+            ndc = ndc_frame(np.stack([f.cam_from_world for f in views]), np.stack([f.K for f in views]),
+                            np.array([(f.height, f.width) for f in views]), scene.near, scene.far)
+            space["ndc"] = {"ref_from_world": ndc[0].tolist(), "scale": ndc[1].tolist()}
+        self.space = space
+        self.model = model = NerfModel(config, scene.near, scene.far, ndc).to(device)
+        self.sides, self.growth = [], []
+        if fc.grow_from:
+            self.sides = grid_sides(fc.grow_from, config.encoder.resolution, len(fc.grow_at))
+            self.growth = list(resume["growth"]) if resume is not None else [{"step": 0, "resolution": fc.grow_from}]
+            _resample(model, self.growth[-1]["resolution"])
+        self.data = RayBatches(scene, self.train_ids, device)
+        self.held = RayBatches(scene, self.held_ids, device) if self.held_ids else None
+        self.depth = DepthRays(scene, self.train_ids, self.data.K, self.data.pose) if fc.depth > 0 else None
+        self.t_far = far_bound(scene.far, config.render)
+        self.exposure = Exposure(len(self.train_ids)).to(device) if fc.exposure else None
+        groups = [{"params": model.field.encoder.parameters(), "lr": fc.lr},
+                  {"params": model.field.mlp_parameters(), "lr": fc.mlp_lr}]
+        if self.exposure is not None:
+            groups.append({"params": self.exposure.parameters(), "lr": fc.mlp_lr})
+        self.opt = torch.optim.Adam(groups, betas=(0.9, 0.99), eps=1e-15)
+        self.base_lrs = [g["lr"] for g in self.opt.param_groups]
+        self.rays = fc.batch_rays
+        self.curve, self.seconds, self.occupied, self.steps, self.spent = [], 0.0, 1.0, 0, 0.0
+        self.resumed_at, self.wall_before = [], 0.0
+        if resume is not None:                                     # go on where the unfinished fit stopped
+            model.load_state_dict(resume["model"])
+            self.opt.load_state_dict(resume["optimizer"])
+            if self.exposure is not None:
+                self.exposure.load_state_dict(resume["exposure"])
+            self.rays, self.curve, self.seconds, self.occupied, self.steps, self.spent = (
+                resume[k] for k in ("rays", "curve", "seconds", "occupied", "step", "spent"))
+            # (a resume.pt of an earlier version has neither: the generator's size check still holds)
+            _restore_generator(self.gen, resume["generator"], resume.get("device", str(device)), fc.seed + self.steps)
+            model.grid.cells_per_second = resume.get("cells_per_second")
+            self.resumed_at, self.wall_before = [*resume["resumed_at"], self.steps], resume["wall_seconds"]
+        self.first, self.spent_before = self.steps, self.spent
+        self.loop_start = time.monotonic()
+
+    @classmethod
+    def resumed(cls, scene_root: str | Path, max_seconds: float = 0.0, device: str = "cpu",
+                started: float | None = None) -> NerfFitter:
+        """The fitter that continues the scene's unfinished fit (lifecycle.load_resume:
+        FactoryError when there is none) within max_seconds."""
+        state = load_resume(scene_root)
+        return cls(scene_root, resumed_config(state, max_seconds), device, started, resume=state)
+
+    def _wall_seconds(self) -> float:
+        return self.wall_before + time.monotonic() - self.started
+
+    def step(self, stop=None) -> StepLog:
+        """One Adam step on a batch of rays (the lr decayed and the grid grown by the share of the
+        budget spent; the occupancy grid updated on its steps; the psnr curve's row on a log
+        step) -> what it did."""
+        fc, model, opt, scene = self.config.fit, self.model, self.opt, self.scene
+        self.steps += 1
+        step = self.steps
         t0 = time.perf_counter()
         # share of the budget used: of the steps, or of the fitting time
         # (a resumed fit spreads the share left over its own budget)
-        spent = max(step / fc.steps, spent_before + (1 - spent_before) * (time.monotonic() - loop_start)
-                    / max(fit_end - loop_start, 1e-9))
-        while growth and len(growth) <= len(sides) and spent >= fc.grow_at[len(growth) - 1]:
-            growth.append({"step": step, "resolution": sides[len(growth) - 1]})
+        self.spent = spent = max(step / fc.steps, self.spent_before + (1 - self.spent_before) *
+                                 (time.monotonic() - self.loop_start) / max(self.fit_end - self.loop_start, 1e-9))
+        growth = self.growth
+        while growth and len(growth) <= len(self.sides) and spent >= fc.grow_at[len(growth) - 1]:
+            growth.append({"step": step, "resolution": self.sides[len(growth) - 1]})
             _resample(model, growth[-1]["resolution"], opt)
         decay = fc.lr_decay ** min(spent, 1.0)
-        for g, lr in zip(opt.param_groups, base_lrs):
+        for g, lr in zip(opt.param_groups, self.base_lrs):
             g["lr"] = lr * decay
-        o, d, target, image = data.sample(rays, gen, fc.pixel_jitter)
-        out = render_rays(model, o, d, scene.near, scene.far, perturb=True, generator=gen)
-        rgb = out["rgb"] if exposure is None else exposure(out["rgb"], image)
+        o, d, target, image = self.data.sample(self.rays, self.gen, fc.pixel_jitter)
+        out = render_rays(model, o, d, scene.near, scene.far, perturb=True, generator=self.gen)
+        rgb = out["rgb"] if self.exposure is None else self.exposure(out["rgb"], image)
         mse = F.mse_loss(rgb, target)
         loss = mse if fc.loss == "l2" else F.huber_loss(rgb, target, delta=fc.huber_delta)
         if fc.distortion > 0 and spent > fc.distortion_from:
             loss = loss + fc.distortion * distortion_loss(out["weights"], out["u"])
         if fc.tv > 0:
             loss = loss + fc.tv * model.field.encoder.total_variation()
-        if depth is not None and len(depth):
-            po, pd, z = depth.sample(fc.depth_rays, gen)
-            along = render_rays(model, po, pd, scene.near, scene.far, perturb=True, generator=gen)
-            loss = loss + fc.depth * depth_loss(along["weights"], along["t"], along["ao"], t_far, z)
+        if self.depth is not None and len(self.depth):
+            po, pd, z = self.depth.sample(fc.depth_rays, self.gen)
+            along = render_rays(model, po, pd, scene.near, scene.far, perturb=True, generator=self.gen)
+            loss = loss + fc.depth * depth_loss(along["weights"], along["t"], along["ao"], self.t_far, z)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
-        oc = config.occupancy
+        oc = self.config.occupancy
         if oc.enabled and step >= oc.warmup_steps and step % oc.update_every == 0:
-            occupied = model.update_grid(gen)
-        rays = int(min(fc.max_batch_rays, max(256, rays * fc.samples_per_batch / max(out["evaluated"], 1))))
-        seconds += time.perf_counter() - t0
+            self.occupied = model.update_grid(self.gen)
+        self.rays = int(min(fc.max_batch_rays, max(256, self.rays * fc.samples_per_batch / max(out["evaluated"], 1))))
+        self.seconds += time.perf_counter() - t0
         train_psnr = psnr(mse.item())
         now = time.monotonic()                                         # stop before a step would overrun
-        last = step == fc.steps or now + (now - loop_start) / (step - first) >= fit_end or _is_set(stop)
+        last = (step == fc.steps or now + (now - self.loop_start) / (step - self.first) >= self.fit_end
+                or _is_set(stop))
+        check = None
         if step % fc.log_every == 0 or last:
-            check = None
-            if held is not None and fc.eval_every and step % fc.eval_every == 0 and not _is_set(stop):
+            if self.held is not None and fc.eval_every and step % fc.eval_every == 0 and not _is_set(stop):
                 # a check during fitting gets at most the final evaluation's share of the budget
-                check = heldout_psnr(model, held, held_ids, None if budget is None else
-                                     max(0.0, min(budget["finish_seconds"], fit_end - time.monotonic())), stop=stop)
-                if check and check["psnr"] is not None:
-                    bar.set(**{"held-out psnr": f"{check['psnr']:.2f}"})
-            curve.append({"step": step, "seconds": round(seconds, 3), "train_psnr": round(train_psnr, 3),
-                          "heldout_psnr": check and check["psnr"], "heldout_pixels": check and check["pixels_evaluated"]})
-        bar.update(psnr=f"{train_psnr:.2f}", loss=f"{loss.item():.4f}", rays=rays, occ=f"{occupied:.2f}")
-        if last:
-            break
-    bar.close()
-    interrupted = "fitting" if _is_set(stop) else None
-    if step == first and interrupted:
-        return {"status": "interrupted", "interrupted_during": interrupted, "preset": config.preset, "steps": step,
-                "target_steps": fc.steps, "heldout_psnr": None, "written": False}
-    # what resume_fit needs to go on, at the training grid's side (kept until the fit is done)
-    save_resume(scene.root, {"config": to_dict(config), "space": space, "step": step, "growth": growth,
-                             "model": {k: v.detach().cpu() for k, v in model.state_dict().items()},
-                             "optimizer": opt.state_dict(), "exposure": None if exposure is None else exposure.state_dict(),
-                             "generator": gen.get_state(), "device": str(device),
-                             "cells_per_second": model.grid.cells_per_second, "rays": rays, "seconds": seconds, "curve": curve,
-                             "spent": spent, "occupied": occupied, "resumed_at": resumed_at,
-                             "wall_seconds": wall_before + time.monotonic() - started})
-    if growth and growth[-1]["resolution"] != config.encoder.resolution:     # ended before its last growth
-        growth.append({"step": step, "resolution": config.encoder.resolution})
-        _resample(model, config.encoder.resolution)
-    seen = None
-    if config.occupancy.enabled and config.occupancy.min_views:       # before the refresh, so it keeps them empty
-        counts = cell_view_counts(model, data.K, data.pose, data.size)
-        seen = round(model.grid.restrict(counts >= config.occupancy.min_views), 4)
-    refresh = {"points_per_side": 0, "points": 0, "seconds": 0.0}
-    if config.occupancy.enabled and not interrupted:
-        began = time.monotonic()
-        until = None if budget is None else began + (deadline - began) / 2
-        side = REFRESH_POINTS_PER_SIDE if budget is None else model.grid.refresh_points(until - began)
-        if side:
-            occupied, points = model.refresh_grid(side, stop, until)
-            refresh = {"points_per_side": side, "points": points, "seconds": round(time.monotonic() - began, 3)}
-            if _is_set(stop):
-                interrupted = "grid refresh"
-    ckpt, report_path = model_paths(scene.root, "candidate")
-    save_checkpoint(model, ckpt, step)
-    report = {"status": "interrupted" if interrupted else "evaluating" if held is not None else "done",
-              "interrupted_during": interrupted, "preset": config.preset, "steps": step, "target_steps": fc.steps,
-              "grid_growth": growth, "seconds": round(seconds, 3), "wall_seconds": round(wall_before + time.monotonic() - started, 3),
-              "budget": budget, "resumed_at": resumed_at,
-              "grid_refresh": refresh, "psnr_curve": curve, "heldout_psnr": None, "heldout": None,
-              "heldout_views": held_ids, "train_views": len(train_ids), "occupied_fraction": round(occupied, 4),
-              "seen_fraction": seen, "depth_points": None if depth is None else depth.record,
-              "exposure": None if exposure is None else exposure.record(),
-              "device": str(device), "space": space, "config": to_dict(config), "outcome": None, "compared_with": None}
-    write_report(report_path, report)
-    if report["status"] == "evaluating":
-        result = heldout_psnr(model, held, held_ids, None if budget is None else max(0.0, deadline - time.monotonic()),
-                              progress=progress, stop=stop)
-        interrupted = "held-out evaluation" if result["stopped"] == "interrupted" else None
-        report.update(status="interrupted" if interrupted else "done", interrupted_during=interrupted,
-                      heldout_psnr=result["psnr"], heldout=result,
-                      wall_seconds=round(wall_before + time.monotonic() - started, 3))
+                check = heldout_psnr(model, self.held, self.held_ids, None if self.budget is None else
+                                     max(0.0, min(self.budget["finish_seconds"], self.fit_end - time.monotonic())),
+                                     stop=stop)
+            self.curve.append({"step": step, "seconds": round(self.seconds, 3), "train_psnr": round(train_psnr, 3),
+                               "heldout_psnr": check and check["psnr"],
+                               "heldout_pixels": check and check["pixels_evaluated"]})
+        return StepLog(train_psnr, loss.item(), check["psnr"] if check else None, last)
+
+    def fit(self, stop=None, progress: bool = True) -> None:
+        """Steps until the target steps, the budget's fitting time or `stop`, with a progress bar."""
+        from common.progress import Progress
+        fc = self.config.fit
+        # against the budget that stops the loop: its steps, or this call's seconds until fitting ends
+        bar = Progress(f"fit {self.scene.name}", fc.steps, "step", initial=self.steps,
+                       seconds=None if self.budget is None else self.fit_end - self.started,
+                       since=self.started, enabled=progress)
+        while self.steps < fc.steps and not _is_set(stop):
+            log = self.step(stop)
+            if log.heldout_psnr is not None:
+                bar.set(**{"held-out psnr": f"{log.heldout_psnr:.2f}"})
+            bar.update(psnr=f"{log.train_psnr:.2f}", loss=f"{log.loss:.4f}", rays=self.rays, occ=f"{self.occupied:.2f}")
+            if log.last:
+                break
+        bar.close()
+
+    def _save_resume(self) -> None:
+        """What `resumed` needs to go on, at the training grid's side (kept until the fit is done)."""
+        save_resume(self.scene.root, {
+            "config": to_dict(self.config), "space": self.space, "step": self.steps, "growth": self.growth,
+            "model": {k: v.detach().cpu() for k, v in self.model.state_dict().items()},
+            "optimizer": self.opt.state_dict(),
+            "exposure": None if self.exposure is None else self.exposure.state_dict(),
+            "generator": self.gen.get_state(), "device": str(self.device),
+            "cells_per_second": self.model.grid.cells_per_second, "rays": self.rays, "seconds": self.seconds,
+            "curve": self.curve, "spent": self.spent, "occupied": self.occupied, "resumed_at": self.resumed_at,
+            "wall_seconds": self._wall_seconds()})
+
+    def finish(self, stop=None, progress: bool = True, force: bool = False) -> FitReport | None:
+        """After `fit`: resume.pt, the candidate and its report, the held-out PSNR, then
+        lifecycle.settle (`force`: the candidate replaces the finished model) -> the report as
+        written; None (nothing written) when `stop` came before the first step."""
+        config, model, scene = self.config, self.model, self.scene
+        interrupted = "fitting" if _is_set(stop) else None
+        if self.steps == self.first and interrupted:
+            return None
+        self._save_resume()
+        growth = self.growth
+        if growth and growth[-1]["resolution"] != config.encoder.resolution:     # ended before its last growth
+            growth.append({"step": self.steps, "resolution": config.encoder.resolution})
+            _resample(model, config.encoder.resolution)
+        seen = None
+        if config.occupancy.enabled and config.occupancy.min_views:       # before the refresh, so it keeps them empty
+            counts = cell_view_counts(model, self.data.K, self.data.pose, self.data.size)
+            seen = round(model.grid.restrict(counts >= config.occupancy.min_views), 4)
+        refresh = {"points_per_side": 0, "points": 0, "seconds": 0.0}
+        if config.occupancy.enabled and not interrupted:
+            began = time.monotonic()
+            until = None if self.budget is None else began + (self.deadline - began) / 2
+            side = REFRESH_POINTS_PER_SIDE if self.budget is None else model.grid.refresh_points(until - began)
+            if side:
+                self.occupied, points = model.refresh_grid(side, stop, until)
+                refresh = {"points_per_side": side, "points": points, "seconds": round(time.monotonic() - began, 3)}
+                if _is_set(stop):
+                    interrupted = "grid refresh"
+        ckpt, report_path = model_paths(scene.root, "candidate")
+        save_checkpoint(model, ckpt, self.steps)
+        report = FitReport(
+            status="interrupted" if interrupted else "evaluating" if self.held is not None else "done",
+            interrupted_during=interrupted, preset=config.preset, steps=self.steps, target_steps=config.fit.steps,
+            grid_growth=growth, seconds=round(self.seconds, 3), wall_seconds=round(self._wall_seconds(), 3),
+            budget=self.budget, resumed_at=self.resumed_at, grid_refresh=refresh, psnr_curve=self.curve,
+            heldout_psnr=None, heldout=None, heldout_views=self.held_ids, train_views=len(self.train_ids),
+            occupied_fraction=round(self.occupied, 4), seen_fraction=seen,
+            depth_points=None if self.depth is None else self.depth.record,
+            exposure=None if self.exposure is None else self.exposure.record(),
+            device=str(self.device), space=self.space, config=to_dict(config), outcome=None, compared_with=None)
         write_report(report_path, report)
-    return settle(scene.root, report, force) if report["status"] == "done" else report
+        if report.status == "evaluating":
+            result = heldout_psnr(model, self.held, self.held_ids, None if self.budget is None else
+                                  max(0.0, self.deadline - time.monotonic()), progress=progress, stop=stop)
+            interrupted = "held-out evaluation" if result["stopped"] == "interrupted" else None
+            report = replace(report, status="interrupted" if interrupted else "done", interrupted_during=interrupted,
+                             heldout_psnr=result["psnr"], heldout=result, wall_seconds=round(self._wall_seconds(), 3))
+            write_report(report_path, report)
+        return settle(scene.root, report, force) if report.status == "done" else report
+
+    def run(self, stop=None, progress: bool = True, force: bool = False) -> FitReport | None:
+        """`fit`, then `finish`."""
+        self.fit(stop, progress)
+        return self.finish(stop, progress, force)
+
+
+def resume_fit(scene_root: str | Path, max_seconds: float = 0.0, progress: bool = True, device: str = "cpu",
+               stop=None, started: float | None = None, force: bool = False) -> FitReport | None:
+    """Continue the scene's unfinished fit (lifecycle.load_resume: FactoryError when there is
+    none) within max_seconds -> as fit_scene."""
+    return NerfFitter.resumed(scene_root, max_seconds, device, started).run(stop, progress, force)
+
+
+def fit_scene(scene_root: str | Path, config: NerfConfig, progress: bool = True, device: str = "cpu",
+              stop=None, started: float | None = None, force: bool = False) -> FitReport | None:
+    """Fit the NeRF of the scene at `scene_root` as the candidate, which then replaces the
+    finished model or not (lifecycle.settle; `force`: it does) -> the report as written (None,
+    nothing written, when `stop` was set before its first step). `started`: time.monotonic()
+    when fit.max_seconds began to count (default: now)."""
+    return NerfFitter(scene_root, config, device, started).run(stop, progress, force)

@@ -31,8 +31,8 @@ import time
 
 import torch
 
-from factory.nerf.render import march_rays
 from factory.nerf.views import RayBatches
+from factory.nerf.volume_render import march_rays
 
 PROBE_RAYS = 64     # small: with a slow renderer the probe alone must not use up the budget
 SAFETY = 0.8        # share of the time left that the planned pixels may take at the measured rate

@@ -10,6 +10,9 @@ is kept as ``SCENE/nerf/previous.pt`` + ``previous.json`` (one generation: an ol
 overwritten). A finished candidate that is not better stays in candidate.pt beside the
 finished model. Held-out PSNRs are compared only between fits that held out the same views.
 
+The reports (fit.json, candidate.json, previous.json) are `FitReport`s (factory/nerf/report.py),
+read back as None when missing, damaged or of another version's schema.
+
 `settle` is crash-safe: model.pt always exists once there is one, and a kill between moving
 candidate.pt and candidate.json into place is completed by the next `finished`.
 
@@ -23,11 +26,13 @@ from __future__ import annotations
 import json
 import os
 import shutil
+from dataclasses import replace
 from pathlib import Path
 
 import torch
 
 from factory.errors import FactoryError
+from factory.nerf.report import FitReport, FitSummary
 
 RESUME_FORMAT = "nsf-nerf-resume/1"
 
@@ -44,34 +49,34 @@ def resume_path(scene_root: str | Path) -> Path:
     return Path(scene_root) / "nerf" / "resume.pt"
 
 
-def write_report(path: Path, report: dict) -> None:
+def write_report(path: Path, report: FitReport) -> None:
     """A fit report as JSON, atomically (a kill mid-write leaves the previous one)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(report, indent=1))
+    tmp.write_text(json.dumps(report.to_json(), indent=1))
     tmp.replace(path)
 
 
-def _read_json(path: Path) -> dict | None:
+def _read(path: Path) -> FitReport | None:
+    """The report at path; None when missing, not JSON, or of another version's schema."""
     try:
-        report = json.loads(path.read_text())
-    except (OSError, ValueError):
+        return FitReport.from_json(json.loads(path.read_text()))
+    except (OSError, ValueError, FactoryError):
         return None
-    return report if isinstance(report, dict) else None
 
 
-def read_report(scene_root: str | Path, which: str) -> dict | None:
+def read_report(scene_root: str | Path, which: str) -> FitReport | None:
     """The report of `which` when both its checkpoint and a readable report exist, else None."""
     ckpt, path = model_paths(scene_root, which)
-    return _read_json(path) if ckpt.is_file() else None
+    return _read(path) if ckpt.is_file() else None
 
 
 def _recover(scene_root: str | Path) -> None:
     """Complete a `settle` killed after candidate.pt became model.pt but before candidate.json
     became fit.json (candidate.json done, with an outcome that replaces, and no candidate.pt)."""
     ckpt, path = model_paths(scene_root, "candidate")
-    report = None if ckpt.exists() else _read_json(path)
-    if report is not None and report.get("status") == "done" and report.get("outcome") not in (None, "kept"):
+    report = None if ckpt.exists() else _read(path)
+    if report is not None and report.status == "done" and report.outcome not in (None, "kept"):
         try:
             os.replace(path, model_paths(scene_root, "model")[1])
         except FileNotFoundError:   # the settle itself (or another reader) completed it meanwhile
@@ -79,30 +84,21 @@ def _recover(scene_root: str | Path) -> None:
         resume_path(scene_root).unlink(missing_ok=True)
 
 
-def finished(scene_root: str | Path) -> dict | None:
+def finished(scene_root: str | Path) -> FitReport | None:
     """fit.json of the scene's finished model, or None (no model.pt, or one an older version
     left from an interrupted fit); first completes a settle a kill cut short (`_recover`)."""
     _recover(scene_root)
     report = read_report(scene_root, "model")
-    return report if report is not None and report.get("status") == "done" else None
+    return report if report is not None and report.status == "done" else None
 
 
-def interrupted(scene_root: str | Path) -> dict | None:
+def interrupted(scene_root: str | Path) -> FitReport | None:
     """candidate.json of a fit `resume_fit` can continue, or None."""
     report = read_report(scene_root, "candidate")
-    return report if report is not None and resume_path(scene_root).is_file() and report.get("status") != "done" else None
+    return report if report is not None and resume_path(scene_root).is_file() and report.status != "done" else None
 
 
-def summary(report: dict) -> str:
-    """"preset P, S steps, held-out X dB" (or "S of T steps" when unfinished, "no held-out PSNR")."""
-    steps = (f"{report['steps']} steps" if report.get("status") == "done"
-             else f"{report['steps']} of {report['target_steps']} steps")
-    psnr = report.get("heldout_psnr")
-    held = f"held-out {psnr:.2f} dB" if isinstance(psnr, (int, float)) else "no held-out PSNR"
-    return f"preset {report.get('preset')}, {steps}, {held}"
-
-
-def decide(new: dict, old: dict | None, force: bool) -> str:
+def decide(new: FitSummary, old: FitSummary | None, force: bool) -> str:
     """Whether finished fit `new` replaces the finished model `old` -> "first" (there is none),
     "forced", "better" (higher held-out PSNR) or "kept" (old stays: not better, no PSNR on one
     side, or the two held out different views: PSNRs of different images do not compare)."""
@@ -110,8 +106,8 @@ def decide(new: dict, old: dict | None, force: bool) -> str:
         return "first"
     if force:
         return "forced"
-    a, b = new.get("heldout_psnr"), old.get("heldout_psnr")
-    comparable = a is not None and b is not None and new.get("heldout_views") == old.get("heldout_views")
+    a, b = new.heldout_psnr, old.heldout_psnr
+    comparable = a is not None and b is not None and new.heldout_views == old.heldout_views
     return "better" if comparable and a > b else "kept"
 
 
@@ -124,7 +120,7 @@ def _keep_copy(src: Path, dst: Path) -> None:
         shutil.copy2(src, dst)
 
 
-def settle(scene_root: str | Path, report: dict, force: bool) -> dict:
+def settle(scene_root: str | Path, report: FitReport, force: bool) -> FitReport:
     """A finished candidate (written, status "done") replaces the finished model or stays a
     candidate (`decide`); resume.pt is removed -> report with "outcome" and "compared_with"
     (the finished model's report it was weighed against, or None), as written.
@@ -134,12 +130,11 @@ def settle(scene_root: str | Path, report: dict, force: bool) -> dict:
     candidate.json replaces fit.json (a kill just before is completed by `finished`); resume.pt
     goes last."""
     old = finished(scene_root)
-    outcome = decide(report, old, force)
-    report = {**report, "outcome": outcome, "compared_with": None if old is None else
-              {k: old.get(k) for k in ("preset", "status", "steps", "heldout_psnr", "heldout_views")}}
+    old = None if old is None else old.brief()
+    report = replace(report, outcome=decide(report.brief(), old, force), compared_with=old)
     ckpt, path = model_paths(scene_root, "candidate")
     write_report(path, report)
-    if outcome != "kept":
+    if report.outcome != "kept":
         model_ckpt, model_report = model_paths(scene_root, "model")
         prev_ckpt, prev_report = model_paths(scene_root, "previous")
         if model_ckpt.is_file():

@@ -13,10 +13,10 @@ from common.config import ConfigError, from_dict, to_dict
 from factory.errors import FactoryError
 from factory.nerf.config import NerfConfig
 from factory.nerf.field import RadianceField
-from factory.nerf.lifecycle import finished, interrupted, model_paths, read_report, summary
+from factory.nerf.lifecycle import finished, interrupted, model_paths, read_report
 from factory.nerf.occupancy import REFRESH_POINTS_PER_SIDE, OccupancyGrid
 from factory.nerf.space import from_grid, ndc_from_grid, ndc_to_grid, to_grid
-from factory.space_model import SECTION, unresolved
+from factory.nerf.space_model import SECTION, unresolved
 
 CHECKPOINT_FORMAT = "nsf-nerf/1"
 
@@ -32,7 +32,7 @@ class NerfModel(nn.Module):
         left = unresolved(config)
         if left:
             raise FactoryError(f"{', '.join(f'{SECTION[key]}.{key}' for key in left)}: auto is decided per scene; fit the scene (nsf scene fit) or "
-                               f"resolve it with factory.space_model.resolve_space")
+                               f"resolve it with factory.nerf.space_model.resolve_space")
         self.config = config
         self.near, self.far = float(near), float(far)
         self.field = RadianceField(config.encoder, config.mlp, config.render)
@@ -59,7 +59,7 @@ class NerfModel(nn.Module):
 
     def render_step(self) -> float:
         """Typical metric distance between samples (scene units), for the occupancy threshold."""
-        from factory.nerf.render import far_bound
+        from factory.nerf.volume_render import far_bound
         r = self.config.render
         span = min(far_bound(self.far, r), 2 * r.bound) - self.near
         return max(span, 1e-3) / r.samples
@@ -98,19 +98,19 @@ def load_checkpoint(scene_root: str | Path, device: str = "cpu", path: Path | No
     path = checkpoint_path(scene_root) if path is None else path
     if not path.is_file():
         waiting = interrupted(scene_root)
-        fix = (f"an interrupted fit ({summary(waiting)}) waits: `nsf scene fit {Path(scene_root).name} --resume`"
+        fix = (f"an interrupted fit ({waiting.summary()}) waits: `nsf scene fit {Path(scene_root).name} --resume`"
                if waiting else "run `nsf scene fit`")
         raise FactoryError(f"{scene_root}: no fitted NeRF ({path} missing); {fix}")
     blob = path.read_bytes()
     try:
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # noqa: BLE001 - any unpickling failure means a bad file
+    except Exception:  # noqa: BLE001 - any unpickling failure means a bad file
         raise FactoryError(f"{path}: unreadable NeRF checkpoint (damaged, or not written by `nsf scene fit`); "
                            f"refit with `nsf scene fit`") from None
     if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
         raise FactoryError(f"{path}: not an NS-Factory NeRF checkpoint; refit with `nsf scene fit`")
     try:
-        config = from_dict(NerfConfig, ckpt["config"], source="its config", stored=True)
+        config = from_dict(NerfConfig, ckpt["config"], source="its config")
     except ConfigError as e:                                       # keys or values this version does not know
         raise FactoryError(f"{path}: NeRF checkpoint from another NS-Factory version ({e}); refit with `nsf scene fit`") from None
     state = ckpt["state"]

@@ -6,7 +6,7 @@ from pathlib import Path
 import torch
 
 from factory.nerf.model import NerfModel, load_checkpoint
-from factory.nerf.render import render_image
+from factory.nerf.volume_render import render_image
 
 
 class NerfRenderer:

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from factory.nerf.render import pixel_rays
+from factory.nerf.volume_render import pixel_rays
 from factory.scene import Scene
 
 

@@ -274,10 +274,10 @@ class CFNet(FreezableBatchNorm, nn.Module):
 
     arch = "cfnet"
 
-    def __init__(self, config: CFNetConfig, preset: str | None = None):
+    def __init__(self, config: CFNetConfig, config_name: str | None = None):
         super().__init__()
         self.config = config
-        self.preset = preset
+        self.config_name = config_name
         self.factor = 32  # inputs must be multiples of this
         self.features = FeatureExtractor()
         c, c_in = config.channels, GROUPS + 2 * CONCAT

@@ -75,7 +75,7 @@ class FeatureEncoder(nn.Module):
 
 
 class SharedFeatureHead(nn.Module):
-    """Realtime preset: matching features taken from the context trunk (one residual block + 3x3 conv)."""
+    """The realtime variant: matching features taken from the context trunk (one residual block + 3x3 conv)."""
 
     def __init__(self, c_in: int, out_dim: int):
         super().__init__()

@@ -120,10 +120,10 @@ class PSMNet(FreezableBatchNorm, nn.Module):
 
     arch = "psmnet"
 
-    def __init__(self, config: PSMNetConfig, preset: str | None = None):
+    def __init__(self, config: PSMNetConfig, config_name: str | None = None):
         super().__init__()
         self.config = config
-        self.preset = preset
+        self.config_name = config_name
         self.factor = 16  # inputs must be multiples of this
         self.features = FeatureExtractor()
         self.entry = nn.Sequential(conv_bn_3d(64, 32), nn.ReLU(inplace=True), conv_bn_3d(32, 32),

@@ -73,10 +73,10 @@ class RAFTStereo(FreezableBatchNorm, nn.Module):
 
     arch = "raft-stereo"
 
-    def __init__(self, config: RAFTStereoConfig, preset: str | None = None):
+    def __init__(self, config: RAFTStereoConfig, config_name: str | None = None):
         super().__init__()
         self.config = config
-        self.preset = preset
+        self.config_name = config_name
         c = config
         self.factor = 2 ** c.n_downsample
         self.cnet = ContextEncoder(c.encoder_dims, c.hidden_dim, c.n_gru_layers, c.n_downsample)

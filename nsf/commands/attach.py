@@ -42,7 +42,7 @@ def add_arguments(parser) -> None:
 
 def run(args) -> int:
     from nsf.errors import JobError
-    from nsf.job.cluster import attach_scene
+    from nsf.job.cluster.attach import attach_scene
     if args.workers < 1:
         raise JobError(f"--workers {args.workers}: must be at least 1")
     resources = dict(args.resources) if args.resources else None

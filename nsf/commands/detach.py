@@ -17,7 +17,7 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
-    from nsf.job.cluster import detach_scene
+    from nsf.job.cluster.attach import detach_scene
     ids = detach_scene(args.scene, args.address, args.namespace, args.timeout)
     print(f"nsf detach: stopped {', '.join(ids)}")
     return 0

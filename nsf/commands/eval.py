@@ -5,6 +5,7 @@ import json
 from pathlib import Path
 
 from learner.errors import LearnerError
+from nsf.inference_options import AUTO, add_backend_argument, add_scale_argument
 from nsf.modelref import MODEL_HELP, resolve_model
 from nsf.ranges import ITERS_MEANING, positive_number, whole_number
 
@@ -33,13 +34,11 @@ def add_arguments(parser) -> None:
                              "raft-stereo)")
     parser.add_argument("--threshold", type=positive_number("bad-tau threshold in pixels"), default=None,
                         help="bad-tau threshold in pixels, > 0 (default 3 KITTI, 1 ETH3D, 2 otherwise)")
-    parser.add_argument("--scale", type=float, default=1.0, metavar="S",
-                        help="resize both inputs by S before predicting (0.5 = half size; the prediction "
-                             "is resized back, its values times full / reduced width, and scored at the GT's "
-                             "size; default 1 = full size)")
+    add_scale_argument(parser, "; scored at the GT's size, the scale of each pair in the table and --json")
     parser.add_argument("--limit", type=int, default=None, metavar="N", help="evaluate only the first N pairs")
     parser.add_argument("--json", type=Path, metavar="OUT", help="write the result JSON here")
     parser.add_argument("--device", default="auto", help="torch device: auto (cuda if present), cpu, cuda, cuda:1 ...")
+    add_backend_argument(parser)
 
 
 def run(args) -> int:
@@ -47,6 +46,7 @@ def run(args) -> int:
     check_output(args.json, "--json")
     from rich.console import Console
 
+    from learner.autoscale import auto_scale_for
     from learner.evaluate import compare_table, evaluate, load_result, make_predictor, result_table
 
     console = Console()
@@ -62,16 +62,15 @@ def run(args) -> int:
     from learner.datasets import open_dataset
 
     model = resolve_model(args.model, args.workspace) if args.model is not None else None
-    if not 0 < args.scale < float("inf"):
-        raise LearnerError(f"--scale {args.scale:g}: give a positive factor (0.5 = half size)")
     if args.limit is not None and args.limit < 1:
         raise LearnerError(f"--limit {args.limit}: give at least 1 pair")
     samples = open_dataset(args.dataset, res=args.res)[:args.limit]
-    predict, label = make_predictor(model, args.method, args.iters, args.device)
+    predict, label = make_predictor(model, args.method, args.iters, args.device, args.backend)
     kind = args.dataset.partition(":")[0]
     threshold = args.threshold if args.threshold is not None else DEFAULT_THRESHOLDS.get(kind, 2.0)
+    scale = auto_scale_for(args.method) if args.scale == AUTO else args.scale
     result = evaluate(predict, samples, threshold=threshold, name=args.dataset, method=label, progress=True,
-                      scale=args.scale)
+                      scale=scale)
     console.print(result_table(result))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)

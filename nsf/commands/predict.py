@@ -5,6 +5,7 @@ import sys
 from pathlib import Path
 
 from learner.errors import LearnerError
+from nsf.inference_options import AUTO, add_backend_argument, add_scale_argument
 from nsf.modelref import MODEL_HELP, resolve_model
 from nsf.ranges import ITERS_MEANING, whole_number
 from nsf.sizes import format_size
@@ -32,7 +33,9 @@ def add_arguments(parser) -> None:
                              "disparities beyond it are lost (default: estimated per pair)")
     parser.add_argument("--iters", type=whole_number(1, ITERS_MEANING), default=None,
                         help="GRU iterations, >= 1 (default: the preset's test iterations)")
+    add_scale_argument(parser, "; the disparity written is at the pair's size")
     parser.add_argument("--device", default="auto", help="torch device: auto (cuda if present), cpu, cuda, cuda:1 ...")
+    add_backend_argument(parser)
 
 
 def _search_range(text: str) -> int:
@@ -82,7 +85,8 @@ def run(args) -> int:
     from common.pfm import write_pfm
     from common.progress import Progress
     from learner.datasets import read_image
-    from learner.evaluate import make_predictor
+    from learner.autoscale import auto_scale_for
+    from learner.evaluate import make_predictor, predict_resized
     from learner.png16 import write_png16
     from learner.visualize import disparity_picture, save_rgb
 
@@ -94,14 +98,17 @@ def run(args) -> int:
     folder_mode = args.left.is_dir()
     pairs = _pairs(args)
     model = resolve_model(args.model, args.workspace) if args.model is not None else None
-    predict, label = make_predictor(model, args.method, args.iters, args.device)
+    predict, label = make_predictor(model, args.method, args.iters, args.device, args.backend)
+    scale = auto_scale_for(args.method) if args.scale == AUTO else args.scale
     for left_path, right_path, stem in Progress(f"predict {label}", len(pairs), "pair",
                                                 enabled=len(pairs) > 1).iterate(pairs):
         left, right = read_image(left_path), read_image(right_path)
         if left.shape != right.shape:
             raise LearnerError(f"{left_path} ({format_size(left.shape[:2])}) and {right_path} "
                                f"({format_size(right.shape[:2])}) differ in size; pass a rectified pair")
-        disparity = predict(left, right, args.ndisp)
+        disparity, factor = predict_resized(predict, scale, left, right, args.ndisp)
+        print(f"predict: {left_path.name} ({format_size(left.shape[:2])}) at input scale {factor:g}"
+              f"{' (auto)' if args.scale == AUTO else ''}", flush=True)
         write_pfm(_target(args.out, folder_mode, stem, ".pfm"), disparity)
         if args.vis is not None:
             save_rgb(_target(args.vis, folder_mode, stem, ".png"), disparity_picture(disparity))

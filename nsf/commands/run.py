@@ -22,7 +22,7 @@ def add_arguments(parser) -> None:
 
 def run(args) -> int:
     from nsf.config import ConfigError, resolve_preset
-    from nsf.job.common import summary_line
+    from nsf.job.progress import summary_line
     from nsf.jobconfig import load_job
 
     overrides = list(args.overrides)
@@ -37,7 +37,7 @@ def run(args) -> int:
         from nsf.job.local import run_local
         summary = run_local(config, args.workspace, resume=args.resume)
     else:
-        from nsf.job.cluster import run_ray
+        from nsf.job.cluster.runtime import run_ray
         summary = run_ray(config, args.workspace, resume=args.resume)
     print(summary_line(summary), flush=True)
     return 0

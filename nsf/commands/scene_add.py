@@ -1,7 +1,7 @@
 """`nsf scene add`: add a capture (image folder, video, transforms.json, LLFF folder, cameras.json of
 known cameras or COLMAP model) as a posed scene.
 
-The work is `factory.scene_import.add_scene`: the scene is built in a hidden temporary folder
+The work is `factory.scenes.scene_import.add_scene`: the scene is built in a hidden temporary folder
 next to the others and moved into ``WORKSPACE/scenes/NAME`` only when complete, so a failed add
 leaves an existing scene as it was.
 """
@@ -31,7 +31,7 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
-    from factory.scene_import import ImportOptions, add_scene
+    from factory.scenes.scene_import import ImportOptions, add_scene
     from nsf.scene_view import show_added
 
     given = {"downscale": args.downscale, "max_images": args.max_images, "camera_model": args.camera_model}

@@ -41,20 +41,20 @@ def add_arguments(parser) -> None:
                              "(the replaced one is kept as nerf/previous.pt)")
 
 
-def outcome_text(report: dict, root) -> str:
-    """What a finished fit did to the finished model, in words, ending with where it is."""
-    from factory.nerf.lifecycle import model_paths, summary
-    old, outcome = report["compared_with"], report["outcome"]
+def outcome_text(report, root) -> str:
+    """What a finished fit (its FitReport) did to the finished model, in words, ending with where it is."""
+    from factory.nerf.lifecycle import model_paths
+    old, outcome = report.compared_with, report.outcome
     if outcome == "first":
         return f"the scene's first NeRF -> {model_paths(root, 'model')[0]}"
     if outcome == "kept":
-        why = ("no held-out PSNR on both to compare" if old["heldout_psnr"] is None or report["heldout_psnr"] is None
+        why = ("no held-out PSNR on both to compare" if old.heldout_psnr is None or report.heldout_psnr is None
                else "they held out different views, so their PSNRs do not compare"
-               if old.get("heldout_views") != report["heldout_views"] else "this fit is not better")
-        return (f"kept the finished model ({summary(old)}): {why}; this fit -> {model_paths(root, 'candidate')[0]} "
+               if old.heldout_views != report.heldout_views else "this fit is not better")
+        return (f"kept the finished model ({old}): {why}; this fit -> {model_paths(root, 'candidate')[0]} "
                 f"(--force replaces)")
     reason = "as --force asks" if outcome == "forced" else "better held-out PSNR"
-    return (f"replaced the finished model ({summary(old)}; {reason}), kept as {model_paths(root, 'previous')[0]} "
+    return (f"replaced the finished model ({old}; {reason}), kept as {model_paths(root, 'previous')[0]} "
             f"-> {model_paths(root, 'model')[0]}")
 
 
@@ -63,9 +63,9 @@ def run(args) -> int:
     from factory.errors import FactoryError
     from factory.nerf import NerfConfig, fit_scene, resume_fit
     from factory.nerf.heldout import describe
-    from factory.nerf.lifecycle import interrupted, model_paths, summary
+    from factory.nerf.lifecycle import interrupted, model_paths
     from nsf.config import load, resolve_preset
-    from nsf.job.common import stop_on_signals
+    from nsf.job.stopping import stop_on_signals
 
     root = args.workspace / "scenes" / args.name
     if args.resume:
@@ -86,28 +86,30 @@ def run(args) -> int:
     device = resolve_device(args.device)
     waiting = interrupted(root)
     if waiting and not args.resume:
-        print(f"nsf scene fit: starting afresh; the interrupted fit ({summary(waiting)}) is replaced "
+        print(f"nsf scene fit: starting afresh; the interrupted fit ({waiting.summary()}) is replaced "
               f"(--resume continues it instead)", file=sys.stderr)
     with stop_on_signals() as stop:
         kwargs = {"progress": True, "device": device, "stop": stop, "started": args._started, "force": args.force}
         report = (resume_fit(root, args.seconds or 0.0, **kwargs) if args.resume else fit_scene(root, config, **kwargs))
-    if report["status"] == "interrupted":
-        done = (f"kept them in {model_paths(root, 'candidate')[0]} (the finished model untouched); continue with "
-                f"`nsf scene fit {args.name} --resume`" if report.get("written", True) else "nothing new written")
-        print(f"nsf scene fit: interrupted during {report['interrupted_during']} after {report['steps']} of "
-              f"{report['target_steps']} steps; {done}", file=sys.stderr)
+    if report is None:
+        print("nsf scene fit: interrupted before its first step; nothing new written", file=sys.stderr)
         return 130
-    held = report["heldout"]
+    if report.status == "interrupted":
+        print(f"nsf scene fit: interrupted during {report.interrupted_during} after {report.steps} of "
+              f"{report.target_steps} steps; kept them in {model_paths(root, 'candidate')[0]} (the finished model "
+              f"untouched); continue with `nsf scene fit {args.name} --resume`", file=sys.stderr)
+        return 130
+    held = report.heldout
     # with fit.exposure the field renders the training images' average exposure, not a held-out photo's
     matched = (f" ({held['psnr_exposure_matched']:.2f} dB with each photo's exposure matched)"
-               if held and report["exposure"] and held["psnr"] is not None else "")
+               if held and report.exposure and held["psnr"] is not None else "")
     held_text = ("no held-out views" if held is None else f"held-out PSNR {held['psnr']:.2f} dB{matched} {describe(held)}"
                  if held["psnr"] is not None else f"no held-out PSNR {describe(held)}")
-    budget = f", budget {report['budget']['max_seconds']:g} s" if report["budget"] else ""
-    space = report["space"]
-    resumed = f", resumed at step {report['resumed_at'][-1]}" if report["resumed_at"] else ""
-    print(f"fit: scene {args.name!r}, preset {report['preset']}, {space['kind']} capture "
+    budget = f", budget {report.budget['max_seconds']:g} s" if report.budget else ""
+    space = report.space
+    resumed = f", resumed at step {report.resumed_at[-1]}" if report.resumed_at else ""
+    print(f"fit: scene {args.name!r}, preset {report.preset}, {space['kind']} capture "
           f"({space_text(space)}, "
-          f"{space['background']} background), {report['steps']} steps in {report['seconds']:.1f} s "
-          f"({report['wall_seconds']:.1f} s in all{budget}{resumed}), {held_text}; {outcome_text(report, root)}")
+          f"{space['background']} background), {report.steps} steps in {report.seconds:.1f} s "
+          f"({report.wall_seconds:.1f} s in all{budget}{resumed}), {held_text}; {outcome_text(report, root)}")
     return 0

@@ -22,13 +22,13 @@ def add_arguments(parser) -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON object per scene instead of a table")
 
 
-def _fit(report: dict | None) -> dict | None:
-    """The figures of a fit report scene list shows, or None."""
+def _fit(report) -> dict | None:
+    """The figures of a fit report (a FitReport) scene list shows, or None."""
     if report is None:
         return None
-    psnr = report.get("heldout_psnr")
-    return {"status": report.get("status"), "preset": report.get("preset"), "steps": report.get("steps"),
-            "target_steps": report.get("target_steps"), "psnr": float(psnr) if isinstance(psnr, (int, float)) else None}
+    psnr = report.heldout_psnr
+    return {"status": report.status, "preset": report.preset, "steps": report.steps,
+            "target_steps": report.target_steps, "psnr": None if psnr is None else float(psnr)}
 
 
 def scene_rows(scenes_dir) -> list[dict]:

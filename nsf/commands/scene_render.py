@@ -26,10 +26,11 @@ import cv2
 import numpy as np
 
 from common.pfm import write_pfm
+from common.record import NAMES, VIEWS
 from factory.errors import FactoryError
 
 HELP = "render a fixed dataset of stereo triplets to files (the paper's offline mode)"
-INDEX_COLUMNS = ["left", "center", "right", "disparity", "ao", "baseline", "fx", "scene", "disparity_scale"]
+INDEX_COLUMNS = [*NAMES, "baseline", "fx", "scene", "disparity_scale"]  # a file per record array, then meta
 DISPARITY_PNG_SCALE = 64.0
 AO_PNG_SCALE = 65535.0
 
@@ -69,8 +70,8 @@ def write_triplet(out: Path, number: int, record: dict, config) -> list:
     """Write one record's files under ``out`` -> its index.csv row."""
     base = Path(record["meta"]["scene"]) / _folder(record, config)
     stem = f"{number:06d}"
-    rel = {key: base / key / f"{stem}.png" for key in ("left", "center", "right", "disparity", "ao")}
-    for key in ("left", "center", "right"):
+    rel = {key: base / key / f"{stem}.png" for key in NAMES}
+    for key in VIEWS:
         _write_png(out / rel[key], record[key])
     disparity = record["disparity"]
     values = np.round(np.nan_to_num(disparity) * DISPARITY_PNG_SCALE)
@@ -79,7 +80,7 @@ def write_triplet(out: Path, number: int, record: dict, config) -> list:
     write_pfm(out / rel["disparity"].with_suffix(".pfm"), disparity)
     ao = record["ao"].astype(np.float32)
     _write_png(out / rel["ao"], np.clip(np.round(ao * AO_PNG_SCALE), 0, 65535).astype(np.uint16))
-    return [rel[k].as_posix() for k in ("left", "center", "right", "disparity", "ao")] + [
+    return [rel[k].as_posix() for k in NAMES] + [
         f"{record['meta']['baseline']:.6g}", f"{record['meta']['K'][0][0]:.6g}", record["meta"]["scene"],
         f"{DISPARITY_PNG_SCALE:g}"]
 
@@ -103,8 +104,8 @@ def run(args) -> int:
     from nsf.outputs import check_output
     check_output(args.out, "--out", folder=True)
     from common.progress import Progress
-    from factory.triplets import TripletConfig
-    from factory.worker import SceneWorker
+    from factory.triplets.config import TripletConfig
+    from factory.triplets.worker import SceneWorker
     from nsf.config import load, resolve_preset
 
     if args.count < 1:

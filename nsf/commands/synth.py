@@ -7,7 +7,7 @@ HELP = "make a procedural scene with exact poses and depth (tests, demo)"
 
 
 def add_arguments(parser) -> None:
-    from factory.synth import LAYOUTS
+    from factory.scenes.synth import LAYOUTS
     parser.add_argument("name", help="scene name (folder WORKSPACE/scenes/NAME)")
     parser.add_argument("--layout", choices=LAYOUTS, default="room",
                         help="room: arc around objects; objects: 360 degree orbit; forward: LLFF-like (default room)")
@@ -22,7 +22,7 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
-    from factory.synth import make_scene
+    from factory.scenes.synth import make_scene
     height, width = args.size_hw
     root = args.workspace / "scenes" / args.name
     scene = make_scene(root, args.name, layout=args.layout, n_views=args.views, width=width,

@@ -33,8 +33,8 @@ def add_arguments(parser) -> None:
 
 
 def describe_presets() -> list[dict]:
-    from learner.models import PRESETS, describe
-    return [describe(name) for name in PRESETS]
+    from learner.models import MODEL_CONFIGS, describe
+    return [describe(name) for name in MODEL_CONFIGS]
 
 
 def _print_presets() -> int:
@@ -46,7 +46,7 @@ def _print_presets() -> int:
     for column in ("preset", "arch", "params", *details):
         table.add_column(column, justify="left" if column in ("preset", "arch") else "right")
     for row in rows:
-        table.add_row(row["preset"], str(row.get("arch", "-")), f"{row['params']:,} ({row['params'] / 1e6:.2f}M)",
+        table.add_row(row["model"], str(row.get("arch", "-")), f"{row['params']:,} ({row['params'] / 1e6:.2f}M)",
                       *(str(row.get(key, "-")) for key in details))
     Console(width=120).print(table)
     return 0
@@ -91,29 +91,24 @@ def _train(config: TrainConfig, url: str, folder: Path, resume: bool,
            seconds: float | None) -> tuple[dict | None, Learner]:
     """Train into run folder `folder` on the buffer at `url` (seconds: the time budget) -> (the
     last figures, the Learner)."""
-    from buffer import BufferConfig, Coordinator, Reader, Store
     from learner.errors import LearnerError
-    from learner.train import BufferSource, Learner
+    from learner.train import Learner
+    from nsf.job.parts import fixed_coordinator, open_learner_source
 
-    store = Store.open(url)
-    coordinator = Coordinator(BufferConfig(
-        url=url, capacity=store.capacity, height=store.height, width=store.width, meta_bytes=store.meta_bytes,
-        compression=store.compression, min_fill=min(config.batch_size, store.capacity), samples_per_insert=0.0,
-        seed=config.seed), store=store)
+    coordinator = fixed_coordinator(url, config.batch_size, config.seed)
     ready = coordinator.stats()["ready"]
     if ready < config.batch_size:
         coordinator.close()
         raise LearnerError(f"buffer {url} holds {ready} ready samples, fewer than batch_size "
                            f"{config.batch_size}: fill it first (nsf run) or lower batch_size")
-    reader = Reader(store, coordinator, config.batch_size, prefetch=2)
+    source = open_learner_source(coordinator.store, coordinator, config.batch_size, prefetch=2)
     try:
-        learner = Learner(config, BufferSource(reader, coordinator), folder, resume=resume,
-                          budget_seconds=seconds)
+        learner = Learner(config, source, folder, resume=resume, budget_seconds=seconds)
         try:
             figures = learner.run(progress=True)
         finally:
             learner.close()
     finally:
-        reader.close()
+        source.close()
         coordinator.close()
     return figures, learner

@@ -5,10 +5,10 @@ trained in pieces keeps one budget, the one its lr schedule spans) or SIGINT/SIG
 to the hub after every round and print a status line every runtime.status_every seconds; end
 with a checkpoint, the final figures (state "stopped" or "finished", and the reason) and the
 summary. Progress lines show the steps and minutes against the budget that decides
-(nsf.job.common.progress).
+(nsf.job.progress.progress).
 
 A runtime places and calls the job's parts (`nsf.job.local.LocalRuntime`: one process;
-`nsf.job.cluster.RayRuntime`: Ray actors); see `Runtime`.
+`nsf.job.cluster.runtime.RayRuntime`: Ray actors); see `Runtime`.
 """
 from __future__ import annotations
 
@@ -16,8 +16,14 @@ import time
 from pathlib import Path
 from typing import Protocol
 
-from nsf.job.common import Ticker, run_dir, status_line, stop_on_signals
+from nsf.job.progress import Ticker, status_line
+from nsf.job.stopping import stop_on_signals
 from nsf.jobconfig import JobConfig
+
+
+def run_dir(config: JobConfig, workspace: str | Path) -> Path:
+    """The job's run folder: WORKSPACE/runs/NAME (checkpoints, metrics.csv, tb/), absolute."""
+    return (Path(workspace) / "runs" / config.name).resolve()
 
 
 class Runtime(Protocol):
@@ -29,7 +35,7 @@ class Runtime(Protocol):
 
     def wait_for_data(self, stop) -> None:
         """Return once the buffer holds min_fill samples (local: rendering them) or the
-        nsf.job.common.Stop `stop` is set (a runtime may set it, with the reason, when no data
+        nsf.job.stopping.Stop `stop` is set (a runtime may set it, with the reason, when no data
         can come): that wait is not training time."""
 
     def train(self) -> dict:

@@ -1,10 +1,10 @@
-"""`JobHub`: the job's buffer Coordinator (`buffer`) plus the job's registry of workers and
+"""`JobHub`: the job's buffer Coordinator (`coordinator`) plus the job's registry of workers and
 learner figures.
 
 One object per running job (a named detached Ray actor in Ray mode, a plain object in local
-mode). It holds the buffer Coordinator as `buffer`: writers and readers of local mode use that
+mode). It holds the buffer Coordinator as `coordinator`: writers and readers of local mode use that
 object; in Ray mode the hub actor answers the coordinator's methods by forwarding them to it
-(nsf.job.cluster.HubActor). It also answers who is producing: workers register (a second
+(nsf.job.cluster.actors.HubActor). It also answers who is producing: workers register (a second
 registration of the same worker id is a restart), send heartbeats with their counters (the
 reply says whether to keep running) and report failures; the job driver reports the learner's
 figures. `job_stats()` = the buffer's `stats()` plus ``"workers"`` and ``"learner"``.
@@ -40,11 +40,11 @@ class JobHub:
     def __init__(self, config: BufferConfig, job: dict, run_id: str | None = None) -> None:
         """run_id: names one run of the job (`nsf run`), the same for every restart of its hub;
         None: a new one. Only a hub of the same run takes on what the snapshot kept."""
-        self.buffer = Coordinator(config)   # rebuilds its index from the store (a restarted hub too)
+        self.coordinator = Coordinator(config)   # rebuilds its index from the store (a restarted hub too)
         self.job = job
         self.run_id = run_id or uuid.uuid4().hex
         self.lock = threading.Lock()
-        kept = self.buffer.kept if self.buffer.kept.get("run") == self.run_id else {}
+        kept = self.coordinator.kept if self.coordinator.kept.get("run") == self.run_id else {}
         self.workers: dict[str, dict] = {i: dict(w, rejoin=True) for i, w in (kept.get("workers") or {}).items()}
         # the learner's last figures as of the snapshot, marked "restored" and without "updated"
         # (the time of a live report) until the learner reports to this hub: they may be older
@@ -53,7 +53,7 @@ class JobHub:
         self.learner: dict = ({**{k: v for k, v in learner.items() if k != "updated"}, "state": "restored"}
                               if learner else {"state": "starting", "steps": 0})
         self.started = float(kept.get("started", time.time()))
-        self.buffer.keeper = self._kept
+        self.coordinator.keeper = self._kept
 
     def _kept(self) -> dict:
         """What the buffer's snapshot keeps of this hub (plain values)."""
@@ -107,7 +107,7 @@ class JobHub:
             keep, scene = not w["stop"], w["scene"]
         for reason, count in sorted(new.items()):
             if count > 0:
-                self.buffer.report_rejected(scene, count, reason)
+                self.coordinator.report_rejected(scene, count, reason)
         return keep
 
     def worker_failed(self, worker_id: str, message: str) -> None:
@@ -151,7 +151,7 @@ class JobHub:
     def job_stats(self) -> dict:
         """`stats()` of the buffer plus "workers" {alive, pending, restarts, failed, per_worker, per_scene}
         and "learner" (the driver's last report) and "job" (name, scenes, uptime)."""
-        out = self.buffer.stats()
+        out = self.coordinator.stats()
         table = self.worker_table()
         per_scene: dict[str, dict] = {}
         for w in table.values():
@@ -173,4 +173,4 @@ class JobHub:
 
     def close(self) -> None:
         """Close the buffer coordinator: its last snapshot; blocked leases and samples raise BufferError."""
-        self.buffer.close()
+        self.coordinator.close()

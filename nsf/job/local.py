@@ -1,9 +1,9 @@
 """Local mode: the whole job in one process, no Ray — the job driver (nsf.job.driver) over a
-cooperative loop of "render k triplets, train one step" with the same objects the Ray actors
-wrap (SceneWorker, Writer and Reader on the JobHub's buffer coordinator, Learner). When the
-learner's batch cannot be sampled yet (buffer below min_fill, or the rate limiter waits for
-inserts) the source renders more triplets until it can, so that time counts as the learner's
-data wait.
+cooperative loop of "render k triplets, train one step" with the same parts the Ray actors
+wrap (nsf.job.parts: SceneWorker, Writer and the learner's source on the JobHub's coordinator,
+Learner). When the learner's batch cannot be sampled yet (buffer below min_fill, or the rate
+limiter waits for inserts) the source renders more triplets until it can (BufferSource's
+`starved`), so that time counts as the learner's data wait.
 """
 from __future__ import annotations
 
@@ -13,21 +13,18 @@ import sys
 import time
 from pathlib import Path
 
-from buffer import Reader, RecordRejected, Writer
-from common.device import resolve_device
-from factory.worker import SceneWorker
-from learner.train import BufferSource, Learner
+from buffer import RecordRejected, Writer
+from factory.triplets.worker import SceneWorker
+from learner.train import Learner
 from nsf.config import to_dict
-from nsf.job.common import run_dir, worker_seed
-from nsf.job.driver import drive
+from nsf.job.driver import drive, run_dir
 from nsf.job.hub import JobHub
-from nsf.job.learning import CheckedSource, LearnerMeter, latest_checkpoint
+from nsf.job.learning import LearnerMeter, latest_checkpoint
+from nsf.job.parts import open_learner_source, open_worker
+from nsf.job.preflight import check_job
 from nsf.job.run_lock import RunLock
 from nsf.job.scenes import prepare_scenes
-from nsf.job.validate import check_job
 from nsf.jobconfig import JobConfig
-
-_POLL = 0.05   # seconds one sample attempt waits before the source renders another triplet
 
 
 class Producer:
@@ -37,12 +34,12 @@ class Producer:
 
     def __init__(self, hub: JobHub, workers: dict[str, SceneWorker]) -> None:
         self.hub = hub
-        self.writer = Writer(hub.buffer.store, hub.buffer)
+        self.writer = Writer(hub.coordinator.store, hub.coordinator)
         self.workers = workers
         self.order = itertools.cycle(list(workers.items()))
         self.pending: dict | None = None
 
-    def produce(self, n: int) -> int:
+    def produce(self, n: int = 1) -> int:
         """Render and write up to n triplets -> how many were written (fewer when inserts block)."""
         written = 0
         for _ in range(n):
@@ -60,26 +57,6 @@ class Producer:
         return written
 
 
-class CooperativeSource:
-    """Learner source: a batch from the Reader, rendering one more triplet whenever none can be
-    sampled yet. TimeoutError after `timeout` seconds without a batch."""
-
-    def __init__(self, reader: Reader, producer: Producer) -> None:
-        self.reader = reader
-        self.producer = producer
-        self.counts = reader.counts
-
-    def next_batch(self, timeout: float | None = None) -> dict:
-        deadline = None if timeout is None else time.monotonic() + timeout
-        while True:
-            try:
-                return self.reader.next_batch(timeout=_POLL)
-            except TimeoutError:
-                if deadline is not None and time.monotonic() > deadline:
-                    raise
-                self.producer.produce(1)
-
-
 class LocalRuntime:
     """The driver's runtime in one process (nsf.job.driver.Runtime): SceneWorkers of the scenes
     `roots` ({name: root}) and the Learner in this process, the hub a plain JobHub."""
@@ -87,29 +64,26 @@ class LocalRuntime:
     def __init__(self, config: JobConfig, roots: dict[str, Path], hub: JobHub, folder: Path, resume: bool) -> None:
         self.config, self.roots, self.hub, self.folder, self.resume = config, roots, hub, folder, resume
         self.workers: dict[str, SceneWorker] = {}
-        self.reader = self.learner = self.producer = self.source = None
+        self.learner = self.producer = self.source = None
         self.meter = LearnerMeter()
 
     def open(self) -> dict:
         w = self.config.workers
-        device = resolve_device(w.device)
         for name, root in self.roots.items():
             for i in range(w.per_scene):
                 worker_id = f"{name}#{i}"
-                self.workers[worker_id] = SceneWorker(root, w.triplets, device=device,
-                                                      seed=worker_seed(w.seed, worker_id, 0), renderer=w.renderer)
+                self.workers[worker_id] = open_worker(root, w, worker_id)
                 self.hub.register_worker(worker_id, name, {"pid": os.getpid(), "node": "local", "index": i})
         self.producer = Producer(self.hub, self.workers)
-        buffer = self.hub.buffer
-        self.reader = Reader(buffer.store, buffer, self.config.learner.batch_size, prefetch=0)
-        self.source = CheckedSource(BufferSource(CooperativeSource(self.reader, self.producer), buffer),
-                                    self.config.runtime.verify_batches)
+        coordinator = self.hub.coordinator
+        self.source = open_learner_source(coordinator.store, coordinator, self.config.learner.batch_size,
+                                          prefetch=0, starved=self.producer.produce)
         self.learner = Learner(self.config.learner, self.source, self.folder, resume=self.resume,
                                budget_seconds=self.config.runtime.max_seconds)
         return self._figures()
 
     def wait_for_data(self, stop) -> None:
-        while not stop.is_set() and self.hub.buffer.stats()["ready"] < self.config.buffer.min_fill:
+        while not stop.is_set() and self.hub.coordinator.stats()["ready"] < self.config.buffer.min_fill:
             self.producer.produce(1)
 
     def train(self) -> dict:
@@ -137,8 +111,8 @@ class LocalRuntime:
                 self.hub.worker_exited(worker_id)
             return self.hub.job_stats()
         finally:
-            if self.reader is not None:
-                self.reader.close()
+            if self.source is not None:
+                self.source.close()
             if self.learner is not None:
                 self.learner.close()
             self.hub.close()

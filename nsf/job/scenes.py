@@ -61,12 +61,12 @@ def scene_root(workspace: str | Path, name: str) -> Path:
 
 def _make(entry: SceneEntry, root: Path, workspace: Path, config: JobConfig) -> None:
     if entry.kind == "synth":
-        from factory.synth import make_scene
+        from factory.scenes.synth import make_scene
         s = config.synth
         make_scene(root, entry.name, layout=entry.layout, n_views=s.views, width=s.width, height=s.height,
                    seed=entry.synth_seed(config), supersample=s.supersample, progress=True)
     else:
-        from factory.scene_import import add_scene
+        from factory.scenes.scene_import import add_scene
         from nsf.scene_view import show_added
         show_added(add_scene(entry.source, workspace / "scenes", entry.name), Path(entry.source).expanduser())
 
@@ -105,33 +105,33 @@ def ready_nerf(name: str, root: Path, config: JobConfig, device: str = "auto") -
     module's rules); prints the one line naming the NeRF it uses. KeyboardInterrupt (its message
     the one line saying where the steps done are) when a signal stops the fit."""
     from factory.nerf import fit_scene, resume_fit
-    from factory.nerf.lifecycle import finished, interrupted, model_paths, summary
-    from nsf.job.common import stop_on_signals
+    from factory.nerf.lifecycle import finished, interrupted, model_paths
+    from nsf.job.stopping import stop_on_signals
     preset, done, waiting = config.nerf.preset, finished(root), interrupted(root)
-    if done is not None and done.get("preset") == preset:
-        print(f"nsf: scene {name!r} uses its NeRF: {summary(done)} (done)", flush=True)
+    if done is not None and done.preset == preset:
+        print(f"nsf: scene {name!r} uses its NeRF: {done.summary()} (done)", flush=True)
         return
     fit = config.nerf.fit  # the budget: whichever of steps and seconds runs out first
     seconds = f" / {fit.max_seconds:g} s" if fit.max_seconds > 0 else ""
-    resume = waiting is not None and waiting.get("preset") == preset
+    resume = waiting is not None and waiting.preset == preset
     if resume:
-        print(f"nsf: scene {name!r} has an interrupted NeRF fit: resuming it ({summary(waiting)}{seconds})", flush=True)
+        print(f"nsf: scene {name!r} has an interrupted NeRF fit: resuming it ({waiting.summary()}{seconds})", flush=True)
     else:
-        why = "has no NeRF" if done is None else f"has a NeRF of preset {done.get('preset')}, not the job's"
-        dropped = f"; the interrupted fit ({summary(waiting)}) is replaced" if waiting else ""
-        kept = f"; the {done.get('preset')} model will be kept as nerf/previous.pt" if done else ""
+        why = "has no NeRF" if done is None else f"has a NeRF of preset {done.preset}, not the job's"
+        dropped = f"; the interrupted fit ({waiting.summary()}) is replaced" if waiting else ""
+        kept = f"; the {done.preset} model will be kept as nerf/previous.pt" if done else ""
         print(f"nsf: scene {name!r} {why}: fitting it now (preset {preset}, {fit.steps} steps{seconds}){kept}{dropped}",
               flush=True)
     with stop_on_signals() as stop:
         # a finished model of another preset gives way: the job says which preset it renders
         kwargs = {"progress": True, "device": resolve_device(device), "stop": stop, "force": done is not None}
         report = resume_fit(root, fit.max_seconds, **kwargs) if resume else fit_scene(root, config.nerf, **kwargs)
-    if report["status"] == "interrupted":
-        kept = (f"kept its {report['steps']} of {report['target_steps']} steps in {model_paths(root, 'candidate')[0]}"
-                if report.get("written", True) else "nothing new written")
+    if report is None or report.status == "interrupted":
+        kept = ("nothing new written" if report is None else
+                f"kept its {report.steps} of {report.target_steps} steps in {model_paths(root, 'candidate')[0]}")
         raise KeyboardInterrupt(f"interrupted while fitting scene {name!r}: {kept}; `nsf run` again or "
                                 f"`nsf scene fit {name} --resume` continues the fit")
-    print(f"nsf: fitted scene {name!r} in {report['seconds']:.1f} s; it uses that NeRF: {summary(report)} (done)",
+    print(f"nsf: fitted scene {name!r} in {report.seconds:.1f} s; it uses that NeRF: {report.summary()} (done)",
           flush=True)
 
 

@@ -1,4 +1,5 @@
-"""Named model configurations and the architectures they build.
+"""Named model configurations (``MODEL_CONFIGS``: what ``TrainConfig.model`` and ``--model``
+name, e.g. ``tiny-quarter``) and the architectures they build.
 
 - ``raft-stereo``: the paper's network (~11.1M parameters; 1/4 resolution, 3 GRU levels;
   22 training / 32 test iterations).
@@ -33,7 +34,7 @@ TINY = RAFTStereoConfig(
     n_downsample=3, n_gru_layers=2, hidden_dim=32, encoder_dims=(16, 24, 32), feature_dim=64,
     motion_dim=32, motion_width=32, head_dim=64, train_iters=8, test_iters=12)
 
-PRESETS: dict[str, RAFTStereoConfig | PSMNetConfig | CFNetConfig] = {
+MODEL_CONFIGS: dict[str, RAFTStereoConfig | PSMNetConfig | CFNetConfig] = {
     "raft-stereo": RAFTStereoConfig(),
     "raft-stereo-realtime": RAFTStereoConfig(
         n_downsample=3, n_gru_layers=2, shared_backbone=True, slow_fast_gru=True,

@@ -1,5 +1,6 @@
-"""Photometric consistency of a rendered triplet under its own disparity: the check that a
-triplet's labels agree with its views (the triplet quality gate, tests, benchmarks/nerf.py).
+"""The gates a rendered triplet passes before it is written: finite values, enough AO-confident
+pixels, no one-colour view, and photometric consistency under its own disparity (the side views
+warped to the center by the label must explain it).
 
 Conventions: rectified views, disparity d >= 0 in pixels of the center view; a center pixel
 (x, y) is seen at x - d in the right view and at x + d in the left view. Errors are absolute
@@ -8,6 +9,38 @@ differences in 8-bit levels, averaged over the colour channels.
 from __future__ import annotations
 
 import numpy as np
+import torch
+
+from factory.triplets.config import TripletConfig
+
+REJECT_NON_FINITE = "non_finite"
+REJECT_LOW_AO = "low_ao"
+REJECT_PHOTOMETRIC = "photometric"
+REJECT_FLAT = "flat_image"          # a view all one colour (the buffer refuses those too)
+
+
+def quality_reason(views: dict, config: TripletConfig) -> str | None:
+    """The quality gate on a render dict of (left, center, right) views or of the center view
+    alone (the center is the middle view either way): None to keep it, else the reason
+    ``non_finite`` (a NaN/inf in rgb, depth or AO) or ``low_ao`` (fewer than min_ao_fraction
+    of the center pixels with AO >= ao_threshold)."""
+    if not all(bool(torch.isfinite(views[key]).all()) for key in ("rgb", "depth", "ao")):
+        return REJECT_NON_FINITE
+    center_ao = views["ao"][len(views["ao"]) // 2]
+    covered = (center_ao >= config.ao_threshold).float().mean()
+    if float(covered) < config.min_ao_fraction:
+        return REJECT_LOW_AO
+    return None
+
+
+def photometric_reject(record: dict, config: TripletConfig) -> bool:
+    """True when the side views of the triplet, warped to the center by its disparity, do not
+    explain the center (a warp ratio above max_warp_ratio on AO-confident pixels): a label
+    that disagrees with its own views, e.g. a NeRF floater or a wrong depth."""
+    if not config.max_warp_ratio:
+        return False
+    return warp_ratio(record, config.ao_threshold) > config.max_warp_ratio
+
 
 
 def pixel_warp_error(center: np.ndarray, other: np.ndarray, shift: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -6,7 +6,7 @@ Each stage is announced as it begins and ends with its counts (features, matched
 pairs, registered images), and the mapping shows the images registered as they are: a large
 capture's SfM takes minutes (common.progress: a bar on a terminal, plain lines in a log).
 The whole capture shares one camera when all images have the same size. The result is a
-COLMAP model in the capture's (arbitrary) units; `factory.importers.scene_from_reconstruction`
+COLMAP model in the capture's (arbitrary) units; `factory.scenes.importers.scene_from_reconstruction`
 turns it into a normalized Scene (undistorting to PINHOLE when needed). Only registered images
 enter the scene; fewer than 3 registered is an error.
 """
@@ -20,10 +20,10 @@ import pycolmap
 
 from common.progress import Progress
 from factory.errors import FactoryError
-from factory.images import MIN_IMAGES, copy_images, scan_folder
-from factory.importers import colmap_logging, scene_from_reconstruction
+from factory.scenes.images import MIN_IMAGES, copy_images, scan_folder
+from factory.scenes.importers import colmap_logging, scene_from_reconstruction
 from factory.scene import Scene
-from factory.video import extract_frames
+from factory.scenes.video import extract_frames
 
 
 @dataclass

@@ -1,8 +1,9 @@
 """Model checkpoints: plain dicts of tensors and primitives, read with ``torch.load(weights_only=True)``.
 
 Layout: ``{"format": FORMAT, "arch": "raft-stereo" | "psmnet" | "cfnet", "preset": str | None, "model_config": dict,
-"state_dict": {...}, "info": dict}``; ``model_config`` is authoritative (``preset`` is the name the
-model was built from, a label). ``info`` is the caller's (step, metrics, optimizer state...), and must itself be
+"state_dict": {...}, "info": dict}``; ``model_config`` is authoritative (``preset`` is the name in
+MODEL_CONFIGS the model was built from, ``model.config_name``: a label; the key keeps the
+format's name). ``info`` is the caller's (step, metrics, optimizer state...), and must itself be
 plain (tensors, numbers, strings, lists, dicts) to load back.
 """
 from __future__ import annotations
@@ -16,7 +17,7 @@ from torch import nn
 
 from common.config import ConfigError, from_dict, to_dict
 from learner.errors import LearnerError
-from learner.models.presets import ARCHS
+from learner.models.named_configs import ARCHS
 
 FORMAT = "nsf-stereo-checkpoint/1"
 
@@ -28,7 +29,7 @@ def save_checkpoint(path: str | Path, model: nn.Module, info: dict | None = None
     payload = {
         "format": FORMAT,
         "arch": model.arch,
-        "preset": model.preset,
+        "preset": model.config_name,
         "model_config": to_dict(model.config),
         "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
         "info": dict(info or {}),
@@ -69,7 +70,7 @@ def load_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> tup
     except (KeyError, ConfigError) as e:
         raise LearnerError(f"checkpoint {path} has an unusable model_config ({e}): "
                            f"the file is damaged or was edited") from e
-    model = model_cls(config, preset=payload.get("preset"))
+    model = model_cls(config, config_name=payload.get("preset"))
     _load_state(model, payload.get("state_dict", {}), path)
     return model.to(device).eval(), payload.get("info", {})
 

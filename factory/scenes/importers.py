@@ -27,9 +27,9 @@ import numpy as np
 import pycolmap
 
 from factory.errors import FactoryError
-from factory.images import IMAGE_SUFFIXES, downscale_image, evenly_spaced, read_image, store_image
+from factory.scenes.images import IMAGE_SUFFIXES, downscale_image, evenly_spaced, read_image, store_image
 from factory.scene import Frame, Scene, normalize, size_counts
-from factory.triangulate import triangulate_views
+from factory.scenes.triangulate import triangulate_views
 
 PINHOLE_MODELS = ("PINHOLE", "SIMPLE_PINHOLE")
 MODEL_FILES = ("cameras", "images")
@@ -49,7 +49,7 @@ def assemble_scene(root: Path, name: str, views: list[PosedImage], downscale: in
                    sfm: dict | None = None, triangulate: bool = False) -> Scene:
     """Write the views' images (undistorted, downscaled) into root/images and save scene.json.
     triangulate: the source has cameras but no points; sparse points are triangulated from the
-    stored images (factory.triangulate), so that near/far and the scene's centre and scale come
+    stored images (factory.scenes.triangulate), so that near/far and the scene's centre and scale come
     from its content as for an SfM model."""
     if len(views) < 3:
         raise FactoryError(f"{name}: only {len(views)} posed image(s); at least 3 are needed")

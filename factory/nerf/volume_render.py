@@ -12,8 +12,8 @@ rgb = sum w_i c_i + (1 - AO) * background, AO = sum w_i (accumulated opacity, in
 depth = 1 / (sum w_i / t_i + (1 - AO) / t_far): the z-depth of the expected inverse depth
 (disparity), with the missing opacity placed at the far bound. Averaged in disparity, a ray
 whose weight spreads over a fuzzy surface gets the disparity a stereo label needs; the
-expected z-depth is pulled far by the far samples' long intervals (fern: warp ratios of its
-triplets 0.21-0.29 with this depth against 0.29-0.41, benchmarks/README.md).
+expected z-depth is pulled far by the far samples' long intervals (the triplets' warp ratios
+with each: benchmarks/README.md, "Figures behind the code").
 """
 from __future__ import annotations
 

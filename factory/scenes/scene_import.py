@@ -12,12 +12,12 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
-from factory import capture, importers
+from factory.scenes import capture, importers
 from factory.errors import FactoryError
-from factory.images import IMAGE_SUFFIXES, check_downscale, check_max_images
-from factory.space_model import check_kind, kind_from_poses
+from factory.scenes.images import IMAGE_SUFFIXES, check_downscale, check_max_images
+from factory.nerf.space_model import check_kind, kind_from_poses
 from factory.scene import Scene
-from factory.video import VIDEO_SUFFIXES
+from factory.scenes.video import VIDEO_SUFFIXES
 
 VIDEO_FRAMES = 100                      # frames kept from a video when max_images is not given
 ADVISED_IMAGES = 30     # fewer posed images than this (the README's advice: 30-150) earn a warning
@@ -43,7 +43,7 @@ class ImportOptions:
     most that many evenly spaced images (None: all of them, `VIDEO_FRAMES` frames of a video);
     camera_model: the COLMAP camera model of SfM (images and videos); force: replace a scene
     of that name (else an existing one is refused). kind: the capture kind recorded in
-    scene.json (procedural, forward or inward: factory.space_model), None to read it off
+    scene.json (procedural, forward or inward: factory.nerf.space_model), None to read it off
     the poses.
     """
     downscale: int = 1

@@ -1,63 +1,8 @@
-"""Pieces both runtimes share: stopping on Ctrl-C / SIGTERM, workers' seeds, progress lines
-(steps and minutes against the budget that decides), the final summary."""
+"""The job's progress lines: the learner's steps and minutes against the budget that decides,
+the buffer's and the workers' figures, a ticker pacing the lines, and the final summary line."""
 from __future__ import annotations
 
-import contextlib
-import signal
-import threading
 import time
-import zlib
-from pathlib import Path
-
-from nsf.jobconfig import JobConfig
-
-
-class Stop(threading.Event):
-    """An Event that also says why it was first set (`reason`, a phrase: "interrupted by Ctrl-C",
-    "every scene worker failed (...)")."""
-
-    def __init__(self) -> None:
-        super().__init__()
-        self.reason: str | None = None
-
-    def stop(self, reason: str) -> None:
-        if not self.is_set():
-            self.reason = reason
-        self.set()
-
-
-@contextlib.contextmanager
-def stop_on_signals():
-    """Yields a Stop set by SIGINT (Ctrl-C) or SIGTERM (instead of raising), so the job can
-    checkpoint and flush before it exits; the previous handlers come back afterwards. Outside the
-    main thread no handler can be installed and the Stop is only set by the caller."""
-    stop = Stop()
-    if threading.current_thread() is not threading.main_thread():
-        yield stop
-        return
-    previous = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
-
-    def handler(signum, frame):  # noqa: ARG001 - signal handler signature
-        stop.stop(f"interrupted by {'Ctrl-C' if signum == signal.SIGINT else signal.Signals(signum).name}")
-
-    for sig in previous:
-        signal.signal(sig, handler)
-    try:
-        yield stop
-    finally:
-        for sig, old in previous.items():
-            signal.signal(sig, old)
-
-
-def worker_seed(seed: int, worker_id: str, restarts: int) -> int:
-    """The seed of scene worker `worker_id` ("scene#index") started `restarts` times before, in a
-    job of workers.seed `seed`: distinct per scene, index and restart, the same in every process
-    (crc32 of the id, never Python's salted hash()); a non-negative int for numpy's default_rng."""
-    return (seed % 2**32) << 64 | zlib.crc32(worker_id.encode()) << 32 | restarts % 2**32
-
-
-def run_dir(config: JobConfig, workspace: str | Path) -> Path:
-    return (Path(workspace) / "runs" / config.name).resolve()
 
 
 def buffer_line(stats: dict) -> str:
@@ -96,11 +41,11 @@ def progress(figures: dict) -> str:
 
 def status_line(stats: dict) -> str:
     """One progress line from JobHub.job_stats()."""
-    lr = stats.get("learner") or {}
-    loss = lr.get("loss_mean")
-    learner = (progress(lr) + ";"
+    figures = stats.get("learner") or {}
+    loss = figures.get("loss_mean")
+    learner = (progress(figures) + ";"
                + (f" loss {loss:.4f}" if loss is not None else "")
-               + f" {lr.get('steps_per_s', 0.0):.2f} steps/s wait {lr.get('data_wait_fraction', 0.0):.0%}")
+               + f" {figures.get('steps_per_s', 0.0):.2f} steps/s wait {figures.get('data_wait_fraction', 0.0):.0%}")
     buffer = buffer_line(stats)
     w = stats.get("workers") or {}
     pending = f", {w['pending']} pending" if w.get("pending") else ""

@@ -8,7 +8,7 @@ from pathlib import Path
 from common.device import resolve_device
 from common.errors import UserError
 from nsf.errors import JobError
-from nsf.job.common import run_dir
+from nsf.job.driver import run_dir
 from nsf.job.scenes import check_scene, parse_entries
 from nsf.jobconfig import JobConfig
 

@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 
 from factory.errors import FactoryError
-from factory.images import downscale_image, write_image
+from factory.scenes.images import downscale_image, write_image
 
 VIDEO_SUFFIXES = (".mp4", ".mov", ".avi", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg")
 SHARPNESS_WIDTH = 480

@@ -7,14 +7,15 @@ counts what it rendered and rejected.
 from __future__ import annotations
 
 import time
-from collections import Counter
+from collections import Counter, deque
 from pathlib import Path
 
 import numpy as np
 
 from factory.errors import FactoryError
 from factory.scene import Scene
-from factory.triplets import TripletConfig, sample_triplet
+from factory.triplets.config import TripletConfig
+from factory.triplets.sampling import sample_row
 
 
 def open_renderer(scene_root: str | Path, kind: str, device: str = "cpu"):
@@ -23,7 +24,7 @@ def open_renderer(scene_root: str | Path, kind: str, device: str = "cpu"):
         from factory.nerf import load_nerf
         return load_nerf(scene_root, device)
     if kind == "exact":
-        from factory.synth import SynthRenderer
+        from factory.scenes.synth import SynthRenderer
         return SynthRenderer.from_scene(scene_root)
     raise FactoryError(f"renderer {kind!r}: unknown (use nerf or exact)")
 
@@ -33,7 +34,9 @@ class SceneWorker:
 
     renderer: "nerf", "exact", or an object with the Renderer protocol (render_views, version).
     seed: seeds pose and baseline sampling, so two workers with the same seed, scene and
-    renderer yield the same triplets."""
+    renderer yield the same triplets. With ``config.row_views`` > 3 one render yields several
+    triplets (a row, factory/triplets/rows.py): they are handed out one per next_triplet call,
+    in row order, before the next row is rendered."""
 
     def __init__(self, scene_root: str | Path, config: TripletConfig, device: str = "cpu",
                  seed: int = 0, renderer="nerf"):
@@ -44,6 +47,7 @@ class SceneWorker:
         self.rendered = 0
         self.rejected: Counter[str] = Counter()
         self.seconds = 0.0          # wall time in next_triplet, rejected attempts included
+        self.queue: deque[dict] = deque()   # accepted triplets of the last row not handed out yet
 
     @property
     def scene_name(self) -> str:
@@ -59,17 +63,18 @@ class SceneWorker:
         start = time.perf_counter()
         streak: Counter[str] = Counter()
         try:
-            for _ in range(self.config.max_attempts):
-                record, reason = sample_triplet(self.renderer, self.scene, self.rng, self.config)
-                if record is not None:
-                    self.rendered += 1
-                    return record
-                self.rejected[reason] += 1
-                streak[reason] += 1
+            while not self.queue and streak.total() < self.config.max_attempts:
+                records, reasons = sample_row(self.renderer, self.scene, self.rng, self.config)
+                self.queue.extend(records)
+                self.rejected.update(reasons)
+                streak.update(reasons)
+            if self.queue:
+                self.rendered += 1
+                return self.queue.popleft()
         finally:
             self.seconds += time.perf_counter() - start
         reasons = ", ".join(f"{k}: {v}" for k, v in sorted(streak.items()))
-        raise FactoryError(f"scene {self.scene.name!r}: {self.config.max_attempts} renders in a row failed the "
+        raise FactoryError(f"scene {self.scene.name!r}: {streak.total()} renders in a row failed the "
                            f"quality gate ({reasons}); check the NeRF fit (nsf scene fit) or lower "
                            f"min_ao_fraction / ao_threshold"
                            + (" / raise max_warp_ratio (0: no photometric check)" if "photometric" in streak else ""))
