@@ -20,8 +20,10 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -q -e '.[dev]'
 	@touch $(STAMP)
 
+# The whole suite, one test process per core; the Ray tests run one after another in one of them
+# and the tests of the shared fitted scene in one (tests/conftest.py: xdist groups).
 test: install
-	$(PY) -m pytest -q $(PYTEST_ARGS)
+	$(PY) -m pytest -q -n auto --dist loadgroup $(PYTEST_ARGS)
 
 # The edit loop: everything but the slow and the Ray tests, one test process per core (each
 # test runs torch on one thread: tests/conftest.py).

@@ -2,7 +2,7 @@
 
 One typing Protocol, implemented by `buffer.Coordinator` itself, by
 `buffer.service.CoordinatorClient` (the coordinator over a local socket) and by the job's Ray
-hub actor and its proxy (nsf/job/cluster/actors.py), each with explicit methods; tests/test_remote_api.py
+hub actor and its proxy (nsf/job/cluster/actors.py), each with explicit methods; tests/nsf/test_remote_api.py
 checks that every one of them has every method with the Protocol's parameters. Values in and
 out are plain (ints, floats, strings, lists, dicts), so they cross a socket as msgpack and Ray
 as plain objects. Slots are indices into the store; versions are the coordinator's (unique per
@@ -43,6 +43,6 @@ class CoordinatorAPI(Protocol):
         """[[slot, state, version, scene]] per slot."""
 
 
-# the Protocol's methods, what `buffer.service` serves (tests/test_remote_api.py checks they agree)
+# the Protocol's methods, what `buffer.service` serves (tests/nsf/test_remote_api.py checks they agree)
 METHODS = ("lease", "commit", "abort", "sample", "report_reads", "report_rejected", "is_current", "stats",
            "index_table")

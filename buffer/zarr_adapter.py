@@ -4,7 +4,7 @@ The buffer's slot I/O (`buffer.chunks`) moves whole encoded chunks past zarr's A
 which costs milliseconds per slot. What that needs from zarr beyond its public API (a store
 path per array, its chunk key encoding, synchronous store I/O, zarr's event loop, where a
 local store keeps a chunk's file) lives here and nowhere else, so a zarr release that moves
-any of it needs a change in this module only; tests/test_zarr_adapter.py exercises each
+any of it needs a change in this module only; tests/buffer/test_zarr_adapter.py exercises each
 function here against the installed zarr and names the one that broke. Everything else in
 the buffer uses zarr's public API (open_group, create_array, array indexing, attributes).
 

@@ -52,7 +52,7 @@ TINY_JOB = ["synth.width=64", "synth.height=48", "synth.views=6", "nerf.fit.step
             "workers.triplets.min_ao_fraction=0.0", "learner.crop=[48,64]", "learner.steps=4",
             "learner.checkpoint_every=2", "learner.image_every=0", "runtime.status_every=2"]
 LEGACY = "middlebury-legacy:../shared/data/stereo/middlebury-2001-2006/manifest.json"
-RAY = "needs a Ray cluster and a running job (HOST:PORT); tests/test_job_ray.py runs these paths"
+RAY = "needs a Ray cluster and a running job (HOST:PORT); tests/nsf/test_job_ray.py runs these paths"
 
 SUBSTITUTIONS: dict[str, Run | Skip] = {
     # models/README.md

@@ -1,14 +1,15 @@
 """The layering of the packages, read from the source (every import statement, those inside
 functions included, relative ones resolved): factory/, buffer/ and learner/ import none of each
 other nor nsf/, only common/ (which imports nothing of ours); only the CLI (nsf/cli.py, nsf/__main__.py, nsf/commands/) imports the CLI, in the
-packages and in benchmarks/; no two modules import each other, directly or through others."""
+packages and in benchmarks/; no two modules import each other, directly or through others; configs/ is data (YAML) and
+imports nothing; the stages are subpackages and the tests mirror the packages."""
 from __future__ import annotations
 
 import ast
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-PACKAGES = ("common", "factory", "buffer", "learner", "nsf")
+PACKAGES = ("common", "configs", "factory", "buffer", "learner", "nsf")
 LIBRARIES = ("factory", "buffer", "learner")
 CLI_MODULES = ("nsf.cli", "nsf.__main__")
 
@@ -85,6 +86,27 @@ def test_the_walker_sees_relative_function_level_and_importlib_imports(tmp_path)
     known, graph = _graph()
     assert len(known) > 50 and "factory.scenes.scene_import" in known
     assert "factory.scenes.scene_import" in {target for target, _ in graph["nsf.commands.scene_add"]}
+
+
+STAGES = ("factory.scenes", "factory.nerf", "factory.triplets", "nsf.job.cluster")
+
+
+def test_the_stages_are_subpackages_and_the_tests_mirror_the_packages():
+    known, _ = _graph()
+    assert all(stage in known and known[stage].name == "__init__.py" for stage in STAGES)
+    libraries = sorted(p.name for p in (ROOT / "tests").iterdir() if p.is_dir() and not p.name.startswith((".", "_")))
+    assert libraries == sorted(set(PACKAGES) - {"configs"})
+    for folder in libraries:      # each holds tests, named test_*.py as pytest collects them
+        assert sorted((ROOT / "tests" / folder).glob("test_*.py")), folder
+
+
+def test_configs_is_data_that_imports_nothing():
+    known, graph = _graph()
+    package = ROOT / "configs"
+    assert [p.name for p in package.glob("*.py")] == ["__init__.py"]
+    assert not graph["configs"]
+    body = ast.parse((package / "__init__.py").read_text()).body
+    assert len(body) == 1 and isinstance(body[0], ast.Expr)        # its docstring only
 
 
 def test_libraries_import_none_of_each_other_nor_nsf():

@@ -19,7 +19,7 @@ from nsf.cli import main
 from nsf.errors import JobError
 from nsf.job.run_lock import LOCK_NAME, RunLock
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 TINY = ROOT / "configs" / "job-tiny.yaml"
 
 

@@ -60,7 +60,7 @@ def test_few_images_warn_in_one_line_and_enough_do_not(tmp_path, capsys):
 
 
 def _nerf_benchmark():
-    script = Path(__file__).resolve().parent.parent / "benchmarks" / "nerf.py"
+    script = Path(__file__).resolve().parents[2] / "benchmarks" / "nerf.py"
     spec = importlib.util.spec_from_file_location("nerf_benchmark", script)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)

@@ -32,7 +32,7 @@ from factory.scenes.synth import make_scene
 from nsf.cli import build_parser, main
 from nsf.config import load, resolve_preset
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 SMALL = ["--set", "fit.batch_rays=64", "--set", "fit.samples_per_batch=4096", "--set", "occupancy.warmup_steps=4",
          "--set", "occupancy.update_every=4"]
 

@@ -1,6 +1,6 @@
 """Reaching a Ray cluster that is not there: every `--address` verb answers quickly with one line
 saying why (nothing listening, no token on this machine, not a Ray head). A token the cluster
-rejects needs a real cluster: tests/test_job_ray.py covers it."""
+rejects needs a real cluster: tests/nsf/test_job_ray.py covers it."""
 from __future__ import annotations
 
 import http.server
@@ -13,7 +13,7 @@ import pytest
 
 from nsf.cli import main
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 ANSWER_SECONDS = 30.0
 VERBS = {"run": ["run", str(ROOT / "configs" / "job-tiny.yaml")], "attach": ["attach", "synth:x"],
          "detach": ["detach", "x"], "stats": ["stats", "--json"]}

@@ -32,7 +32,7 @@ from nsf.cli import main
 
 pytestmark = [pytest.mark.ray, pytest.mark.slow]
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 TINY = ROOT / "configs" / "job-tiny.yaml"
 RAY = Path(sys.executable).with_name("ray")
 CAPACITY = 12

@@ -17,7 +17,7 @@ from nsf.cli import COMMANDS, main
 from nsf.config import ConfigError
 from nsf.errors import JobError
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 
 VERBS = [verb.split() for verb, _ in COMMANDS]
 

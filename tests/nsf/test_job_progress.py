@@ -14,7 +14,7 @@ from nsf.cli import main
 from nsf.job.progress import progress, summary_line
 from nsf.job.stopping import stop_on_signals
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 TINY = ROOT / "configs" / "job-tiny.yaml"
 SMALL = ["synth.width=64", "synth.height=48", "synth.views=6", "nerf.fit.steps=20", "nerf.render.samples=16",
          "nerf.render.background=black", "buffer.capacity=16", "buffer.height=48", "buffer.width=64",

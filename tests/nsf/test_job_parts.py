@@ -15,7 +15,7 @@ from buffer.check import token_record
 from common.record import CHECKSUM_ORDER
 from nsf.job.parts import open_learner_source
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 H, W = 16, 24
 # the local runtime, the Ray actors, `nsf train` and the benchmarks that train on a buffer
 CALLERS = ("nsf/job/local.py", "nsf/job/cluster/actors.py", "nsf/commands/train.py",

@@ -30,7 +30,7 @@ from nsf.config import load, resolve_preset
 from nsf.job.scenes import parse_entry, prepare_scene
 from nsf.jobconfig import load_job
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 TINY_JOB = ROOT / "configs" / "job-tiny.yaml"
 SMALL = ["fit.batch_rays=64", "fit.samples_per_batch=4096", "occupancy.warmup_steps=4", "occupancy.update_every=4",
          "fit.eval_every=0"]

@@ -18,7 +18,7 @@ from factory.scene import Scene
 from factory.scenes.synth import SynthRenderer, make_scene
 from factory.triplets.sampling import render_triplet
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 SCANNED = ("buffer", "factory", "learner", "nsf")
 H, W = 24, 32
 

@@ -12,7 +12,7 @@ from nsf.cli import main
 from nsf.job.local import run_local
 from nsf.jobconfig import load_job
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 TINY = ROOT / "configs" / "job-tiny.yaml"
 # One 64x48 procedural scene of 6 views, its NeRF fitted for 10 steps, 64x48 samples, a 16-slot
 # buffer, the tiny network checkpointed every step.

@@ -15,7 +15,7 @@ import pytest
 from conftest import shifted_pair
 from nsf.cli import main
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def _refused(argv: list[str], capsys) -> str:

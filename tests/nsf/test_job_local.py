@@ -30,7 +30,7 @@ from nsf.job.local import run_local
 from nsf.job.scenes import parse_entry
 from nsf.jobconfig import JobConfig, load_job
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 TINY = ROOT / "configs" / "job-tiny.yaml"
 # Two 64x48 procedural scenes of 6 views, NeRFs fitted for 40 steps, 64x48 samples, a 16-slot
 # buffer; no augmentation so that 20 steps show the loss falling.
