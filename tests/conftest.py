@@ -115,7 +115,9 @@ def pytest_collection_modifyitems(config, items):  # noqa: ARG001 - pytest hook 
     Under pytest-xdist with ``--dist loadgroup`` (`make test`), the tests of one group run in one
     worker process, one after another: the Ray tests (each starts and stops a local cluster of
     its own; two at once would contend for the session's ports and the machine's cores) and the
-    tests of fitted_room (a session fixture is per worker: one group fits it once)."""
+    tests of fitted_room (a session fixture is per worker: one group fits it once). The Ray group
+    goes first: it is the longest run of tests that only one worker can take, so started last it
+    would be the suite's tail."""
     for item in items:
         uses_room = "fitted_room" in getattr(item, "fixturenames", ())
         if uses_room and item.get_closest_marker("timeout") is None:
@@ -124,6 +126,7 @@ def pytest_collection_modifyitems(config, items):  # noqa: ARG001 - pytest hook 
             item.add_marker(pytest.mark.xdist_group("ray"))
         elif uses_room:
             item.add_marker(pytest.mark.xdist_group("fitted_room"))
+    items.sort(key=lambda item: item.get_closest_marker("ray") is None)     # stable: the rest keep their order
 
 
 @pytest.fixture(scope="session")

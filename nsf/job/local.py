@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 
 from buffer import RecordRejected, Writer
+from factory.errors import FactoryError
 from factory.triplets.worker import SceneWorker
 from learner.train import Learner
 from nsf.config import to_dict
@@ -30,23 +31,45 @@ from nsf.jobconfig import JobConfig
 class Producer:
     """Round-robin over in-process SceneWorkers, writing into the buffer. A rendered triplet
     that cannot be leased right now (rate limiter) is kept and written first next time; one
-    the writer rejects (bad values: counted per scene and reason) is dropped with one line."""
+    the writer rejects (bad values: counted per scene and reason) is dropped with one line.
+    A worker that gives up (FactoryError: its renders keep failing the quality gate) is marked
+    failed at the hub, as a Ray worker is, and left out with one line: its triplets already in
+    the buffer stay and the other scenes go on; when every worker has failed, its error ends
+    the job."""
 
     def __init__(self, hub: JobHub, workers: dict[str, SceneWorker]) -> None:
         self.hub = hub
         self.writer = Writer(hub.coordinator.store, hub.coordinator)
-        self.workers = workers
-        self.order = itertools.cycle(list(workers.items()))
+        self.workers = dict(workers)
+        self.order = itertools.cycle(list(workers))
         self.pending: dict | None = None
+
+    def _next_triplet(self) -> dict:
+        """The next rendered triplet of the round-robin, leaving out workers that give up."""
+        while True:
+            worker_id = next(self.order)
+            if worker_id not in self.workers:
+                continue
+            worker = self.workers[worker_id]
+            try:
+                record = worker.next_triplet()
+            except FactoryError as e:
+                self.hub.worker_failed(worker_id, str(e))
+                del self.workers[worker_id]
+                if not self.workers:
+                    raise
+                print(f"nsf run: worker {worker_id} stopped ({e}); the job goes on with "
+                      f"{len(self.workers)} worker(s)", file=sys.stderr, flush=True)
+                continue
+            self.hub.heartbeat(worker_id, worker.stats())
+            return record
 
     def produce(self, n: int = 1) -> int:
         """Render and write up to n triplets -> how many were written (fewer when inserts block)."""
         written = 0
         for _ in range(n):
             if self.pending is None:
-                worker_id, worker = next(self.order)
-                self.pending = worker.next_triplet()
-                self.hub.heartbeat(worker_id, worker.stats())
+                self.pending = self._next_triplet()
             try:
                 if self.writer.write(self.pending, timeout=0) is None:
                     return written
@@ -99,7 +122,7 @@ class LocalRuntime:
 
     def report(self, figures: dict, wait: bool = False) -> None:  # noqa: ARG002 - a plain call: always waits
         self.hub.report_learner(figures)
-        for worker_id, worker in self.workers.items():   # idle between renders in this process, not gone
+        for worker_id, worker in self.producer.workers.items():   # idle between renders here, not gone
             self.hub.heartbeat(worker_id, worker.stats())
 
     def job_stats(self) -> dict:
@@ -107,7 +130,7 @@ class LocalRuntime:
 
     def close(self) -> dict:
         try:
-            for worker_id in self.workers:
+            for worker_id in self.workers:      # a failed worker stays failed
                 self.hub.worker_exited(worker_id)
             return self.hub.job_stats()
         finally:

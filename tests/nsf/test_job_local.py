@@ -175,6 +175,36 @@ def test_renders_the_quality_gate_rejects_reach_the_buffer_stats(tmp_path, capsy
     assert shown["rejected"] == 3 and shown["rejected_reasons"] == {"photometric": 3}
 
 
+def test_a_scene_whose_renders_keep_failing_is_left_out_and_the_others_go_on(tmp_path, capsys):
+    from factory.errors import FactoryError
+    from factory.scenes.synth import make_scene
+    from factory.triplets.config import TripletConfig
+    from factory.triplets.worker import SceneWorker
+    from nsf.job.local import Producer
+    for name in ("good", "bad"):
+        make_scene(tmp_path / "scenes" / name, name, layout="forward", n_views=4, width=32, height=24)
+    config = TripletConfig(height=24, width=32, disparity_range=(1.0, 4.0), min_ao_fraction=0.0)
+    strict = TripletConfig(height=24, width=32, disparity_range=(1.0, 4.0), max_warp_ratio=1e-9, max_attempts=2)
+    hub = JobHub(BufferConfig(url=str(tmp_path / "buf"), capacity=8, height=24, width=32, min_fill=1), {"name": "t"})
+    try:
+        workers = {"bad#0": SceneWorker(tmp_path / "scenes" / "bad", strict, renderer="exact"),
+                   "good#0": SceneWorker(tmp_path / "scenes" / "good", config, renderer="exact")}
+        for worker_id in workers:
+            hub.register_worker(worker_id, worker_id.partition("#")[0], {"pid": 1})
+        producer = Producer(hub, workers)
+        assert producer.produce(3) == 3
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "worker bad#0 stopped" in err and "goes on with 1 worker(s)" in err
+        stats = hub.job_stats()
+        assert stats["workers"]["failed"] == 1 and stats["ready"] == 3
+        assert stats["scenes"]["good"]["count"] == 3 and stats["scenes"].get("bad", {}).get("count", 0) == 0
+        alone = Producer(hub, {"bad#0": SceneWorker(tmp_path / "scenes" / "bad", strict, renderer="exact")})
+        with pytest.raises(FactoryError, match="in a row failed"):     # no worker left: the job ends
+            alone.produce(1)
+    finally:
+        hub.close()
+
+
 def _read_metrics(run_dir: Path) -> list[dict]:
     with (run_dir / "metrics.csv").open(newline="") as f:
         return list(csv.DictReader(f))

@@ -78,6 +78,18 @@ def agents() -> list[str]:
             f"--runtime-env-agent-port={free_port()}"]
 
 
+def _connect(ray, address: str) -> bool:
+    """ray.init to the cluster at `address`; False while its head's raylet is not registered yet
+    (`ray status` answers once the GCS is up, which on a loaded machine can be seconds earlier:
+    ray.init then finds "no node info" for this machine)."""
+    try:
+        ray.init(address=address, namespace="nsf", log_to_driver=False)
+        return True
+    except (RuntimeError, ConnectionError):
+        ray.shutdown()
+        return False
+
+
 @pytest.fixture(scope="module")
 def cluster(tmp_path_factory):
     """Head (2 CPUs, resource head, dashboard on 127.0.0.1) + node 2 (1 CPU, resource node2)."""
@@ -100,7 +112,7 @@ def cluster(tmp_path_factory):
                                        '--resources={"node2": 10}', f"--metrics-export-port={metrics[1]}",
                                        *agents(), *common],
                                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
-        ray.init(address=address, namespace="nsf", log_to_driver=False)
+        wait_for(lambda: _connect(ray, address), 300, "the head's raylet (ray.init)")
         wait_for(lambda: len([n for n in ray.nodes() if n["Alive"]]) == 2, 300, "the second node")
         yield {"address": address, "dashboard": f"http://127.0.0.1:{dashboard}", "metrics": metrics}
     finally:
