@@ -20,15 +20,21 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -q -e '.[dev]'
 	@touch $(STAMP)
 
-# The whole suite, one test process per core; the Ray tests run one after another in one of them
-# and the tests of the shared fitted scene in one (tests/conftest.py: xdist groups).
+# The whole suite: the Ray tests one after another in a pytest process of their own (each starts
+# a local cluster; a cluster fixture cannot connect from inside a pytest-xdist worker), beside the
+# rest on one test process per core, the tests of the shared fitted scene in one of them
+# (tests/conftest.py). The Ray tests' output follows the rest's; the exit status is non-zero if
+# either failed.
 test: install
-	$(PY) -m pytest -q -n auto --dist loadgroup $(PYTEST_ARGS)
+	@$(PY) -m pytest -q -m ray $(PYTEST_ARGS) > .pytest-ray.log 2>&1 & ray=$$!; \
+	$(PY) -m pytest -q -n auto --dist loadgroup -m "not ray" $(PYTEST_ARGS); rest=$$?; \
+	wait $$ray; ray_status=$$?; echo "--- the Ray tests:"; cat .pytest-ray.log; rm -f .pytest-ray.log; \
+	test $$rest -eq 0 -a $$ray_status -eq 0
 
 # The edit loop: everything but the slow and the Ray tests, one test process per core (each
 # test runs torch on one thread: tests/conftest.py).
 test-fast: install
-	$(PY) -m pytest -q -n auto -m "not slow and not ray" $(PYTEST_ARGS)
+	$(PY) -m pytest -q -n auto --dist loadgroup -m "not slow and not ray" $(PYTEST_ARGS)
 
 demo: install
 	$(VENV)/bin/nsf demo $(DEMO_ARGS)

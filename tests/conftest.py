@@ -112,21 +112,15 @@ def pytest_collection_modifyitems(config, items):  # noqa: ARG001 - pytest hook 
     """Tests using the session's fitted_room get a timeout that covers fitting it, whichever of
     them runs first (pytest-timeout counts fixture setup in the test's time).
 
-    Under pytest-xdist with ``--dist loadgroup`` (`make test`), the tests of one group run in one
-    worker process, one after another: the Ray tests (each starts and stops a local cluster of
-    its own; two at once would contend for the session's ports and the machine's cores) and the
-    tests of fitted_room (a session fixture is per worker: one group fits it once). The Ray group
-    goes first: it is the longest run of tests that only one worker can take, so started last it
-    would be the suite's tail."""
+    Under pytest-xdist with ``--dist loadgroup`` (`make test`, `make test-fast`), the tests of
+    fitted_room run in one worker process, one after another: a session fixture is per worker,
+    so one group fits it once. (`make test` runs the Ray tests in a process of their own.)"""
     for item in items:
         uses_room = "fitted_room" in getattr(item, "fixturenames", ())
         if uses_room and item.get_closest_marker("timeout") is None:
             item.add_marker(pytest.mark.timeout(FITTED_ROOM_TIMEOUT))
-        if item.get_closest_marker("ray") is not None:
-            item.add_marker(pytest.mark.xdist_group("ray"))
-        elif uses_room:
+        if uses_room:
             item.add_marker(pytest.mark.xdist_group("fitted_room"))
-    items.sort(key=lambda item: item.get_closest_marker("ray") is None)     # stable: the rest keep their order
 
 
 @pytest.fixture(scope="session")

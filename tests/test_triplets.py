@@ -123,6 +123,7 @@ def test_the_warp_ratio_judges_each_pixel_by_the_side_view_that_sees_it():
     assert np.isnan(warp_ratio(dict(record, ao=np.zeros((H, W), np.float32))))   # no confident pixel
 
 
+@pytest.mark.slow
 def test_disparity_targeted_medians_cover_the_range(room):
     scene, renderer = room
     d_min, d_max = 1.0, 8.0

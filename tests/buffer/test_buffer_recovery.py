@@ -70,6 +70,7 @@ def test_sigkill_mid_write(tmp_path, clock):
     reopened.close()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("where", ["local", "memory"])
 def test_writers_and_reader_never_see_torn_samples(where, tmp_path):
     # local: 2 writer processes over the socket service (one SIGKILLed and restarted halfway);

@@ -267,6 +267,7 @@ def test_the_rebuilt_index_is_the_one_the_commits_built(tmp_path):
     rebuilt.close()
 
 
+@pytest.mark.slow
 def test_open_benchmark_reports_old_and_new_seconds_per_row_count():
     script = Path(__file__).resolve().parents[2] / "benchmarks" / "buffer_open.py"
     done = subprocess.run([sys.executable, str(script), "--quick"], capture_output=True, text=True, timeout=600)

@@ -107,6 +107,7 @@ def test_sfm_prints_its_stages_and_each_registered_image(tmp_path, monkeypatch, 
     assert registered[-1] == scene.sfm["registered"] == 8
 
 
+@pytest.mark.slow
 def test_a_fit_redirected_to_a_file_prints_plain_lines_with_psnr_against_its_seconds(tmp_path):
     ws = tmp_path / "ws"
     env = {**os.environ, "NSF_PROGRESS_SECONDS": "1"}

@@ -69,6 +69,7 @@ def fitted(root, tmp_path, name: str, depth: float) -> tuple:
     return scene_root, report
 
 
+@pytest.mark.slow
 def test_a_fit_with_the_depth_loss_ends_its_rays_nearer_the_points(room, tmp_path):
     """The same short fit with and without fit.depth: with it, the loss on the depth rays is
     lower, and fit.json records how many points and rays it used."""

@@ -56,6 +56,7 @@ def fitted(room, tmp_path, exposure: bool) -> dict:
     return json.loads((root / "fit.json").read_text())
 
 
+@pytest.mark.slow
 def test_a_fit_with_exposure_recovers_each_photos_gain_and_explains_them_better(room, tmp_path):
     root, train = room
     without, with_ = fitted(root, tmp_path, False), fitted(root, tmp_path, True)

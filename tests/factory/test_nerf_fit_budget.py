@@ -79,6 +79,7 @@ def test_heldout_psnr_is_exact_without_a_budget_and_a_random_sample_within_one(t
     assert cut["stopped"] == "interrupted" and cut["pixels_evaluated"] == 0 and cut["psnr"] is None
 
 
+@pytest.mark.slow
 def test_budget_covers_the_heldout_evaluation_and_fit_json_records_it(tmp_path, capsys):
     make_scene(tmp_path / "scenes" / "s", "s", layout="room", n_views=6, width=160, height=120, seed=2, texture_size=16)
     handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
@@ -119,6 +120,7 @@ def test_bad_steps_or_seconds_are_one_line_errors(tmp_path, capsys):
     assert not checkpoint_path(tmp_path / "scenes" / "s").exists()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_a_signal_mid_fit_keeps_a_usable_checkpoint(tmp_path, sig):
     make_scene(tmp_path / "scenes" / "s", "s", layout="room", n_views=4, width=48, height=32, seed=2, texture_size=16)

@@ -32,6 +32,7 @@ def test_the_shipped_model_exports_at_the_cards_size(tmp_path, capsys):
     assert float((torch.from_numpy(exported) - reference).abs().max()) <= TOLERANCE_PX
 
 
+@pytest.mark.slow
 def test_a_refused_export_leaves_no_file(tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(learner.export, "TOLERANCE_P99_PX", 0.0)   # nothing agrees bit for bit at 12 iters
     out = tmp_path / "ns-tiny.onnx"

@@ -113,6 +113,7 @@ def web_server():
     server.server_close()
 
 
+@pytest.mark.slow
 def test_a_listener_that_is_not_ray_is_said_quickly(web_server, env, tmp_path, capfd):
     env.setenv("RAY_AUTH_TOKEN", "x")
     code, seconds = nsf(["detach", "x", "--address", f"127.0.0.1:{web_server}"], tmp_path / "ws")

@@ -307,6 +307,7 @@ def test_a_time_budget_ends_the_job_and_its_lr_schedule_across_resumes(tmp_path)
     assert again["checkpoint"] == summary["checkpoint"]
 
 
+@pytest.mark.slow
 def test_a_capture_entry_is_added_and_fitted_once(tmp_path, capsys):
     """A NAME=PATH scene entry goes through the same import as `nsf scene add` (its summary
     line), its NeRF is fitted, and a second prepare touches neither."""

@@ -94,6 +94,7 @@ def test_nsf_train_takes_the_run_folder_lock(tmp_path, capsys):
     assert f"run folder {(ws / 'runs' / 'mine')} is in use by nsf run" in err[0] and f"pid {os.getpid()}" in err[0]
 
 
+@pytest.mark.slow
 def test_two_local_runs_of_one_job_the_second_is_refused(tmp_path):
     """The first `nsf run --local` holds the lock from before its scenes are made; the second,
     started meanwhile, exits non-zero with one line naming the first's pid; Ctrl-C of the first
