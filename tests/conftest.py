@@ -110,7 +110,7 @@ FITTED_ROOM_TIMEOUT = 2400   # seconds: the first test using fitted_room also pa
 
 def pytest_collection_modifyitems(config, items):  # noqa: ARG001 - pytest hook signature
     """Tests using the session's fitted_room get a timeout that covers fitting it, whichever of
-    them runs first (pytest-timeout counts fixture setup in the test's time).
+    them runs first (pytest-timeout counts fixture setup in the test's time), and are slow.
 
     Under pytest-xdist with ``--dist loadgroup`` (`make test`, `make test-fast`), the tests of
     fitted_room run in one worker process, one after another: a session fixture is per worker,
@@ -119,8 +119,9 @@ def pytest_collection_modifyitems(config, items):  # noqa: ARG001 - pytest hook 
         uses_room = "fitted_room" in getattr(item, "fixturenames", ())
         if uses_room and item.get_closest_marker("timeout") is None:
             item.add_marker(pytest.mark.timeout(FITTED_ROOM_TIMEOUT))
-        if uses_room:
+        if uses_room:               # its fit takes minutes: slow, whichever test pays for it
             item.add_marker(pytest.mark.xdist_group("fitted_room"))
+            item.add_marker(pytest.mark.slow)
 
 
 @pytest.fixture(scope="session")
