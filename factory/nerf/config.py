@@ -89,6 +89,10 @@ class FitConfig:
     # share of max_seconds kept after fitting for the grid refresh and the held-out PSNR, both sized
     # to fit it (fewer lattice points per cell, a random sample of the held-out pixels)
     finish_share: float = field(default=0.1, metadata={"range": "[0, 1)"})
+    # a fit whose time budget ends before this many steps (or `steps`, if fewer) is left unfinished
+    # (status "interrupted" during "budget", resume.pt kept), not done: a starved machine can spend
+    # the budget loading, and a model of a handful of steps renders noise
+    min_steps: int = field(default=20, metadata={"range": "[1, inf)"})
     batch_rays: int = field(default=2048, metadata={"range": "[1, inf)"})  # rays per step to start with
     # target of evaluated samples per step (adapts the ray count)
     samples_per_batch: int = field(default=131072, metadata={"range": "[1, inf)"})

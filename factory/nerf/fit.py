@@ -19,7 +19,8 @@ see are emptied (factory/nerf/visibility.py), before the refresh and the held-ou
 
 `fit.max_seconds`, when set, bounds the whole call (wall clock, from `started`): fitting stops
 when one more step (at the mean step time so far) would overrun the budget less its
-`finish_share`; the rest goes to the occupancy grid's refresh (as many lattice points per cell
+`finish_share` (ended so before `fit.min_steps`, the fit is left unfinished: interrupted during
+"budget", resumable; no grid refresh, no held-out PSNR); the rest goes to the occupancy grid's refresh (as many lattice points per cell
 as fit in half of the time left, cut short at that half) and the held-out PSNR
 (factory/nerf/heldout.py: a random sample of the held-out pixels when all do not fit).
 
@@ -339,6 +340,8 @@ class NerfFitter:
         interrupted = "fitting" if _is_set(stop) else None
         if self.steps == self.first and interrupted:
             return None
+        if interrupted is None and self.steps < min(config.fit.min_steps, config.fit.steps):
+            interrupted = "budget"                      # the budget ran out first: not a model to render from
         self._save_resume()
         growth = self.growth
         if growth and growth[-1]["resolution"] != config.encoder.resolution:     # ended before its last growth

@@ -57,7 +57,8 @@ class FitReport:
     status: str
     """"evaluating" (fitted, held-out PSNR under way) | "done" | "interrupted" """
     interrupted_during: str | None
-    """None | "fitting" | "grid refresh" | "held-out evaluation": where a stop came"""
+    """None | "fitting" | "grid refresh" | "held-out evaluation": where a stop came; "budget": the
+    time budget ended the fit before fit.min_steps"""
     preset: str
     """the NeRF preset fitted (config.preset)"""
     steps: int

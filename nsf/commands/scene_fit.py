@@ -94,6 +94,11 @@ def run(args) -> int:
     if report is None:
         print("nsf scene fit: interrupted before its first step; nothing new written", file=sys.stderr)
         return 130
+    if report.interrupted_during == "budget":
+        print(f"nsf scene fit: the time budget ended the fit at step {report.steps}, before fit.min_steps "
+              f"{report.config['fit']['min_steps']}; kept them (not used to render); "
+              f"continue with `nsf scene fit {args.name} --resume --seconds S`", file=sys.stderr)
+        return 1
     if report.status == "interrupted":
         print(f"nsf scene fit: interrupted during {report.interrupted_during} after {report.steps} of "
               f"{report.target_steps} steps; kept them in {model_paths(root, 'candidate')[0]} (the finished model "

@@ -104,6 +104,7 @@ def ready_nerf(name: str, root: Path, config: JobConfig, device: str = "auto") -
     """Use the scene's finished NeRF when it is of the job's preset, else resume or fit one (the
     module's rules); prints the one line naming the NeRF it uses. KeyboardInterrupt (its message
     the one line saying where the steps done are) when a signal stops the fit."""
+    from factory.errors import FactoryError
     from factory.nerf import fit_scene, resume_fit
     from factory.nerf.lifecycle import finished, interrupted, model_paths
     from nsf.job.stopping import stop_on_signals
@@ -126,6 +127,10 @@ def ready_nerf(name: str, root: Path, config: JobConfig, device: str = "auto") -
         # a finished model of another preset gives way: the job says which preset it renders
         kwargs = {"progress": True, "device": resolve_device(device), "stop": stop, "force": done is not None}
         report = resume_fit(root, fit.max_seconds, **kwargs) if resume else fit_scene(root, config.nerf, **kwargs)
+    if report is not None and report.interrupted_during == "budget":
+        raise FactoryError(f"scene {name!r}: nerf.fit.max_seconds {fit.max_seconds:g} s ended its NeRF fit at "
+                           f"step {report.steps} (at least {fit.min_steps} needed; the machine may be busy); kept "
+                           f"them: `nsf run` again or `nsf scene fit {name} --resume --seconds S` continues the fit")
     if report is None or report.status == "interrupted":
         kept = ("nothing new written" if report is None else
                 f"kept its {report.steps} of {report.target_steps} steps in {model_paths(root, 'candidate')[0]}")

@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 import torch
 
+from factory.errors import FactoryError
 from factory.nerf import NerfConfig
 from factory.nerf.heldout import PROBE_RAYS, describe, heldout_psnr, psnr
 from factory.nerf.config import OccupancyConfig
@@ -89,7 +90,8 @@ def test_budget_covers_the_heldout_evaluation_and_fit_json_records_it(tmp_path, 
     # 1024 samples per rendered ray: all held-out pixels take far longer than the finishing share
     assert main(["--workspace", str(tmp_path), "scene", "fit", "s", "--preset", "tiny", "--steps", "100000",
                  "--seconds", "8", *SMALL, "--set", "fit.finish_share=0.5", "--set", "fit.heldout_every=2",
-                 "--set", "render.render_samples=1024", "--set", "fit.exposure=true", "--device", "cpu"]) == 0
+                 "--set", "render.render_samples=1024", "--set", "fit.exposure=true", "--set", "fit.min_steps=1",
+                 "--device", "cpu"]) == 0
     assert {sig: signal.getsignal(sig) for sig in handlers} == handlers    # the command's handlers are gone
     out = capsys.readouterr().out
     report = json.loads((tmp_path / "scenes" / "s" / "fit.json").read_text())
@@ -109,6 +111,31 @@ def test_budget_covers_the_heldout_evaluation_and_fit_json_records_it(tmp_path, 
     assert f"{report['steps']} steps" in out and "budget 8 s" in out
     ckpt = torch.load(checkpoint_path(tmp_path / "scenes" / "s"), weights_only=True)
     assert ckpt["steps"] == report["steps"]
+
+
+def test_a_budget_spent_before_min_steps_leaves_the_fit_unfinished_and_resumable(tmp_path, capsys):
+    root = tmp_path / "scenes" / "s"
+    make_scene(root, "s", layout="room", n_views=6, width=48, height=32, seed=2, texture_size=16)
+    # a budget the loading alone spends: the loop still takes its one step, then the budget ends it
+    assert main(["--workspace", str(tmp_path), "scene", "fit", "s", "--preset", "tiny", "--steps", "30",
+                 "--seconds", "0.001", *SMALL, "--device", "cpu"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()[-1]                 # after the progress bar's line
+    assert "ended the fit at step 1, before fit.min_steps 20" in err and "--resume" in err, err
+    report = json.loads((root / "nerf" / "candidate.json").read_text())
+    assert report["status"] == "interrupted" and report["interrupted_during"] == "budget"
+    assert report["steps"] == 1 and report["heldout_psnr"] is None
+    assert not (root / "fit.json").exists() and not checkpoint_path(root).exists()   # nothing to render from
+    # the job refuses it in one line and keeps it; a resume without a budget finishes it
+    from nsf.job.scenes import ready_nerf
+    from nsf.jobconfig import load_job
+    job = load_job(resolve_preset("tiny", "job"), tmp_path, ["nerf.fit.max_seconds=0.001"])
+    assert job.nerf.preset == "tiny"
+    with pytest.raises(FactoryError, match=r"max_seconds 0.001 s ended its NeRF fit at step 2 \(at least 20"):
+        ready_nerf("s", root, job, "cpu")                        # it resumed the fit: one more step
+    assert "resuming it" in capsys.readouterr().out
+    assert main(["--workspace", str(tmp_path), "scene", "fit", "s", "--resume", "--device", "cpu"]) == 0
+    done = json.loads((root / "fit.json").read_text())
+    assert done["status"] == "done" and done["steps"] == 30 and done["resumed_at"][-1] >= 1
 
 
 def test_bad_steps_or_seconds_are_one_line_errors(tmp_path, capsys):
