@@ -86,18 +86,21 @@ def learner_config(job: Path, overrides: tuple[str, ...], steps: int | None) -> 
     return replace(config, steps=steps, checkpoint_every=steps, log_every=10, image_every=0)
 
 
-def subset_buffer(source: str, n: int, url: str) -> str:
-    """A new store at `url` holding n of `source`'s triplets, taken one scene after another in turn
-    (slot order within a scene), so each scene keeps its share -> url."""
-    store = Store.open(source, read_only=True)
-    by_scene: dict[str, list[int]] = {}
-    for slot, meta in enumerate(store.read_meta_rows()):
-        if isinstance(meta, dict):
-            by_scene.setdefault(meta["scene"], []).append(slot)
-    queues = list(by_scene.values())
-    chosen = [q[i] for i in range(max(map(len, queues))) for q in queues if i < len(q)][:n]
-    target = Store.create(url, len(chosen), store.height, store.width)
-    for new_slot, slot in enumerate(chosen):
+def subset_buffer(parts: list[tuple[str, int]], url: str) -> str:
+    """A new store at `url` holding, for each (source, n) of `parts`, n of the source's triplets
+    taken one scene after another in turn (slot order within a scene), so each scene keeps its
+    share -> url. The sources have one size (height, width)."""
+    chosen = []
+    for source, n in parts:
+        store = Store.open(source, read_only=True)
+        by_scene: dict[str, list[int]] = {}
+        for slot, meta in enumerate(store.read_meta_rows()):
+            if isinstance(meta, dict):
+                by_scene.setdefault(meta["scene"], []).append(slot)
+        queues = list(by_scene.values())
+        chosen += [(store, q[i]) for i in range(max(map(len, queues))) for q in queues if i < len(q)][:n]
+    target = Store.create(url, len(chosen), chosen[0][0].height, chosen[0][0].width)
+    for new_slot, (store, slot) in enumerate(chosen):
         arrays, meta = store.read_slot(slot)
         target.write_slot(new_slot, arrays, dict(meta, slot=new_slot))  # same arrays: its checksums hold
     return url
@@ -108,7 +111,7 @@ def run_one(run: Run, args, url: str, work: Path, datasets: dict, subset_steps: 
     steps = subset_steps if run.subset is not None else args.steps
     config = learner_config(args.job, run.overrides, steps)
     if run.subset is not None:
-        url = subset_buffer(url, run.subset, str(work / f"subset-{run.subset}"))
+        url = subset_buffer([(url, run.subset)], str(work / f"subset-{run.subset}"))
     cpu = time.process_time()
     learner, _ = train_on_buffer(config, url, work / f"run-{len(list(work.glob('run-*')))}",
                                  budget_seconds=None if steps else args.seconds)

@@ -1,19 +1,23 @@
-# The streaming job on the six real captures of ../shared/data/scenes (the paths below are
+# The streaming job on the ten real captures of ../shared/data/scenes (the paths below are
 # relative to this file's folder, as `nsf run` reads them from any folder): fern (LLFF,
-# forward-facing), fox (video frames with transforms.json) and four Strecha scenes with their
-# ground-truth cameras. Each is added (`nsf scene add`: the capture kind is read off its poses)
-# and fitted (cpu preset; the space model follows the kind) on first use, then rendered into
-# one buffer for the tiny RAFT-Stereo with the full NS loss. `nsf run configs/job-real.yaml --local` in one process;
-# without --local on Ray (one scene worker per capture). Sizes in pixels; crop is (height, width).
+# forward-facing), fox (video frames with transforms.json), four Strecha scenes with their
+# ground-truth cameras, and four object captures (gold-cape, ultraman, stitch, snow-miku; their
+# licences: ../shared/data/scenes/README.md). Each is added (`nsf scene add`: the capture kind is
+# read off its poses) and fitted (cpu preset; the space model follows the kind) on first use, then
+# rendered into one buffer for the tiny RAFT-Stereo with the full NS loss. `nsf run
+# configs/job-real.yaml --local` in one process; without --local on Ray (one scene worker per
+# capture). Sizes in pixels; crop is (height, width).
 name: real
 scenes: ["fern=../../shared/data/scenes/fern", "fox=../../shared/data/scenes/fox",
          "fountain-P11=../../shared/data/scenes/fountain-P11", "entry-P10=../../shared/data/scenes/entry-P10",
-         "castle-P19=../../shared/data/scenes/castle-P19", "castle-P30=../../shared/data/scenes/castle-P30"]
+         "castle-P19=../../shared/data/scenes/castle-P19", "castle-P30=../../shared/data/scenes/castle-P30",
+         "gold-cape=../../shared/data/scenes/gold-cape", "ultraman=../../shared/data/scenes/ultraman",
+         "stitch=../../shared/data/scenes/stitch", "snow-miku=../../shared/data/scenes/snow-miku"]
 nerf:                  # as benchmarks/nerf.py --real fits them: the cpu preset for 5 minutes each
   preset: cpu
   fit: {steps: 100000, max_seconds: 300.0}
 buffer:
-  capacity: 240
+  capacity: 480        # 48 triplets per capture
   height: 112
   width: 224
   min_fill: 12

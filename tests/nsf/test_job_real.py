@@ -1,4 +1,4 @@
-"""configs/job-real.yaml: the streaming job on the six real captures of ../shared/data/scenes.
+"""configs/job-real.yaml: the streaming job on the ten real captures of ../shared/data/scenes.
 The slow test runs it small (two captures, tiny NeRFs) in local mode; test_job_ray.py runs the
 same on Ray."""
 from __future__ import annotations
@@ -12,7 +12,8 @@ from nsf.cli import main
 from nsf.job.scenes import check_scene, parse_entry
 from nsf.jobconfig import load_job
 
-CAPTURES = ["fern", "fox", "fountain-P11", "entry-P10", "castle-P19", "castle-P30"]
+CAPTURES = ["fern", "fox", "fountain-P11", "entry-P10", "castle-P19", "castle-P30", "gold-cape", "ultraman",
+            "stitch", "snow-miku"]
 
 
 def test_the_real_job_lists_every_real_capture_and_each_is_there(tmp_path, monkeypatch):
