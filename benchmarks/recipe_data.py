@@ -108,10 +108,11 @@ def mixed(sources: dict[str, str], url: str) -> dict[str, int]:
     return counts
 
 
-def evaluate(run_dir: Path, dataset: str, out: Path) -> dict:
-    """`nsf eval` at its defaults of the run's checkpoint on `dataset` -> {"bad2", "epe", "command"}."""
+def evaluate(run_dir: Path, dataset: str, out: Path, limit: int = 0) -> dict:
+    """`nsf eval` at its defaults of the run's checkpoint on `dataset` (its first `limit` pairs;
+    0: all) -> {"bad2", "epe", "command"}."""
     command = [sys.executable, "-m", "nsf", "eval", "--model", str(run_dir), "--dataset", DATASETS[dataset],
-               "--threads", "1", "--json", str(out)]
+               "--threads", "1", "--json", str(out)] + (["--limit", str(limit)] if limit else [])
     if not out.is_file():
         subprocess.run(command, check=True, stdout=subprocess.DEVNULL, cwd=ROOT)
     figures = json.loads(out.read_text())["all"]
@@ -135,7 +136,7 @@ def run_one(name: str, url: str, seed: int, args) -> dict:
                   "cpu_seconds": round(time.process_time() - cpu, 1)}
         done.write_text(json.dumps({k: entry[k] for k in ("steps", "trained_seconds", "cpu_seconds")}))
     for dataset in DATASETS:
-        entry[dataset] = evaluate(run_dir, dataset, run_dir / f"eval-{dataset}.json")
+        entry[dataset] = evaluate(run_dir, dataset, run_dir / f"eval-{dataset}.json", args.eval_limit)
     return entry | {"load": [round(v, 2) for v in os.getloadavg()]}
 
 
@@ -166,6 +167,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         help="job YAML whose learner section every run trains")
     parser.add_argument("--steps", type=int, default=1500)
     parser.add_argument("--seeds", type=lambda s: [int(v) for v in s.split(",")], default=[0, 1])
+    parser.add_argument("--eval-limit", type=int, default=0, help="score only each dataset's first N pairs (0: all)")
     args = parser.parse_args(argv)
     args.fills, args.mixes = {}, {}
     for value in args.data:
