@@ -3,7 +3,8 @@
 The NeRF, triplet and learner sections may name a preset (``preset: tiny`` loads
 ``configs/nerf-tiny.yaml`` / ``configs/triplets-<name>.yaml`` / ``configs/train-<name>.yaml``);
 the section's other keys override it. ``--set section.key=value`` overrides are applied to the
-job file first. The buffer's url defaults to ``WORKSPACE/buffers/<name>`` and the triplet sample
+job file first. The buffer's url defaults to ``WORKSPACE/buffers/<name>`` (``STORAGE/buffers/<name>``
+with runtime.storage) and the triplet sample
 size always equals the buffer's (``height`` x ``width`` pixels).
 
 Scene entries (strings):
@@ -75,7 +76,15 @@ class RuntimeConfig:
     max_seconds: the training budget: stop (checkpointed) after this many wall seconds of learner
     steps (waits for data included; the wait for min_fill before the first step not), summed over
     the run and the runs it resumes; the learner's one-cycle lr spans it (None: the lr spans
-    learner.steps). status_every: seconds between progress lines."""
+    learner.steps). status_every: seconds between progress lines.
+    storage: an fsspec URL (``s3://bucket/nsf``) where a cluster whose nodes share no disk keeps
+    what they share, opened with buffer.storage_options: the buffer (STORAGE/buffers/NAME unless
+    buffer.url is given), the run folder (STORAGE/runs/NAME, mirrored by the learner's machine:
+    nsf/job/run_folder.py) and each scene the workers render (STORAGE/scenes/NAME/DIGEST, stored
+    once by the driver or `nsf attach`: nsf/job/shared_scenes.py); None: the workspace, a disk
+    every node sees. ship_code: start the Ray actors with this checkout's packages as their
+    runtime_env py_modules, so a node needs only Python, Ray and the dependencies (of the
+    versions nsf/job/node_check.py compares), not our code."""
     mode: Literal["local", "ray"] = "ray"
     address: str | None = None
     namespace: str = "nsf"
@@ -88,6 +97,8 @@ class RuntimeConfig:
     dashboard_host: str = "127.0.0.1"
     max_seconds: float | None = field(default=None, metadata={"range": "(0, inf)"})
     status_every: float = field(default=10.0, metadata={"range": "(0, inf)"})
+    storage: str | None = None
+    ship_code: bool = False
 
 
 @dataclass
@@ -172,7 +183,9 @@ def load_job(path: str | Path, workspace: str | Path, overrides: list[str] | Non
     own = workers.get("triplets") if isinstance(workers.get("triplets"), dict) else {}
     triplets = _with_preset(workers.get("triplets"), "triplets", False, source, "workers.triplets")
     buffer = dict(raw.get("buffer") or {})
-    buffer.setdefault("url", str(Path(workspace) / "buffers" / str(name)))
+    runtime = raw.get("runtime") if isinstance(raw.get("runtime"), dict) else {}
+    home = str(runtime["storage"]).rstrip("/") if runtime.get("storage") else str(Path(workspace))
+    buffer.setdefault("url", f"{home}/buffers/{name}")
     for key in ("height", "width"):  # the sample size is the buffer's, whatever a preset says
         if key not in own:
             triplets[key] = buffer.get(key, getattr(BufferConfig, key))

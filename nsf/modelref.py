@@ -7,10 +7,11 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from common.remote import is_url
 from learner.errors import LearnerError
 
 MODEL_HELP = ("checkpoint: a .pt file, a shipped model's name (ns-tiny), a run folder (its newest intact "
-              "checkpoint) or a run name under WORKSPACE/runs/")
+              "checkpoint), a run name under WORKSPACE/runs/, or a run's URL (s3://.../runs/NAME)")
 SHIPPED = Path(__file__).resolve().parents[1] / "models"      # the shipped models, weights only
 SHIPPED_MODEL = "ns-tiny"       # the one the demo's report compares with (a row when the file is there)
 SHIPPED_LABEL = f"{SHIPPED_MODEL} (shipped)"
@@ -27,14 +28,27 @@ def model_arg(path: Path) -> str:
     return path.stem if path.parent == SHIPPED else path.name
 
 
-def resolve_model(value: str | Path, workspace: str | Path) -> Path:
-    """The checkpoint `value` names, tried in this order: the file itself; the shipped model of
+def resolve_model(value: str | Path, workspace: str | Path, storage_options: dict | None = None) -> Path:
+    """The checkpoint `value` names, tried in this order: an fsspec URL (``s3://.../runs/NAME``:
+    the run's newest checkpoint that loads, or a .pt object, fetched into a local cache;
+    `storage_options` open its filesystem); the file itself; the shipped model of
     that name (SHIPPED/VALUE.pt); the newest intact
     checkpoint of the run folder `value` (its checkpoints/, or `value` itself when it holds the
     step files); the same for the run WORKSPACE/runs/VALUE when `value` is a plain name. Newer
     damaged checkpoints are skipped with a one-line warning on stderr (and left in place).
     LearnerError listing what was tried when nothing matches."""
     from learner.checkpoint_folder import CHECKPOINT_GLOB, checkpoint_files, newest_intact_checkpoint
+    if is_url(value):
+        from nsf.job.run_folder import fetch_checkpoint
+        try:
+            found = fetch_checkpoint(str(value), storage_options)
+        except (OSError, ValueError) as e:
+            raise LearnerError(f"--model {value}: cannot read it ({type(e).__name__}: {e}); check the URL and "
+                               f"--storage-option endpoint_url/key/secret (or the AWS_* variables)") from None
+        if found is None:
+            raise LearnerError(f"--model {value}: no checkpoint there loads; pass a run folder URL "
+                               f"(.../runs/NAME) or a .pt object")
+        return found
     value = Path(value)
     if value.is_file():
         return value

@@ -136,3 +136,29 @@ def fitted_room(tmp_path_factory):
     root = tmp_path_factory.mktemp("nerf") / "scenes" / "room"
     scene = make_scene(root, "room", layout="room", n_views=24, width=64, height=48, seed=1, texture_size=64)
     return scene, fit_scene(root, load(NerfConfig, resolve_preset("tiny", "nerf"), ["fit.steps=1800"]), progress=False)
+
+
+@pytest.fixture
+def s3(monkeypatch, request) -> tuple[str, dict]:
+    """(s3://BUCKET of a new empty bucket, storage options) on a local S3 server, stopped at the
+    end (the server's buckets live in this process: each test makes its own)."""
+    import logging
+    import uuid
+
+    import s3fs
+    from moto.server import ThreadedMotoServer
+    for name in ("AWS_ACCESS_KEY_ID", "AWS_SECRET_ACCESS_KEY", "AWS_SESSION_TOKEN", "AWS_PROFILE"):
+        monkeypatch.delenv(name, raising=False)
+    monkeypatch.setenv("AWS_ENDPOINT_URL", "http://127.0.0.1:9")  # closed: only explicit options reach the server
+    monkeypatch.setenv("AWS_EC2_METADATA_DISABLED", "true")  # never ask a metadata service for credentials
+    monkeypatch.setenv("AWS_CONFIG_FILE", str(request.path.parent / "no-aws-config"))
+    monkeypatch.setenv("AWS_SHARED_CREDENTIALS_FILE", str(request.path.parent / "no-aws-credentials"))
+    logging.getLogger("werkzeug").setLevel(logging.ERROR)  # the server's request log
+    server = ThreadedMotoServer(ip_address="127.0.0.1", port=0, verbose=False)
+    server.start()
+    request.addfinalizer(server.stop)
+    host, port = server.get_host_and_port()
+    options = {"endpoint_url": f"http://{host}:{port}", "key": "nsf", "secret": "nsf-secret"}
+    bucket = f"nsf-{uuid.uuid4().hex[:12]}"
+    s3fs.S3FileSystem(**options, skip_instance_cache=True).mkdir(bucket)
+    return f"s3://{bucket}", options

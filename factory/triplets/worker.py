@@ -29,6 +29,16 @@ def open_renderer(scene_root: str | Path, kind: str, device: str = "cpu"):
     raise FactoryError(f"renderer {kind!r}: unknown (use nerf or exact)")
 
 
+def renderer_files(kind: str) -> tuple[str, ...]:
+    """The files of a scene folder (relative paths) that a SceneWorker with renderer `kind`
+    reads: what a worker on a machine without the folder must be sent."""
+    if kind == "nerf":
+        return "scene.json", "fit.json", "nerf/model.pt"
+    if kind == "exact":
+        return "scene.json", "synth.json"
+    raise FactoryError(f"renderer {kind!r}: unknown (use nerf or exact)")
+
+
 class SceneWorker:
     """Yields triplet records (docs/interfaces.md) of one scene.
 

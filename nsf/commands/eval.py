@@ -6,6 +6,7 @@ from pathlib import Path
 
 from learner.errors import LearnerError
 from nsf.inference_options import AUTO, add_backend_argument, add_scale_argument
+from nsf import storage_options
 from nsf.modelref import MODEL_HELP, resolve_model
 from nsf.ranges import ITERS_MEANING, positive_number, whole_number
 
@@ -17,7 +18,8 @@ DEFAULT_THRESHOLDS = {"kitti2012": 3.0, "kitti2015": 3.0, "eth3d": 1.0}
 
 def add_arguments(parser) -> None:
     what = parser.add_mutually_exclusive_group()
-    what.add_argument("--model", type=Path, metavar="CKPT", help=MODEL_HELP)
+    what.add_argument("--model", metavar="CKPT", help=MODEL_HELP)
+    storage_options.add_argument(parser)
     what.add_argument("--method", choices=["sgbm", "zero"],
                       help="classical baseline instead of a network (zero = disparity 0)")
     what.add_argument("--compare", type=Path, nargs="+", metavar="JSON",
@@ -61,7 +63,7 @@ def run(args) -> int:
         raise LearnerError("nsf eval needs --model CKPT or --method sgbm|zero")
     from learner.datasets import open_dataset
 
-    model = resolve_model(args.model, args.workspace) if args.model is not None else None
+    model = resolve_model(args.model, args.workspace, storage_options.options(args)) if args.model is not None else None
     if args.limit is not None and args.limit < 1:
         raise LearnerError(f"--limit {args.limit}: give at least 1 pair")
     samples = open_dataset(args.dataset, res=args.res)[:args.limit]

@@ -2,6 +2,7 @@
 weights alone (``--format weights``: the small checkpoint `--model` reads, as models are shipped)."""
 from __future__ import annotations
 
+from nsf import storage_options
 from nsf.modelref import MODEL_HELP, resolve_model
 from nsf.ranges import ITERS_MEANING, whole_number
 from nsf.sizes import format_size, parse_size
@@ -14,6 +15,7 @@ WEIGHTS = "weights"
 def add_arguments(parser) -> None:
     from learner.export import FORMATS
     parser.add_argument("--model", required=True, metavar="CKPT", help=MODEL_HELP)
+    storage_options.add_argument(parser)
     parser.add_argument("--format", choices=(*FORMATS, WEIGHTS), required=True,
                         help="onnx, torchscript, or weights (the network alone as a .pt checkpoint that "
                              "--model reads; --size and --iters do not apply)")
@@ -30,7 +32,7 @@ def run(args) -> int:
     check_output(args.out, "--out")
     from learner.export import TOLERANCE_P99_PX, TOLERANCE_PX, export_model
     from learner.models import load_checkpoint, weights_only
-    checkpoint = resolve_model(args.model, args.workspace)
+    checkpoint = resolve_model(args.model, args.workspace, storage_options.options(args))
     if args.format == WEIGHTS:
         path = weights_only(checkpoint, args.out)
         print(f"export: {checkpoint} -> {path} (weights only, {path.stat().st_size / 1e6:.1f} MB)")

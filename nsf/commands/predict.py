@@ -6,6 +6,7 @@ from pathlib import Path
 
 from learner.errors import LearnerError
 from nsf.inference_options import AUTO, add_backend_argument, add_scale_argument
+from nsf import storage_options
 from nsf.modelref import MODEL_HELP, resolve_model
 from nsf.ranges import ITERS_MEANING, whole_number
 from nsf.sizes import format_size
@@ -16,7 +17,8 @@ SKIPPED_SHOWN = 5  # names listed in the warning about left images without a rig
 
 def add_arguments(parser) -> None:
     what = parser.add_mutually_exclusive_group(required=True)
-    what.add_argument("--model", type=Path, metavar="CKPT", help=MODEL_HELP)
+    what.add_argument("--model", metavar="CKPT", help=MODEL_HELP)
+    storage_options.add_argument(parser)
     what.add_argument("--method", choices=["sgbm"], help="classical SGBM (left-right check, holes filled)")
     parser.add_argument("left", type=Path, metavar="LEFT", help="left image, or a folder of left images")
     parser.add_argument("right", type=Path, metavar="RIGHT",
@@ -97,7 +99,7 @@ def run(args) -> int:
         raise LearnerError(f"--png16-scale {args.png16_scale:g}: give a positive value per pixel (256 KITTI, 64 paper)")
     folder_mode = args.left.is_dir()
     pairs = _pairs(args)
-    model = resolve_model(args.model, args.workspace) if args.model is not None else None
+    model = resolve_model(args.model, args.workspace, storage_options.options(args)) if args.model is not None else None
     predict, label = make_predictor(model, args.method, args.iters, args.device, args.backend)
     scale = auto_scale_for(args.method) if args.scale == AUTO else args.scale
     for left_path, right_path, stem in Progress(f"predict {label}", len(pairs), "pair",

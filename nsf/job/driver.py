@@ -22,8 +22,16 @@ from nsf.jobconfig import JobConfig
 
 
 def run_dir(config: JobConfig, workspace: str | Path) -> Path:
-    """The job's run folder: WORKSPACE/runs/NAME (checkpoints, metrics.csv, tb/), absolute."""
+    """The job's run folder on this machine: WORKSPACE/runs/NAME (checkpoints, metrics.csv, tb/;
+    with runtime.storage only its RunLock), absolute."""
     return (Path(workspace) / "runs" / config.name).resolve()
+
+
+def run_location(config: JobConfig, workspace: str | Path) -> str:
+    """Where the job's run lives: STORAGE/runs/NAME with runtime.storage (an object store the
+    learner's machine mirrors: nsf/job/run_folder.py), else run_dir's path."""
+    storage = config.runtime.storage
+    return f"{storage.rstrip('/')}/runs/{config.name}" if storage else str(run_dir(config, workspace))
 
 
 class Runtime(Protocol):
@@ -95,7 +103,7 @@ def drive(config: JobConfig, workspace: str | Path, runtime: Runtime, began: flo
         stats = runtime.close()
     return {"steps": figures["steps"], "target_steps": config.learner.steps, "checkpoint": figures["checkpoint"],
             "buffer": config.buffer.url, "ready": stats["ready"], "scenes": sorted(stats["scenes"]),
-            "stopped": stopped, "reason": reason, "run_dir": str(run_dir(config, workspace)),
+            "stopped": stopped, "reason": reason, "run_dir": run_location(config, workspace),
             "learner": stats["learner"], "workers": stats["workers"], "inserts": stats["inserts"],
             "seconds": time.monotonic() - began, "first_step_seconds": first_step}
 

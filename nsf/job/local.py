@@ -18,7 +18,8 @@ from factory.errors import FactoryError
 from factory.triplets.worker import SceneWorker
 from learner.train import Learner
 from nsf.config import to_dict
-from nsf.job.driver import drive, run_dir
+from nsf.job.driver import drive, run_dir, run_location
+from nsf.job.run_folder import RunFolder
 from nsf.job.hub import JobHub
 from nsf.job.learning import LearnerMeter, latest_checkpoint
 from nsf.job.parts import open_learner_source, open_worker
@@ -84,8 +85,9 @@ class LocalRuntime:
     """The driver's runtime in one process (nsf.job.driver.Runtime): SceneWorkers of the scenes
     `roots` ({name: root}) and the Learner in this process, the hub a plain JobHub."""
 
-    def __init__(self, config: JobConfig, roots: dict[str, Path], hub: JobHub, folder: Path, resume: bool) -> None:
-        self.config, self.roots, self.hub, self.folder, self.resume = config, roots, hub, folder, resume
+    def __init__(self, config: JobConfig, roots: dict[str, Path], hub: JobHub, location: str, resume: bool) -> None:
+        self.config, self.roots, self.hub, self.resume = config, roots, hub, resume
+        self.run = RunFolder(location, config.buffer.storage_options or None)
         self.workers: dict[str, SceneWorker] = {}
         self.learner = self.producer = self.source = None
         self.meter = LearnerMeter()
@@ -101,7 +103,7 @@ class LocalRuntime:
         coordinator = self.hub.coordinator
         self.source = open_learner_source(coordinator.store, coordinator, self.config.learner.batch_size,
                                           prefetch=0, starved=self.producer.produce)
-        self.learner = Learner(self.config.learner, self.source, self.folder, resume=self.resume,
+        self.learner = Learner(self.config.learner, self.source, self.run.open(self.resume), resume=self.resume,
                                budget_seconds=self.config.runtime.max_seconds)
         return self._figures()
 
@@ -112,13 +114,17 @@ class LocalRuntime:
     def train(self) -> dict:
         self.producer.produce(self.config.runtime.render_per_step)
         self.meter.add(self.learner.step())
+        self.run.sync_new(self.learner.latest_checkpoint())
         return self._figures()
 
     def _figures(self) -> dict:
-        return self.meter.figures(self.learner, latest_checkpoint(self.learner), self.source, "training")
+        return self.meter.figures(self.learner, self.run.shown(latest_checkpoint(self.learner)), self.source,
+                                  "training")
 
     def checkpoint(self) -> str:
-        return str(self.learner.ensure_checkpoint())
+        path = str(self.learner.ensure_checkpoint())
+        self.run.sync()
+        return self.run.shown(path)
 
     def report(self, figures: dict, wait: bool = False) -> None:  # noqa: ARG002 - a plain call: always waits
         self.hub.report_learner(figures)
@@ -138,6 +144,7 @@ class LocalRuntime:
                 self.source.close()
             if self.learner is not None:
                 self.learner.close()
+                self.run.sync()
             self.hub.close()
 
 
@@ -155,4 +162,4 @@ def _run_local(config: JobConfig, workspace: str | Path, resume: bool) -> dict:
     roots = prepare_scenes(config, workspace)
     began = time.monotonic()
     hub = JobHub(config.buffer, to_dict(config))
-    return drive(config, workspace, LocalRuntime(config, roots, hub, run_dir(config, workspace), resume), began)
+    return drive(config, workspace, LocalRuntime(config, roots, hub, run_location(config, workspace), resume), began)

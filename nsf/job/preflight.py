@@ -8,7 +8,8 @@ from pathlib import Path
 from common.device import resolve_device
 from common.errors import UserError
 from nsf.errors import JobError
-from nsf.job.driver import run_dir
+from nsf.job.driver import run_location
+from nsf.job.run_folder import RunFolder
 from nsf.job.scenes import check_scene, parse_entries
 from nsf.jobconfig import JobConfig
 
@@ -20,7 +21,7 @@ def check_job(config: JobConfig, workspace: str | Path, resume: bool) -> None:
     folder that already holds checkpoints without `resume`."""
     from buffer import BufferError, Store
     from learner.errors import LearnerError
-    from learner.train import check_model, check_run_folder
+    from learner.train import check_model
     try:
         Store.check(config.buffer)
     except BufferError as e:
@@ -37,4 +38,4 @@ def check_job(config: JobConfig, workspace: str | Path, resume: bool) -> None:
             resolve_device(device, here)
         except UserError as e:
             raise JobError(f"{key}: {e}") from None
-    check_run_folder(run_dir(config, workspace), resume)
+    RunFolder(run_location(config, workspace), config.buffer.storage_options or None).check_new(resume)

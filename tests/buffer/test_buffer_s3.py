@@ -2,17 +2,15 @@
 127.0.0.1 with a free port) through s3fs, with explicit fsspec storage options.
 
 AWS_ENDPOINT_URL points at a closed local port and no credentials are in the environment,
-so any client that did not get the storage options fails here instead of finding a store."""
+so any client that did not get the storage options fails here instead of finding a store
+(conftest.s3)."""
 from __future__ import annotations
 
 import json
-import logging
-import uuid
 
 import numpy as np
 import pytest
 import s3fs
-from moto.server import ThreadedMotoServer
 
 from buffer import BufferConfig, Coordinator, Reader, Store, Writer
 from buffer.check import token_record
@@ -20,27 +18,6 @@ from buffer.errors import BufferError
 from nsf.cli import main
 
 H, W = 16, 24
-
-
-@pytest.fixture
-def s3(monkeypatch, request) -> tuple[str, dict]:
-    """(s3://BUCKET of a new empty bucket, storage options) on a local S3 server, stopped at the
-    end (the server's buckets live in this process: each test makes its own)."""
-    for name in ("AWS_ACCESS_KEY_ID", "AWS_SECRET_ACCESS_KEY", "AWS_SESSION_TOKEN", "AWS_PROFILE"):
-        monkeypatch.delenv(name, raising=False)
-    monkeypatch.setenv("AWS_ENDPOINT_URL", "http://127.0.0.1:9")  # closed: only explicit options reach the server
-    monkeypatch.setenv("AWS_EC2_METADATA_DISABLED", "true")  # never ask a metadata service for credentials
-    monkeypatch.setenv("AWS_CONFIG_FILE", str(request.path.parent / "no-aws-config"))
-    monkeypatch.setenv("AWS_SHARED_CREDENTIALS_FILE", str(request.path.parent / "no-aws-credentials"))
-    logging.getLogger("werkzeug").setLevel(logging.ERROR)  # the server's request log
-    server = ThreadedMotoServer(ip_address="127.0.0.1", port=0, verbose=False)
-    server.start()
-    request.addfinalizer(server.stop)
-    host, port = server.get_host_and_port()
-    options = {"endpoint_url": f"http://{host}:{port}", "key": "nsf", "secret": "nsf-secret"}
-    bucket = f"nsf-{uuid.uuid4().hex[:12]}"
-    s3fs.S3FileSystem(**options, skip_instance_cache=True).mkdir(bucket)
-    return f"s3://{bucket}", options
 
 
 def test_store_round_trip_and_reopen(s3):

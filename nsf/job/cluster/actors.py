@@ -28,10 +28,14 @@ from ray.exceptions import RayTaskError
 
 from buffer import BufferConfig, RecordRejected, Writer
 from common.errors import UserError
+from common.remote import is_url
 from nsf.config import from_dict
 from nsf.errors import JobError
 from nsf.job.hub import JobHub
 from nsf.job.learning import LearnerMeter, latest_checkpoint
+from nsf.job.node_check import check_node
+from nsf.job.run_folder import RunFolder
+from nsf.job.shared_scenes import fetch_scene
 from nsf.jobconfig import JobConfig
 from nsf.threads import actor_threads, apply_threads
 
@@ -41,6 +45,21 @@ METRICS_SECONDS = 2.0     # period of the hub's metrics export
 
 def worker_name(worker_id: str) -> str:
     return f"worker:{worker_id}"
+
+
+def code_env(config: JobConfig) -> dict:
+    """The runtime_env of the job's actors: with runtime.ship_code, this checkout's packages as
+    py_modules (Ray uploads each version once and unpacks it on every node that runs one), so a
+    node needs only Python, Ray and our dependencies; else none (the nodes have our code)."""
+    if not config.runtime.ship_code:
+        return {}
+    import buffer
+    import common
+    import configs
+    import factory
+    import learner
+    import nsf
+    return {"py_modules": [os.path.dirname(m.__file__) for m in (common, buffer, factory, learner, nsf, configs)]}
 
 
 def get(ref, timeout: float | None = None):
@@ -174,9 +193,9 @@ class WorkerActor:
     the hub tells it to stop. A restart (new process) registers again and carries on with a
     different random stream (nsf.job.parts.worker_seed of its restarts)."""
 
-    def __init__(self, worker_id: str, scene: str, scene_root: str, job: dict, index: int) -> None:
+    def __init__(self, worker_id: str, scene: str, scene_root: str, job: dict, index: int, versions: dict) -> None:
         ctx = ray.get_runtime_context()
-        self.worker_id, self.scene, self.root = worker_id, scene, scene_root
+        self.worker_id, self.scene, self.root, self.versions = worker_id, scene, scene_root, versions
         self.config = from_dict(JobConfig, job)
         self.hub = ray.get_actor(HUB_NAME, namespace=self.config.runtime.namespace)
         self.info = {"pid": os.getpid(), "node": ctx.get_node_id(), "ip": ray.util.get_node_ip_address(), "index": index}
@@ -197,8 +216,15 @@ class WorkerActor:
         hub = HubProxy(self.hub)
         try:
             w = self.config.workers
+            check_node(self.versions, self.info["ip"])
             apply_threads(actor_threads(w.num_cpus))   # this thread renders: the CPUs the actor reserved
-            worker = open_worker(self.root, w, self.worker_id, self.restarts)
+            root = self.root
+            if is_url(root):                           # a scene stored for workers without the workspace
+                began = time.monotonic()
+                root, got = fetch_scene(root, self.config.buffer.storage_options or None, w.renderer)
+                print(f"nsf worker {self.worker_id}: scene {self.scene!r} fetched from {self.root} "
+                      f"({got} bytes, {time.monotonic() - began:.1f} s) into {root}", file=sys.stderr, flush=True)
+            worker = open_worker(root, w, self.worker_id, self.restarts)
             writer = Writer(open_store(self.config.buffer), hub)
             keep = self._heartbeat(hub, worker.stats())
             while keep:
@@ -223,24 +249,26 @@ class WorkerActor:
 class LearnerActor:
     """The Learner on its own process (and GPU), reading the buffer through the hub."""
 
-    def __init__(self, job: dict, run_dir: str, resume: bool) -> None:
-        self.job, self.run_dir, self.resume = job, run_dir, resume
-        self.learner = self.source = None
+    def __init__(self, job: dict, location: str, resume: bool, versions: dict) -> None:
+        self.job, self.location, self.resume, self.versions = job, location, resume, versions
+        self.learner = self.source = self.run = None
         self.meter = LearnerMeter()
 
     def open(self) -> dict:
         from learner.train import Learner
         from nsf.job.parts import open_learner_source, open_store
         config = from_dict(JobConfig, self.job)
+        check_node(self.versions, ray.util.get_node_ip_address())
         apply_threads(actor_threads(config.runtime.learner_num_cpus))
+        self.run = RunFolder(self.location, config.buffer.storage_options or None)
         hub = HubProxy(ray.get_actor(HUB_NAME, namespace=config.runtime.namespace))
         self.source = open_learner_source(open_store(config.buffer), hub, config.learner.batch_size, prefetch=2)
-        self.learner = Learner(config.learner, self.source, self.run_dir, resume=self.resume,
+        self.learner = Learner(config.learner, self.source, self.run.open(self.resume), resume=self.resume,
                                budget_seconds=config.runtime.max_seconds)
         return self.figures("training")
 
     def figures(self, state: str) -> dict:
-        return self.meter.figures(self.learner, latest_checkpoint(self.learner), self.source, state)
+        return self.meter.figures(self.learner, self.run.shown(latest_checkpoint(self.learner)), self.source, state)
 
     def train(self, seconds: float) -> dict:
         """Steps for about `seconds` (at least one, none past the configured steps) -> figures."""
@@ -249,13 +277,17 @@ class LearnerActor:
             self.meter.add(self.learner.step())
             if time.monotonic() >= end:
                 break
+        self.run.sync_new(self.learner.latest_checkpoint())
         return self.figures("training")
 
     def checkpoint(self) -> str:
-        return str(self.learner.ensure_checkpoint())
+        path = str(self.learner.ensure_checkpoint())
+        self.run.sync()
+        return self.run.shown(path)
 
     def close(self) -> None:
         if self.source is not None:
             self.source.close()
         if self.learner is not None:
             self.learner.close()
+            self.run.sync()

@@ -10,6 +10,7 @@ from nsf.job.cluster.actors import find_hub, get
 from nsf.job.cluster.workers import STOP_SECONDS, job_stats, start_worker, stop_workers, wait_placed
 from nsf.job.connection import connect
 from nsf.job.scenes import parse_entry, prepare_scene
+from nsf.job.shared_scenes import scene_locations
 from nsf.jobconfig import JobConfig
 
 
@@ -23,7 +24,7 @@ def attach_scene(entry: str, workspace: str | Path, address: str | None, namespa
     job = get(hub.job_config.remote())
     config = from_dict(JobConfig, job)
     scene = parse_entry(entry)
-    root = prepare_scene(scene, workspace, config)
+    root = scene_locations(config, {scene.name: prepare_scene(scene, workspace, config)})[scene.name]
     table = get(hub.worker_table.remote())
     # fresh indices: reusing a detached worker's id would count as its restart
     first = 1 + max((int(i.rsplit("#", 1)[1]) for i, w in table.items() if w["scene"] == scene.name), default=-1)

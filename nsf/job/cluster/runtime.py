@@ -11,16 +11,18 @@ from pathlib import Path
 import ray
 from ray.exceptions import RayActorError
 
-from nsf.config import from_dict, to_dict
+from nsf.config import to_dict
 from nsf.errors import JobError
-from nsf.job.cluster.actors import HUB_NAME, HubActor, LearnerActor, get, worker_name
+from nsf.job.cluster.actors import HUB_NAME, HubActor, LearnerActor, code_env, get, worker_name
 from nsf.job.cluster.workers import job_stats, kill_actor, shortfall, start_worker, stop_workers, worker_demand
 from nsf.job.connection import connect
-from nsf.job.driver import drive, run_dir
+from nsf.job.driver import drive, run_dir, run_location
 from nsf.job.preflight import check_job
 from nsf.job.progress import Ticker, status_line
 from nsf.job.run_lock import RunLock
+from nsf.job.node_check import versions
 from nsf.job.scenes import prepare_scenes
+from nsf.job.shared_scenes import scene_locations
 from nsf.jobconfig import JobConfig
 
 CHUNK_SECONDS = 1.0       # learner training time per driver round trip
@@ -50,9 +52,9 @@ class RayRuntime:
     Ray resources), replaced from the newest checkpoint when its process dies (at most
     runtime.learner_max_restarts times; the figures count them as "restarts")."""
 
-    def __init__(self, config: JobConfig, roots: dict[str, Path], hub, folder: Path, resume: bool,
+    def __init__(self, config: JobConfig, roots: dict[str, str], hub, location: str, resume: bool,
                  gpus: float, demand: dict) -> None:
-        self.config, self.roots, self.hub, self.folder, self.resume = config, roots, hub, folder, resume
+        self.config, self.roots, self.hub, self.location, self.resume = config, roots, hub, location, resume
         self.gpus, self.demand = gpus, demand
         self.job = to_dict(config)
         self.learner = None
@@ -88,7 +90,7 @@ class RayRuntime:
         while True:
             try:
                 if self.learner is None:
-                    self.learner, figures = _start_learner(self.job, self.folder, self.resume or self.restarts > 0,
+                    self.learner, figures = _start_learner(self.config, self.location, self.resume or self.restarts > 0,
                                                            self.gpus, self.demand)
                 else:
                     figures = get(self.learner.train.remote(CHUNK_SECONDS))
@@ -136,15 +138,15 @@ def run_ray(config: JobConfig, workspace: str | Path, resume: bool = False) -> d
 
 def _run_ray(config: JobConfig, workspace: str | Path, resume: bool) -> dict:
     rt = config.runtime
-    roots = prepare_scenes(config, workspace)
+    roots = scene_locations(config, prepare_scenes(config, workspace))
     began = time.monotonic()
     _take_over(rt.namespace, resume)
     # restarted whenever its process dies: it rebuilds the index from the store, takes on the
     # leases in flight and the workers register again; a call cut off by its death is retried
     # on the restarted hub (3 times at most, so a hub that cannot start again fails the calls)
     hub = ray.remote(HubActor).options(name=HUB_NAME, namespace=rt.namespace, lifetime="detached",
-                                       max_concurrency=64, num_cpus=0, max_restarts=-1,
-                                       max_task_retries=3).remote(to_dict(config.buffer), to_dict(config),
+                                       max_concurrency=64, num_cpus=0, max_restarts=-1, max_task_retries=3,
+                                       runtime_env=code_env(config)).remote(to_dict(config.buffer), to_dict(config),
                                                                   uuid.uuid4().hex)
     get(hub.ping.remote())
     gpus = rt.learner_num_gpus
@@ -158,7 +160,7 @@ def _run_ray(config: JobConfig, workspace: str | Path, resume: bool) -> dict:
     if short:
         print(f"nsf run: warning: the job ({count} workers and the learner) {short}; what does not fit "
               f"waits for resources (`nsf stats` lists pending workers)", flush=True)
-    runtime = RayRuntime(config, roots, hub, run_dir(config, workspace), resume, gpus, learner_demand)
+    runtime = RayRuntime(config, roots, hub, run_location(config, workspace), resume, gpus, learner_demand)
     try:
         return drive(config, workspace, runtime, began)
     except RayActorError as e:
@@ -166,12 +168,13 @@ def _run_ray(config: JobConfig, workspace: str | Path, resume: bool) -> dict:
                        f"rerun with --resume to continue from the last checkpoint") from None
 
 
-def _start_learner(job: dict, folder: Path, resume: bool, gpus: float, demand: dict) -> tuple:
-    """A LearnerActor training into `folder` (resume: from its newest checkpoint), opened ->
-    (actor, its first figures); says every status_every s while Ray has not started it."""
-    rt = from_dict(JobConfig, job).runtime
-    learner = ray.remote(LearnerActor).options(num_cpus=rt.learner_num_cpus, num_gpus=gpus,
-                                               max_restarts=0).remote(job, str(folder), resume)
+def _start_learner(config: JobConfig, location: str, resume: bool, gpus: float, demand: dict) -> tuple:
+    """A LearnerActor training into the run at `location` (resume: from its newest checkpoint),
+    opened -> (actor, its first figures); says every status_every s while Ray has not started it."""
+    rt = config.runtime
+    learner = ray.remote(LearnerActor).options(num_cpus=rt.learner_num_cpus, num_gpus=gpus, max_restarts=0,
+                                               runtime_env=code_env(config)).remote(
+        to_dict(config), location, resume, versions())
     opened = learner.open.remote()
     while not ray.wait([opened], timeout=rt.status_every)[0]:
         print(f"nsf run: the learner has not started yet: {shortfall(demand) or 'starting'}", flush=True)

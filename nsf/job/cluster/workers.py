@@ -3,11 +3,11 @@ actors, and why a pending one waits (what of its demand the cluster cannot give 
 from __future__ import annotations
 
 import time
-from pathlib import Path
 
 import ray
 
-from nsf.job.cluster.actors import WorkerActor, get, worker_name
+from nsf.job.cluster.actors import WorkerActor, code_env, get, worker_name
+from nsf.job.node_check import versions
 from nsf.jobconfig import JobConfig
 
 STOP_SECONDS = 30.0       # how long stopping workers may take before they are killed
@@ -20,10 +20,12 @@ def worker_demand(config: JobConfig, resources: dict | None = None) -> dict:
     return {name: float(amount) for name, amount in demand.items() if amount}
 
 
-def start_worker(hub, config: JobConfig, job: dict, scene: str, root: Path, index: int,
+def start_worker(hub, config: JobConfig, job: dict, scene: str, root: str, index: int,
                  resources: dict | None = None) -> str:
     """Create worker actor `scene#index` (detached, restarted by Ray) in the job's namespace,
-    registered with the hub as pending until it starts -> its worker id."""
+    rendering the scene at `root` (a folder its node sees, or the URL of the scene stored for
+    it: nsf.job.shared_scenes), registered with the hub as pending until it starts -> its worker
+    id. It checks its node against this process's versions (nsf.job.node_check)."""
     w = config.workers
     worker_id = f"{scene}#{index}"
     get(hub.expect_worker.remote(worker_id, scene, worker_demand(config, resources)))
@@ -31,8 +33,8 @@ def start_worker(hub, config: JobConfig, job: dict, scene: str, root: Path, inde
         name=worker_name(worker_id), namespace=config.runtime.namespace, lifetime="detached",
         num_cpus=w.num_cpus, num_gpus=w.num_gpus,
         resources=dict(resources if resources is not None else w.resources), max_restarts=w.max_restarts,
-        max_task_retries=3, max_concurrency=2,
-    ).remote(worker_id, scene, str(root), job, index)
+        max_task_retries=3, max_concurrency=2, runtime_env=code_env(config),
+    ).remote(worker_id, scene, str(root), job, index, versions())
     return worker_id
 
 
