@@ -2,6 +2,8 @@
 from __future__ import annotations
 
 import os
+import socket
+import time
 from pathlib import Path
 
 import pytest
@@ -162,3 +164,50 @@ def s3(monkeypatch, request) -> tuple[str, dict]:
     bucket = f"nsf-{uuid.uuid4().hex[:12]}"
     s3fs.S3FileSystem(**options, skip_instance_cache=True).mkdir(bucket)
     return f"s3://{bucket}", options
+
+
+# -- Ray clusters of tests (tests/nsf/test_job_ray.py, tests/test_cluster_no_shared_disk.py) ---------------
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_for(predicate, timeout: float, what: str, interval: float = 0.5, progress=None, stall: float = 300.0):
+    """predicate()'s first true value. Without `progress`: fail after `timeout` s. With it (a
+    function returning anything comparable): fail when its value stays the same for `stall` s,
+    or after `timeout` s in all."""
+    began = last_change = time.monotonic()
+    last = progress() if progress else None
+    while True:
+        value = predicate()
+        if value:
+            return value
+        now = time.monotonic()
+        if progress:
+            current = progress()
+            if current != last:
+                last, last_change = current, now
+            assert now - last_change < stall, f"no progress for {stall} s while waiting for {what} (at {last})"
+        assert now - began < timeout, f"timed out after {timeout} s waiting for {what}"
+        time.sleep(interval)
+
+
+def ray_agents() -> list[str]:
+    """`ray start` flags putting a node's agents on free ports, not Ray's fixed defaults: another
+    Ray on this machine (a second test run, a soak) may hold those."""
+    return [f"--dashboard-agent-listen-port={free_port()}", f"--dashboard-agent-grpc-port={free_port()}",
+            f"--runtime-env-agent-port={free_port()}"]
+
+
+def ray_connect(ray, address: str) -> bool:
+    """ray.init to the cluster at `address`; False while its head's raylet is not registered yet
+    (`ray status` answers once the GCS is up, which on a loaded machine can be seconds earlier:
+    ray.init then finds "no node info" for this machine)."""
+    try:
+        ray.init(address=address, namespace="nsf", log_to_driver=False)
+        return True
+    except (RuntimeError, ConnectionError):
+        ray.shutdown()
+        return False

@@ -24,16 +24,21 @@ CLIENT_PORT = 10001        # the Ray client server's default port (ray://HOST)
 TOKEN_FIX = "copy the cluster's token (`ray get-auth-token` on its head) into one of them"
 
 
-def connect(address: str | None, namespace: str, start: dict | None = None, log_to_driver: bool = False) -> None:
+def connect(address: str | None, namespace: str, start: dict | None = None, log_to_driver: bool = False,
+            runtime_env: dict | None = None) -> None:
     """Join the Ray cluster at `address` (None: $RAY_ADDRESS, else start one here with the
     `start` arguments of ray.init, else "auto" = the cluster started on this machine) in
     `namespace`; JobError (one line) when it cannot be reached. log_to_driver: show the
-    actors' output here (the job's driver does)."""
+    actors' output here (the job's driver does). runtime_env: that of every actor this process
+    starts (nsf.job.cluster.actors.code_env; Ray takes local folders only here, per job): a
+    connection made without it is made again with it."""
     import ray
     if ray.is_initialized():
-        return
+        if not runtime_env or ray.get_runtime_context().runtime_env.get("py_modules"):
+            return
+        ray.shutdown()
     address = address or os.environ.get("RAY_ADDRESS") or None
-    kwargs = {"namespace": namespace, "log_to_driver": log_to_driver}
+    kwargs = {"namespace": namespace, "log_to_driver": log_to_driver, **({"runtime_env": runtime_env} if runtime_env else {})}
     if address is None and start is not None:
         ray.init(**kwargs, **start)   # Ray's lines about the instance it starts (dashboard URL) are shown
         return

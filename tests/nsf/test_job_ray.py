@@ -18,7 +18,6 @@ import os
 import re
 import secrets
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -27,7 +26,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import REAL, REAL_SMALL, require_data, sets
+from conftest import REAL, REAL_SMALL, free_port, ray_agents, ray_connect, require_data, sets, wait_for
 from nsf.cli import main
 
 pytestmark = [pytest.mark.ray, pytest.mark.slow]
@@ -45,51 +44,6 @@ SMALL = ["synth.width=64", "synth.height=48", "synth.views=6", f"buffer.capacity
          "runtime.status_every=2"]
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def wait_for(predicate, timeout: float, what: str, interval: float = 0.5, progress=None, stall: float = 300.0):
-    """predicate()'s first true value. Without `progress`: fail after `timeout` s. With it (a
-    function returning anything comparable): fail when its value stays the same for `stall` s,
-    or after `timeout` s in all."""
-    began = last_change = time.monotonic()
-    last = progress() if progress else None
-    while True:
-        value = predicate()
-        if value:
-            return value
-        now = time.monotonic()
-        if progress:
-            current = progress()
-            if current != last:
-                last, last_change = current, now
-            assert now - last_change < stall, f"no progress for {stall} s while waiting for {what} (at {last})"
-        assert now - began < timeout, f"timed out after {timeout} s waiting for {what}"
-        time.sleep(interval)
-
-
-def agents() -> list[str]:
-    """`ray start` flags putting a node's agents on free ports, not Ray's fixed defaults: another
-    Ray on this machine (a second test run, a soak) may hold those."""
-    return [f"--dashboard-agent-listen-port={free_port()}", f"--dashboard-agent-grpc-port={free_port()}",
-            f"--runtime-env-agent-port={free_port()}"]
-
-
-def _connect(ray, address: str) -> bool:
-    """ray.init to the cluster at `address`; False while its head's raylet is not registered yet
-    (`ray status` answers once the GCS is up, which on a loaded machine can be seconds earlier:
-    ray.init then finds "no node info" for this machine)."""
-    try:
-        ray.init(address=address, namespace="nsf", log_to_driver=False)
-        return True
-    except (RuntimeError, ConnectionError):
-        ray.shutdown()
-        return False
-
-
 @pytest.fixture(scope="module")
 def cluster(tmp_path_factory):
     """Head (2 CPUs, resource head, dashboard on 127.0.0.1) + node 2 (1 CPU, resource node2)."""
@@ -101,7 +55,7 @@ def cluster(tmp_path_factory):
     nodes = [subprocess.Popen([str(RAY), "start", "--head", f"--port={port}", "--num-cpus=2", '--resources={"head": 100}',
                                "--include-dashboard=true", "--dashboard-host=127.0.0.1", f"--dashboard-port={dashboard}",
                                f"--metrics-export-port={metrics[0]}", f"--ray-client-server-port={free_port()}",
-                               *agents(), *common],
+                               *ray_agents(), *common],
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
     address = f"127.0.0.1:{port}"
     try:
@@ -110,9 +64,9 @@ def cluster(tmp_path_factory):
                  300, "the head node")
         nodes.append(subprocess.Popen([str(RAY), "start", f"--address={address}", "--num-cpus=1",
                                        '--resources={"node2": 10}', f"--metrics-export-port={metrics[1]}",
-                                       *agents(), *common],
+                                       *ray_agents(), *common],
                                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
-        wait_for(lambda: _connect(ray, address), 300, "the head's raylet (ray.init)")
+        wait_for(lambda: ray_connect(ray, address), 300, "the head's raylet (ray.init)")
         wait_for(lambda: len([n for n in ray.nodes() if n["Alive"]]) == 2, 300, "the second node")
         yield {"address": address, "dashboard": f"http://127.0.0.1:{dashboard}", "metrics": metrics}
     finally:

@@ -48,9 +48,10 @@ def worker_name(worker_id: str) -> str:
 
 
 def code_env(config: JobConfig) -> dict:
-    """The runtime_env of the job's actors: with runtime.ship_code, this checkout's packages as
-    py_modules (Ray uploads each version once and unpacks it on every node that runs one), so a
-    node needs only Python, Ray and our dependencies; else none (the nodes have our code)."""
+    """The runtime_env of the job's actors (given to ray.init: nsf.job.connection.connect): with
+    runtime.ship_code, this checkout's packages as py_modules (Ray uploads each version once and
+    unpacks it on every node that runs one), so a node needs only Python, Ray and our
+    dependencies; else none (the nodes have our code)."""
     if not config.runtime.ship_code:
         return {}
     import buffer

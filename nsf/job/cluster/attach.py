@@ -6,7 +6,7 @@ from pathlib import Path
 
 from nsf.config import from_dict
 from nsf.errors import JobError
-from nsf.job.cluster.actors import find_hub, get
+from nsf.job.cluster.actors import code_env, find_hub, get
 from nsf.job.cluster.workers import STOP_SECONDS, job_stats, start_worker, stop_workers, wait_placed
 from nsf.job.connection import connect
 from nsf.job.scenes import parse_entry, prepare_scene
@@ -23,6 +23,9 @@ def attach_scene(entry: str, workspace: str | Path, address: str | None, namespa
     hub = find_hub(namespace)
     job = get(hub.job_config.remote())
     config = from_dict(JobConfig, job)
+    if config.runtime.ship_code:          # the new workers run this checkout's code, as the driver's do
+        connect(address, namespace, runtime_env=code_env(config))
+        hub = find_hub(namespace)
     scene = parse_entry(entry)
     root = scene_locations(config, {scene.name: prepare_scene(scene, workspace, config)})[scene.name]
     table = get(hub.worker_table.remote())

@@ -131,7 +131,7 @@ def run_ray(config: JobConfig, workspace: str | Path, resume: bool = False) -> d
     rt = config.runtime
     check_job(config, workspace, resume)
     start = {"num_cpus": rt.num_cpus, "include_dashboard": rt.dashboard, "dashboard_host": rt.dashboard_host}
-    connect(rt.address, rt.namespace, start=start, log_to_driver=True)
+    connect(rt.address, rt.namespace, start=start, log_to_driver=True, runtime_env=code_env(config))
     with RunLock(run_dir(config, workspace), "nsf run"):
         return _run_ray(config, workspace, resume)
 
@@ -145,8 +145,7 @@ def _run_ray(config: JobConfig, workspace: str | Path, resume: bool) -> dict:
     # leases in flight and the workers register again; a call cut off by its death is retried
     # on the restarted hub (3 times at most, so a hub that cannot start again fails the calls)
     hub = ray.remote(HubActor).options(name=HUB_NAME, namespace=rt.namespace, lifetime="detached",
-                                       max_concurrency=64, num_cpus=0, max_restarts=-1, max_task_retries=3,
-                                       runtime_env=code_env(config)).remote(to_dict(config.buffer), to_dict(config),
+                                       max_concurrency=64, num_cpus=0, max_restarts=-1, max_task_retries=3).remote(to_dict(config.buffer), to_dict(config),
                                                                   uuid.uuid4().hex)
     get(hub.ping.remote())
     gpus = rt.learner_num_gpus
@@ -172,9 +171,8 @@ def _start_learner(config: JobConfig, location: str, resume: bool, gpus: float, 
     """A LearnerActor training into the run at `location` (resume: from its newest checkpoint),
     opened -> (actor, its first figures); says every status_every s while Ray has not started it."""
     rt = config.runtime
-    learner = ray.remote(LearnerActor).options(num_cpus=rt.learner_num_cpus, num_gpus=gpus, max_restarts=0,
-                                               runtime_env=code_env(config)).remote(
-        to_dict(config), location, resume, versions())
+    learner = ray.remote(LearnerActor).options(num_cpus=rt.learner_num_cpus, num_gpus=gpus,
+                                               max_restarts=0).remote(to_dict(config), location, resume, versions())
     opened = learner.open.remote()
     while not ray.wait([opened], timeout=rt.status_every)[0]:
         print(f"nsf run: the learner has not started yet: {shortfall(demand) or 'starting'}", flush=True)

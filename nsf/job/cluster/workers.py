@@ -6,7 +6,7 @@ import time
 
 import ray
 
-from nsf.job.cluster.actors import WorkerActor, code_env, get, worker_name
+from nsf.job.cluster.actors import WorkerActor, get, worker_name
 from nsf.job.node_check import versions
 from nsf.jobconfig import JobConfig
 
@@ -33,7 +33,7 @@ def start_worker(hub, config: JobConfig, job: dict, scene: str, root: str, index
         name=worker_name(worker_id), namespace=config.runtime.namespace, lifetime="detached",
         num_cpus=w.num_cpus, num_gpus=w.num_gpus,
         resources=dict(resources if resources is not None else w.resources), max_restarts=w.max_restarts,
-        max_task_retries=3, max_concurrency=2, runtime_env=code_env(config),
+        max_task_retries=3, max_concurrency=2,
     ).remote(worker_id, scene, str(root), job, index, versions())
     return worker_id
 
