@@ -19,7 +19,7 @@ from pathlib import Path
 import torch
 
 from common.remote import filesystem, is_url, put_atomic
-from learner.checkpoint_folder import CHECKPOINT_GLOB, checkpoint_files
+from learner.checkpoint_folder import CHECKPOINT_GLOB
 from learner.errors import LearnerError
 from learner.train import check_run_folder
 
@@ -76,9 +76,6 @@ class RunFolder:
         if not self.remote:
             return []
         return sorted(self.fs.glob(f"{self.path}/checkpoints/{CHECKPOINT_GLOB}"))
-
-    def has_checkpoints(self) -> bool:
-        return bool(checkpoint_files(self.local / "checkpoints") if not self.remote else self.remote_checkpoints())
 
     def check_new(self, resume: bool) -> None:
         """LearnerError when the run already holds checkpoints and this is not a resume."""
