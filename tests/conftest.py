@@ -1,8 +1,13 @@
 """Shared fixtures. Tests needing ../shared/data skip when it is absent, fail when NSF_REQUIRE_DATA=1."""
 from __future__ import annotations
 
+import contextlib
 import os
+import secrets
+import signal
 import socket
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -211,3 +216,73 @@ def ray_connect(ray, address: str) -> bool:
     except (RuntimeError, ConnectionError):
         ray.shutdown()
         return False
+
+
+@contextlib.contextmanager
+def two_node_cluster(temp: Path, head: list[str], second: list[str], wrap=lambda argv: argv):
+    """A Ray head started with `ray start --head` + `head` flags, then a second node joining it
+    with `second` flags (its argv passed through `wrap`, e.g. into another mount namespace), both
+    with a fresh cluster token, --block and `temp` as Ray's temporary folder; this process joined
+    to it -> the head's address. Ray left and both nodes stopped at the end, also on failure."""
+    import ray
+    saved = os.environ.get("RAY_AUTH_TOKEN")
+    os.environ["RAY_AUTH_TOKEN"] = secrets.token_hex(32)   # what every process of the cluster authenticates with
+    ray_bin = str(Path(sys.executable).with_name("ray"))
+    port = free_port()
+    address = f"127.0.0.1:{port}"
+    common = ["--block", "--disable-usage-stats", f"--temp-dir={temp}", *ray_agents()]
+    nodes = [subprocess.Popen([ray_bin, "start", "--head", f"--port={port}", *head, *common],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    try:
+        wait_for(lambda: subprocess.run([ray_bin, "status", f"--address={address}"], capture_output=True).returncode == 0,
+                 300, "the head node")
+        nodes.append(subprocess.Popen(wrap([ray_bin, "start", f"--address={address}", *second, *common[:3],
+                                            *ray_agents()]), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                      cwd=temp))
+        wait_for(lambda: ray_connect(ray, address), 300, "the head's raylet (ray.init)")
+        wait_for(lambda: len([n for n in ray.nodes() if n["Alive"]]) == 2, 300, "the second node")
+        yield address
+    finally:
+        ray.shutdown()
+        for node in reversed(nodes):
+            node.terminate()
+        for node in nodes:
+            try:
+                node.wait(timeout=60)
+            except subprocess.TimeoutExpired:
+                node.kill()
+        if saved is None:
+            os.environ.pop("RAY_AUTH_TOKEN", None)
+        else:
+            os.environ["RAY_AUTH_TOKEN"] = saved
+
+
+@pytest.fixture
+def namespace():
+    """A fresh Ray namespace for the test's job; its named actors (hub, workers) are killed
+    afterwards, also when the test failed with the job still running (request it after the
+    cluster's fixture: this process is joined to the cluster then)."""
+    import ray
+    name = f"test-{secrets.token_hex(4)}"
+    yield name
+    for actor in ray.util.list_named_actors(all_namespaces=True):
+        if actor["namespace"] == name:
+            try:
+                ray.kill(ray.get_actor(actor["name"], namespace=name))
+            except ValueError:
+                pass
+
+
+@pytest.fixture
+def drivers():
+    """Popen objects of `nsf run` drivers: stopped (SIGTERM, then SIGKILL) at the end of the test."""
+    started: list[subprocess.Popen] = []
+    yield started
+    for driver in started:
+        if driver.poll() is None:
+            driver.send_signal(signal.SIGTERM)
+            try:
+                driver.wait(timeout=120)
+            except subprocess.TimeoutExpired:
+                driver.kill()
+                driver.wait()

@@ -16,7 +16,7 @@ from __future__ import annotations
 import json
 import os
 import re
-import secrets
+import shlex
 import shutil
 import signal
 import subprocess
@@ -26,14 +26,13 @@ from pathlib import Path
 import pytest
 import s3fs
 
-from conftest import free_port, ray_agents, ray_connect, sets, wait_for
+from conftest import free_port, sets, two_node_cluster, wait_for
 from nsf.cli import main
 
 pytestmark = [pytest.mark.ray, pytest.mark.slow]
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ROOT / "configs" / "job-tiny.yaml"
-RAY = Path(sys.executable).with_name("ray")
 PACKAGES = ("common", "buffer", "factory", "learner", "nsf", "configs")
 CAPACITY = 12
 # 64x48 procedural scenes rendered exactly into a 12-slot buffer; every worker on the blind node
@@ -53,49 +52,25 @@ def storage(root: str, options: dict) -> list[str]:
 def blind_cluster(tmp_path, tmp_path_factory, s3):
     """A head node (2 CPUs) and a blind node (2 CPUs, resource blind) that cannot see `ws` nor our
     packages -> {"address", "ws", "s3": (root, options)}; nodes stopped at the end."""
-    saved = os.environ.get("RAY_AUTH_TOKEN")
-    os.environ["RAY_AUTH_TOKEN"] = secrets.token_hex(32)
-    ws, temp = tmp_path / "ws", tmp_path_factory.mktemp("ray")     # short: Ray's socket paths have a limit
+    ws = tmp_path / "ws"
     ws.mkdir()
-    port = free_port()
-    address = f"127.0.0.1:{port}"
-    common = ["--block", "--disable-usage-stats", f"--temp-dir={temp}"]
-    nodes = [subprocess.Popen([str(RAY), "start", "--head", f"--port={port}", "--num-cpus=2", '--resources={"head": 100}',
-                               "--include-dashboard=false", f"--ray-client-server-port={free_port()}",
-                               f"--metrics-export-port={free_port()}", *ray_agents(), *common],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
     hidden = [ws, *(ROOT / name for name in PACKAGES)]
     mounts = " && ".join(f"mount -t tmpfs nsf-blind {path}" for path in hidden)
-    start = " ".join([str(RAY), "start", f"--address={address}", "--num-cpus=2", "'--resources={\"blind\": 10}'",
-                      f"--metrics-export-port={free_port()}", *ray_agents(), *common])
-    try:
-        import ray
-        wait_for(lambda: subprocess.run([str(RAY), "status", f"--address={address}"], capture_output=True).returncode == 0,
-                 300, "the head node")
-        nodes.append(subprocess.Popen(["unshare", "--mount", "--propagation", "private", "sh", "-c",
-                                       f"{mounts} && exec {start}"], cwd=tmp_path,
-                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
-        wait_for(lambda: ray_connect(ray, address), 300, "the head's raylet (ray.init)")
-        wait_for(lambda: len([n for n in ray.nodes() if n["Alive"]]) == 2, 300, "the blind node")
+
+    def blind(argv: list[str]) -> list[str]:                 # the node's processes: in a namespace of their own
+        return ["unshare", "--mount", "--propagation", "private", "sh", "-c", f"{mounts} && exec {shlex.join(argv)}"]
+
+    head = ["--num-cpus=2", '--resources={"head": 100}', "--include-dashboard=false",
+            f"--ray-client-server-port={free_port()}", f"--metrics-export-port={free_port()}"]
+    second = ["--num-cpus=2", '--resources={"blind": 10}', f"--metrics-export-port={free_port()}"]
+    # a short temporary folder: Ray's socket paths have a length limit
+    with two_node_cluster(tmp_path_factory.mktemp("ray"), head, second, wrap=blind) as address:
         yield {"address": address, "ws": ws, "s3": s3}
-    finally:
-        import ray
-        ray.shutdown()
-        for node in reversed(nodes):
-            node.terminate()
-        for node in nodes:
-            try:
-                node.wait(timeout=60)
-            except subprocess.TimeoutExpired:
-                node.kill()
-        if saved is None:
-            os.environ.pop("RAY_AUTH_TOKEN", None)
-        else:
-            os.environ["RAY_AUTH_TOKEN"] = saved
 
 
 @pytest.mark.timeout(3600)
-def test_a_cluster_without_a_shared_disk_trains_attaches_restarts_and_resumes(blind_cluster, tmp_path, capsys):
+def test_a_cluster_without_a_shared_disk_trains_attaches_restarts_and_resumes(blind_cluster, namespace, drivers,
+                                                                               tmp_path, capsys):
     import ray
 
     from nsf.job.cluster.actors import code_env
@@ -103,7 +78,6 @@ def test_a_cluster_without_a_shared_disk_trains_attaches_restarts_and_resumes(bl
     from nsf.jobconfig import load_job
     address, ws = blind_cluster["address"], blind_cluster["ws"]
     root, options = blind_cluster["s3"]
-    namespace = f"test-{secrets.token_hex(4)}"
     job = [*sets(SMALL), *sets(storage(root, options)), "--set", f"runtime.namespace={namespace}"]
     config = load_job(TINY, ws, [item for item in job if item != "--set"])
     blind = next(n["NodeID"] for n in ray.nodes() if n["Alive"] and "blind" in n["Resources"])
@@ -127,7 +101,6 @@ def test_a_cluster_without_a_shared_disk_trains_attaches_restarts_and_resumes(bl
     log = tmp_path / "driver.log"
     env = dict(os.environ, OMP_NUM_THREADS="1")
     command = [sys.executable, "-m", "nsf", "run", str(TINY), "--address", address, "--workspace", str(ws), *job]
-    drivers = []
     stats_now = lambda: live_stats(address, namespace)  # noqa: E731
 
     def progress():
@@ -137,81 +110,65 @@ def test_a_cluster_without_a_shared_disk_trains_attaches_restarts_and_resumes(bl
             return log.stat().st_size if log.exists() else 0
         return s["learner"].get("steps", 0), s["inserts"], sum(w.get("rendered", 0) for w in s["workers"]["per_worker"].values())
 
-    try:
-        with log.open("w") as out:
-            drivers.append(subprocess.Popen(command, stdout=out, stderr=subprocess.STDOUT, text=True, env=env, cwd=ROOT))
-        driver = drivers[0]
+    with log.open("w") as out:
+        drivers.append(subprocess.Popen(command, stdout=out, stderr=subprocess.STDOUT, text=True, env=env, cwd=ROOT))
+    driver = drivers[0]
 
-        def training():
-            assert driver.poll() is None, log.read_text()[-3000:]
-            try:
-                s = stats_now()
-            except Exception:  # noqa: BLE001 - the hub is not up yet
-                return None
-            both = {"tiny-room", "tiny-forward"} <= {n for n, v in s["scenes"].items() if v["count"] > 0}
-            return s if both and s["learner"].get("steps", 0) >= 2 else None
-        stats = wait_for(training, 1800, "both scenes in the buffer and learner steps", progress=progress)
-        assert {w["node"] for w in stats["workers"]["per_worker"].values()} == {blind}
-        text = log.read_text()
-        for scene in ("tiny-room", "tiny-forward"):
-            assert re.search(rf"nsf: scene '{scene}' for the workers: {root}/nsf/scenes/{scene}/[0-9a-f]{{16}} "
-                             rf"\([\d,]+ bytes stored now\)", text), text[-3000:]
+    def training():
+        assert driver.poll() is None, log.read_text()[-3000:]
+        try:
+            s = stats_now()
+        except Exception:  # noqa: BLE001 - the hub is not up yet
+            return None
+        both = {"tiny-room", "tiny-forward"} <= {n for n, v in s["scenes"].items() if v["count"] > 0}
+        return s if both and s["learner"].get("steps", 0) >= 2 else None
+    stats = wait_for(training, 1800, "both scenes in the buffer and learner steps", progress=progress)
+    assert {w["node"] for w in stats["workers"]["per_worker"].values()} == {blind}
+    text = log.read_text()
+    for scene in ("tiny-room", "tiny-forward"):
+        assert re.search(rf"nsf: scene '{scene}' for the workers: {root}/nsf/scenes/{scene}/[0-9a-f]{{16}} "
+                         rf"\([\d,]+ bytes stored now\)", text), text[-3000:]
 
-        # a scene only the driver's side has, attached while the job runs, fills its share
-        assert main(["attach", "synth:late:forward", "--address", address, "--namespace", namespace,
-                     "--workspace", str(ws), "--wait", "900"]) == 0
-        out = capsys.readouterr().out
-        assert "started late#0" in out and f"{root}/nsf/scenes/late/" in out, out
-        wait_for(lambda: stats_now()["scenes"].get("late", {}).get("count", 0) >= CAPACITY // 3, 1800,
-                 "the attached scene's share", progress=progress)
+    # a scene only the driver's side has, attached while the job runs, fills its share
+    assert main(["attach", "synth:late:forward", "--address", address, "--namespace", namespace,
+                 "--workspace", str(ws), "--wait", "900"]) == 0
+    out = capsys.readouterr().out
+    assert "started late#0" in out and f"{root}/nsf/scenes/late/" in out, out
+    wait_for(lambda: stats_now()["scenes"].get("late", {}).get("count", 0) >= CAPACITY // 3, 1800,
+             "the attached scene's share", progress=progress)
 
-        # SIGKILL a worker on the blind node: Ray restarts it there and it writes again
-        victim = stats_now()["workers"]["per_worker"]["tiny-room#0"]
-        os.kill(victim["pid"], signal.SIGKILL)
+    # SIGKILL a worker on the blind node: Ray restarts it there and it writes again
+    victim = stats_now()["workers"]["per_worker"]["tiny-room#0"]
+    os.kill(victim["pid"], signal.SIGKILL)
 
-        def restarted():
-            w = stats_now()["workers"]["per_worker"]["tiny-room#0"]
-            return w if w["restarts"] == 1 and w["pid"] != victim["pid"] and w["rendered"] >= 2 else None
-        again = wait_for(restarted, 1800, "the killed worker restarted, rendering again", progress=progress)
-        assert again["node"] == blind
+    def restarted():
+        w = stats_now()["workers"]["per_worker"]["tiny-room#0"]
+        return w if w["restarts"] == 1 and w["pid"] != victim["pid"] and w["rendered"] >= 2 else None
+    again = wait_for(restarted, 1800, "the killed worker restarted, rendering again", progress=progress)
+    assert again["node"] == blind
 
-        capsys.readouterr()
-        assert main(["stats", "--json", "--address", address, "--namespace", namespace]) == 0
-        stats = json.loads(capsys.readouterr().out)
-        assert set(stats["scenes"]) == {"tiny-room", "tiny-forward", "late"}
-        assert all(s["count"] > 0 for s in stats["scenes"].values())
-        assert stats["workers"]["restarts"] == 1 and stats["workers"]["alive"] == 3
+    capsys.readouterr()
+    assert main(["stats", "--json", "--address", address, "--namespace", namespace]) == 0
+    stats = json.loads(capsys.readouterr().out)
+    assert set(stats["scenes"]) == {"tiny-room", "tiny-forward", "late"}
+    assert all(s["count"] > 0 for s in stats["scenes"].values())
+    assert stats["workers"]["restarts"] == 1 and stats["workers"]["alive"] == 3
 
-        driver.send_signal(signal.SIGINT)
-        assert driver.wait(timeout=600) == 0, log.read_text()[-3000:]
-        text = log.read_text()
-        stopped = int(re.search(r"nsf run: stopped at step (\d+)/", text).group(1))
-        run = f"{root}/nsf/runs/tiny"
-        assert f"{run}/checkpoints/step_{stopped:07d}.pt" in text
-        assert not (ws / "runs" / "tiny" / "checkpoints").exists()
+    driver.send_signal(signal.SIGINT)
+    assert driver.wait(timeout=600) == 0, log.read_text()[-3000:]
+    text = log.read_text()
+    stopped = int(re.search(r"nsf run: stopped at step (\d+)/", text).group(1))
+    run = f"{root}/nsf/runs/tiny"
+    assert f"{run}/checkpoints/step_{stopped:07d}.pt" in text
+    assert not (ws / "runs" / "tiny" / "checkpoints").exists()
 
-        # --resume (a new driver) goes on from the checkpoint on S3
-        resumed = subprocess.run([*command, "--set", f"learner.steps={stopped + 3}", "--resume"], cwd=ROOT, env=env,
-                                 capture_output=True, text=True, timeout=1800)
-        assert resumed.returncode == 0, (resumed.stdout + resumed.stderr)[-3000:]
-        assert f"nsf run: finished at step {stopped + 3}/{stopped + 3}" in resumed.stdout
-        fs = s3fs.S3FileSystem(**options, skip_instance_cache=True)
-        assert fs.exists(f"{run[5:]}/checkpoints/step_{stopped + 3:07d}.pt")
-    finally:
-        for driver in drivers:
-            if driver.poll() is None:
-                driver.send_signal(signal.SIGTERM)
-                try:
-                    driver.wait(timeout=120)
-                except subprocess.TimeoutExpired:
-                    driver.kill()
-        for actor in ray.util.list_named_actors(all_namespaces=True):
-            if actor["namespace"] == namespace:
-                try:
-                    ray.kill(ray.get_actor(actor["name"], namespace=namespace))
-                except ValueError:
-                    pass
-
+    # --resume (a new driver) goes on from the checkpoint on S3
+    resumed = subprocess.run([*command, "--set", f"learner.steps={stopped + 3}", "--resume"], cwd=ROOT, env=env,
+                             capture_output=True, text=True, timeout=1800)
+    assert resumed.returncode == 0, (resumed.stdout + resumed.stderr)[-3000:]
+    assert f"nsf run: finished at step {stopped + 3}/{stopped + 3}" in resumed.stdout
+    fs = s3fs.S3FileSystem(**options, skip_instance_cache=True)
+    assert fs.exists(f"{run[5:]}/checkpoints/step_{stopped + 3:07d}.pt")
     # nothing lost: every slot of the job's buffer whole; the store's own check on S3
     flags = [arg for key, value in options.items() for arg in ("--storage-option", f"{key}={value}")]
     capsys.readouterr()

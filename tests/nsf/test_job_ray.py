@@ -26,7 +26,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import REAL, REAL_SMALL, free_port, ray_agents, ray_connect, require_data, sets, wait_for
+from conftest import REAL, REAL_SMALL, free_port, require_data, sets, two_node_cluster, wait_for
 from nsf.cli import main
 
 pytestmark = [pytest.mark.ray, pytest.mark.slow]
@@ -47,72 +47,14 @@ SMALL = ["synth.width=64", "synth.height=48", "synth.views=6", f"buffer.capacity
 @pytest.fixture(scope="module")
 def cluster(tmp_path_factory):
     """Head (2 CPUs, resource head, dashboard on 127.0.0.1) + node 2 (1 CPU, resource node2)."""
-    saved = os.environ.get("RAY_AUTH_TOKEN")
-    os.environ["RAY_AUTH_TOKEN"] = secrets.token_hex(32)   # what every process of the cluster authenticates with
     temp = tmp_path_factory.mktemp("ray")
-    port, dashboard, metrics = free_port(), free_port(), [free_port(), free_port()]
-    common = ["--block", "--disable-usage-stats", f"--temp-dir={temp}"]
-    nodes = [subprocess.Popen([str(RAY), "start", "--head", f"--port={port}", "--num-cpus=2", '--resources={"head": 100}',
-                               "--include-dashboard=true", "--dashboard-host=127.0.0.1", f"--dashboard-port={dashboard}",
-                               f"--metrics-export-port={metrics[0]}", f"--ray-client-server-port={free_port()}",
-                               *ray_agents(), *common],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
-    address = f"127.0.0.1:{port}"
-    try:
-        import ray
-        wait_for(lambda: subprocess.run([str(RAY), "status", f"--address={address}"], capture_output=True).returncode == 0,
-                 300, "the head node")
-        nodes.append(subprocess.Popen([str(RAY), "start", f"--address={address}", "--num-cpus=1",
-                                       '--resources={"node2": 10}', f"--metrics-export-port={metrics[1]}",
-                                       *ray_agents(), *common],
-                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
-        wait_for(lambda: ray_connect(ray, address), 300, "the head's raylet (ray.init)")
-        wait_for(lambda: len([n for n in ray.nodes() if n["Alive"]]) == 2, 300, "the second node")
+    dashboard, metrics = free_port(), [free_port(), free_port()]
+    head = ["--num-cpus=2", '--resources={"head": 100}', "--include-dashboard=true", "--dashboard-host=127.0.0.1",
+            f"--dashboard-port={dashboard}", f"--metrics-export-port={metrics[0]}",
+            f"--ray-client-server-port={free_port()}"]
+    second = ["--num-cpus=1", '--resources={"node2": 10}', f"--metrics-export-port={metrics[1]}"]
+    with two_node_cluster(temp, head, second) as address:
         yield {"address": address, "dashboard": f"http://127.0.0.1:{dashboard}", "metrics": metrics}
-    finally:
-        import ray
-        ray.shutdown()
-        for node in reversed(nodes):
-            node.terminate()
-        for node in nodes:
-            try:
-                node.wait(timeout=60)
-            except subprocess.TimeoutExpired:
-                node.kill()
-        if saved is None:
-            os.environ.pop("RAY_AUTH_TOKEN", None)
-        else:
-            os.environ["RAY_AUTH_TOKEN"] = saved
-
-
-@pytest.fixture
-def namespace(cluster):
-    """A fresh Ray namespace for the test's job; its named actors (coordinator, workers) are
-    killed afterwards, also when the test failed with the job still running."""
-    import ray
-    name = f"test-{secrets.token_hex(4)}"
-    yield name
-    for actor in ray.util.list_named_actors(all_namespaces=True):
-        if actor["namespace"] == name:
-            try:
-                ray.kill(ray.get_actor(actor["name"], namespace=name))
-            except ValueError:
-                pass
-
-
-@pytest.fixture
-def drivers():
-    """Popen objects of `nsf run` drivers: stopped (SIGTERM, then SIGKILL) at the end of the test."""
-    started: list[subprocess.Popen] = []
-    yield started
-    for driver in started:
-        if driver.poll() is None:
-            driver.send_signal(signal.SIGTERM)
-            try:
-                driver.wait(timeout=120)
-            except subprocess.TimeoutExpired:
-                driver.kill()
-                driver.wait()
 
 
 def _stats(cluster, namespace: str) -> dict:
