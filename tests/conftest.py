@@ -218,15 +218,20 @@ def ray_connect(ray, address: str) -> bool:
         return False
 
 
+# One token for every cluster of a test process: Ray's core reads it once per process, so a
+# second cluster with a token of its own could never be joined after the first.
+RAY_TOKEN = secrets.token_hex(32)
+
+
 @contextlib.contextmanager
 def two_node_cluster(temp: Path, head: list[str], second: list[str], wrap=lambda argv: argv):
     """A Ray head started with `ray start --head` + `head` flags, then a second node joining it
     with `second` flags (its argv passed through `wrap`, e.g. into another mount namespace), both
-    with a fresh cluster token, --block and `temp` as Ray's temporary folder; this process joined
+    with the cluster token RAY_TOKEN, --block and `temp` as Ray's temporary folder; this process joined
     to it -> the head's address. Ray left and both nodes stopped at the end, also on failure."""
     import ray
     saved = os.environ.get("RAY_AUTH_TOKEN")
-    os.environ["RAY_AUTH_TOKEN"] = secrets.token_hex(32)   # what every process of the cluster authenticates with
+    os.environ["RAY_AUTH_TOKEN"] = RAY_TOKEN               # what every process of the cluster authenticates with
     ray_bin = str(Path(sys.executable).with_name("ray"))
     port = free_port()
     address = f"127.0.0.1:{port}"
