@@ -22,7 +22,7 @@ mean and spread over the seeds on stderr at the end.
 
     OMP_NUM_THREADS=1 NSF_TORCH_THREADS=1 .venv/bin/python benchmarks/recipe_data.py \\
         --workspace WS --work DIR --steps 1500 --seeds 0,1 \\
-        --data procedural=configs/job-release.yaml:80 --data real=configs/job-real.yaml:48 \\
+        --data procedural=configs/job-procedural.yaml:80 --data real=configs/job-real.yaml:48 \\
         --mix mix=real+procedural
 """
 from __future__ import annotations

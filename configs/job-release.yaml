@@ -1,31 +1,35 @@
-# The recipe of the shipped model (models/ns-tiny.pt, card in models/README.md): the demo's job
-# (configs/job-demo.yaml) on six procedural scenes (each layout with two seeds) for 50 minutes of
-# training, with the tiny network at 1/4 resolution (`tiny-quarter`; why, and the recipe's wall
-# time: benchmarks/README.md, models/README.md). Resumable: after
-# any interruption, `nsf run configs/job-release.yaml --local --resume` continues from the
-# newest checkpoint with the same buffer, and the time budget (runtime.max_seconds, summed step
-# time) and its one-cycle lr go on where they stopped, so the model may be trained in pieces.
-# Sizes in pixels; crop is (height, width). Scenes are made with exact poses and fitted on first
-# use (cpu NeRF preset).
+# The release recipe: the paper's route on the ten real captures of ../shared/data/scenes (paths
+# relative to this file's folder; sources and licences: their README, and the card of a model
+# trained by it lists them): each capture added (`nsf scene add`: the kind read off its poses)
+# and fitted on first use (cpu NeRF preset, 5 minutes each; the space model follows the kind),
+# then rendered into one buffer (rows of 9 views, the photometric gate at 0.3, median
+# disparities of 3-20 px at 224 wide) for the tiny RAFT-Stereo at 1/4 resolution (`tiny-quarter`)
+# with the full NS loss. Why real captures only and these settings: benchmarks/README "Recipe
+# table". At most 3 hours on 2 cores in one process (`nsf run configs/job-release.yaml --local`):
+# about 50 minutes of fits, then 2 hours of training. Resumable: after any interruption, `nsf run
+# configs/job-release.yaml --local --resume` continues from the newest checkpoint with the same
+# buffer (an interrupted fit is resumed first), and the time budget (runtime.max_seconds, summed
+# step time) and its one-cycle lr go on where they stopped. Sizes in pixels; crop is (height, width).
 name: release
-scenes: ["synth:demo-room:room", "synth:demo-objects:objects", "synth:demo-forward:forward",
-         "synth:room-1:room:1", "synth:objects-1:objects:1", "synth:forward-1:forward:1"]
-synth: {width: 320, height: 240, views: 24, seed: 0, supersample: 2}
+scenes: ["fern=../../shared/data/scenes/fern", "fox=../../shared/data/scenes/fox",
+         "fountain-P11=../../shared/data/scenes/fountain-P11", "entry-P10=../../shared/data/scenes/entry-P10",
+         "castle-P19=../../shared/data/scenes/castle-P19", "castle-P30=../../shared/data/scenes/castle-P30",
+         "gold-cape=../../shared/data/scenes/gold-cape", "ultraman=../../shared/data/scenes/ultraman",
+         "stitch=../../shared/data/scenes/stitch", "snow-miku=../../shared/data/scenes/snow-miku"]
 nerf:
   preset: cpu
-  fit: {steps: 3000, max_seconds: 150.0, samples_per_batch: 32768}
-  render: {samples: 64, render_samples: 128}
+  fit: {steps: 100000, max_seconds: 300.0}
 buffer:
-  capacity: 480
+  capacity: 480        # 48 triplets per capture
   height: 112
   width: 224
   min_fill: 12
   sampler: scene_balanced
-  # 32 uses per triplet: a CPU NeRF triplet costs seconds and, in one process, every render is
-  # time the learner does not train; 6 scenes x 80 triplets keep the mix wide
-  samples_per_insert: 32.0
-  spi_error_margin: 128.0
-  lease_seconds: 120.0
+  # 8 uses per triplet: rows make renders cheap enough (~4 triplets per CPU-second) that fresh
+  # views cost the learner little
+  samples_per_insert: 8.0
+  spi_error_margin: 64.0
+  lease_seconds: 300.0
   snapshot_seconds: 30.0
 workers:
   per_scene: 1
@@ -34,15 +38,17 @@ workers:
   seed: 0
   triplets:
     preset: default
-    disparity_range: [3.0, 28.0]
+    disparity_range: [3.0, 20.0]
     min_ao_fraction: 0.3
+    max_warp_ratio: 0.3
+    row_views: 9
 learner:
   preset: tiny
   model: tiny-quarter
   crop: [96, 192]
   steps: 1000000      # a cap: runtime.max_seconds ends the run and its lr schedule spans that
   lr: 2.0e-3
-  pct_start: 0.1      # warm up over a tenth of the budget, as the demo
+  pct_start: 0.1      # warm up over a tenth of the budget
   seed: 0
   checkpoint_every: 300
   log_every: 10
@@ -52,5 +58,5 @@ learner:
 runtime:
   mode: local
   render_per_step: 0
-  max_seconds: 3000.0
+  max_seconds: 7200.0
   status_every: 60.0

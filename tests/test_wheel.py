@@ -89,7 +89,7 @@ def test_a_wheel_installed_without_the_checkout_resolves_every_preset_and_runs(t
     assert Path(report["config_dir"]) == purelib / "configs"
     shipped = {p.stem for p in (ROOT / "configs").glob("*.yaml")}
     assert set(report["resolved"]) == shipped
-    assert {"job-tiny", "job-demo", "job-real", "job-release", "nerf-tiny", "nerf-cpu", "nerf-gpu", "train-tiny",
+    assert {"job-tiny", "job-demo", "job-real", "job-release", "job-procedural", "nerf-tiny", "nerf-cpu", "nerf-gpu", "train-tiny",
             "train-paper", "triplets-default", "demo-fast"} <= shipped
     assert all(Path(p).is_relative_to(purelib / "configs") for p in report["resolved"].values())
 
