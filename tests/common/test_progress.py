@@ -116,7 +116,8 @@ def test_a_fit_redirected_to_a_file_prints_plain_lines_with_psnr_against_its_sec
         subprocess.run(_nsf("--workspace", str(ws), "synth", "room", "--layout", "room", "--views", "8",
                             "--size", "64x48"), stdout=out, stderr=subprocess.STDOUT, env=env, cwd=ROOT,
                        check=True, timeout=600)
-        subprocess.run(_nsf("--workspace", str(ws), "scene", "fit", "room", "--preset", "tiny", "--seconds", "12"),
+        subprocess.run(_nsf("--workspace", str(ws), "scene", "fit", "room", "--preset", "tiny", "--seconds", "12",
+                            "--set", "fit.min_steps=1"),
                        stdout=out, stderr=subprocess.STDOUT, env=env, cwd=ROOT, check=True, timeout=600)
     text = log.read_text()
     assert "\r" not in text and len(text) < 8_000

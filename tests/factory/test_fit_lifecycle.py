@@ -33,7 +33,7 @@ from nsf.jobconfig import load_job
 ROOT = Path(__file__).resolve().parents[2]
 TINY_JOB = ROOT / "configs" / "job-tiny.yaml"
 SMALL = ["fit.batch_rays=64", "fit.samples_per_batch=4096", "occupancy.warmup_steps=4", "occupancy.update_every=4",
-         "fit.eval_every=0"]
+         "fit.eval_every=0", "fit.min_steps=1"]   # min_steps: a loaded machine may step slowly
 
 
 class StopAfter(threading.Event):

@@ -324,7 +324,7 @@ def test_cli_fit_writes_checkpoint_and_report(tmp_path, capsys):
                  "--set", "fit.seed=1", "--force"]) == 0                  # replaces it, better or not
     assert load_nerf(tmp_path / "scenes" / "s").version != first.version
     assert main(["--workspace", ws, "scene", "fit", "s", "--preset", "tiny", "--steps", "100000", "--seconds", "0.5",
-                 *small, "--force"]) == 0                                       # the time budget ends the fit
+                 *small, "--set", "fit.min_steps=1", "--force"]) == 0           # the time budget ends the fit
     report = json.loads((tmp_path / "scenes" / "s" / "fit.json").read_text())
     assert 0 < report["steps"] < 100000 and report["psnr_curve"][-1]["step"] == report["steps"]
     assert report["budget"]["max_seconds"] == 0.5 and torch.load(checkpoint_path(tmp_path / "scenes" / "s"), weights_only=True)["steps"] == report["steps"]
@@ -398,7 +398,7 @@ def test_a_fit_that_ends_before_its_last_growth_saves_the_full_grid(tmp_path):
     make_scene(tmp_path / "s", "s", layout="room", n_views=4, width=16, height=12, texture_size=8)
     # a wall budget: fitting stops one mean step before the budget's end, short of 0.999 of it
     report = fit_scene(tmp_path / "s", tiny("fit.steps=1000000", "fit.max_seconds=3", "fit.grow_from=32",
-                                            "fit.grow_at=[0.999]"), progress=False)
+                                            "fit.grow_at=[0.999]", "fit.min_steps=1"), progress=False)
     assert report.grid_growth == [{"step": 0, "resolution": 32}, {"step": report.steps, "resolution": 96}]
     state = torch.load(checkpoint_path(tmp_path / "s"), weights_only=True)["state"]
     assert state["field.encoder.planes"].shape[-2:] == (96, 96)
