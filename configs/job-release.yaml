@@ -1,12 +1,15 @@
 # The release recipe: the paper's route on the ten real captures of ../shared/data/scenes (paths
 # relative to this file's folder; sources and licences: their README, and the card of a model
-# trained by it lists them): each capture added (`nsf scene add`: the kind read off its poses)
-# and fitted on first use (cpu NeRF preset, 5 minutes each; the space model follows the kind),
-# then rendered into one buffer (rows of 9 views, the photometric gate at 0.3, median
-# disparities of 3-20 px at 224 wide) for the tiny RAFT-Stereo at 1/4 resolution (`tiny-quarter`)
-# with the full NS loss. Why real captures only and these settings: benchmarks/README "Recipe
-# table". At most 3 hours on 2 cores in one process (`nsf run configs/job-release.yaml --local`):
-# about 50 minutes of fits, then 2 hours of training. Resumable: after any interruption, `nsf run
+# trained by it lists them) plus the six procedural scenes of configs/job-procedural.yaml, which
+# the recipe table measured better than real captures alone at equal steps (benchmarks/README
+# "Recipe table": the mix 16.6 / 17.6 % bad-2 on Motorcycle / Middlebury 2001-2006 against 26.6 /
+# 26.8 real-only and 17.5 / 18.9 procedural-only). Each capture is added (`nsf scene add`: the
+# kind read off its poses) and each procedural scene made on first use, all fitted by the cpu
+# NeRF preset (5 minutes each; the space model follows the kind), then rendered into one buffer
+# (rows of 9 views, the photometric gate at 0.3, median disparities of 3-20 px at 224 wide, for
+# every scene alike) for the tiny RAFT-Stereo at 1/4 resolution (`tiny-quarter`) with the full NS
+# loss. At most 3 hours on 2 cores in one process (`nsf run configs/job-release.yaml --local`):
+# about 80 minutes of fits, then 5000 s of training. Resumable: after any interruption, `nsf run
 # configs/job-release.yaml --local --resume` continues from the newest checkpoint with the same
 # buffer (an interrupted fit is resumed first), and the time budget (runtime.max_seconds, summed
 # step time) and its one-cycle lr go on where they stopped. Sizes in pixels; crop is (height, width).
@@ -15,12 +18,15 @@ scenes: ["fern=../../shared/data/scenes/fern", "fox=../../shared/data/scenes/fox
          "fountain-P11=../../shared/data/scenes/fountain-P11", "entry-P10=../../shared/data/scenes/entry-P10",
          "castle-P19=../../shared/data/scenes/castle-P19", "castle-P30=../../shared/data/scenes/castle-P30",
          "gold-cape=../../shared/data/scenes/gold-cape", "ultraman=../../shared/data/scenes/ultraman",
-         "stitch=../../shared/data/scenes/stitch", "snow-miku=../../shared/data/scenes/snow-miku"]
+         "stitch=../../shared/data/scenes/stitch", "snow-miku=../../shared/data/scenes/snow-miku",
+         "synth:demo-room:room", "synth:demo-objects:objects", "synth:demo-forward:forward",
+         "synth:room-1:room:1", "synth:objects-1:objects:1", "synth:forward-1:forward:1"]
+synth: {width: 320, height: 240, views: 24, seed: 0, supersample: 2}
 nerf:
   preset: cpu
   fit: {steps: 100000, max_seconds: 300.0}
 buffer:
-  capacity: 480        # 48 triplets per capture
+  capacity: 480        # 30 triplets per scene
   height: 112
   width: 224
   min_fill: 12
@@ -58,5 +64,5 @@ learner:
 runtime:
   mode: local
   render_per_step: 0
-  max_seconds: 7200.0
+  max_seconds: 5000.0
   status_every: 60.0

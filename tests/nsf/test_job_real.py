@@ -24,7 +24,12 @@ def test_the_real_jobs_list_every_real_capture_and_each_is_there(config, tmp_pat
     monkeypatch.chdir(tmp_path)                  # its capture paths are read against configs/, from anywhere
     job = load_job(config, tmp_path)
     entries = [parse_entry(text) for text in job.scenes]
-    assert [e.name for e in entries] == CAPTURES and {e.kind for e in entries} == {"capture"}
+    captures = [e for e in entries if e.kind == "capture"]
+    assert [e.name for e in captures] == CAPTURES
+    # the release adds the six procedural scenes of the recipe table's mix
+    procedural = [e.name for e in entries if e.kind != "capture"]
+    assert procedural == ([] if config == REAL else ["demo-room", "demo-objects", "demo-forward", "room-1",
+                                                    "objects-1", "forward-1"])
     for entry in entries:
         check_scene(entry, tmp_path, job)        # JobError when a capture is missing
 
