@@ -32,16 +32,13 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from benchmarks.recipe_data import DATASETS  # noqa: E402 - the recipe table's three sets
 from learner.autoscale import NETWORK  # noqa: E402
 from learner.datasets import open_dataset  # noqa: E402
 from learner.evaluate import make_predictor, predict_resized  # noqa: E402
 from learner.metrics import match_size  # noqa: E402
 from nsf.modelref import resolve_model  # noqa: E402
 
-SHARED = ROOT.parent / "shared" / "data" / "stereo"
-DATASETS = {"motorcycle": "motorcycle",
-            "middlebury-35": f"middlebury-legacy:{SHARED / 'middlebury-2001-2006' / 'manifest.json'}",
-            "teddy-h": f"middlebury:{SHARED / 'middlebury-2014-teddy-H'}"}
 SETTINGS = "sgbm,MODEL@auto/12,MODEL@auto/32,MODEL@1/12,MODEL@1.5/12,oracle-1/4"
 
 
