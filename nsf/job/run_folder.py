@@ -19,11 +19,16 @@ from pathlib import Path
 import torch
 
 from common.remote import filesystem, is_url, put_atomic
-from learner.checkpoint_folder import CHECKPOINT_GLOB
+from learner.checkpoint_folder import CHECKPOINT_GLOB, newest_intact_checkpoint
 from learner.errors import LearnerError
 from learner.train import check_run_folder
 
 CACHE = Path(tempfile.gettempdir()) / "nsf-runs"      # local mirrors of runs on an object store
+
+
+def _step(path: str | Path | None) -> int:
+    """The step of a checkpoint named step_NNNNNNN.pt (-1: none)."""
+    return -1 if path is None else int(Path(str(path)).stem[5:])
 
 
 def newest_fetched(fs, paths: list[str], folder: Path) -> Path | None:
@@ -75,6 +80,7 @@ class RunFolder:
         """The run's checkpoint objects, oldest step first ([] for a local run)."""
         if not self.remote:
             return []
+        self.fs.invalidate_cache()                    # another machine may have written since a listing
         return sorted(self.fs.glob(f"{self.path}/checkpoints/{CHECKPOINT_GLOB}"))
 
     def check_new(self, resume: bool) -> None:
@@ -87,12 +93,18 @@ class RunFolder:
 
     def open(self, resume: bool) -> Path:
         """The local folder the Learner writes, ready: on resume of a run on an object store its
-        newest checkpoint and figures pulled, else (a new run there) the cache emptied."""
-        if self.remote:
-            if resume:
-                self.pull()
-            else:
-                shutil.rmtree(self.local, ignore_errors=True)
+        newest checkpoint and figures pulled, unless this machine's copy holds a newer checkpoint
+        that loads (a learner that died before uploading it): then that copy is uploaded and kept;
+        a new run there empties the cache."""
+        if not self.remote:
+            return self.local
+        if not resume:
+            shutil.rmtree(self.local, ignore_errors=True)
+        elif _step(newest_intact_checkpoint(self.local / "checkpoints").path) > _step(
+                self.remote_checkpoints()[-1] if self.remote_checkpoints() else None):
+            self.sync()
+        else:
+            self.pull()
         return self.local
 
     def pull(self) -> Path | None:

@@ -115,6 +115,16 @@ def test_a_run_folder_uploads_checkpoints_whole_and_drops_what_the_learner_dropp
     other = RunFolder(f"{root}/runs/r", options)
     assert other.pull() == other.local / "checkpoints" / "step_0000002.pt"
     assert (other.local / "metrics.csv").read_text().endswith("2,0.4\n")
+    # a learner that died after writing step 3 here, before uploading it: the resume keeps and uploads it
+    torch.save({"state_dict": {}, "info": {"step": 3}}, local / "checkpoints" / "step_0000003.pt")
+    again = RunFolder(f"{root}/runs/r", options)
+    assert again.open(resume=True) == local and (local / "checkpoints" / "step_0000003.pt").is_file()
+    fs.invalidate_cache()                                              # s3fs keeps listings
+    assert fs.exists(f"{root[5:]}/runs/r/checkpoints/step_0000003.pt")
+    # otherwise (nothing newer here) the resume pulls the run afresh
+    (local / "checkpoints" / "step_0000003.pt").unlink()
+    assert RunFolder(f"{root}/runs/r", options).open(resume=True) == local
+    assert sorted(p.name for p in (local / "checkpoints").iterdir()) == ["step_0000003.pt"]
 
 
 def test_a_node_of_other_versions_is_named_with_the_mismatch():
