@@ -291,3 +291,20 @@ def drivers():
             except subprocess.TimeoutExpired:
                 driver.kill()
                 driver.wait()
+
+
+@pytest.fixture
+def remote_caches():
+    """The machine's caches of stored scenes and runs (nsf.job.shared_scenes / run_folder): what
+    a test adds to them is removed after it, also when it fails (what others add stays)."""
+    import shutil
+
+    from nsf.job.run_folder import CACHE as RUNS
+    from nsf.job.shared_scenes import CACHE as SCENES
+
+    def entries() -> set[Path]:
+        return {p for folder in (RUNS, SCENES, RUNS / "models") if folder.is_dir() for p in folder.iterdir()}
+    before = entries()
+    yield
+    for path in entries() - before:
+        shutil.rmtree(path, ignore_errors=True) if path.is_dir() else path.unlink(missing_ok=True)

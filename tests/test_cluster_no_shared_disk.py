@@ -29,7 +29,7 @@ import s3fs
 from conftest import free_port, sets, two_node_cluster, wait_for
 from nsf.cli import main
 
-pytestmark = [pytest.mark.ray, pytest.mark.slow]
+pytestmark = [pytest.mark.ray, pytest.mark.slow, pytest.mark.usefixtures("remote_caches")]
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ROOT / "configs" / "job-tiny.yaml"

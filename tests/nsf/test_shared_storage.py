@@ -14,10 +14,13 @@ import torch
 from conftest import sets, shifted_pair
 from nsf.cli import main
 from nsf.job.node_check import mismatch, versions
-from nsf.job.run_folder import CACHE, RunFolder
+from nsf.job.run_folder import RunFolder
 from nsf.job.shared_scenes import CACHE as SCENE_CACHE
 from nsf.job.shared_scenes import fetch_scene, share_scene
 from test_job_local import SMALL, TINY
+
+
+pytestmark = pytest.mark.usefixtures("remote_caches")
 
 
 def storage_sets(root: str, options: dict) -> list[str]:
@@ -54,7 +57,7 @@ def test_a_local_job_keeps_buffer_and_run_on_the_object_store_and_resumes_from_i
     assert len(err.splitlines()) == 1 and "already holds checkpoints" in err and run in err, err
     newest = f"{run[5:]}/checkpoints/step_0000008.pt"
     fs.pipe_file(newest, fs.cat_file(newest)[:1000])
-    shutil.rmtree(CACHE, ignore_errors=True)                            # another machine: no local copy
+    shutil.rmtree(RunFolder(run, options).local, ignore_errors=True)    # another machine: no local copy
     assert main(["run", str(TINY), "--local", "--workspace", str(ws), *job, "--set", "learner.steps=12",
                  "--resume"]) == 0
     out = capsys.readouterr().out
