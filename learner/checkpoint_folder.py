@@ -41,16 +41,21 @@ class Intact(NamedTuple):
     damaged: list[Path]
 
 
+def intact_payload(path: str | Path) -> dict | None:
+    """The checkpoint file's payload (loaded on the CPU) when it is intact, else None."""
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception:  # noqa: BLE001 - any unreadable file is a damaged checkpoint
+        return None
+    return payload if isinstance(payload, dict) and "state_dict" in payload and "info" in payload else None
+
+
 def newest_intact_checkpoint(folder: str | Path) -> Intact:
     """Try the checkpoints of `folder` newest first; stop at the first one that loads."""
     damaged: list[Path] = []
     for path in reversed(checkpoint_files(folder)):
-        try:
-            payload = torch.load(path, map_location="cpu", weights_only=True)
-        except Exception:  # noqa: BLE001 - any unreadable file is a damaged checkpoint
-            damaged.append(path)
-            continue
-        if isinstance(payload, dict) and "state_dict" in payload and "info" in payload:
+        payload = intact_payload(path)
+        if payload is not None:
             return Intact(path, payload, damaged)
         damaged.append(path)
     return Intact(None, None, damaged)

@@ -16,10 +16,8 @@ import shutil
 import tempfile
 from pathlib import Path
 
-import torch
-
 from common.remote import filesystem, is_url, put_atomic
-from learner.checkpoint_folder import CHECKPOINT_GLOB, newest_intact_checkpoint
+from learner.checkpoint_folder import CHECKPOINT_GLOB, intact_payload, newest_intact_checkpoint
 from learner.errors import LearnerError
 from learner.train import check_run_folder
 
@@ -37,12 +35,8 @@ def newest_fetched(fs, paths: list[str], folder: Path) -> Path | None:
     for path in reversed(paths):
         target = folder / Path(path).name
         fs.get_file(path, str(target))
-        try:
-            payload = torch.load(target, map_location="cpu", weights_only=True)
-            if isinstance(payload, dict) and "state_dict" in payload and "info" in payload:
-                return target
-        except Exception:  # noqa: BLE001 - any unreadable object is a damaged checkpoint
-            pass
+        if intact_payload(target) is not None:
+            return target
         target.unlink()
     return None
 
@@ -101,7 +95,7 @@ class RunFolder:
         if not resume:
             shutil.rmtree(self.local, ignore_errors=True)
         elif _step(newest_intact_checkpoint(self.local / "checkpoints").path) > _step(
-                self.remote_checkpoints()[-1] if self.remote_checkpoints() else None):
+                next(reversed(self.remote_checkpoints()), None)):
             self.sync()
         else:
             self.pull()
