@@ -4,9 +4,10 @@ of both — gives the better network at equal learner steps.
 Each `--data NAME=JOB:PER_SCENE` fills a fixed buffer WORK/buffers/NAME with PER_SCENE triplets
 of every scene of JOB (a job YAML: its scenes are added, made and fitted in `--workspace` as `nsf
 run` does it, then rendered with the job's worker and triplet settings at its buffer size, one
-scene after another in turn; a scene whose worker gives up is left out, said on stderr). Each
+scene after another in turn; a scene whose worker gives up is left out, said on stderr). `--set
+NAME:KEY=VALUE` overrides a setting of --data NAME's job (e.g. the label confidence). Each
 `--mix NAME=A+B` is a buffer of the same size as A holding half of A's triplets and half of B's
-(scene by scene in turn, recipe.subset_buffer). Then, for every buffer and every `--seeds` seed,
+(scene by scene in turn, recipe.subset_buffer). Then, for every buffer (or those `--train` names) and every `--seeds` seed,
 the learner of `--job` (its learner section; default configs/job-real.yaml, the demo's learner)
 trains exactly `--steps` steps from scratch, its checkpoint kept in WORK/runs/NAME-sSEED, and is
 scored by `nsf eval` at its defaults (`--scale auto`, the preset's test iterations) on Motorcycle,
@@ -71,10 +72,11 @@ def made(url: str, make) -> None:
     print(f"recipe_data: {url}: {written}", file=sys.stderr, flush=True)
 
 
-def fill(job: Path, workspace: Path, per_scene: int, url: str) -> dict[str, int]:
-    """`per_scene` triplets of each of the job's scenes (ready as `nsf run` makes them) into a new
-    store at `url`, one scene after another in turn -> {scene: triplets written}."""
-    config = load_job(job, workspace)
+def fill(job: Path, workspace: Path, per_scene: int, url: str, overrides: list[str]) -> dict[str, int]:
+    """`per_scene` triplets of each of the job's scenes (ready as `nsf run` makes them; the job
+    with `overrides`, KEY=VALUE as `nsf run --set` takes them) into a new store at `url`, one
+    scene after another in turn -> {scene: triplets written}."""
+    config = load_job(job, workspace, overrides)
     roots = prepare_scenes(config, workspace)
     buffer = config.buffer
     store = Store.create(url, per_scene * len(roots), buffer.height, buffer.width)
@@ -165,6 +167,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--mix", action="append", default=[], metavar="NAME=A+B")
     parser.add_argument("--job", type=Path, default=ROOT / "configs" / "job-real.yaml",
                         help="job YAML whose learner section every run trains")
+    parser.add_argument("--set", action="append", default=[], metavar="NAME:KEY=VALUE", dest="sets",
+                        help="an override of --data NAME's job (as nsf run --set), e.g. real:workers.triplets.spread_scale=1")
+    parser.add_argument("--train", default="", help="comma-separated buffer names to train and score (default: all)")
     parser.add_argument("--steps", type=int, default=1500)
     parser.add_argument("--seeds", type=lambda s: [int(v) for v in s.split(",")], default=[0, 1])
     parser.add_argument("--eval-limit", type=int, default=0, help="score only each dataset's first N pairs (0: all)")
@@ -182,6 +187,16 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         if not name or a not in args.fills or b not in args.fills:
             parser.error(f"--mix {value!r}: expected NAME=A+B of two --data names ({', '.join(args.fills)})")
         args.mixes[name] = (a, b)
+    args.overrides = {name: [] for name in args.fills}
+    for value in args.sets:
+        name, _, override = value.partition(":")
+        if name not in args.fills or "=" not in override:
+            parser.error(f"--set {value!r}: expected NAME:KEY=VALUE of a --data name ({', '.join(args.fills)})")
+        args.overrides[name].append(override)
+    args.train = [n for n in args.train.split(",") if n] or list(args.fills) + list(args.mixes)
+    unknown = set(args.train) - set(args.fills) - set(args.mixes)
+    if unknown:
+        parser.error(f"--train {','.join(sorted(unknown))}: not a --data or --mix name")
     if not args.fills or args.steps < 1 or not args.seeds:
         parser.error("need a --data, --steps >= 1 and a seed")
     return args
@@ -193,14 +208,15 @@ def main() -> None:
     buffers = {}
     for name, (job, per_scene) in args.fills.items():
         url = buffers[name] = str(args.work / "buffers" / name)
-        made(url, lambda: fill(job, args.workspace, per_scene, url))
+        made(url, lambda: fill(job, args.workspace, per_scene, url, args.overrides[name]))
     for name, (a, b) in args.mixes.items():
         url = buffers[name] = str(args.work / "buffers" / name)
         made(url, lambda: mixed({a: buffers[a], b: buffers[b]}, url))
     entries = []
     with open(args.work / "results.jsonl", "w") as log:
-        for name, url in buffers.items():
+        for name in args.train:
             for seed in args.seeds:
+                url = buffers[name]
                 entries.append(run_one(name, url, seed, args))
                 print(json.dumps(entries[-1]), flush=True)
                 log.write(json.dumps(entries[-1]) + "\n")

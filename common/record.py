@@ -85,7 +85,9 @@ class TripletRecord(TypedDict):
         "disparity of the center view, d = b * fx / z, positive; 0 where no surface was hit")]
     ao: Annotated[np.ndarray, ArrayField(
         "float16", (), "fraction", 0.0, 1.0, "float32",
-        "ambient occlusion of the center view: the confidence of its disparity (float16 halves the bytes)")]
+        "the confidence of the center view's disparity: its ambient occlusion (accumulated opacity), "
+        "times a factor for the spread of the ray's depth when the factory's triplets.spread_scale > 0 "
+        "(float16 halves the bytes)")]
     meta: TripletMeta
 
 

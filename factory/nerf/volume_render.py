@@ -10,7 +10,11 @@ Quadrature: alpha_i = 1 - exp(-sigma_i * delta_i) with delta_i the metric length
 interval, T_i = prod_{j<i} (1 - alpha_j), w_i = T_i alpha_i. Returned per ray:
 rgb = sum w_i c_i + (1 - AO) * background, AO = sum w_i (accumulated opacity, in [0,1]),
 depth = 1 / (sum w_i / t_i + (1 - AO) / t_far): the z-depth of the expected inverse depth
-(disparity), with the missing opacity placed at the far bound. Averaged in disparity, a ray
+(disparity), with the missing opacity placed at the far bound. Inference rendering also returns
+the spread of that inverse depth over the ray's weights, inverse_depth_std = sqrt(sum w_i / t_i^2
+/ AO - (sum w_i / t_i / AO)^2) (1 / scene units): about 0 where one thin surface takes the
+weight, large where it spreads over fog, floaters or several layers, the labels a NeRF is
+unsure of (b * fx times it is a label's spread in pixels). Averaged in disparity, a ray
 whose weight spreads over a fuzzy surface gets the disparity a stereo label needs; the
 expected z-depth is pulled far by the far samples' long intervals (the triplets' warp ratios
 with each: benchmarks/README.md, "Figures behind the code").
@@ -133,7 +137,8 @@ def march_rays(model, origins: torch.Tensor, dirs: torch.Tensor, near: float, fa
     samples of every marching ray, or more once few rays remain, so that it covers at least
     `block` samples: short steps waste few evaluations behind a ray's last visible sample, and
     the per-step overhead stays small next to the step. origins, dirs [R,3] (dirs with camera
-    z = 1) -> rgb [R,3], depth [R] (z-depth), ao [R], "evaluated" (density evaluations)."""
+    z = 1) -> rgb [R,3], depth [R] (z-depth), ao [R], inverse_depth_std [R] (1 / scene units),
+    "evaluated" (density evaluations)."""
     cfg = model.config.render
     t_far = far_bound(far, cfg)
     n, dev = len(origins), origins.device
@@ -142,6 +147,7 @@ def march_rays(model, origins: torch.Tensor, dirs: torch.Tensor, near: float, fa
     unit = dirs / length[:, None]
     view = model.field.view_encoding(unit)                             # [R,V]
     ao, disparity, color = torch.zeros(n, device=dev), torch.zeros(n, device=dev), torch.zeros(n, 3, device=dev)   # disparity: sum w / t
+    second = torch.zeros(n, device=dev, dtype=torch.float64)           # sum w / t^2 (float64: a variance is a small difference)
     # the rays still marching, compacted: their index, origin, direction, length, transmittance
     alive, o, d, ln, trans = torch.arange(n, device=dev), origins, dirs, length, torch.ones(n, device=dev)
     evaluated = 0
@@ -170,6 +176,7 @@ def march_rays(model, origins: torch.Tensor, dirs: torch.Tensor, near: float, fa
         color.index_add_(0, ray_shade, w_s.index_select(0, shade)[:, None] * rgb)
         ao.index_add_(0, alive, w.sum(1))
         disparity.index_add_(0, alive, (w / ts).sum(1))
+        second.index_add_(0, alive, (w.double() / ts.double() ** 2).sum(1))
         trans = trans * torch.exp(-before[:, -1])
         keep = (trans > min_transmittance).nonzero().squeeze(1)
         if len(keep) < len(alive):
@@ -178,18 +185,20 @@ def march_rays(model, origins: torch.Tensor, dirs: torch.Tensor, near: float, fa
             alive, o, d, ln, trans = (x.index_select(0, keep) for x in (alive, o, d, ln, trans))
     color += (1 - ao)[:, None] * model.field.background_rgb(unit)
     depth = 1 / (disparity + (1 - ao) / t_far)
-    return {"rgb": color, "depth": depth, "ao": ao, "evaluated": evaluated}
+    covered = ao.double().clamp_min(1e-6)
+    variance = second / covered - (disparity.double() / covered) ** 2
+    spread = variance.clamp_min(0).sqrt().to(ao.dtype)
+    return {"rgb": color, "depth": depth, "ao": ao, "inverse_depth_std": spread, "evaluated": evaluated}
 
 
 @torch.inference_mode()
 def render_image(model, K: torch.Tensor, cam_from_world: torch.Tensor, height: int, width: int,
                  near: float, far: float, use_grid: bool = True) -> dict:
-    """One full view -> rgb [H,W,3], depth [H,W] (z-depth), ao [H,W] (march_rays in chunks of
-    render.chunk rays)."""
+    """One full view -> rgb [H,W,3], depth [H,W] (z-depth), ao [H,W], inverse_depth_std [H,W]
+    (march_rays in chunks of render.chunk rays)."""
     o, d = image_rays(K, cam_from_world, height, width)
     chunk = model.config.render.chunk
     parts = [march_rays(model, o[i:i + chunk], d[i:i + chunk], near, far, use_grid=use_grid)
              for i in range(0, len(o), chunk)]
-    return {"rgb": torch.cat([p["rgb"] for p in parts]).view(height, width, 3),
-            "depth": torch.cat([p["depth"] for p in parts]).view(height, width),
-            "ao": torch.cat([p["ao"] for p in parts]).view(height, width)}
+    out = {key: torch.cat([p[key] for p in parts]).view(height, width) for key in ("depth", "ao", "inverse_depth_std")}
+    return {"rgb": torch.cat([p["rgb"] for p in parts]).view(height, width, 3), **out}

@@ -436,7 +436,8 @@ class SynthRenderer:
 
     def render_views(self, K, cam_from_world, height: int, width: int) -> dict:
         """K [V,3,3], cam_from_world [V,3,4] (arrays or tensors; pixels, scene units) ->
-        {"rgb" [V,H,W,3], "depth" [V,H,W] z-depth, "ao" [V,H,W] ones}: float32 CPU tensors."""
+        {"rgb" [V,H,W,3], "depth" [V,H,W] z-depth, "ao" [V,H,W] ones, "inverse_depth_std" [V,H,W]
+        zeros (every ray ends on one opaque surface)}: float32 CPU tensors."""
         import torch
         K = np.asarray(K.cpu() if hasattr(K, "cpu") else K, np.float64).reshape(-1, 3, 3)
         cfw = np.asarray(cam_from_world.cpu() if hasattr(cam_from_world, "cpu") else cam_from_world,
@@ -444,4 +445,4 @@ class SynthRenderer:
         views = [render_view(self.desc, k, p, height, width) for k, p in zip(K, cfw)]
         rgb = torch.from_numpy(np.stack([v[0] for v in views]))
         depth = torch.from_numpy(np.stack([v[1] for v in views]))
-        return {"rgb": rgb, "depth": depth, "ao": torch.ones_like(depth)}
+        return {"rgb": rgb, "depth": depth, "ao": torch.ones_like(depth), "inverse_depth_std": torch.zeros_like(depth)}

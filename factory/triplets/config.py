@@ -53,6 +53,13 @@ class TripletConfig:
       centred on a different view, of baselines b, 2b, ... as the baseline rule allows, each
       gated on its own (factory/triplets/rows.py). 3: one triplet per sampled pose.
     max_attempts: a worker gives up after this many rejected triplets in a row.
+    spread_scale: the label confidence stored with a triplet (the record's ``ao``, the weight
+      the NS loss gives each label). 0: the center view's AO, as in the paper. > 0 (pixels):
+      AO * exp(-(s / spread_scale)^2), s = b * fx * inverse_depth_std the spread of the center
+      ray's disparity over its weights (pixels), so a label the NeRF spreads over fog, floaters
+      or several layers weighs less; at spread_scale 1, a 0.83 px spread halves it and the
+      loss's 0.5 threshold drops it. The AO gate judges AO; the photometric gate, the labels of
+      confidence >= ao_threshold.
     A field's ``range`` metadata is the interval of values the config loader accepts.
     """
     height: int = field(default=256, metadata={"range": "[1, inf)"})
@@ -72,6 +79,7 @@ class TripletConfig:
     max_reach: float = field(default=2.0, metadata={"range": "[0, inf)"})
     row_views: int = field(default=3, metadata={"range": "[3, inf)"})
     max_attempts: int = field(default=20, metadata={"range": "[1, inf)"})
+    spread_scale: float = field(default=0.0, metadata={"range": "[0, inf)"})
 
     def __post_init__(self):
         checks = [

@@ -22,9 +22,9 @@ REJECT_FLAT = "flat_image"          # a view all one colour (the buffer refuses 
 def quality_reason(views: dict, config: TripletConfig) -> str | None:
     """The quality gate on a render dict of (left, center, right) views or of the center view
     alone (the center is the middle view either way): None to keep it, else the reason
-    ``non_finite`` (a NaN/inf in rgb, depth or AO) or ``low_ao`` (fewer than min_ao_fraction
+    ``non_finite`` (a NaN/inf in any rendered array) or ``low_ao`` (fewer than min_ao_fraction
     of the center pixels with AO >= ao_threshold)."""
-    if not all(bool(torch.isfinite(views[key]).all()) for key in ("rgb", "depth", "ao")):
+    if not all(bool(torch.isfinite(views[key]).all()) for key in views):
         return REJECT_NON_FINITE
     center_ao = views["ao"][len(views["ao"]) // 2]
     covered = (center_ao >= config.ao_threshold).float().mean()

@@ -3,7 +3,8 @@
 A triplet is three perfectly rectified views sharing one rotation: the center camera (a
 sampled pose), the right camera (the center moved by +b along its own x axis, so
 ``t_right = t_center - [b, 0, 0]`` in cam_from_world terms) and the left camera (-b), plus the
-center's disparity ``d = b * fx / z`` (pixels, z = z-depth of the center view) and its AO.
+center's disparity ``d = b * fx / z`` (pixels, z = z-depth of the center view) and its
+confidence (its AO, or AO lowered where the NeRF spreads the ray's depth: `label_confidence`).
 The right-image pixel of center pixel x is at ``x - d``, the left-image pixel at ``x + d``.
 
 Everything is rendered directly at the learner's sample size (``height`` x ``width``): a
@@ -31,7 +32,7 @@ from factory.triplets.poses import (CENTER, capped_baseline, median_depth, sampl
                                     stereo_poses)
 from factory.triplets.rows import plan_cuts, row_poses, within_reach
 
-RENDERED = ("rgb", "depth", "ao")   # what render_views returns per view
+RENDERED = ("rgb", "depth", "ao", "inverse_depth_std")   # what render_views returns per view (docs/interfaces.md)
 
 
 def _render(renderer, K: np.ndarray, poses: np.ndarray, height: int, width: int) -> dict:
@@ -51,19 +52,30 @@ def _to_uint8(rgb: torch.Tensor) -> np.ndarray:
     return (rgb.clamp(0.0, 1.0) * 255.0).round().to(torch.uint8).cpu().numpy()
 
 
+def label_confidence(views: dict, fx: float, baseline: float, spread_scale: float) -> torch.Tensor:
+    """The center label's confidence [H,W] in [0,1] (TripletConfig.spread_scale): its AO, times
+    exp(-(s / spread_scale)^2) when spread_scale > 0, s = b * fx * inverse_depth_std (pixels)."""
+    ao = views["ao"][CENTER].clamp(0.0, 1.0)
+    if not spread_scale:
+        return ao
+    spread = baseline * fx * views["inverse_depth_std"][CENTER]          # [H,W] pixels
+    return ao * torch.exp(-(spread / spread_scale) ** 2)
+
+
 def triplet_record(views: dict, K: np.ndarray, cam_from_world: np.ndarray, baseline: float,
-                   scene: str, version: str, render_seconds: float) -> TripletRecord:
+                   scene: str, version: str, render_seconds: float, spread_scale: float = 0.0) -> TripletRecord:
     """Rendered (left, center, right) views -> the triplet record (`common.record.TripletRecord`).
 
     Disparity d = b * fx / z on the center view, float32 pixels; 0 where the depth is not
-    positive (no surface)."""
+    positive (no surface). Its confidence (the record's ``ao``): `label_confidence`."""
     z = views["depth"][CENTER]
-    disparity = torch.where(z > 0, baseline * float(K[0, 0]) / z.clamp_min(1e-12), torch.zeros_like(z))
+    fx = float(K[0, 0])
+    disparity = torch.where(z > 0, baseline * fx / z.clamp_min(1e-12), torch.zeros_like(z))
     left, center, right = (_to_uint8(rgb) for rgb in views["rgb"])
     return TripletRecord(
         left=left, center=center, right=right,
         disparity=disparity.to(torch.float32).cpu().numpy(),
-        ao=views["ao"][CENTER].clamp(0.0, 1.0).to(torch.float16).cpu().numpy(),
+        ao=label_confidence(views, fx, baseline, spread_scale).to(torch.float16).cpu().numpy(),
         meta=TripletMeta(scene=scene, baseline=float(baseline), K=np.asarray(K, np.float64).tolist(),
                          pose=np.asarray(cam_from_world, np.float64).tolist(), nerf_version=str(version),
                          render_seconds=float(render_seconds)))
@@ -142,7 +154,8 @@ def sample_row(renderer, scene: Scene, rng: np.random.Generator,
                    for key in RENDERED}
         reason = quality_reason(triplet, config)
         if reason is None:
-            record = triplet_record(triplet, K, poses[k + n], m * baseline, scene.name, renderer.version, share)
+            record = triplet_record(triplet, K, poses[k + n], m * baseline, scene.name, renderer.version, share,
+                                    config.spread_scale)
             reason = _cut_reason(record, config)
         if reason is None:
             records.append(record)

@@ -214,6 +214,30 @@ def test_rendered_disparity_matches_exact_disparity(fitted_room, target_px):
 
 
 @pytest.mark.slow
+def test_the_spread_of_a_rays_depth_marks_the_wrong_labels(fitted_room):
+    """At held-out poses of the fitted room (10 px median disparity), the fifth of the pixels
+    whose disparity spreads most over the ray (b * fx * inverse_depth_std) holds labels several
+    times as wrong, against the exact depth, as the other four fifths; AO, 1 nearly everywhere in
+    a closed room, cannot tell them apart."""
+    scene, _ = fitted_room
+    nerf = load_nerf(scene.root)
+    errors, spreads = [], []
+    for i in fitted_room[1].heldout_views:
+        f = scene.frames[i]
+        out = nerf.render_views(f.K[None], f.cam_from_world[None], f.height, f.width)
+        z_true = torch.from_numpy(load_depth(scene.root, i)).double()
+        bfx = 10.0 * float(z_true.median())                           # b * fx for a 10 px median disparity
+        errors.append((bfx / out["depth"][0].double() - bfx / z_true).abs().flatten())
+        spreads.append(bfx * out["inverse_depth_std"][0].double().flatten())
+    error, spread = torch.cat(errors), torch.cat(spreads)
+    wide = spread > spread.quantile(0.8)
+    ratio = float(error[wide].mean() / error[~wide].mean())
+    print(f"mean label error: widest fifth {float(error[wide].mean()):.3f} px, rest {float(error[~wide].mean()):.3f} px")
+    assert ratio > 3.0, ratio
+    assert float(spread.median()) < 0.5                               # most labels: one thin surface
+
+
+@pytest.mark.slow
 def test_checkpoint_reload_renders_the_identical_image(fitted_room, tmp_path):
     scene, _ = fitted_room
     first = load_nerf(scene.root)
@@ -222,9 +246,17 @@ def test_checkpoint_reload_renders_the_identical_image(fitted_room, tmp_path):
     save_checkpoint(first.model, checkpoint_path(tmp_path), steps=1)
     again = load_nerf(tmp_path)
     b = again.render_views(f.K[None], f.cam_from_world[None], H, W)
-    for key in ("rgb", "depth", "ao"):
+    for key in ("rgb", "depth", "ao", "inverse_depth_std"):
         assert torch.equal(a[key], b[key])
     assert a["rgb"].dtype == torch.float32 and a["rgb"].shape == (1, H, W, 3)
+
+
+def spread_of(rendered: dict) -> torch.Tensor:
+    """inverse_depth_std [R] from render_rays' weights [R,S] and z-depths t [R,S], in float64."""
+    w, t = rendered["weights"].double(), rendered["t"].double()
+    ao = w.sum(1).clamp_min(1e-6)
+    mean = (w / t).sum(1) / ao
+    return ((w / t ** 2).sum(1) / ao - mean ** 2).clamp_min(0).sqrt().float()
 
 
 def view_rays(scene, i: int):
@@ -260,6 +292,7 @@ def test_early_ray_termination_matches_the_full_quadrature(fitted_room):
     assert (marched["rgb"] - full["rgb"]).abs().max() < 2e-3
     assert (marched["ao"] - full["ao"]).abs().max() < 2e-3
     assert (marched["depth"] - full["depth"]).abs().max() < 2e-3 * scene.far
+    assert (marched["inverse_depth_std"] - spread_of(full)).abs().max() < 2e-3 / scene.near
     assert marched["evaluated"] < 0.8 * full["evaluated"]             # a closed room: rays stop at the walls
 
 
@@ -287,6 +320,8 @@ def test_marching_matches_the_full_quadrature_within_its_tolerance(space):
     assert (marched["ao"] - full["ao"]).abs().max() < tolerance
     t_far = 4.0 if space == "procedural" else 1000.0
     assert (marched["depth"] - full["depth"]).abs().max() < tolerance * t_far
+    full_spread = spread_of(full)
+    assert (marched["inverse_depth_std"] - full_spread).abs().max() < 1e-3 / 0.5   # 1/near: the inverse depth's scale
     stops = (full["weights"].cumsum(1) < 1 - 1e-4).sum(1)         # samples before each ray is opaque
     assert (stops < samples).float().mean() > 0.05 and (stops == samples).float().mean() > 0.05
     assert marched["evaluated"] < 0.8 * full["evaluated"]

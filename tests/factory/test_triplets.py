@@ -347,3 +347,33 @@ def test_the_baseline_is_capped_where_a_side_camera_would_leave_the_capture():
     assert capped_baseline(0.5, at(0.4), centers, 4.0) == pytest.approx(0.4, abs=0.5 / REACH_STEPS)
     # a center far outside the capture: nothing fits, the smallest candidate is kept
     assert capped_baseline(0.5, at(3.0), centers, 2.0) == pytest.approx(0.5 / REACH_STEPS)
+
+
+def test_spread_scale_lowers_the_confidence_of_labels_spread_over_the_ray(room):
+    """triplets.spread_scale > 0: a record's confidence is AO * exp(-(b fx s / spread_scale)^2)
+    for an inverse-depth spread s; 0 keeps AO (the exact renderer's spread is 0)."""
+    scene, renderer = room
+
+    class Spread:
+        """The exact renderer with a known spread on the right half of every view."""
+        version = renderer.version
+
+        def render_views(self, *args, **kwargs):
+            views = renderer.render_views(*args, **kwargs)
+            std = torch.zeros_like(views["depth"])
+            std[..., std.shape[-1] // 2:] = 0.3                           # 1 / scene units
+            return dict(views, inverse_depth_std=std)
+
+    config = TripletConfig(height=48, width=64, disparity_range=(3.0, 8.0), spread_scale=1.5)
+    exact, _ = sample_triplet(renderer, scene, np.random.default_rng(4), config)
+    assert np.all(exact["ao"] == 1)
+    for spread_scale in (0.0, 1.5):
+        rec, reason = sample_triplet(Spread(), scene, np.random.default_rng(4), dataclasses.replace(config, spread_scale=spread_scale))
+        assert reason is None
+        confidence = rec["ao"].astype(np.float64)
+        assert np.all(confidence[:, :32] == 1)
+        spread_px = rec["meta"]["baseline"] * rec["meta"]["K"][0][0] * 0.3
+        expected = np.exp(-(spread_px / spread_scale) ** 2) if spread_scale else 1.0
+        np.testing.assert_allclose(confidence[:, 32:], expected, atol=1e-3)   # float16
+        if spread_scale:
+            assert 0.05 < expected < 0.95                                  # the test sees the factor
