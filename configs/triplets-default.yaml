@@ -43,3 +43,9 @@ ao_threshold: 0.5
 min_ao_fraction: 0.5
 max_warp_ratio: 0.0
 max_attempts: 20
+# The label confidence each record stores (the NS loss's weight of its label). 0: the center
+# view's AO, as in the paper. s > 0 (pixels): AO * exp(-(spread / s)^2), spread = b * fx times the
+# spread of 1/z over the ray's weights, so a label the NeRF spreads over fog, floaters or several
+# layers weighs less (factory/triplets/sampling.py label_confidence; benchmarks/README.md, "Label
+# confidence from the depth spread").
+spread_scale: 0.0
