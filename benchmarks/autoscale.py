@@ -4,7 +4,9 @@ a model's per-image results at the fixed scales the rule can pick; prints one JS
 Run: ``OMP_NUM_THREADS=1 nice -n 5 .venv/bin/python benchmarks/autoscale.py`` (ns-tiny on the 35
 legacy Middlebury pairs at 0.5, 0.625, 0.75, 0.875 and 1: some minutes on one core), or with
 ``--results S1.json S2.json ...`` from earlier `nsf eval --json` runs at fixed scales instead of
-evaluating (``--quick``: 4 pairs at 0.75 and 1). For each target T the rule
+evaluating (``--quick``: 4 pairs at 0.75 and 1); ``--labels BUFFER ...`` prints instead the
+training-label quantile of each buffer and the target a model trained on it gets (how
+learner.autoscale.REFERENCE_LABELS_PX was measured). For each target T the rule
 (learner.autoscale.AutoScale with ``target_px=T``) picks each pair's scale from its coarse
 estimate, and the pair scores what it scored at that scale (a picked scale that was not
 evaluated counts the nearest one that was).
@@ -20,14 +22,33 @@ from pathlib import Path
 # Run as a script, this folder comes first on sys.path and its learner.py would shadow the package.
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from learner.autoscale import NETWORK, AutoScale  # noqa: E402
+from buffer import Store  # noqa: E402
+from common.record import AO, DISPARITY  # noqa: E402
+from learner.autoscale import (LABEL_BINS, LABEL_QUANTILE, NETWORK, AutoScale, auto_scale_for,  # noqa: E402
+                               label_histogram, labels_quantile)
+from learner.config import LossConfig  # noqa: E402
 from learner.datasets import open_dataset  # noqa: E402
 from learner.evaluate import evaluate, make_predictor  # noqa: E402
 from learner.sgbm import coarse_top_disparity  # noqa: E402
 from nsf.modelref import resolve_model  # noqa: E402
 
 DATA = Path(os.environ.get("NSF_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
+THRESHOLD = LossConfig().confidence_threshold
 LEGACY = f"middlebury-legacy:{DATA / 'stereo' / 'middlebury-2001-2006' / 'manifest.json'}"
+
+
+def buffer_labels(url: str) -> dict:
+    """{"triplets", "labels_px" (the quantile of their labels, as the learner counts them), "target_px"}."""
+    import torch
+    store = Store.open(url, read_only=True)
+    counts = torch.zeros(LABEL_BINS, dtype=torch.float64)
+    slots = [i for i, meta in enumerate(store.read_meta_rows()) if isinstance(meta, dict)]
+    for slot in slots:
+        arrays = store.read_slot(slot)[0]
+        counts += label_histogram(torch.from_numpy(arrays[DISPARITY.name].copy()),
+                                  torch.from_numpy(arrays[AO.name].astype("float32")), THRESHOLD)
+    return {"triplets": len(slots), "labels_px": labels_quantile(counts),
+            "target_px": auto_scale_for(None, {"label_histogram": counts.tolist()}).target_px}
 
 
 def main() -> None:
@@ -40,7 +61,14 @@ def main() -> None:
     parser.add_argument("--targets", default="42,46,50,54,58,62,66,70,74,78",
                         help="target disparities to try, px, comma-separated")
     parser.add_argument("--quick", action="store_true", help="4 pairs at 0.75 and 1 (a smoke run)")
+    parser.add_argument("--labels", nargs="+", metavar="BUFFER",
+                        help="instead: the training-label quantile (learner.autoscale.labels_quantile) of each "
+                             "buffer's stored triplets and the target auto_scale_for gives a model trained on them")
     args = parser.parse_args()
+    if args.labels:
+        print(json.dumps({"benchmark": "autoscale-labels", "quantile": LABEL_QUANTILE,
+                          "buffers": {url: buffer_labels(url) for url in args.labels}}))
+        return
     samples = open_dataset(args.dataset)[:4 if args.quick else None]
     if args.results:
         results = [json.loads(path.read_text()) for path in args.results]

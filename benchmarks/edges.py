@@ -33,10 +33,11 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from benchmarks.recipe_data import DATASETS  # noqa: E402 - the recipe table's three sets
-from learner.autoscale import NETWORK  # noqa: E402
+from learner.autoscale import auto_scale_for  # noqa: E402
 from learner.datasets import open_dataset  # noqa: E402
 from learner.evaluate import make_predictor, predict_resized  # noqa: E402
 from learner.metrics import match_size  # noqa: E402
+from learner.models import checkpoint_info  # noqa: E402
 from nsf.modelref import resolve_model  # noqa: E402
 
 SETTINGS = "sgbm,MODEL@auto/12,MODEL@auto/32,MODEL@1/12,MODEL@1.5/12,oracle-1/4"
@@ -107,7 +108,7 @@ def predictor(setting: str, model: Path):
         return lambda sample: predict(sample.left, sample.right, sample.ndisp)
     scale_text, iters = setting.split("@", 1)[1].split("/")
     predict, _ = make_predictor(model_path=model, iters=int(iters), device="cpu")
-    scale = NETWORK if scale_text == "auto" else float(scale_text)
+    scale = auto_scale_for(None, checkpoint_info(model)) if scale_text == "auto" else float(scale_text)
     return lambda sample: predict_resized(predict, scale, sample.left, sample.right, sample.ndisp)[0]
 
 

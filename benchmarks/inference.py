@@ -30,7 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import cv2  # noqa: E402
 import torch  # noqa: E402
 
-from learner.autoscale import NETWORK  # noqa: E402
+from learner.autoscale import auto_scale_for  # noqa: E402
 from learner.datasets import open_dataset  # noqa: E402
 from learner.evaluate import model_predictor, padded_predictor, predict_resized, sgbm_predictor  # noqa: E402
 from learner.metrics import image_metrics  # noqa: E402
@@ -58,10 +58,11 @@ def main() -> None:
     cv2.setNumThreads(threads)
     (sample,) = open_dataset("motorcycle")
     checkpoint = resolve_model(args.model, None)
-    model, _ = load_checkpoint(checkpoint, device="cpu")
+    model, info = load_checkpoint(checkpoint, device="cpu")
+    auto = auto_scale_for(None, info)
     default_iters = model.config.test_iters
     iters_list = [int(i) for i in args.iters.split(",")]
-    scales = [NETWORK if s == "auto" else float(s) for s in args.scales.split(",")]
+    scales = [auto if s == "auto" else float(s) for s in args.scales.split(",")]
     figures = {"benchmark": "inference", "model": str(args.model), "pair": "motorcycle 741x500",
                "threads": threads, "torch": torch.__version__, "cpu": platform.processor() or platform.machine(),
                "load_start": [round(v, 2) for v in os.getloadavg()], "repeats": args.repeats,
@@ -70,8 +71,8 @@ def main() -> None:
     for iters in iters_list:
         for name, predict in (("torch", model_predictor(model, iters=iters)),
                               ("onnx", padded_predictor(onnx_network(model, checkpoint, iters)))):
-            for scale in scales if iters == default_iters else [NETWORK]:
-                settings[f"{name} {iters} iters scale {'auto' if scale is NETWORK else f'{scale:g}'}"] = (predict, scale)
+            for scale in scales if iters == default_iters else [auto]:
+                settings[f"{name} {iters} iters scale {'auto' if scale is auto else f'{scale:g}'}"] = (predict, scale)
     with tempfile.TemporaryDirectory() as cache:
         os.environ["XDG_CACHE_HOME"] = cache  # fresh exports, timed in the first runs
         first = {key: settle(predict, scale, sample) for key, (predict, scale) in settings.items()}
@@ -89,7 +90,7 @@ def main() -> None:
                                                for k in settings if k.startswith("onnx")), 1)
     start = time.perf_counter()
     for _ in range(args.repeats):
-        NETWORK.choose(sample.left, sample.right)
+        auto.choose(sample.left, sample.right)
     figures["auto_choice_seconds"] = round((time.perf_counter() - start) / args.repeats, 4)
     default = f"{default_iters} iters scale auto"
     figures["onnx_speedup_at_default"] = round(figures["settings"][f"torch {default}"]["seconds"]

@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
     import numpy as np
+    import torch
 
 AUTO = "auto"  # the --scale value (and the result JSON's "scale") meaning "chosen per pair"
 
@@ -54,9 +55,41 @@ class AutoScale:
 NETWORK = AutoScale()
 FULL_SIZE = AutoScale(target_px=None)
 
+LABEL_BINS = 512            # the training-label histogram's bins: 1 px each over [0, 512); larger labels count in the last
+LABEL_QUANTILE = 0.9        # the quantile of a model's training labels that sets its target
+REFERENCE_LABELS_PX = 27.5  # that quantile for ns-tiny's recipe, whose target is NETWORK.target_px
 
-def auto_scale_for(method: str | None) -> AutoScale:
-    """The rule of a predictor: classical ``method``s (sgbm, zero) see every pair at full size,
-    networks (``method`` None) the :data:`NETWORK` rule."""
-    return NETWORK if method is None else FULL_SIZE
+
+def label_histogram(disparity: torch.Tensor, confidence: torch.Tensor, threshold: float) -> torch.Tensor:
+    """Counts [LABEL_BINS] (float64) of the labels of a batch (disparity [B,H,W] px of the
+    stored triplets, before augmentation) whose confidence is above `threshold` (the loss's)."""
+    import torch
+    kept = disparity[(confidence > threshold) & torch.isfinite(disparity) & (disparity > 0)]
+    bins = kept.double().floor().clamp(max=LABEL_BINS - 1).long()
+    return torch.bincount(bins, minlength=LABEL_BINS).double()
+
+
+def labels_quantile(counts) -> float | None:
+    """The LABEL_QUANTILE quantile (px, bin centre) of a label histogram; None when empty."""
+    import numpy as np
+    counts = np.asarray(counts, dtype=np.float64)
+    if counts.sum() <= 0:
+        return None
+    cumulative = np.cumsum(counts) / counts.sum()
+    return float(np.searchsorted(cumulative, LABEL_QUANTILE)) + 0.5
+
+
+def auto_scale_for(method: str | None, model_info: dict | None = None) -> AutoScale:
+    """The rule of a predictor: classical ``method``s (sgbm, zero) see every pair at full size;
+    a network the :data:`NETWORK` rule with its target scaled by the disparities it was trained
+    on: ``target_px * q / REFERENCE_LABELS_PX``, q the LABEL_QUANTILE quantile of the labels its
+    checkpoint counted (``model_info["label_histogram"]``, written by the learner). A model
+    trained on narrower disparities is thus fed smaller pairs. A checkpoint without that count
+    (written before it was kept, ns-tiny among them) gets the NETWORK target."""
+    if method is not None:
+        return FULL_SIZE
+    q = labels_quantile(model_info["label_histogram"]) if model_info and "label_histogram" in model_info else None
+    if q is None:
+        return NETWORK
+    return AutoScale(target_px=round(NETWORK.target_px * q / REFERENCE_LABELS_PX, 1))
 

@@ -5,7 +5,7 @@ source is anything with ``next_batch(timeout) -> dict`` (the buffer's Reader, wh
 on a background thread so a step does not wait on storage) and optionally ``stats() -> dict``.
 
 Run folder: ``checkpoints/step_NNNNNNN.pt`` (model + optimizer + step + training seconds + every
-RNG state, all ``torch.load(weights_only=True)``-loadable; the lr is a function of the step and
+RNG state + a histogram of the labels trained on, which sets the model's ``--scale auto``, all ``torch.load(weights_only=True)``-loadable; the lr is a function of the step and
 the training seconds, learner.schedule, so a resume continues it), ``metrics.csv`` (one row per
 logged step), ``validation.csv`` (one row per evaluation on the validation set), ``tb/``
 (TensorBoard: every figure, buffer stats and a picture of input / label disparity / prediction).
@@ -24,7 +24,9 @@ import torch
 
 from common.config import to_dict
 from common.device import resolve_device
+from common.record import AO, DISPARITY
 from learner.augment import TripletAugmenter, Views
+from learner.autoscale import LABEL_BINS, label_histogram
 from learner.checkpoint_folder import checkpoint_files, checkpoint_name, newest_intact_checkpoint
 from learner.config import TrainConfig
 from learner.errors import LearnerError
@@ -93,6 +95,7 @@ class Learner:
         self.steps_done = 0
         self.skipped = 0
         self.trained_seconds = 0.0        # summed step times (step_s, data waits included), kept by checkpoints
+        self.label_counts = torch.zeros(LABEL_BINS, dtype=torch.float64)   # the labels trained on (learner.autoscale)
         self.budget_seconds = budget_seconds or None
         self.augmenter = TripletAugmenter(config.augment, config.crop, seed=config.seed)
         self._consecutive_skips = 0
@@ -118,7 +121,8 @@ class Learner:
         """Write checkpoints/step_NNNNNNN.pt and drop all but the newest keep_checkpoints."""
         info = {"step": self.steps_done, "skipped": self.skipped,
                 "optimizer": self.optimizer.state_dict(), "trained_seconds": self.trained_seconds,
-                "rng": rng_state(self.augmenter), "train_config": to_dict(self.config)}
+                "rng": rng_state(self.augmenter), "train_config": to_dict(self.config),
+                "label_histogram": self.label_counts.tolist()}
         path = save_checkpoint(self.checkpoint_dir / checkpoint_name(self.steps_done), self.model, info)
         for old in checkpoint_files(self.checkpoint_dir)[:-self.config.keep_checkpoints]:
             old.unlink()
@@ -155,6 +159,8 @@ class Learner:
             self.steps_done = int(info["step"])
             self.skipped = int(info["skipped"])
             self.trained_seconds = float(info.get("trained_seconds", 0.0))  # older checkpoints: none
+            if "label_histogram" in info:                                     # older checkpoints: none, counted from here
+                self.label_counts = torch.tensor(info["label_histogram"], dtype=torch.float64)
         except (KeyError, RuntimeError, ValueError) as e:
             reason = f"no {e} entry" if isinstance(e, KeyError) else str(e).splitlines()[0]
             raise LearnerError(f"cannot resume from {path} ({reason}): "
@@ -184,6 +190,7 @@ class Learner:
         start = time.perf_counter()
         batch = self.source.next_batch(timeout=cfg.batch_timeout)
         data_wait = time.perf_counter() - start
+        self.label_counts += label_histogram(batch[DISPARITY.name], batch[AO.name], cfg.loss.confidence_threshold).cpu()
         views = self.augmenter(batch, self.device)
         labels, confidence = self._labels(views)
         predictions = self.model(views.net_left, views.net_right, iters=cfg.iters)

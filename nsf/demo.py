@@ -312,11 +312,13 @@ def evaluate_all(config: DemoConfig, checkpoints: dict[str, Path]) -> tuple[dict
     """
     from learner.autoscale import AUTO, auto_scale_for
     from learner.evaluate import at_scale, evaluate, make_predictor
+    from learner.models import checkpoint_info
     predictors = {label: make_predictor(model_path=path)[0] for label, path in checkpoints.items()}
     predictors["sgbm"] = make_predictor(method="sgbm")[0]
     method_args = {label: ["--model", model_arg(path)] for label, path in checkpoints.items()} | {"sgbm": ["--method", "sgbm"]}
-    scales = {label: auto_scale_for("sgbm" if label == "sgbm" else None) if config.eval_scale == AUTO
-              else config.eval_scale for label in predictors}
+    scales = {label: auto_scale_for(None, checkpoint_info(path)) if config.eval_scale == AUTO else config.eval_scale
+              for label, path in checkpoints.items()}
+    scales["sgbm"] = auto_scale_for("sgbm") if config.eval_scale == AUTO else config.eval_scale
     datasets, specs = eval_datasets(config), eval_specs()
     metrics, commands = {}, {}
     for dname, samples in datasets.items():

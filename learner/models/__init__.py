@@ -16,13 +16,13 @@ from torch import nn
 from common.config import from_dict, to_dict
 from learner.errors import LearnerError
 from learner.models.cfnet import CFNet, CFNetConfig
-from learner.models.checkpoint_file import load_checkpoint, save_checkpoint, weights_only
+from learner.models.checkpoint_file import checkpoint_info, load_checkpoint, save_checkpoint, weights_only
 from learner.models.named_configs import ARCHS, MODEL_CONFIGS, arch_of
 from learner.models.psmnet import PSMNet, PSMNetConfig
 from learner.models.raft_stereo import RAFTStereo, RAFTStereoConfig
 
 __all__ = ["ARCHS", "CFNet", "CFNetConfig", "MODEL_CONFIGS", "PSMNet", "PSMNetConfig", "RAFTStereo", "RAFTStereoConfig",
-           "build_model", "describe", "load_checkpoint", "save_checkpoint", "save_untrained", "weights_only"]
+           "build_model", "checkpoint_info", "describe", "load_checkpoint", "save_checkpoint", "save_untrained", "weights_only"]
 
 
 def build_model(name_or_config: str | RAFTStereoConfig | PSMNetConfig | CFNetConfig | dict = "raft-stereo",

@@ -75,14 +75,21 @@ def load_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> tup
     return model.to(device).eval(), payload.get("info", {})
 
 
+def checkpoint_info(path: str | Path) -> dict:
+    """The ``info`` of the checkpoint at ``path`` (load_checkpoint's checks and errors)."""
+    return load_checkpoint(path)[1]
+
+
 def weights_only(checkpoint: str | Path, path: str | Path, info: dict | None = None) -> Path:
     """The network of ``checkpoint`` alone (no optimizer, scheduler or rng state) at ``path``: the
     file `--model` reads and the form a shipped model takes. Its info keeps the source's step,
-    trained_seconds and loss settings, plus ``source`` and ``info``."""
+    trained_seconds, loss settings and label histogram (learner.autoscale), plus ``source`` and
+    ``info``."""
     model, source = load_checkpoint(checkpoint)
     train = source.get("train_config") or {}
     kept = {"step": source.get("step"), "trained_seconds": source.get("trained_seconds"),
-            "loss_row": train.get("loss_row"), "source": str(checkpoint)}
+            "loss_row": train.get("loss_row"), "label_histogram": source.get("label_histogram"),
+            "source": str(checkpoint)}
     return save_checkpoint(path, model, {**{k: v for k, v in kept.items() if v is not None}, **(info or {})})
 
 

@@ -50,6 +50,7 @@ def run(args) -> int:
 
     from learner.autoscale import auto_scale_for
     from learner.evaluate import compare_table, evaluate, load_result, make_predictor, result_table
+    from learner.models import checkpoint_info
 
     console = Console()
     if args.compare:
@@ -70,7 +71,7 @@ def run(args) -> int:
     predict, label = make_predictor(model, args.method, args.iters, args.device, args.backend)
     kind = args.dataset.partition(":")[0]
     threshold = args.threshold if args.threshold is not None else DEFAULT_THRESHOLDS.get(kind, 2.0)
-    scale = auto_scale_for(args.method) if args.scale == AUTO else args.scale
+    scale = auto_scale_for(args.method, checkpoint_info(model) if model is not None else None) if args.scale == AUTO else args.scale
     result = evaluate(predict, samples, threshold=threshold, name=args.dataset, method=label, progress=True,
                       scale=scale)
     console.print(result_table(result))

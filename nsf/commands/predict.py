@@ -89,6 +89,7 @@ def run(args) -> int:
     from learner.datasets import read_image
     from learner.autoscale import auto_scale_for
     from learner.evaluate import make_predictor, predict_resized
+    from learner.models import checkpoint_info
     from learner.png16 import write_png16
     from learner.visualize import disparity_picture, save_rgb
 
@@ -101,7 +102,7 @@ def run(args) -> int:
     pairs = _pairs(args)
     model = resolve_model(args.model, args.workspace, storage_options.options(args)) if args.model is not None else None
     predict, label = make_predictor(model, args.method, args.iters, args.device, args.backend)
-    scale = auto_scale_for(args.method) if args.scale == AUTO else args.scale
+    scale = auto_scale_for(args.method, checkpoint_info(model) if model is not None else None) if args.scale == AUTO else args.scale
     for left_path, right_path, stem in Progress(f"predict {label}", len(pairs), "pair",
                                                 enabled=len(pairs) > 1).iterate(pairs):
         left, right = read_image(left_path), read_image(right_path)

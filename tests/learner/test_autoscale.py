@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from common.pfm import read_pfm, write_pfm
-from learner.autoscale import NETWORK, AutoScale
+from learner.autoscale import NETWORK, REFERENCE_LABELS_PX, AutoScale, auto_scale_for, label_histogram, labels_quantile
 from learner.datasets import StereoSample
 from learner.evaluate import evaluate, zero_predictor
 from learner.sgbm import coarse_top_disparity
@@ -54,6 +54,25 @@ def test_auto_scale_picks_the_rules_scale(disparity, expected):
     assert rule_scale(disparity) == expected  # the rule, worked by hand for the parameters
     left, right = shifted(disparity)
     assert NETWORK.choose(left, right) == expected
+
+
+def test_a_model_trained_on_narrower_disparities_gets_a_proportionally_smaller_target():
+    """auto_scale_for reads the label histogram a checkpoint keeps: its LABEL_QUANTILE quantile
+    over REFERENCE_LABELS_PX scales the NETWORK target; no histogram (ns-tiny's) keeps it."""
+    assert auto_scale_for(None, None) is NETWORK and auto_scale_for(None, {"step": 3}) is NETWORK
+    assert auto_scale_for("sgbm", None).target_px is None
+    ones = torch.ones(8, 100)                                             # confidence 1: every label counts
+    labels = torch.arange(800, dtype=torch.float32).reshape(8, 100) % 40 / 2 + 0.25   # uniform over [0.25, 20)
+    counts = label_histogram(labels, ones, 0.5)
+    assert counts.sum() == 800 and counts[:20].sum() == 800
+    assert labels_quantile(counts) == 17.5                               # 90 % lie below 18 px: the bin [17, 18)
+    assert label_histogram(labels, torch.full_like(ones, 0.5), 0.5).sum() == 0   # at the threshold: dropped
+    rule = auto_scale_for(None, {"label_histogram": counts.tolist()})
+    assert rule.target_px == round(NETWORK.target_px * 17.5 / REFERENCE_LABELS_PX, 1)
+    assert rule.target_px < NETWORK.target_px
+    left, right = shifted(60)                                             # within NETWORK's target: full size
+    assert NETWORK.choose(left, right) == 1.0
+    assert rule.choose(left, right) == rule_scale(60, rule) < 1.0
 
 
 def test_no_texture_and_classical_methods_stay_at_full_size():

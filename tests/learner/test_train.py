@@ -86,6 +86,28 @@ def test_resume_equals_a_straight_run(batches, tmp_path):
     assert float(rows("split")[-1]["loss"]) == pytest.approx(float(rows("straight")[-1]["loss"]), rel=1e-4)
 
 
+def test_checkpoints_count_the_labels_trained_on_across_a_resume_and_into_the_weights_file(batches, tmp_path):
+    """The label histogram of each checkpoint (what `--scale auto` reads) counts every confident
+    label of every batch drawn, goes on after a resume, and travels with weights_only."""
+    from learner.autoscale import label_histogram, labels_quantile
+    from learner.models import checkpoint_info, weights_only
+    config = TrainConfig(**dict(FAST, steps=10, checkpoint_every=5))
+    first = Learner(config, CyclingSource(batches), tmp_path / "run")
+    for _ in range(5):
+        first.step()
+    first.close()
+    resumed = Learner(config, CyclingSource(batches, start=5), tmp_path / "run", resume=True)
+    resumed.run()
+    resumed.close()
+    expected = sum(label_histogram(torch.as_tensor(batches[i % 3]["disparity"]), torch.as_tensor(batches[i % 3]["ao"]), 0.5)
+                   for i in range(10))
+    info = checkpoint_info(resumed.latest_checkpoint())
+    assert info["label_histogram"] == expected.tolist() and expected.sum() > 0
+    slim = weights_only(resumed.latest_checkpoint(), tmp_path / "slim.pt")
+    assert checkpoint_info(slim)["label_histogram"] == expected.tolist()
+    assert 0 < labels_quantile(info["label_histogram"]) < 512
+
+
 def test_checkpoints_load_weights_only_and_logs_are_written(batches, tmp_path):
     learner = Learner(TrainConfig(**dict(FAST, steps=10, keep_checkpoints=1, checkpoint_every=5)),
                       CyclingSource(batches), tmp_path / "run")
