@@ -116,14 +116,15 @@ def test_a_fit_redirected_to_a_file_prints_plain_lines_with_psnr_against_its_sec
         subprocess.run(_nsf("--workspace", str(ws), "synth", "room", "--layout", "room", "--views", "8",
                             "--size", "64x48"), stdout=out, stderr=subprocess.STDOUT, env=env, cwd=ROOT,
                        check=True, timeout=600)
-        subprocess.run(_nsf("--workspace", str(ws), "scene", "fit", "room", "--preset", "tiny", "--seconds", "12",
+        subprocess.run(_nsf("--workspace", str(ws), "scene", "fit", "room", "--preset", "tiny", "--seconds", "30",
                             "--set", "fit.min_steps=1"),
                        stdout=out, stderr=subprocess.STDOUT, env=env, cwd=ROOT, check=True, timeout=600)
     text = log.read_text()
     assert "\r" not in text and len(text) < 8_000
     assert re.search(r"^synth room: 100% view 8/8, \d+ s$", text, re.M)
-    # 90 % of 12 s is the fitting's (fit.finish_share 10 % left for the finish): its lines count up to it
-    fit = re.findall(r"^fit room: (\d+)% step \d+/\d+, (\d+)/11 s, psnr=\d+\.\d\d, loss=", text, re.M)
+    # 90 % of 30 s is the fitting's (fit.finish_share 10 % left for the finish): its lines count up to it.
+    # The budget counts from the command's start: at load 12 its setup alone took 14 s, so 30, not 12
+    fit = re.findall(r"^fit room: (\d+)% step \d+/\d+, (\d+)/27 s, psnr=\d+\.\d\d, loss=", text, re.M)
     assert len(fit) >= 2, text                        # as it goes, not only at the end
     assert int(fit[-1][0]) >= 90                      # the seconds decided, and the last line says so
     assert re.search(r"^held-out PSNR: 100% px [\d.]+k/[\d.]+k, \d+ s$", text, re.M)
