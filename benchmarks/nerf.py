@@ -9,7 +9,7 @@
 - triplets/s at 512x256 and 768x384 through factory.triplets.sampling;
 - peak memory (process RSS; CUDA allocator peak when on a GPU).
 
---real instead fits each of the six real captures of ../shared/data/scenes (or --scenes) for a
+--real instead fits each of the ten real captures of ../shared/data/scenes (or --scenes) for a
 wall budget: the capture added as `nsf scene add` adds it (factory.scenes.scene_import; the Strecha
 scenes from their ground-truth cameras.json), the cpu preset with fit.max_seconds = --budget, then
 per scene the capture kind and space, fit seconds and steps, the PSNR of the last logged training
@@ -121,7 +121,8 @@ def rays_per_second(renderer, scene: Scene, device: str) -> dict:
     return out
 
 
-REAL_SCENES = ("fern", "fox", "fountain-P11", "entry-P10", "castle-P19", "castle-P30")
+REAL_SCENES = ("fern", "fox", "fountain-P11", "entry-P10", "castle-P19", "castle-P30",
+               "gold-cape", "ultraman", "stitch", "snow-miku")
 SHEET_TRIPLETS, SHEET_HW = 4, (96, 192)      # (height, width): 4 small triplets a sheet
 SHEET_MAX_BYTES = 300_000       # a contact sheet above this is re-encoded with a 256-colour palette, dithered
 
@@ -365,7 +366,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     ap.add_argument("--quick", action="store_true", help="synthetic scene only")
     ap.add_argument("--real", action="store_true", help="the real captures for a wall budget each, instead of the rest")
     ap.add_argument("--budget", type=float, default=300.0, help="--real: fit wall seconds per scene (fit.max_seconds)")
-    ap.add_argument("--scenes", default=",".join(REAL_SCENES), help="--real: comma-separated scenes (default: all six)")
+    ap.add_argument("--scenes", default=",".join(REAL_SCENES), help="--real: comma-separated scenes (default: all ten)")
     ap.add_argument("--sheets", default=None, help="--real: folder for one contact sheet PNG per scene")
     ap.add_argument("--labels", type=int, default=0, metavar="N",
                     help="--real: count N renders per scene at configs/job-real.yaml's triplet settings (kept, rejected by reason)")

@@ -16,10 +16,11 @@ def _nerf_benchmark():
     return module
 
 
-def test_real_mode_takes_all_six_captures_or_a_subset_and_refuses_unknown_ones(capsys):
+def test_real_mode_takes_all_ten_captures_or_a_subset_and_refuses_unknown_ones(capsys):
     bench = _nerf_benchmark()
     args = bench.parse_args(["--real"])
-    assert args.scenes == ["fern", "fox", "fountain-P11", "entry-P10", "castle-P19", "castle-P30"]
+    assert args.scenes == ["fern", "fox", "fountain-P11", "entry-P10", "castle-P19", "castle-P30",
+                           "gold-cape", "ultraman", "stitch", "snow-miku"]
     assert (args.budget, args.sheets, args.set, args.workspace, args.jobs) == (300.0, None, [], None, 1)
     assert bench.parse_args(["--real", "--jobs", "2"]).jobs == 2
     args = bench.parse_args(["--real", "--set", "encoder.resolution=256", "--set", "fit.tv=0.05"])
