@@ -5,8 +5,8 @@ source is anything with ``next_batch(timeout) -> dict`` (the buffer's Reader, wh
 on a background thread so a step does not wait on storage) and optionally ``stats() -> dict``.
 
 Run folder: ``checkpoints/step_NNNNNNN.pt`` (model + optimizer + step + training seconds + every
-RNG state + a histogram of the labels trained on, which sets the model's ``--scale auto``, all ``torch.load(weights_only=True)``-loadable; the lr is a function of the step and
-the training seconds, learner.schedule, so a resume continues it), ``metrics.csv`` (one row per
+RNG state + a histogram of the labels trained on, which sets the model's ``--scale auto``; all
+``torch.load(weights_only=True)``-loadable; the lr is a function of the step and the training seconds, learner.schedule, so a resume continues it), ``metrics.csv`` (one row per
 logged step), ``validation.csv`` (one row per evaluation on the validation set), ``tb/``
 (TensorBoard: every figure, buffer stats and a picture of input / label disparity / prediction).
 """

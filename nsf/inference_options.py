@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import argparse
 
-from learner.autoscale import AUTO
+from learner.autoscale import AUTO, AutoScale, auto_scale_for
 
 SCALE_HELP = ("input scale: auto (default) shows a network each pair shrunk until its largest disparities, "
-              "estimated by a coarse SGBM pass, are at most the network's (66 px: learner/autoscale.py), SGBM "
+              "estimated by a coarse SGBM pass, are at most the network's (66 px for ns-tiny, in proportion to the "
+              "disparities a model was trained on for others: learner/autoscale.py), SGBM "
               "each pair at full size, and prints the scale per pair; a factor S forces one (0.5 = half size). "
               "The prediction is resized back, its values times full / reduced width")
 
@@ -23,6 +24,15 @@ def scale_value(text: str) -> float | str:
     if not 0 < value < float("inf"):
         raise argparse.ArgumentTypeError(f"{text!r}: give auto or a positive factor (0.5 = half size)")
     return value
+
+
+def chosen_scale(scale: float | str, method: str | None, model) -> float | AutoScale:
+    """What --scale asks for: a factor as given; auto -> the rule of the --method, or of the
+    --model checkpoint (learner.autoscale.auto_scale_for, its target from the checkpoint's info)."""
+    if scale != AUTO:
+        return scale
+    from learner.models import checkpoint_info  # torch: only once a command runs
+    return auto_scale_for(method, checkpoint_info(model) if model is not None else None)
 
 
 def add_scale_argument(parser, extra_help: str = "") -> None:

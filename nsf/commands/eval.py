@@ -5,7 +5,7 @@ import json
 from pathlib import Path
 
 from learner.errors import LearnerError
-from nsf.inference_options import AUTO, add_backend_argument, add_scale_argument
+from nsf.inference_options import add_backend_argument, add_scale_argument, chosen_scale
 from nsf import storage_options
 from nsf.modelref import MODEL_HELP, resolve_model
 from nsf.ranges import ITERS_MEANING, positive_number, whole_number
@@ -48,9 +48,7 @@ def run(args) -> int:
     check_output(args.json, "--json")
     from rich.console import Console
 
-    from learner.autoscale import auto_scale_for
     from learner.evaluate import compare_table, evaluate, load_result, make_predictor, result_table
-    from learner.models import checkpoint_info
 
     console = Console()
     if args.compare:
@@ -71,7 +69,7 @@ def run(args) -> int:
     predict, label = make_predictor(model, args.method, args.iters, args.device, args.backend)
     kind = args.dataset.partition(":")[0]
     threshold = args.threshold if args.threshold is not None else DEFAULT_THRESHOLDS.get(kind, 2.0)
-    scale = auto_scale_for(args.method, checkpoint_info(model) if model is not None else None) if args.scale == AUTO else args.scale
+    scale = chosen_scale(args.scale, args.method, model)
     result = evaluate(predict, samples, threshold=threshold, name=args.dataset, method=label, progress=True,
                       scale=scale)
     console.print(result_table(result))

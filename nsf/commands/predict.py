@@ -5,7 +5,7 @@ import sys
 from pathlib import Path
 
 from learner.errors import LearnerError
-from nsf.inference_options import AUTO, add_backend_argument, add_scale_argument
+from nsf.inference_options import AUTO, add_backend_argument, add_scale_argument, chosen_scale
 from nsf import storage_options
 from nsf.modelref import MODEL_HELP, resolve_model
 from nsf.ranges import ITERS_MEANING, whole_number
@@ -87,9 +87,7 @@ def run(args) -> int:
     from common.pfm import write_pfm
     from common.progress import Progress
     from learner.datasets import read_image
-    from learner.autoscale import auto_scale_for
     from learner.evaluate import make_predictor, predict_resized
-    from learner.models import checkpoint_info
     from learner.png16 import write_png16
     from learner.visualize import disparity_picture, save_rgb
 
@@ -102,7 +100,7 @@ def run(args) -> int:
     pairs = _pairs(args)
     model = resolve_model(args.model, args.workspace, storage_options.options(args)) if args.model is not None else None
     predict, label = make_predictor(model, args.method, args.iters, args.device, args.backend)
-    scale = auto_scale_for(args.method, checkpoint_info(model) if model is not None else None) if args.scale == AUTO else args.scale
+    scale = chosen_scale(args.scale, args.method, model)
     for left_path, right_path, stem in Progress(f"predict {label}", len(pairs), "pair",
                                                 enabled=len(pairs) > 1).iterate(pairs):
         left, right = read_image(left_path), read_image(right_path)
