@@ -76,8 +76,7 @@ def procedural_buffer(work: Path, args) -> str:
         make_scene(root, layout, layout=layout, n_views=args.views, width=width, height=height, seed=k)
         if args.renderer == "nerf":
             fit_scene(root, nerf, progress=False)
-        workers.append(open_worker(root, WorkersConfig(renderer=args.renderer, device="cpu", triplets=triplets),
-                                   f"{layout}#0"))
+        workers.append(open_worker(root, triplets, WorkersConfig(renderer=args.renderer, device="cpu"), f"{layout}#0"))
     for i in range(args.samples):
         writer.write(workers[i % len(workers)].next_triplet())
     coordinator.close()

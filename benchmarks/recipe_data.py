@@ -46,7 +46,7 @@ from buffer import Coordinator, Store, Writer  # noqa: E402
 from buffer.config import BufferConfig  # noqa: E402
 from factory.errors import FactoryError  # noqa: E402
 from nsf.job.parts import open_worker  # noqa: E402
-from nsf.job.scenes import prepare_scenes  # noqa: E402
+from nsf.job.scenes import prepare_scenes, scene_group  # noqa: E402
 from nsf.jobconfig import load_job  # noqa: E402
 
 SHARED = ROOT.parent / "shared" / "data" / "stereo"
@@ -83,7 +83,8 @@ def fill(job: Path, workspace: Path, per_scene: int, url: str, overrides: list[s
     coordinator = Coordinator(BufferConfig(url=url, capacity=store.capacity, height=store.height,
                                            width=store.width, min_fill=0), store)
     writer = Writer(store, coordinator)
-    workers = {name: open_worker(root, config.workers, f"{name}#0") for name, root in roots.items()}
+    workers = {name: open_worker(root, scene_group(config, name).triplets, config.workers, f"{name}#0")
+               for name, root in roots.items()}
     written = dict.fromkeys(roots, 0)
     try:
         for _ in range(per_scene):

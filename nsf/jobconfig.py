@@ -15,6 +15,12 @@ Scene entries (strings):
   from any folder; one a ``--set scenes=[...]`` gives is read against the current folder.
 Every scene without a fitted NeRF is fitted with the ``nerf`` section before the job starts
 (unless ``workers.renderer`` is ``exact``, the procedural ray caster).
+
+``groups`` (optional) names sets of further scenes that are fitted and rendered with their own
+settings, into the same buffer: each group's ``nerf`` and ``triplets`` keys go over the job's
+``nerf`` and ``workers.triplets`` sections (a group's ``preset`` key starts that section from the
+named preset instead), e.g. procedural scenes at a wider disparity range beside real captures.
+A scene is listed once, in ``scenes`` or in one group; one ``nsf attach`` adds uses the job's own.
 A field's ``range`` metadata is the interval of values the config loader accepts (nsf.config).
 """
 from __future__ import annotations
@@ -102,10 +108,27 @@ class RuntimeConfig:
 
 
 @dataclass
+class SceneGroup:
+    """Scenes fitted and rendered with settings of their own (the module docstring's ``groups``).
+    scenes: entries in the forms of the job's ``scenes``. nerf: the NeRF settings their fits use.
+    triplets: their triplet settings; the sample size is the buffer's. The loader gives both
+    whole: the job's sections with the group's keys over them."""
+    scenes: list[str] = field(default_factory=list)
+    nerf: NerfConfig = field(default_factory=NerfConfig)
+    triplets: TripletConfig = field(default_factory=TripletConfig)
+
+
+OWN_GROUP = ""
+"""The key of `JobConfig.scene_groups` under which the job's own scenes and sections are."""
+
+
+@dataclass
 class JobConfig:
-    """One streaming job; `name` names its buffer (default) and run folder (WORKSPACE/runs/NAME)."""
+    """One streaming job; `name` names its buffer (default) and run folder (WORKSPACE/runs/NAME).
+    groups: further scenes by group name, each with its own nerf and triplet settings."""
     name: str = "job"
     scenes: list[str] = field(default_factory=list)
+    groups: dict[str, SceneGroup] = field(default_factory=dict)
     synth: SynthSpec = field(default_factory=SynthSpec)
     nerf: NerfConfig = field(default_factory=NerfConfig)
     buffer: BufferConfig = field(default_factory=BufferConfig)
@@ -116,15 +139,32 @@ class JobConfig:
     def __post_init__(self) -> None:
         if not self.name or "/" in self.name or self.name.startswith("."):
             raise ValueError(f"name {self.name!r}: use a plain folder name")
-        if not self.scenes:
+        if not self.scene_entries():
             raise ValueError("scenes: list at least one scene (NAME, synth:NAME[:LAYOUT[:SEED]] or a capture path)")
-        t, b = self.workers.triplets, self.buffer
-        if (t.height, t.width) != (b.height, b.width):
-            raise ValueError(f"workers.triplets height/width {t.height}/{t.width} differ from the buffer's "
-                             f"{b.height}/{b.width}; set only buffer.height/width")
+        b = self.buffer
+        for key, group in self.groups.items():
+            if not key or not key.replace("-", "").replace("_", "").isalnum():
+                raise ValueError(f"groups: name {key!r}: use letters, digits, - and _")
+            if not group.scenes:
+                raise ValueError(f"groups.{key}.scenes: list at least one scene, or remove the group")
+        for key, group in self.scene_groups().items():
+            t, where = group.triplets, f"groups.{key}.triplets" if key else "workers.triplets"
+            if (t.height, t.width) != (b.height, b.width):
+                raise ValueError(f"{where} height/width {t.height}/{t.width} differ from the buffer's "
+                                 f"{b.height}/{b.width}; set only buffer.height/width")
         if self.learner.crop[0] > b.height or self.learner.crop[1] > b.width:
             raise ValueError(f"learner.crop {list(self.learner.crop)} (height, width) is larger than the "
                              f"buffer's samples (height {b.height}, width {b.width})")
+
+    def scene_groups(self) -> dict[str, SceneGroup]:
+        """Every scene entry with the settings it is fitted and rendered with: the job's own
+        (``scenes``, ``nerf``, ``workers.triplets``) under OWN_GROUP, then each group's."""
+        own = SceneGroup(scenes=self.scenes, nerf=self.nerf, triplets=self.workers.triplets)
+        return {OWN_GROUP: own, **self.groups}
+
+    def scene_entries(self) -> list[str]:
+        """The scene entries of the job and of its groups, in that order."""
+        return [entry for group in self.scene_groups().values() for entry in group.scenes]
 
 
 def merge(base: dict, top: dict) -> dict:
@@ -172,9 +212,12 @@ def load_job(path: str | Path, workspace: str | Path, overrides: list[str] | Non
     overrides, whose paths stay relative to the current folder."""
     source = str(path)
     raw = read_yaml(path)
+    folder = Path(path).resolve().parent
     if isinstance(raw.get("scenes"), list):
-        folder = Path(path).resolve().parent
         raw["scenes"] = [_anchored(entry, folder) for entry in raw["scenes"]]
+    for group in (raw.get("groups") or {}).values() if isinstance(raw.get("groups"), dict) else ():
+        if isinstance(group, dict) and isinstance(group.get("scenes"), list):
+            group["scenes"] = [_anchored(entry, folder) for entry in group["scenes"]]
     raw = apply_overrides(raw, overrides)
     name = raw.get("name", JobConfig.name)
     raw["nerf"] = _with_preset(raw.get("nerf"), "nerf", True, source, "nerf")
@@ -186,9 +229,32 @@ def load_job(path: str | Path, workspace: str | Path, overrides: list[str] | Non
     runtime = raw.get("runtime") if isinstance(raw.get("runtime"), dict) else {}
     home = str(runtime["storage"]).rstrip("/") if runtime.get("storage") else str(Path(workspace))
     buffer.setdefault("url", f"{home}/buffers/{name}")
-    for key in ("height", "width"):  # the sample size is the buffer's, whatever a preset says
-        if key not in own:
-            triplets[key] = buffer.get(key, getattr(BufferConfig, key))
-    workers["triplets"] = triplets
+    size = {key: buffer.get(key, getattr(BufferConfig, key)) for key in ("height", "width")}
+    # the sample size is the buffer's, whatever a preset says
+    workers["triplets"] = merge(triplets, {k: v for k, v in size.items() if k not in own})
+    if isinstance(raw.get("groups"), dict):
+        raw["groups"] = {key: _group(group, raw["nerf"], workers["triplets"], size, source, f"groups.{key}")
+                         for key, group in raw["groups"].items()}
     raw["workers"], raw["buffer"] = workers, buffer
     return from_dict(JobConfig, raw, source=source, overrides=overrides)
+
+
+def _group(group, nerf: dict, triplets: dict, size: dict, source: str, where: str) -> dict:
+    """A group's raw section with its nerf and triplets made whole (`_over` the job's `nerf` and
+    `triplets`, presets loaded); the triplet sample size the buffer's `size` unless it gives one."""
+    if not isinstance(group, dict):
+        raise ConfigError(f"{source}: {where}: expected a mapping (scenes, nerf, triplets), got {group!r}")
+    group, given = dict(group), group.get("triplets")
+    group["nerf"] = _over(group.get("nerf"), nerf, "nerf", True, source, f"{where}.nerf")
+    group["triplets"] = _over(given, triplets, "triplets", False, source, f"{where}.triplets")
+    if isinstance(group["triplets"], dict):
+        group["triplets"] = merge(group["triplets"], {k: v for k, v in size.items() if k not in (given or {})})
+    return group
+
+
+def _over(own, base: dict, kind: str, keep_key: bool, source: str, where: str):
+    """A group's section: its keys over the job's `base`, or over its own ``preset`` when it
+    names one; anything not a mapping as it is, for the loader to refuse by name."""
+    if isinstance(own, dict) and "preset" in own:
+        return _with_preset(own, kind, keep_key, source, where)
+    return merge(base, own) if isinstance(own, dict) else (base if own is None else own)

@@ -37,6 +37,14 @@ def sets(items: list[str]) -> list[str]:
 # labels that pass the job's photometric gate, so it is off), a 12-slot buffer of 96x64 samples,
 # 3 learner steps. Paths relative to the repository root.
 REAL = ROOT / "configs" / "job-real.yaml"
+# configs/job-tiny.yaml run small: two 64x48 procedural scenes of 6 views, NeRFs fitted for 20
+# steps, 64x48 samples, a 16-slot buffer; no augmentation so that 20 steps show the loss falling.
+TINY_SMALL = ["synth.width=64", "synth.height=48", "synth.views=6", "nerf.fit.steps=20", "nerf.render.samples=16",
+              "nerf.render.background=black", "buffer.capacity=16", "buffer.height=48", "buffer.width=64",
+              "buffer.min_fill=4", "workers.triplets.min_ao_fraction=0.0", "learner.crop=[48,64]",
+              "learner.steps=20", "learner.checkpoint_every=6", "learner.log_every=1", "learner.image_every=0",
+              "learner.augment.enabled=false", "runtime.status_every=2"]
+
 REAL_SMALL = ['scenes=["fern=../shared/data/scenes/fern","fountain-P11=../shared/data/scenes/fountain-P11"]',
               "nerf.preset=tiny", "nerf.fit.steps=150", "nerf.fit.max_seconds=0", "nerf.fit.heldout_every=0",
               "buffer.height=64", "buffer.width=96", "buffer.min_fill=4", "buffer.capacity=12",

@@ -25,7 +25,7 @@ from nsf.job.learning import LearnerMeter, latest_checkpoint
 from nsf.job.parts import open_learner_source, open_worker
 from nsf.job.preflight import check_job
 from nsf.job.run_lock import RunLock
-from nsf.job.scenes import prepare_scenes
+from nsf.job.scenes import prepare_scenes, scene_group
 from nsf.jobconfig import JobConfig
 
 
@@ -97,7 +97,7 @@ class LocalRuntime:
         for name, root in self.roots.items():
             for i in range(w.per_scene):
                 worker_id = f"{name}#{i}"
-                self.workers[worker_id] = open_worker(root, w, worker_id)
+                self.workers[worker_id] = open_worker(root, scene_group(self.config, name).triplets, w, worker_id)
                 self.hub.register_worker(worker_id, name, {"pid": os.getpid(), "node": "local", "index": i})
         self.producer = Producer(self.hub, self.workers)
         coordinator = self.hub.coordinator

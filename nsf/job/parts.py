@@ -11,6 +11,7 @@ from pathlib import Path
 
 from buffer import BufferConfig, Coordinator, Reader, Store
 from common.device import resolve_device
+from factory.triplets.config import TripletConfig
 from factory.triplets.worker import SceneWorker
 from nsf.job.source import BufferSource
 from nsf.jobconfig import WorkersConfig
@@ -23,10 +24,12 @@ def worker_seed(seed: int, worker_id: str, restarts: int) -> int:
     return (seed % 2**32) << 64 | zlib.crc32(worker_id.encode()) << 32 | restarts % 2**32
 
 
-def open_worker(root: str | Path, workers: WorkersConfig, worker_id: str, restarts: int = 0) -> SceneWorker:
-    """Scene worker `worker_id` ("scene#index") of the scene at `root`, with the job's worker
-    settings (triplets, renderer, device; its seed from workers.seed, its id and `restarts`)."""
-    return SceneWorker(root, workers.triplets, device=resolve_device(workers.device),
+def open_worker(root: str | Path, triplets: TripletConfig, workers: WorkersConfig, worker_id: str,
+                restarts: int = 0) -> SceneWorker:
+    """Scene worker `worker_id` ("scene#index") of the scene at `root`, rendering with `triplets`
+    (its scene's: nsf.job.scenes.scene_group) and the job's worker settings (renderer, device;
+    its seed from workers.seed, its id and `restarts`)."""
+    return SceneWorker(root, triplets, device=resolve_device(workers.device),
                        seed=worker_seed(workers.seed, worker_id, restarts), renderer=workers.renderer)
 
 

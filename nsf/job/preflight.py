@@ -26,7 +26,7 @@ def check_job(config: JobConfig, workspace: str | Path, resume: bool) -> None:
         Store.check(config.buffer)
     except BufferError as e:
         raise BufferError(f"buffer.url: {e}") from None
-    for entry in parse_entries(config.scenes):
+    for entry in parse_entries(config.scene_entries()):
         check_scene(entry, workspace, config)
     try:
         check_model(config.learner)

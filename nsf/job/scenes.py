@@ -17,7 +17,8 @@ from pathlib import Path
 
 from common.device import resolve_device
 from nsf.errors import JobError
-from nsf.jobconfig import JobConfig
+from factory.nerf.config import NerfConfig
+from nsf.jobconfig import OWN_GROUP, JobConfig, SceneGroup
 
 
 @dataclass(frozen=True)
@@ -96,23 +97,34 @@ def prepare_scene(entry: SceneEntry, workspace: str | Path, config: JobConfig, d
         _make(entry, root, workspace, config)
     if config.workers.renderer == "exact":
         return root
-    ready_nerf(entry.name, root, config, device)
+    ready_nerf(entry.name, root, scene_group(config, entry.name).nerf, device)
     return root
 
 
-def ready_nerf(name: str, root: Path, config: JobConfig, device: str = "auto") -> None:
-    """Use the scene's finished NeRF when it is of the job's preset, else resume or fit one (the
-    module's rules); prints the one line naming the NeRF it uses. KeyboardInterrupt (its message
-    the one line saying where the steps done are) when a signal stops the fit."""
+def scene_group(config: JobConfig, name: str) -> SceneGroup:
+    """The settings scene `name` is fitted and rendered with: those of the group listing it, else
+    the job's own (a scene of the job's ``scenes``, or one `nsf attach` added)."""
+    groups = config.scene_groups()
+    for key, group in groups.items():
+        if key != OWN_GROUP and any(parse_entry(entry).name == name for entry in group.scenes):
+            return group
+    return groups[OWN_GROUP]
+
+
+def ready_nerf(name: str, root: Path, nerf: NerfConfig, device: str = "auto") -> None:
+    """Use the scene's finished NeRF when it is of `nerf`'s preset (the job's or its group's
+    nerf section), else resume or fit one with `nerf` (the module's rules); prints the one line
+    naming the NeRF it uses. KeyboardInterrupt (its message the one line saying where the steps
+    done are) when a signal stops the fit."""
     from factory.errors import FactoryError
     from factory.nerf import fit_scene, resume_fit
     from factory.nerf.lifecycle import finished, interrupted, model_paths
     from nsf.job.stopping import stop_on_signals
-    preset, done, waiting = config.nerf.preset, finished(root), interrupted(root)
+    preset, done, waiting = nerf.preset, finished(root), interrupted(root)
     if done is not None and done.preset == preset:
         print(f"nsf: scene {name!r} uses its NeRF: {done.summary()} (done)", flush=True)
         return
-    fit = config.nerf.fit  # the budget: whichever of steps and seconds runs out first
+    fit = nerf.fit  # the budget: whichever of steps and seconds runs out first
     seconds = f" / {fit.max_seconds:g} s" if fit.max_seconds > 0 else ""
     resume = waiting is not None and waiting.preset == preset
     if resume:
@@ -126,7 +138,7 @@ def ready_nerf(name: str, root: Path, config: JobConfig, device: str = "auto") -
     with stop_on_signals() as stop:
         # a finished model of another preset gives way: the job says which preset it renders
         kwargs = {"progress": True, "device": resolve_device(device), "stop": stop, "force": done is not None}
-        report = resume_fit(root, fit.max_seconds, **kwargs) if resume else fit_scene(root, config.nerf, **kwargs)
+        report = resume_fit(root, fit.max_seconds, **kwargs) if resume else fit_scene(root, nerf, **kwargs)
     if report is not None and report.interrupted_during == "budget":
         raise FactoryError(f"scene {name!r}: nerf.fit.max_seconds {fit.max_seconds:g} s ended its NeRF fit at "
                            f"step {report.steps} (at least {fit.min_steps} needed; the machine may be busy); kept "
@@ -141,9 +153,9 @@ def ready_nerf(name: str, root: Path, config: JobConfig, device: str = "auto") -
 
 
 def prepare_scenes(config: JobConfig, workspace: str | Path, entries: list[str] | None = None) -> dict[str, Path]:
-    """Every scene entry of the job (or `entries`) ready to render -> {scene name: root}. All of
-    them are checked (`check_scene`) before the first is made or fitted."""
-    parsed = parse_entries(entries if entries is not None else config.scenes)
+    """Every scene entry of the job and its groups (or `entries`) ready to render -> {scene name:
+    root}. All of them are checked (`check_scene`) before the first is made or fitted."""
+    parsed = parse_entries(entries if entries is not None else config.scene_entries())
     for entry in parsed:
         check_scene(entry, workspace, config)
     return {entry.name: prepare_scene(entry, workspace, config) for entry in parsed}

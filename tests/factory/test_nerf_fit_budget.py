@@ -131,7 +131,7 @@ def test_a_budget_spent_before_min_steps_leaves_the_fit_unfinished_and_resumable
     job = load_job(resolve_preset("tiny", "job"), tmp_path, ["nerf.fit.max_seconds=0.001"])
     assert job.nerf.preset == "tiny"
     with pytest.raises(FactoryError, match=r"max_seconds 0.001 s ended its NeRF fit at step 2 \(at least 20"):
-        ready_nerf("s", root, job, "cpu")                        # it resumed the fit: one more step
+        ready_nerf("s", root, job.nerf, "cpu")                      # it resumed the fit: one more step
     assert "resuming it" in capsys.readouterr().out
     assert main(["--workspace", str(tmp_path), "scene", "fit", "s", "--resume", "--device", "cpu"]) == 0
     done = json.loads((root / "fit.json").read_text())

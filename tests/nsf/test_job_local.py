@@ -19,7 +19,7 @@ import pytest
 from rich.console import Console
 
 from buffer import BufferConfig, Writer
-from conftest import sets
+from conftest import TINY_SMALL, sets
 from nsf import stats_live
 from nsf.cli import main
 from nsf.config import ConfigError, from_dict, to_dict
@@ -32,13 +32,6 @@ from nsf.jobconfig import JobConfig, load_job
 
 ROOT = Path(__file__).resolve().parents[2]
 TINY = ROOT / "configs" / "job-tiny.yaml"
-# Two 64x48 procedural scenes of 6 views, NeRFs fitted for 40 steps, 64x48 samples, a 16-slot
-# buffer; no augmentation so that 20 steps show the loss falling.
-SMALL = ["synth.width=64", "synth.height=48", "synth.views=6", "nerf.fit.steps=20", "nerf.render.samples=16",
-         "nerf.render.background=black", "buffer.capacity=16", "buffer.height=48", "buffer.width=64",
-         "buffer.min_fill=4", "workers.triplets.min_ao_fraction=0.0", "learner.crop=[48,64]",
-         "learner.steps=20", "learner.checkpoint_every=6", "learner.log_every=1", "learner.image_every=0",
-         "learner.augment.enabled=false", "runtime.status_every=2"]
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -251,7 +244,7 @@ def test_local_job_trains_stops_on_sigterm_and_resumes(tmp_path, capsys):
     ws = tmp_path / "ws"
     run_dir = ws / "runs" / "tiny"
     killer = _sigterm_when(run_dir / "checkpoints" / "step_0000006.pt", timeout=600)
-    assert main(["run", str(TINY), "--local", "--workspace", str(ws), *sets(SMALL)]) == 0
+    assert main(["run", str(TINY), "--local", "--workspace", str(ws), *sets(TINY_SMALL)]) == 0
     killer.join()
     out = capsys.readouterr().out
     summary = [line for line in out.splitlines() if line.startswith("nsf run: stopped at step")]
@@ -263,7 +256,7 @@ def test_local_job_trains_stops_on_sigterm_and_resumes(tmp_path, capsys):
     assert (ws / "scenes" / "tiny-room" / "nerf" / "model.pt").is_file()          # fitted on first use
 
     # resume: from the checkpoint of the stopped step, with the existing buffer
-    config = load_job(TINY, ws, SMALL)
+    config = load_job(TINY, ws, TINY_SMALL)
     summary = run_local(config, ws, resume=True)
     assert summary["steps"] == 20 and not summary["stopped"]
     assert summary["checkpoint"] == str(run_dir / "checkpoints" / "step_0000020.pt")
@@ -294,7 +287,7 @@ def test_a_time_budget_ends_the_job_and_its_lr_schedule_across_resumes(tmp_path)
     once its steps have taken that long, the one-cycle lr has annealed by then, and a resumed
     job keeps the same budget (spent: it stops before training another step)."""
     ws = tmp_path / "ws"
-    budget = [*SMALL, "workers.renderer=exact", "learner.steps=100000", "learner.checkpoint_every=100000",
+    budget = [*TINY_SMALL, "workers.renderer=exact", "learner.steps=100000", "learner.checkpoint_every=100000",
               "runtime.max_seconds=12"]
     summary = run_local(load_job(TINY, ws, budget), ws)
     assert summary["stopped"] and 2 <= summary["steps"] < 100000

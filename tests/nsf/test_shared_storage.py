@@ -11,14 +11,14 @@ import pytest
 import s3fs
 import torch
 
-from conftest import sets, shifted_pair
+from conftest import ROOT, TINY_SMALL, sets, shifted_pair
 from nsf.cli import main
 from nsf.job.node_check import mismatch, versions
 from nsf.job.run_folder import RunFolder
 from nsf.job.shared_scenes import CACHE as SCENE_CACHE
 from nsf.job.shared_scenes import fetch_scene, share_scene
-from test_job_local import SMALL, TINY
 
+TINY = ROOT / "configs" / "job-tiny.yaml"
 
 pytestmark = pytest.mark.usefixtures("remote_caches")
 
@@ -38,7 +38,7 @@ def test_a_local_job_keeps_buffer_and_run_on_the_object_store_and_resumes_from_i
     root, options = s3
     fs = s3fs.S3FileSystem(**options, skip_instance_cache=True)
     ws = tmp_path / "ws"
-    job = [*sets(SMALL), *sets(storage_sets(root, options)), "--set", "learner.steps=8",
+    job = [*sets(TINY_SMALL), *sets(storage_sets(root, options)), "--set", "learner.steps=8",
            "--set", "learner.checkpoint_every=4"]
     assert main(["run", str(TINY), "--local", "--workspace", str(ws), *job]) == 0
     out = capsys.readouterr().out

@@ -214,6 +214,7 @@ class WorkerActor:
 
     def _loop(self) -> None:
         from nsf.job.parts import open_store, open_worker
+        from nsf.job.scenes import scene_group
         hub = HubProxy(self.hub)
         try:
             w = self.config.workers
@@ -225,7 +226,8 @@ class WorkerActor:
                 root, got = fetch_scene(root, self.config.buffer.storage_options or None, w.renderer)
                 print(f"nsf worker {self.worker_id}: scene {self.scene!r} fetched from {self.root} "
                       f"({got} bytes, {time.monotonic() - began:.1f} s) into {root}", file=sys.stderr, flush=True)
-            worker = open_worker(root, w, self.worker_id, self.restarts)
+            triplets = scene_group(self.config, self.scene).triplets
+            worker = open_worker(root, triplets, w, self.worker_id, self.restarts)
             writer = Writer(open_store(self.config.buffer), hub)
             keep = self._heartbeat(hub, worker.stats())
             while keep:
