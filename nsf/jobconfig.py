@@ -213,11 +213,10 @@ def load_job(path: str | Path, workspace: str | Path, overrides: list[str] | Non
     source = str(path)
     raw = read_yaml(path)
     folder = Path(path).resolve().parent
-    if isinstance(raw.get("scenes"), list):
-        raw["scenes"] = [_anchored(entry, folder) for entry in raw["scenes"]]
-    for group in (raw.get("groups") or {}).values() if isinstance(raw.get("groups"), dict) else ():
-        if isinstance(group, dict) and isinstance(group.get("scenes"), list):
-            group["scenes"] = [_anchored(entry, folder) for entry in group["scenes"]]
+    groups = raw.get("groups") if isinstance(raw.get("groups"), dict) else {}
+    for section in (raw, *groups.values()):            # the job's scenes, then each group's
+        if isinstance(section, dict) and isinstance(section.get("scenes"), list):
+            section["scenes"] = [_anchored(entry, folder) for entry in section["scenes"]]
     raw = apply_overrides(raw, overrides)
     name = raw.get("name", JobConfig.name)
     raw["nerf"] = _with_preset(raw.get("nerf"), "nerf", True, source, "nerf")
@@ -230,8 +229,7 @@ def load_job(path: str | Path, workspace: str | Path, overrides: list[str] | Non
     home = str(runtime["storage"]).rstrip("/") if runtime.get("storage") else str(Path(workspace))
     buffer.setdefault("url", f"{home}/buffers/{name}")
     size = {key: buffer.get(key, getattr(BufferConfig, key)) for key in ("height", "width")}
-    # the sample size is the buffer's, whatever a preset says
-    workers["triplets"] = merge(triplets, {k: v for k, v in size.items() if k not in own})
+    workers["triplets"] = _sized(triplets, own, size)
     if isinstance(raw.get("groups"), dict):
         raw["groups"] = {key: _group(group, raw["nerf"], workers["triplets"], size, source, f"groups.{key}")
                          for key, group in raw["groups"].items()}
@@ -248,8 +246,14 @@ def _group(group, nerf: dict, triplets: dict, size: dict, source: str, where: st
     group["nerf"] = _over(group.get("nerf"), nerf, "nerf", True, source, f"{where}.nerf")
     group["triplets"] = _over(given, triplets, "triplets", False, source, f"{where}.triplets")
     if isinstance(group["triplets"], dict):
-        group["triplets"] = merge(group["triplets"], {k: v for k, v in size.items() if k not in (given or {})})
+        group["triplets"] = _sized(group["triplets"], given if isinstance(given, dict) else {}, size)
     return group
+
+
+def _sized(triplets: dict, given: dict, size: dict) -> dict:
+    """A triplet section at the buffer's sample `size` ({height, width}), whatever a preset says,
+    except for a key the section's own YAML (`given`) sets: the config check then compares it."""
+    return merge(triplets, {k: v for k, v in size.items() if k not in given})
 
 
 def _over(own, base: dict, kind: str, keep_key: bool, source: str, where: str):

@@ -104,11 +104,10 @@ def prepare_scene(entry: SceneEntry, workspace: str | Path, config: JobConfig, d
 def scene_group(config: JobConfig, name: str) -> SceneGroup:
     """The settings scene `name` is fitted and rendered with: those of the group listing it, else
     the job's own (a scene of the job's ``scenes``, or one `nsf attach` added)."""
-    groups = config.scene_groups()
-    for key, group in groups.items():
-        if key != OWN_GROUP and any(parse_entry(entry).name == name for entry in group.scenes):
+    for group in config.groups.values():
+        if any(parse_entry(entry).name == name for entry in group.scenes):
             return group
-    return groups[OWN_GROUP]
+    return config.scene_groups()[OWN_GROUP]
 
 
 def ready_nerf(name: str, root: Path, nerf: NerfConfig, device: str = "auto") -> None:
