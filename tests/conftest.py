@@ -235,23 +235,27 @@ RAY_TOKEN = secrets.token_hex(32)
 def two_node_cluster(temp: Path, head: list[str], second: list[str], wrap=lambda argv: argv):
     """A Ray head started with `ray start --head` + `head` flags, then a second node joining it
     with `second` flags (its argv passed through `wrap`, e.g. into another mount namespace), both
-    with the cluster token RAY_TOKEN, --block and `temp` as Ray's temporary folder; this process joined
-    to it -> the head's address. Ray left and both nodes stopped at the end, also on failure."""
+    with the cluster token RAY_TOKEN and --block; this process joined to it -> the head's address.
+    Ray left and both nodes stopped at the end, also on failure. The head's temporary folder is
+    `temp`, the second's `temp/n2`: as on machines of their own, for nodes sharing one, each node's
+    runtime-env agent unpacks a job's working_dir into the same folder, deleting and unpacking it
+    again (Ray unpacks with overwrite) under a driver already running from it."""
     import ray
     saved = os.environ.get("RAY_AUTH_TOKEN")
     os.environ["RAY_AUTH_TOKEN"] = RAY_TOKEN               # what every process of the cluster authenticates with
     ray_bin = str(Path(sys.executable).with_name("ray"))
     port = free_port()
     address = f"127.0.0.1:{port}"
-    common = ["--block", "--disable-usage-stats", f"--temp-dir={temp}", *ray_agents()]
-    nodes = [subprocess.Popen([ray_bin, "start", "--head", f"--port={port}", *head, *common],
+    common = ["--block", "--disable-usage-stats"]
+    nodes = [subprocess.Popen([ray_bin, "start", "--head", f"--port={port}", *head, f"--temp-dir={temp}", *common,
+                               *ray_agents()],
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
     try:
         wait_for(lambda: subprocess.run([ray_bin, "status", f"--address={address}"], capture_output=True).returncode == 0,
                  300, "the head node")
-        nodes.append(subprocess.Popen(wrap([ray_bin, "start", f"--address={address}", *second, *common[:3],
-                                            *ray_agents()]), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                                      cwd=temp))
+        nodes.append(subprocess.Popen(wrap([ray_bin, "start", f"--address={address}", *second,
+                                            f"--temp-dir={temp / 'n2'}", *common, *ray_agents()]),
+                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=temp))
         wait_for(lambda: ray_connect(ray, address), 300, "the head's raylet (ray.init)")
         wait_for(lambda: len([n for n in ray.nodes() if n["Alive"]]) == 2, 300, "the second node")
         yield address

@@ -113,17 +113,22 @@ def scene_group(config: JobConfig, name: str) -> SceneGroup:
 def ready_nerf(name: str, root: Path, nerf: NerfConfig, device: str = "auto") -> None:
     """Use the scene's finished NeRF when it is of `nerf`'s preset (the job's or its group's
     nerf section), else resume or fit one with `nerf` (the module's rules); prints the one line
-    naming the NeRF it uses. KeyboardInterrupt (its message the one line saying where the steps
-    done are) when a signal stops the fit."""
+    naming the NeRF it uses, and whether it was fitted for other than `nerf`'s fit.steps (the
+    job keeps it: a refit can take hours and need not end better; the line names the command).
+    KeyboardInterrupt (its message the one line saying where the steps done are) when a signal
+    stops the fit."""
     from factory.errors import FactoryError
     from factory.nerf import fit_scene, resume_fit
     from factory.nerf.lifecycle import finished, interrupted, model_paths
     from nsf.job.stopping import stop_on_signals
     preset, done, waiting = nerf.preset, finished(root), interrupted(root)
-    if done is not None and done.preset == preset:
-        print(f"nsf: scene {name!r} uses its NeRF: {done.summary()} (done)", flush=True)
-        return
     fit = nerf.fit  # the budget: whichever of steps and seconds runs out first
+    if done is not None and done.preset == preset:
+        other = ("" if done.target_steps == fit.steps else
+                 f"; it was fitted for {done.target_steps} steps, the job asks for {fit.steps}: `nsf scene fit "
+                 f"{name} --preset {preset} --steps {fit.steps}` fits them (the better held-out PSNR stays)")
+        print(f"nsf: scene {name!r} uses its NeRF: {done.summary()} (done){other}", flush=True)
+        return
     seconds = f" / {fit.max_seconds:g} s" if fit.max_seconds > 0 else ""
     resume = waiting is not None and waiting.preset == preset
     if resume:

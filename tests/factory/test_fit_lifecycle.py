@@ -197,6 +197,11 @@ def test_a_job_resumes_its_presets_interrupted_fit_and_replaces_another_presets_
     assert re.fullmatch(r"nsf: scene 's' uses its NeRF: preset tiny, 40 steps, held-out [\d.]+ dB \(done\)\n",
                         capsys.readouterr().out)
     assert files(root) == tiny_model
+    prepare_scene(parse_entry("s"), ws, job(ws, "nerf.fit.steps=60"), device="cpu")   # fitted for other steps
+    assert re.fullmatch(r"nsf: scene 's' uses its NeRF: preset tiny, 40 steps, held-out [\d.]+ dB \(done\); it was "
+                        r"fitted for 40 steps, the job asks for 60: `nsf scene fit s --preset tiny --steps 60` fits "
+                        r"them \(the better held-out PSNR stays\)\n", capsys.readouterr().out)
+    assert files(root) == tiny_model
 
     cpu = job(ws, "nerf.preset=cpu", "nerf.encoder.resolution=32", "nerf.fit.grow_from=0", "nerf.fit.steps=4")
     prepare_scene(parse_entry("s"), ws, cpu, device="cpu")             # another preset's model: refitted
