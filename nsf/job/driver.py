@@ -22,8 +22,8 @@ from nsf.jobconfig import JobConfig
 
 
 def run_dir(config: JobConfig, workspace: str | Path) -> Path:
-    """The job's run folder on this machine: WORKSPACE/runs/NAME (checkpoints, metrics.csv, tb/;
-    with runtime.storage only its RunLock), absolute."""
+    """The job's run folder on this machine: WORKSPACE/runs/NAME (checkpoints, metrics.csv, tb/,
+    lock.json; unused with runtime.storage), absolute."""
     return (Path(workspace) / "runs" / config.name).resolve()
 
 

@@ -18,7 +18,7 @@ from factory.errors import FactoryError
 from factory.triplets.worker import SceneWorker
 from learner.train import Learner
 from nsf.config import to_dict
-from nsf.job.driver import drive, run_dir, run_location
+from nsf.job.driver import drive, run_location
 from nsf.job.run_folder import RunFolder
 from nsf.job.hub import JobHub
 from nsf.job.learning import LearnerMeter, latest_checkpoint
@@ -153,7 +153,7 @@ def run_local(config: JobConfig, workspace: str | Path, resume: bool = False) ->
     max_seconds of training pass or SIGINT/SIGTERM arrives; always ends with a checkpoint and a
     consistent buffer -> summary (drive's; seconds count from after scene preparation). Holds
     the run folder's RunLock throughout, from before the checks."""
-    with RunLock(run_dir(config, workspace), "nsf run"):
+    with RunLock(run_location(config, workspace), "nsf run", config.buffer.storage_options or None):
         return _run_local(config, workspace, resume)
 
 

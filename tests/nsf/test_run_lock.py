@@ -137,3 +137,44 @@ def test_a_live_process_on_this_host_keeps_its_lock_however_old_its_heartbeat(tm
     with pytest.raises(JobError, match=f"is in use by nsf run on host .*, pid {os.getpid()}, since"):
         RunLock(folder, "nsf run").acquire()
     assert json.loads((folder / LOCK_NAME).read_text())["token"] == "old"
+
+
+def test_a_lock_on_an_object_store_refuses_a_second_driver_and_takes_over_a_silent_one(s3, capsys):
+    """With runtime.storage the lock is an object on the store (here a local S3 server), so two
+    drivers on machines that share no disk meet there: while one holds it (its heartbeat renewed
+    on the store) the other is refused in one line; released, the object is gone; a holder on
+    another host whose heartbeat stopped is taken over."""
+    import s3fs
+    root, options = s3
+    run = f"{root}/nsf/runs/job"
+    fs = s3fs.S3FileSystem(**options, skip_instance_cache=True)
+    lock_object = f"{run.removeprefix('s3://')}/{LOCK_NAME}"
+
+    def held() -> dict:
+        fs.invalidate_cache()
+        return json.loads(fs.cat_file(lock_object))
+
+    with RunLock(run, "nsf run", options, renew_seconds=0.2) as lock:
+        first = held()
+        assert (first["token"], first["pid"], first["host"]) == (lock.token, os.getpid(), socket.gethostname())
+        with pytest.raises(JobError) as refused:
+            RunLock(run, "nsf run", options).acquire()
+        assert str(refused.value).startswith(f"run folder {run} is in use by nsf run on host {socket.gethostname()}, "
+                                             f"pid {os.getpid()}, since") and "\n" not in str(refused.value)
+        deadline = time.monotonic() + 60
+        while held()["heartbeat"] <= first["heartbeat"]:
+            assert time.monotonic() < deadline, "the heartbeat was never renewed on the store"
+            time.sleep(0.1)
+    fs.invalidate_cache()
+    assert not fs.exists(lock_object)
+
+    fs.pipe_file(lock_object, json.dumps({"host": "elsewhere", "pid": 4242, "token": "old", "command": "nsf run",
+                                          "started": time.time(), "heartbeat": time.time()}).encode())
+    with pytest.raises(JobError, match="in use by nsf run on host elsewhere, pid 4242"):   # a fresh heartbeat
+        RunLock(run, "nsf run", options).acquire()
+    fs.pipe_file(lock_object, json.dumps({**held(), "heartbeat": time.time() - 3600}).encode())
+    with RunLock(run, "nsf run", options) as lock:
+        assert held()["token"] == lock.token
+    lines = capsys.readouterr().out.splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"nsf run: took over the lock of {run} from nsf run on host "
+                                                   f"elsewhere, pid 4242") and "no heartbeat for" in lines[0]

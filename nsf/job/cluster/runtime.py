@@ -16,7 +16,7 @@ from nsf.errors import JobError
 from nsf.job.cluster.actors import HUB_NAME, HubActor, LearnerActor, code_env, get, worker_name
 from nsf.job.cluster.workers import job_stats, kill_actor, shortfall, start_worker, stop_workers, worker_demand
 from nsf.job.connection import connect
-from nsf.job.driver import drive, run_dir, run_location
+from nsf.job.driver import drive, run_location
 from nsf.job.preflight import check_job
 from nsf.job.progress import Ticker, status_line
 from nsf.job.run_lock import RunLock
@@ -132,7 +132,7 @@ def run_ray(config: JobConfig, workspace: str | Path, resume: bool = False) -> d
     check_job(config, workspace, resume)
     start = {"num_cpus": rt.num_cpus, "include_dashboard": rt.dashboard, "dashboard_host": rt.dashboard_host}
     connect(rt.address, rt.namespace, start=start, log_to_driver=True, runtime_env=code_env(config))
-    with RunLock(run_dir(config, workspace), "nsf run"):
+    with RunLock(run_location(config, workspace), "nsf run", config.buffer.storage_options or None):
         return _run_ray(config, workspace, resume)
 
 
