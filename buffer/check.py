@@ -189,10 +189,12 @@ def passed(result: dict) -> bool:
 
 
 def run_check(location: str, writers: int = 2, seconds: float = 10.0, height: int = 32, width: int = 48,
-              capacity: int = 32, batch_size: int = 4, min_reads: int = 0, storage_options: dict | None = None) -> dict:
+              capacity: int = 32, batch_size: int = 4, min_reads: int = 1, storage_options: dict | None = None) -> dict:
     """Hammer a temporary buffer under `location` (path or fsspec URL, opened with the fsspec
-    `storage_options`) for `seconds` (longer, up to 10x, until `min_reads` samples were read),
-    audit it, remove it; returns the counts. A local folder must exist (it is not created)."""
+    `storage_options`) for `seconds` (longer, up to 10x, until `min_reads` samples were read: a
+    check that read nothing verified nothing, and on a busy machine the writers' first samples
+    can take most of a short run), audit it, remove it; returns the counts. A local folder must
+    exist (it is not created)."""
     base_fs, base = fsspec.core.url_to_fs(location, **(storage_options or {}))
     if isinstance(base_fs, LocalFileSystem) and not base_fs.isdir(base):
         raise BufferError(f"{location}: no such folder; give an existing folder of the store to test "

@@ -12,7 +12,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("location", metavar="PATH_OR_URL",
                         help="where to put the temporary buffer (a directory or fsspec URL); it is removed after")
     parser.add_argument("--writers", type=int, default=2, help="writer processes (default 2)")
-    parser.add_argument("--seconds", type=float, default=10.0, help="how long to hammer the store (default 10)")
+    parser.add_argument("--seconds", type=float, default=10.0, help="how long to hammer the store (default 10; longer, up to 10x, until a sample was read)")
     parser.add_argument("--json", action="store_true", help="print the counts as one JSON line instead of the verdict")
     storage_options.add_argument(parser)
 
