@@ -7,10 +7,13 @@ fixed number of GRU iterations. H and W are fixed at export time (pad inputs to 
 ONNX uses torch.onnx's TorchScript-based exporter (``dynamo=False``; the dynamo exporter needs
 the onnxscript package, which this project does not depend on) at opset 17. The correlation
 lookup uses gather + linear interpolation (no grid_sample), so nothing needs a custom op.
-Verification runs the exported file (onnxruntime, or torch.jit.load) and PyTorch on one random
-pair and compares the disparities pixel by pixel. The two are not bit-identical: float32
-round-off differs between the runtimes, and the GRU iterations and the correlation lookup's
-``floor`` amplify it on a noise pair. The tolerance is set against the metrics the output is
+Verification runs the exported file (onnxruntime, or torch.jit.load) and PyTorch on one
+textured pair (a random texture and the same texture shifted by VERIFY_SHIFT_PX: a pair the
+network can match, as the pairs it is used on) and compares the disparities pixel by pixel. The
+two are not bit-identical: float32 round-off differs between the runtimes, and the GRU
+iterations and the correlation lookup's ``floor`` amplify it, most where nothing matches (on
+two independent noise images a network trained longer drifts apart by up to a tenth of a pixel
+there, an input no stereo pair resembles). The tolerance is set against the metrics the output is
 used for, whose finest threshold is bad-1's 1 px: the largest difference anywhere must stay
 within ``TOLERANCE_PX`` (a tenth of bad-1), and the 99th percentile within ``TOLERANCE_P99_PX``
 (a hundredth), so an isolated round-off outlier passes but an export off over a whole region
@@ -35,6 +38,7 @@ from learner.errors import LearnerError
 FORMATS = ("onnx", "torchscript")
 TOLERANCE_PX = 0.1         # largest |exported - PyTorch| anywhere, px: a tenth of bad-1's 1 px
 TOLERANCE_P99_PX = 0.01    # 99th percentile of |exported - PyTorch|, px: a hundredth of bad-1's 1 px
+VERIFY_SHIFT_PX = 8        # the disparity of the verification pair, px
 ONNX_OPSET = 17
 
 
@@ -45,7 +49,7 @@ class ExportReport:
     height: int
     width: int
     iters: int
-    max_abs_diff: float  # pixels, largest |exported file - PyTorch| on a random pair
+    max_abs_diff: float  # pixels, largest |exported file - PyTorch| on the textured pair
     p99_abs_diff: float  # pixels, its 99th percentile over the pixels
 
 
@@ -61,9 +65,14 @@ class FinalDisparity(nn.Module):
         return self.model(left, right, iters=self.iters, final_only=True)[-1]
 
 
-def _random_pair(height: int, width: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
+def textured_pair(height: int, width: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """A stereo pair the network can match: a random texture (noise of `seed` at a quarter of the
+    size, upsampled bilinearly) as the left view [1,3,H,W] in 0..255, and the right view the same
+    texture VERIFY_SHIFT_PX further left (right x = left x - d), wrapped around."""
     g = torch.Generator().manual_seed(seed)
-    return (torch.rand(1, 3, height, width, generator=g) * 255, torch.rand(1, 3, height, width, generator=g) * 255)
+    coarse = torch.rand(1, 3, max(1, height // 4), max(1, width // 4), generator=g) * 255
+    left = nn.functional.interpolate(coarse, size=(height, width), mode="bilinear", align_corners=False)
+    return left, torch.roll(left, -VERIFY_SHIFT_PX, dims=3)
 
 
 def onnx_session(path: Path, threads: int | None = None) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor]:
@@ -119,10 +128,10 @@ def export_model(model: nn.Module, fmt: str, out: str | Path, height: int, width
 
 def _write_and_compare(model: nn.Module, fmt: str, path: Path, height: int, width: int, iters: int,
                        seed: int) -> tuple[float, float]:
-    """Write the graph to ``path`` and run it and PyTorch on a random pair -> (max, 99th percentile)
+    """Write the graph to ``path`` and run it and PyTorch on the textured pair -> (max, 99th percentile)
     of the absolute disparity difference in pixels."""
     graph = FinalDisparity(model.cpu().float().eval(), iters).eval()
-    left, right = _random_pair(height, width, seed)
+    left, right = textured_pair(height, width, seed)
     with torch.no_grad(), warnings.catch_warnings():
         warnings.simplefilter("ignore")  # tracer warnings: shape checks frozen at the export size
         reference = graph(left, right)

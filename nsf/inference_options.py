@@ -7,8 +7,8 @@ import argparse
 from learner.autoscale import AUTO, AutoScale, auto_scale_for
 
 SCALE_HELP = ("input scale: auto (default) shows a network each pair shrunk until its largest disparities, "
-              "estimated by a coarse SGBM pass, are at most the network's (66 px for ns-tiny, in proportion to the "
-              "disparities a model was trained on for others: learner/autoscale.py), SGBM "
+              "estimated by a coarse SGBM pass, are at most the network's (in proportion to the "
+              "disparities it was trained on: 58.8 px for ns-tiny; learner/autoscale.py), SGBM "
               "each pair at full size, and prints the scale per pair; a factor S forces one (0.5 = half size). "
               "The prediction is resized back, its values times full / reduced width")
 

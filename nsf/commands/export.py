@@ -43,7 +43,7 @@ def run(args) -> int:
     print(f"export: {checkpoint} -> {report.path} ({report.format}, input {format_size(args.size_hw)}: "
           f"[1,3,{height},{width}] 0..255, "
           f"{report.iters} iters, output disparity [1,1,{height},{width}])")
-    print(f"export: max abs difference vs PyTorch on a random pair: {report.max_abs_diff:.3g} px, 99th "
+    print(f"export: max abs difference vs PyTorch on a textured pair: {report.max_abs_diff:.3g} px, 99th "
           f"percentile {report.p99_abs_diff:.3g} px (tolerance {TOLERANCE_PX} / {TOLERANCE_P99_PX} px, "
           f"against bad-1's 1 px)")
     return 0

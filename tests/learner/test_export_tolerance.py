@@ -7,7 +7,7 @@ import pytest
 import torch
 
 import learner.export
-from learner.export import TOLERANCE_P99_PX, TOLERANCE_PX
+from learner.export import TOLERANCE_P99_PX, TOLERANCE_PX, textured_pair
 from learner.models import load_checkpoint
 from nsf.cli import main
 from nsf.modelref import SHIPPED
@@ -21,9 +21,8 @@ def test_the_shipped_model_exports_at_the_cards_size(tmp_path, capsys):
     text = capsys.readouterr().out
     assert f"(tolerance {TOLERANCE_PX} / {TOLERANCE_P99_PX} px" in text
     assert sorted(p.name for p in tmp_path.iterdir()) == ["ns-tiny.onnx"]
-    # On a smooth pair the file agrees far inside the tolerance (the random pair is the hard case).
-    ramp = torch.linspace(0, 255, 640).expand(1, 3, 480, 640).contiguous()
-    left, right = ramp, torch.roll(ramp, -4, dims=3)
+    # On a textured pair the export did not check (another seed) the file agrees within the tolerance too.
+    left, right = textured_pair(480, 640, seed=7)
     (exported,) = onnxruntime.InferenceSession(str(out), providers=["CPUExecutionProvider"]).run(
         ["disparity"], {"left": left.numpy(), "right": right.numpy()})
     model, _ = load_checkpoint(SHIPPED / "ns-tiny.pt")
@@ -34,7 +33,7 @@ def test_the_shipped_model_exports_at_the_cards_size(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_a_refused_export_leaves_no_file(tmp_path, capsys, monkeypatch):
-    monkeypatch.setattr(learner.export, "TOLERANCE_P99_PX", 0.0)   # nothing agrees bit for bit at 12 iters
+    monkeypatch.setattr(learner.export, "TOLERANCE_PX", -1.0)      # no difference is within it: every export refused
     out = tmp_path / "ns-tiny.onnx"
     assert main(["export", "--model", "ns-tiny", "--format", "onnx", "--out", str(out), "--size", "128x64"]) == 2
     err = capsys.readouterr().err.strip().splitlines()

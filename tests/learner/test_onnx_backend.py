@@ -2,10 +2,9 @@
 
 Tolerance: the export's own (learner.export): at most TOLERANCE_PX = 0.1 px anywhere and
 TOLERANCE_P99_PX = 0.01 px at the 99th percentile of the pixels (a tenth and a hundredth of
-bad-1's 1 px), here on a real Middlebury pair (the export itself checks a random pair; a real one
-has long runs of one disparity, where round-off could add up differently). Measured on Venus:
-max ~0.001 px.
-"""
+bad-1's 1 px), here on a real Middlebury pair (the export itself checks a textured pair; a real
+one has long runs of one disparity and textureless regions, where round-off could add up
+differently)."""
 from __future__ import annotations
 
 import json
