@@ -11,8 +11,10 @@
 # 1:1. The NeRFs and the network train for a number of steps, not seconds (fit.max_seconds is
 # a cap a loaded machine may reach), so the data and the model do not depend on the machine's
 # load. The tiny RAFT-Stereo at 1/4 resolution (`tiny-quarter`) with the
-# full NS loss. About 3 hours on 2 idle cores in one process (`nsf run configs/job-release.yaml
-# --local`): the fits, then 4000 steps. Resumable: after any interruption, `nsf run
+# full NS loss, 6000 steps: the recipe of the shipped models/ns-tiny.pt (its card). In one process
+# (`nsf run configs/job-release.yaml --local`) the twenty fits come first (not timed end to end;
+# about 2-3 hours on 2 cores), then the 6000 steps (100 minutes on 2 partly loaded cores).
+# Resumable: after any interruption, `nsf run
 # configs/job-release.yaml --local --resume` continues from the newest checkpoint with the same
 # buffer (an interrupted fit is resumed first), and the one-cycle lr goes on where it stopped.
 # Sizes in pixels; crop is (height, width).
@@ -64,7 +66,7 @@ learner:
   preset: tiny
   model: tiny-quarter
   crop: [96, 192]
-  steps: 4000         # the lr schedule spans them
+  steps: 6000         # the lr schedule spans them
   lr: 2.0e-3
   pct_start: 0.1      # warm up over a tenth of the budget
   seed: 0
