@@ -139,12 +139,10 @@ class _ObjectLease:
             self.fs.pipe_file(self.path, text.encode(), mode="create")
         except FileExistsError:
             return False
-        self.fs.invalidate_cache(self.path)
         return True
 
     def replace(self, text: str) -> None:
         self.fs.pipe_file(self.path, text.encode())
-        self.fs.invalidate_cache(self.path)
 
     def remove(self) -> None:
         try:
@@ -153,7 +151,7 @@ class _ObjectLease:
             pass
 
     def age(self) -> float:
-        self.fs.invalidate_cache(self.path)
+        self.fs.invalidate_cache(self.path)   # modified() reads a listing cache; the lock changes under it
         modified = self.fs.modified(self.path)
         return time.time() - modified.timestamp()
 
@@ -207,16 +205,17 @@ class RunLock:
         now = time.time()
         self.record = {"host": socket.gethostname(), "pid": os.getpid(), "token": self.token,
                        "command": self.command, "started": now, "heartbeat": now}
-        if not self.lease.create(json.dumps(self.record)):
+        text = json.dumps(self.record)
+        if not self.lease.create(text):
             held = self._read()
             if held is None:                       # released meanwhile
-                if not self.lease.create(json.dumps(self.record)):
+                if not self.lease.create(text):
                     self._refuse(self._read() or {})
             else:
                 why = self._stale(held) if held else self._unreadable()
                 if why is None:
                     self._refuse(held)
-                self.lease.replace(json.dumps(self.record))
+                self.lease.replace(text)
                 time.sleep(SETTLE_SECONDS)
                 if (self._read() or {}).get("token") != self.token:
                     self._refuse(self._read() or {})
